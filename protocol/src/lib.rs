@@ -1,0 +1,43 @@
+//! Wire types and shared numbers of murmur.
+//!
+//! Every process of a swarm (the world, each agent) and the in-process runner agree on exactly
+//! these types and constants, so an agent decides from the same bytes whether it runs in the
+//! world's process or in its own. The payloads are fixed-size `#[repr(C)]` structs without
+//! pointers: they can be placed in shared memory as they are (iceoryx2 zero-copy) and their
+//! layout is checked at compile time below, so a change of size is a deliberate protocol change
+//! (bump [`PROTOCOL_VERSION`]).
+
+pub mod actions;
+pub mod wire;
+
+pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
+pub use wire::{Action, AgentStatus, EgoState, Neighbor, Observation, ObservationError};
+
+/// Bumped on every change of a wire type's layout or meaning.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Most neighbours one observation carries (nearest first).
+pub const MAX_NEIGHBORS: usize = 32;
+/// Most agents one swarm may hold. Agent ids are `u32` on the wire, but every agent owns
+/// services and processes; 128 is far above the paper's 50 and bounds what a run may ask for.
+pub const MAX_AGENTS: usize = 128;
+/// Side of the local occupancy crop, in cells.
+pub const MAP_CELLS: usize = 30;
+/// Cells in one local occupancy crop.
+pub const MAP_LEN: usize = MAP_CELLS * MAP_CELLS;
+/// Size of one occupancy cell, metres (global grid and crop alike).
+pub const MAP_RESOLUTION: f64 = 0.1;
+/// Length of a communicated message vector.
+pub const MSG_DIM: usize = 32;
+/// Planning cycle, seconds.
+pub const DT: f64 = 0.1;
+/// Episode limit in ticks; agents still on their way are timed out.
+pub const MAX_TICKS: u32 = 500;
+/// Goal reached when the centre is within this distance of the goal, metres.
+pub const GOAL_TOLERANCE: f64 = 0.2;
+/// Neighbours strictly closer than this (centre to centre) are observed, metres.
+pub const SENSING_RADIUS: f64 = 8.0;
+/// Default robot radius, metres.
+pub const DEFAULT_RADIUS: f64 = 0.5;
+/// Default preferred speed, m/s.
+pub const DEFAULT_V_PREF: f64 = 1.0;
