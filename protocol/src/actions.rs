@@ -57,11 +57,29 @@ mod tests {
         assert_eq!(NUM_ACTIONS, 27);
         for (s, &v) in SPEED_FACTORS.iter().enumerate() {
             for (t, &w) in TURN_ANGLES.iter().enumerate() {
-                assert_eq!(ACTIONS[s * 9 + t], ActionSpec { speed_factor: v, turn: w });
+                assert_eq!(
+                    ACTIONS[s * 9 + t],
+                    ActionSpec {
+                        speed_factor: v,
+                        turn: w
+                    }
+                );
             }
         }
-        assert_eq!(ACTIONS[4], ActionSpec { speed_factor: 0.0, turn: 0.0 });
-        assert_eq!(ACTIONS[22], ActionSpec { speed_factor: 1.0, turn: 0.0 });
+        assert_eq!(
+            ACTIONS[4],
+            ActionSpec {
+                speed_factor: 0.0,
+                turn: 0.0
+            }
+        );
+        assert_eq!(
+            ACTIONS[22],
+            ActionSpec {
+                speed_factor: 1.0,
+                turn: 0.0
+            }
+        );
         assert_eq!(ACTIONS[26].turn, PI / 6.0);
     }
 }

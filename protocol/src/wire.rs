@@ -192,8 +192,10 @@ impl Action {
 // Layout is part of the protocol: a change here must be a deliberate version bump.
 const _: () = assert!(std::mem::size_of::<EgoState>() == 40);
 const _: () = assert!(std::mem::size_of::<Neighbor>() == 24);
-const _: () = assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
-const _: () = assert!(std::mem::size_of::<Observation>() % std::mem::align_of::<Observation>() == 0);
+const _: () =
+    assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
+const _: () =
+    assert!(std::mem::size_of::<Observation>() % std::mem::align_of::<Observation>() == 0);
 const _: () = assert!(std::mem::size_of::<Action>() == 40);
 
 #[cfg(test)]
@@ -207,19 +209,31 @@ mod tests {
 
     #[test]
     fn version_mismatch_is_refused() {
-        let obs = Observation { version: PROTOCOL_VERSION + 1, ..Observation::default() };
+        let obs = Observation {
+            version: PROTOCOL_VERSION + 1,
+            ..Observation::default()
+        };
         assert_eq!(
             obs.validate(),
-            Err(ObservationError::Version { expected: PROTOCOL_VERSION, found: PROTOCOL_VERSION + 1 })
+            Err(ObservationError::Version {
+                expected: PROTOCOL_VERSION,
+                found: PROTOCOL_VERSION + 1
+            })
         );
     }
 
     #[test]
     fn corrupt_counts_are_refused_and_never_read_past_the_array() {
-        let obs = Observation { neighbor_count: 99, ..Observation::default() };
+        let obs = Observation {
+            neighbor_count: 99,
+            ..Observation::default()
+        };
         assert_eq!(obs.validate(), Err(ObservationError::NeighborCount(99)));
         assert_eq!(obs.neighbors().len(), MAX_NEIGHBORS);
-        let obs = Observation { status: 17, ..Observation::default() };
+        let obs = Observation {
+            status: 17,
+            ..Observation::default()
+        };
         assert_eq!(obs.validate(), Err(ObservationError::Status(17)));
     }
 

@@ -1,1 +1,24 @@
-//! placeholder
+//! murmur's simulator: disk robots with unicycle kinematics among static obstacles.
+//!
+//! Everything here is pure and deterministic so that the three users of the simulator (the
+//! in-process evaluation runner, the multi-process world that serves agents over shared
+//! memory, and the training binding) step exactly the same physics and see exactly the same
+//! observations. Geometry is exact for collisions; the 0.1 m grid is only what robots *see*.
+//! Tick order, thresholds and the reward follow DESIGN §4 (gym-collision-avoidance where the
+//! paper is silent).
+
+pub mod episode;
+pub mod geometry;
+pub mod grid;
+pub mod kinematics;
+pub mod metrics;
+pub mod reward;
+pub mod scenario;
+pub mod sensing;
+pub mod sim;
+
+pub use episode::{EpisodeResult, Trajectory, run_episode};
+pub use geometry::{Shape, Vec2};
+pub use metrics::{AgentOutcome, EpisodeOutcome, Metrics, metrics};
+pub use scenario::{AgentSpec, Scenario, ScenarioError, ScenarioOptions};
+pub use sim::{AgentState, Command, World};

@@ -1,0 +1,146 @@
+//! The in-process episode loop: observe, let every active agent decide, step, repeat.
+//! The multi-process world runs the same [`World`] with actions that arrive over shared memory.
+
+use crate::metrics::{AgentOutcome, EpisodeOutcome};
+use crate::scenario::Scenario;
+use crate::sim::{Command, World};
+use murmur_protocol::{Action, AgentStatus, Observation};
+
+/// Positions of every agent at every tick (tick 0 = the starts), for plots and replays.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Trajectory {
+    /// `positions[t][i]` = agent `i` at tick `t`.
+    pub positions: Vec<Vec<[f64; 2]>>,
+    pub final_status: Vec<AgentStatus>,
+}
+
+impl Trajectory {
+    pub fn record(&mut self, world: &World) {
+        self.positions.push(
+            world
+                .agents
+                .iter()
+                .map(|a| [a.position.x, a.position.y])
+                .collect(),
+        );
+        self.final_status = world.agents.iter().map(|a| a.status).collect();
+    }
+}
+
+/// Episode results: the outcomes the metrics need and the trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeResult {
+    pub outcome: EpisodeOutcome,
+    pub trajectory: Trajectory,
+}
+
+/// Outcomes of the world as it stands (call at the end of an episode).
+pub fn outcome(world: &World) -> EpisodeOutcome {
+    EpisodeOutcome {
+        agents: world
+            .agents
+            .iter()
+            .map(|a| AgentOutcome {
+                status: a.status,
+                final_tick: a.final_tick,
+                path_length: a.path_length,
+                straight_line: (a.goal - a.start).norm(),
+            })
+            .collect(),
+        ticks: world.tick,
+        requests_sent: 0,
+        broadcast_requests: 0,
+    }
+}
+
+/// Runs one episode in this process. `decide(obs)` is called for every active agent at every
+/// tick, in agent order, and returns that agent's action; an error stops the episode.
+pub fn run_episode<E>(
+    scenario: &Scenario,
+    mut decide: impl FnMut(&Observation) -> Result<Action, E>,
+) -> Result<EpisodeResult, E> {
+    let mut world = World::new(scenario);
+    let mut trajectory = Trajectory::default();
+    trajectory.record(&world);
+    let mut observations = Vec::new();
+    let mut commands = vec![None; world.agents.len()];
+    let (mut sent, mut possible) = (0u64, 0u64);
+    while !world.is_done() {
+        world.observe_all(&mut observations);
+        for (i, obs) in observations.iter().enumerate() {
+            commands[i] = None;
+            if world.agents[i].status != AgentStatus::Active {
+                continue;
+            }
+            let action = decide(obs)?;
+            sent += u64::from(action.requests_sent);
+            possible += u64::from(action.neighbors_observed);
+            commands[i] = Some(Command {
+                speed: f64::from(action.speed),
+                turn: f64::from(action.turn),
+            });
+        }
+        world.step(&commands);
+        trajectory.record(&world);
+    }
+    let mut outcome = outcome(&world);
+    outcome.requests_sent = sent;
+    outcome.broadcast_requests = possible;
+    Ok(EpisodeResult {
+        outcome,
+        trajectory,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{AgentSpec, Scenario};
+    use std::convert::Infallible;
+
+    #[test]
+    fn straight_runner_arrives_on_the_expected_tick() {
+        // 1 m/s, 0.1 s ticks, goal 4.95 m away, tolerance 0.2 m: within 0.2 m from 4.75 m on,
+        // i.e. at tick 48 (0.15 m short); the margin keeps float rounding out of the answer.
+        let s = Scenario::custom(
+            "t",
+            vec![AgentSpec {
+                start: [0.0, 0.0],
+                goal: [4.95, 0.0],
+                radius: 0.5,
+                v_pref: 1.0,
+                heading: None,
+            }],
+            vec![],
+        );
+        let r = run_episode(&s, |o| {
+            Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 22, 1.0, 0.0))
+        })
+        .unwrap();
+        assert_eq!(r.outcome.agents[0].status, AgentStatus::Arrived);
+        assert_eq!(r.outcome.agents[0].final_tick, Some(48));
+        assert_eq!(r.trajectory.positions.len(), 49);
+        assert_eq!(r.outcome.ticks, 48);
+    }
+
+    #[test]
+    fn standing_still_times_out() {
+        let s = Scenario::custom(
+            "t",
+            vec![AgentSpec {
+                start: [0.0, 0.0],
+                goal: [5.0, 0.0],
+                radius: 0.5,
+                v_pref: 1.0,
+                heading: None,
+            }],
+            vec![],
+        );
+        let r = run_episode(&s, |o| {
+            Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 4, 0.0, 0.0))
+        })
+        .unwrap();
+        assert_eq!(r.outcome.agents[0].status, AgentStatus::TimedOut);
+        assert_eq!(r.outcome.ticks, 500);
+    }
+}

@@ -1,0 +1,198 @@
+//! The paper's evaluation metrics (§V-B, DESIGN §4), from per-agent episode outcomes.
+
+use murmur_protocol::AgentStatus;
+use serde::Serialize;
+
+/// How one agent's episode ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentOutcome {
+    pub status: AgentStatus,
+    /// Tick of the final status (for arrivals: the time to goal in ticks).
+    pub final_tick: Option<u32>,
+    pub path_length: f64,
+    /// Straight-line distance from start to goal.
+    pub straight_line: f64,
+}
+
+/// One episode's outcomes plus its communication counters.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct EpisodeOutcome {
+    pub agents: Vec<AgentOutcome>,
+    pub ticks: u32,
+    /// Message requests the policies made.
+    pub requests_sent: u64,
+    /// Requests a broadcast policy would have made to the same neighbour sets.
+    pub broadcast_requests: u64,
+}
+
+/// Metrics over one or more episodes. Ratios pool all agents of all episodes; times and path
+/// ratios average over the agents (or episodes) for which they are defined, and are `None`
+/// where they are defined nowhere (the paper's "-").
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Metrics {
+    pub episodes: usize,
+    pub agents: usize,
+    pub sr: f64,
+    pub cr: f64,
+    pub tr: f64,
+    /// Share of agents whose process died (multi-process runs); never counted as collided.
+    pub crashed: f64,
+    /// Mean over episodes in which every agent arrived without collision of the tick at which
+    /// the last one arrived.
+    pub tg_total: Option<f64>,
+    /// Episodes in which `tg_total` is defined.
+    pub tg_total_episodes: usize,
+    /// Mean ticks to goal over arrived agents.
+    pub tg_agent: Option<f64>,
+    /// Mean of path length / straight-line distance over arrived agents.
+    pub path_ratio: Option<f64>,
+    /// Requests made / requests broadcast would make; `None` when nobody had a neighbour.
+    pub ncr: Option<f64>,
+    /// Mean episode length in ticks.
+    pub ticks: f64,
+}
+
+fn mean(xs: &[f64]) -> Option<f64> {
+    (!xs.is_empty()).then(|| xs.iter().sum::<f64>() / xs.len() as f64)
+}
+
+/// Aggregates episodes into the paper's metrics.
+pub fn metrics(episodes: &[EpisodeOutcome]) -> Metrics {
+    let all: Vec<&AgentOutcome> = episodes.iter().flat_map(|e| &e.agents).collect();
+    let n = all.len().max(1) as f64;
+    let share = |s: AgentStatus| all.iter().filter(|a| a.status == s).count() as f64 / n;
+    let arrived: Vec<&&AgentOutcome> = all
+        .iter()
+        .filter(|a| a.status == AgentStatus::Arrived)
+        .collect();
+    let tg_agent: Vec<f64> = arrived
+        .iter()
+        .filter_map(|a| a.final_tick)
+        .map(f64::from)
+        .collect();
+    let ratios: Vec<f64> = arrived
+        .iter()
+        .filter(|a| a.straight_line > 0.0)
+        .map(|a| a.path_length / a.straight_line)
+        .collect();
+    let tg_total: Vec<f64> = episodes
+        .iter()
+        .filter(|e| {
+            !e.agents.is_empty() && e.agents.iter().all(|a| a.status == AgentStatus::Arrived)
+        })
+        .filter_map(|e| e.agents.iter().filter_map(|a| a.final_tick).max())
+        .map(f64::from)
+        .collect();
+    let sent: u64 = episodes.iter().map(|e| e.requests_sent).sum();
+    let possible: u64 = episodes.iter().map(|e| e.broadcast_requests).sum();
+    Metrics {
+        episodes: episodes.len(),
+        agents: all.len(),
+        sr: share(AgentStatus::Arrived),
+        cr: share(AgentStatus::Collided),
+        tr: share(AgentStatus::TimedOut),
+        crashed: share(AgentStatus::Crashed),
+        tg_total: mean(&tg_total),
+        tg_total_episodes: tg_total.len(),
+        tg_agent: mean(&tg_agent),
+        path_ratio: mean(&ratios),
+        ncr: (possible > 0).then(|| sent as f64 / possible as f64),
+        ticks: mean(
+            &episodes
+                .iter()
+                .map(|e| f64::from(e.ticks))
+                .collect::<Vec<_>>(),
+        )
+        .unwrap_or(0.0),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use AgentStatus::*;
+
+    fn a(status: AgentStatus, tick: u32, path: f64, line: f64) -> AgentOutcome {
+        AgentOutcome {
+            status,
+            final_tick: Some(tick),
+            path_length: path,
+            straight_line: line,
+        }
+    }
+
+    #[test]
+    fn all_arrived_episode() {
+        // Two agents arrive at ticks 100 and 120 with paths 10.5/10 and 12/10.
+        let e = EpisodeOutcome {
+            agents: vec![a(Arrived, 100, 10.5, 10.0), a(Arrived, 120, 12.0, 10.0)],
+            ticks: 120,
+            requests_sent: 30,
+            broadcast_requests: 120,
+        };
+        let m = metrics(&[e]);
+        assert_eq!((m.sr, m.cr, m.tr), (1.0, 0.0, 0.0));
+        assert_eq!(m.tg_total, Some(120.0));
+        assert_eq!(m.tg_agent, Some(110.0));
+        assert_eq!(m.path_ratio, Some((1.05 + 1.2) / 2.0));
+        assert_eq!(m.ncr, Some(0.25));
+    }
+
+    #[test]
+    fn mixed_episodes_by_hand() {
+        // Episode 1: 4 agents; one collides at 50, one times out at 500, two arrive (150, 170)
+        // with path ratios 1.1 and 1.3. T_g total undefined.
+        let e1 = EpisodeOutcome {
+            agents: vec![
+                a(Collided, 50, 5.0, 14.0),
+                a(TimedOut, 500, 3.0, 14.0),
+                a(Arrived, 150, 15.4, 14.0),
+                a(Arrived, 170, 18.2, 14.0),
+            ],
+            ticks: 500,
+            requests_sent: 0,
+            broadcast_requests: 0,
+        };
+        // Episode 2: 4 agents, all arrive at 140, 141, 142, 160, path ratio 1.0 each.
+        let e2 = EpisodeOutcome {
+            agents: [140, 141, 142, 160]
+                .iter()
+                .map(|&t| a(Arrived, t, 14.0, 14.0))
+                .collect(),
+            ticks: 160,
+            requests_sent: 10,
+            broadcast_requests: 40,
+        };
+        let m = metrics(&[e1, e2]);
+        assert_eq!(m.agents, 8);
+        assert_eq!(
+            (m.sr, m.cr, m.tr, m.crashed),
+            (6.0 / 8.0, 1.0 / 8.0, 1.0 / 8.0, 0.0)
+        );
+        assert_eq!(m.tg_total, Some(160.0));
+        assert_eq!(m.tg_total_episodes, 1);
+        assert_eq!(
+            m.tg_agent,
+            Some((150.0 + 170.0 + 140.0 + 141.0 + 142.0 + 160.0) / 6.0)
+        );
+        let pr = (15.4 / 14.0 + 18.2 / 14.0 + 4.0) / 6.0;
+        assert!((m.path_ratio.unwrap() - pr).abs() < 1e-12);
+        assert_eq!(m.ncr, Some(0.25));
+        assert_eq!(m.ticks, 330.0);
+    }
+
+    #[test]
+    fn nothing_arrives_leaves_times_undefined() {
+        let e = EpisodeOutcome {
+            agents: vec![a(Collided, 10, 1.0, 5.0), a(Crashed, 20, 2.0, 5.0)],
+            ticks: 20,
+            ..Default::default()
+        };
+        let m = metrics(&[e]);
+        assert_eq!((m.sr, m.cr, m.crashed), (0.0, 0.5, 0.5));
+        assert_eq!(
+            (m.tg_total, m.tg_agent, m.path_ratio, m.ncr),
+            (None, None, None, None)
+        );
+    }
+}

@@ -1,0 +1,124 @@
+//! The training reward of the paper's eq. (6), one agent, one tick.
+
+/// Weights of eq. (6).
+pub const R_GOAL: f64 = 0.75;
+pub const R_PROGRESS: f64 = 0.25;
+pub const R_COLLISION: f64 = -0.5;
+pub const PROXIMITY_THRESHOLD: f64 = 0.2;
+pub const R_ACTION: f64 = -0.005;
+pub const R_COMM: f64 = -0.0005;
+
+/// What the reward of one tick depends on.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RewardInput {
+    pub arrived: bool,
+    pub collided: bool,
+    pub goal_distance_before: f64,
+    pub goal_distance_after: f64,
+    pub initial_goal_distance: f64,
+    /// Heading change applied this tick, radians.
+    pub turn: f64,
+    /// Messages requested this tick.
+    pub requests: u32,
+    /// Distance from the disk's edge to the nearest static obstacle, metres.
+    pub obstacle_clearance: f64,
+}
+
+/// Each term of eq. (6) and their combination, kept apart so that training can log them.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RewardTerms {
+    pub goal: f64,
+    pub progress: f64,
+    pub collision: f64,
+    pub proximity: f64,
+    pub action: f64,
+    pub comm: f64,
+    pub total: f64,
+}
+
+/// `R = I_coll·r_coll + (1 − I_coll)·(r_p + r_g + r_a + r_c + r_prox)`.
+pub fn reward(x: &RewardInput) -> RewardTerms {
+    let progress = if x.initial_goal_distance > 0.0 {
+        R_PROGRESS * (x.goal_distance_before - x.goal_distance_after) / x.initial_goal_distance
+    } else {
+        0.0
+    };
+    let mut t = RewardTerms {
+        goal: if x.arrived { R_GOAL } else { 0.0 },
+        progress,
+        collision: if x.collided { R_COLLISION } else { 0.0 },
+        proximity: if x.obstacle_clearance < PROXIMITY_THRESHOLD {
+            -0.1 - x.obstacle_clearance
+        } else {
+            0.0
+        },
+        action: R_ACTION * x.turn * x.turn,
+        comm: R_COMM * f64::from(x.requests),
+        total: 0.0,
+    };
+    t.total = if x.collided {
+        t.collision
+    } else {
+        t.progress + t.goal + t.action + t.comm + t.proximity
+    };
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn progress_action_and_comm() {
+        let r = reward(&RewardInput {
+            goal_distance_before: 10.0,
+            goal_distance_after: 9.9,
+            initial_goal_distance: 10.0,
+            turn: 0.2,
+            requests: 4,
+            obstacle_clearance: f64::INFINITY,
+            ..Default::default()
+        });
+        assert!((r.progress - 0.0025).abs() < 1e-15);
+        assert!((r.action + 0.0002).abs() < 1e-15);
+        assert!((r.comm + 0.002).abs() < 1e-15);
+        assert_eq!(r.proximity, 0.0);
+        assert!((r.total - (0.0025 - 0.0002 - 0.002)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn collision_overrides_everything() {
+        let r = reward(&RewardInput {
+            collided: true,
+            goal_distance_before: 5.0,
+            goal_distance_after: 4.9,
+            initial_goal_distance: 10.0,
+            requests: 3,
+            obstacle_clearance: 0.05,
+            ..Default::default()
+        });
+        assert_eq!(r.total, -0.5);
+        assert!((r.proximity + 0.15).abs() < 1e-15);
+    }
+
+    #[test]
+    fn goal_and_progress_sum_to_one_over_a_straight_run() {
+        let mut total = 0.0;
+        let d0 = 2.0;
+        let mut d: f64 = d0;
+        while d > 0.0 {
+            let next = (d - 0.1).max(0.0);
+            total += reward(&RewardInput {
+                arrived: next == 0.0,
+                goal_distance_before: d,
+                goal_distance_after: next,
+                initial_goal_distance: d0,
+                obstacle_clearance: f64::INFINITY,
+                ..Default::default()
+            })
+            .total;
+            d = next;
+        }
+        assert!((total - 1.0).abs() < 1e-12);
+    }
+}

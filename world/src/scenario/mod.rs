@@ -1,0 +1,235 @@
+//! Scenarios: who starts where, who goes where, and what stands in the way.
+//!
+//! Built-in scenarios are generated from a name, a few options and a seed (see [`builtin`]);
+//! any other setup comes from a TOML file (see [`file`]). Both end in the same [`Scenario`],
+//! which is validated once, with messages that name the offending field and value, before any
+//! episode (or process) starts.
+
+pub mod builtin;
+pub mod file;
+
+use crate::geometry::{Shape, v2};
+use murmur_protocol::{MAX_AGENTS, MAX_TICKS};
+use serde::{Deserialize, Serialize};
+
+pub use builtin::{BUILTIN_NAMES, ScenarioOptions, builtin};
+pub use file::{from_toml_file, from_toml_str};
+
+/// One robot's task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentSpec {
+    pub start: [f64; 2],
+    pub goal: [f64; 2],
+    pub radius: f64,
+    pub v_pref: f64,
+    /// Initial heading; `None` faces the goal (as gym-collision-avoidance does).
+    pub heading: Option<f64>,
+}
+
+/// A fully specified episode setup.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    pub name: String,
+    pub agents: Vec<AgentSpec>,
+    pub obstacles: Vec<Shape>,
+    pub max_ticks: u32,
+    /// Every parameter the paper does not give, as chosen here, printed with the results.
+    pub params: Vec<(String, String)>,
+}
+
+/// A scenario that cannot be run; the message names the field and the value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("{0}")]
+    Invalid(String),
+    #[error("unknown scenario `{name}`: expected one of {}, or a path to a .toml file", BUILTIN_NAMES.join(", "))]
+    UnknownName { name: String },
+    #[error("cannot read scenario file {path}: {reason}")]
+    Io { path: String, reason: String },
+    #[error("scenario file {path}: {reason}")]
+    Parse { path: String, reason: String },
+}
+
+impl Scenario {
+    /// A scenario assembled in code (tests, tools), with the defaults of the paper.
+    pub fn custom(name: &str, agents: Vec<AgentSpec>, obstacles: Vec<Shape>) -> Self {
+        Self {
+            name: name.to_string(),
+            agents,
+            obstacles,
+            max_ticks: MAX_TICKS,
+            params: vec![],
+        }
+    }
+
+    /// Refuses what cannot be simulated meaningfully: non-positive sizes and speeds, too many
+    /// agents for the protocol, robots that start overlapping each other or an obstacle, goals
+    /// inside obstacles or on top of each other.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        let bad = |m: String| Err(ScenarioError::Invalid(m));
+        let n = self.agents.len();
+        if n == 0 {
+            return bad("agents: a scenario needs at least 1 agent, found 0".into());
+        }
+        if n > MAX_AGENTS {
+            return bad(format!(
+                "agents: {n} agents, but the protocol carries at most {MAX_AGENTS}"
+            ));
+        }
+        if self.max_ticks == 0 {
+            return bad("max_ticks = 0: must be > 0".into());
+        }
+        for (i, s) in self.obstacles.iter().enumerate() {
+            s.validate(&format!("obstacles[{i}]"))
+                .map_err(ScenarioError::Invalid)?;
+        }
+        for (i, a) in self.agents.iter().enumerate() {
+            if !(a.radius.is_finite() && a.radius > 0.0) {
+                return bad(format!("agents[{i}].radius = {}: must be > 0", a.radius));
+            }
+            if !(a.v_pref.is_finite() && a.v_pref > 0.0) {
+                return bad(format!("agents[{i}].v_pref = {}: must be > 0", a.v_pref));
+            }
+            for (field, p) in [("start", a.start), ("goal", a.goal)] {
+                if !p.iter().all(|x| x.is_finite()) {
+                    return bad(format!("agents[{i}].{field} = {p:?}: must be finite"));
+                }
+                for (k, s) in self.obstacles.iter().enumerate() {
+                    let clearance = s.signed_distance(v2(p)) - a.radius;
+                    if clearance <= 0.0 {
+                        return bad(format!(
+                            "agents[{i}].{field} = [{}, {}]: the robot (radius {}) overlaps obstacles[{k}]",
+                            p[0], p[1], a.radius
+                        ));
+                    }
+                }
+            }
+            if let Some(h) = a.heading
+                && !h.is_finite()
+            {
+                return bad(format!("agents[{i}].heading = {h}: must be finite"));
+            }
+        }
+        for i in 0..n {
+            for j in i + 1..n {
+                let (a, b) = (&self.agents[i], &self.agents[j]);
+                let reach = a.radius + b.radius;
+                for (field, pa, pb) in [("start", a.start, b.start), ("goal", a.goal, b.goal)] {
+                    let d = (v2(pa) - v2(pb)).norm();
+                    if d <= reach {
+                        return bad(format!(
+                            "agents[{i}].{field} = [{}, {}] and agents[{j}].{field} = [{}, {}] overlap: \
+                             centres {d:.3} m apart, radii sum to {reach} m",
+                            pa[0], pa[1], pb[0], pb[1]
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Parameters as `key=value` pairs on one line, for printing next to results.
+    pub fn params_line(&self) -> String {
+        self.params
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    }
+}
+
+/// Resolves a `--scenario` argument: a built-in name, or else a path to a TOML file.
+pub fn resolve(name_or_path: &str, options: &ScenarioOptions) -> Result<Scenario, ScenarioError> {
+    let scenario = if BUILTIN_NAMES.contains(&name_or_path) {
+        builtin(name_or_path, options)?
+    } else if name_or_path.ends_with(".toml") || std::path::Path::new(name_or_path).exists() {
+        options.refuse_for_files()?;
+        from_toml_file(std::path::Path::new(name_or_path))?
+    } else {
+        return Err(ScenarioError::UnknownName {
+            name: name_or_path.to_string(),
+        });
+    };
+    scenario.validate()?;
+    Ok(scenario)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn a(start: [f64; 2], goal: [f64; 2]) -> AgentSpec {
+        AgentSpec {
+            start,
+            goal,
+            radius: 0.5,
+            v_pref: 1.0,
+            heading: None,
+        }
+    }
+
+    fn err(s: &Scenario) -> String {
+        s.validate().unwrap_err().to_string()
+    }
+
+    #[test]
+    fn overlapping_starts_are_named() {
+        let s = Scenario::custom(
+            "t",
+            vec![a([0.0, 0.0], [5.0, 0.0]), a([0.9, 0.0], [5.0, 3.0])],
+            vec![],
+        );
+        assert_eq!(
+            err(&s),
+            "agents[0].start = [0, 0] and agents[1].start = [0.9, 0] overlap: centres 0.900 m apart, radii sum to 1 m"
+        );
+    }
+
+    #[test]
+    fn start_or_goal_in_obstacle_is_named() {
+        let wall = Shape::Rect {
+            center: [5.0, 0.0],
+            size: [1.0, 1.0],
+        };
+        let s = Scenario::custom("t", vec![a([0.0, 0.0], [5.0, 0.0])], vec![wall.clone()]);
+        assert_eq!(
+            err(&s),
+            "agents[0].goal = [5, 0]: the robot (radius 0.5) overlaps obstacles[0]"
+        );
+        let s = Scenario::custom("t", vec![a([5.0, 0.8], [0.0, 0.0])], vec![wall]);
+        assert!(err(&s).starts_with("agents[0].start = [5, 0.8]"));
+    }
+
+    #[test]
+    fn radius_speed_and_count_are_checked() {
+        let mut s = Scenario::custom("t", vec![a([0.0, 0.0], [5.0, 0.0])], vec![]);
+        s.agents[0].radius = 0.0;
+        assert_eq!(err(&s), "agents[0].radius = 0: must be > 0");
+        s.agents[0].radius = 0.5;
+        s.agents[0].v_pref = -1.0;
+        assert_eq!(err(&s), "agents[0].v_pref = -1: must be > 0");
+        let many = (0..MAX_AGENTS + 1)
+            .map(|k| a([3.0 * k as f64, 0.0], [3.0 * k as f64, 5.0]))
+            .collect();
+        let s = Scenario::custom("t", many, vec![]);
+        assert_eq!(
+            err(&s),
+            format!(
+                "agents: {} agents, but the protocol carries at most {MAX_AGENTS}",
+                MAX_AGENTS + 1
+            )
+        );
+    }
+
+    #[test]
+    fn unknown_names_list_the_choices() {
+        let e = resolve("circel", &ScenarioOptions::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("unknown scenario `circel`: expected one of circle, formation"),
+            "{e}"
+        );
+    }
+}
