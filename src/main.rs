@@ -1,1 +1,146 @@
-fn main(){}
+//! `murmur`: the command-line front of the murmur swarm (evaluation now; the multi-process
+//! `run` and `replay` commands build on the same scenarios and metrics).
+
+mod eval;
+mod plot;
+mod report;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use murmur_world::ScenarioOptions;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Input the user can fix: reported with exit code 2 (DESIGN §6), naming field and value.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
+
+#[derive(Parser)]
+#[command(
+    name = "murmur",
+    version,
+    about = "Decentralized multi-robot navigation with learned selective communication"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run many episodes in this process and print paper-style tables (fast, deterministic).
+    Eval(EvalArgs),
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// Built-in scenario name (circle, formation, obstacles, free, intersection, narrow,
+    /// sparse, pair-parallel, pair-opposite) or a path to a TOML scenario file.
+    #[arg(long, conflicts_with = "suite", required_unless_present = "suite")]
+    scenario: Option<String>,
+    /// A named set of scenarios: `paper` = circle 4/8/16/32/50 and formation r 0.4/0.5/0.6.
+    #[arg(long)]
+    suite: Option<String>,
+    /// Number of agents (built-in scenarios only).
+    #[arg(long)]
+    agents: Option<usize>,
+    /// Robot radius in metres (built-in scenarios only).
+    #[arg(long)]
+    radius: Option<f64>,
+    /// Preferred speed in m/s (built-in scenarios only).
+    #[arg(long)]
+    speed: Option<f64>,
+    /// Lateral offset x in metres (pair-parallel, pair-opposite).
+    #[arg(long)]
+    offset: Option<f64>,
+    /// Policies to evaluate, comma separated (orca, go-straight).
+    #[arg(
+        long = "policy",
+        alias = "policies",
+        value_delimiter = ',',
+        default_value = "orca"
+    )]
+    policies: Vec<String>,
+    /// Episodes per row, with consecutive seeds.
+    #[arg(long, default_value_t = 10)]
+    seeds: u64,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory for results.json, results.md and trajectory PNGs
+    /// (default: runs/eval-<unix time>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Skip the trajectory figures.
+    #[arg(long)]
+    no_plot: bool,
+}
+
+fn eval_command(a: EvalArgs) -> Result<()> {
+    let setups = match (&a.suite, &a.scenario) {
+        (Some(s), _) => {
+            if a.agents.is_some() || a.radius.is_some() {
+                return Err(BadInput(
+                    "--agents/--radius: not allowed with --suite (the suite fixes them)".into(),
+                )
+                .into());
+            }
+            eval::suite(s)?
+        }
+        (None, Some(name)) => vec![eval::Setup {
+            scenario: name.clone(),
+            options: ScenarioOptions {
+                agents: a.agents,
+                radius: a.radius,
+                speed: a.speed,
+                offset: a.offset,
+                seed: 0,
+            },
+        }],
+        (None, None) => return Err(BadInput("--scenario or --suite is required".into()).into()),
+    };
+    let out = a.out.unwrap_or_else(eval::default_out);
+    let started = std::time::Instant::now();
+    let rows = eval::evaluate(&setups, &a.policies, a.seeds, a.seed, &out, !a.no_plot)?;
+    let table = report::markdown(&rows);
+    let params = report::params_lines(&rows);
+    println!("{table}");
+    println!("Parameters not given by the paper, as used:\n{params}");
+    let json = serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "wall_s": started.elapsed().as_secs_f64(),
+        "rows": rows,
+    });
+    let path = out.join("results.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&json)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    let md = out.join("results.md");
+    std::fs::write(&md, format!("{table}\n{params}"))
+        .with_context(|| format!("writing {}", md.display()))?;
+    eprintln!(
+        "wrote {} and {} ({:.1} s)",
+        path.display(),
+        md.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Eval(a) => eval_command(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            if e.downcast_ref::<BadInput>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}

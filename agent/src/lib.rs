@@ -1,1 +1,148 @@
-//! placeholder
+//! murmur's decision library: everything one robot needs to turn an [`Observation`] into an
+//! [`Action`].
+//!
+//! It exists apart from the simulator so that the same decision code runs unchanged wherever an
+//! agent lives — inside the world's process (the fast in-process runner), in its own OS process
+//! (the iceoryx2 swarm), and behind the training binding. It therefore depends on nothing but the
+//! wire types of `murmur-protocol`: a policy sees exactly what an agent process would receive,
+//! never the world's private state.
+//!
+//! - [`features`]: the feature encoding of the learned policy, computed from an observation
+//!   only (one implementation for training and deployment).
+//! - [`policy`]: the [`Policy`] trait, the [`Decision`] it returns and the [`GoStraight`]
+//!   baseline.
+//! - [`orca`]: the ORCA baseline of the paper, built on `dodgy_2d`.
+//!
+//! [`Observation`]: murmur_protocol::Observation
+//! [`Action`]: murmur_protocol::Action
+
+pub mod features;
+pub mod orca;
+pub mod policy;
+
+use std::fmt;
+use std::str::FromStr;
+
+pub use features::{FLAT_LEN, FeatureError, Features, OCC_SIGMA_CELLS};
+pub use orca::{Orca, OrcaOptions};
+pub use policy::{Decision, GoStraight, Policy, PolicyError};
+
+pub use murmur_protocol::wrap_angle;
+
+/// The policies an agent can be started with, by the names the command line uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PolicyKind {
+    /// Reciprocal velocity obstacles ([`Orca`]): the paper's non-learned baseline.
+    Orca,
+    /// Heads for the goal ignoring everyone ([`GoStraight`]): a sanity baseline.
+    GoStraight,
+}
+
+impl PolicyKind {
+    /// Every kind, in the order error messages list them.
+    pub const ALL: [PolicyKind; 2] = [PolicyKind::Orca, PolicyKind::GoStraight];
+
+    /// The command-line name; [`FromStr`] accepts exactly these.
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyKind::Orca => "orca",
+            PolicyKind::GoStraight => "go-straight",
+        }
+    }
+}
+
+impl fmt::Display for PolicyKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// A policy name that is not one of [`PolicyKind::ALL`]; the message lists the valid ones so a
+/// user can fix the flag without reading the source.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown policy {value:?}; valid policies: {}", valid_policy_names())]
+pub struct UnknownPolicy {
+    pub value: String,
+}
+
+fn valid_policy_names() -> String {
+    PolicyKind::ALL.map(PolicyKind::name).join(", ")
+}
+
+impl FromStr for PolicyKind {
+    type Err = UnknownPolicy;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        PolicyKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| UnknownPolicy {
+                value: s.to_owned(),
+            })
+    }
+}
+
+/// Builds the policy of one agent. Each agent gets its own instance (as each agent process
+/// would), bound to `agent_id` so that a misrouted observation is refused instead of being
+/// decided on.
+pub fn make_policy(kind: PolicyKind, agent_id: u32) -> Box<dyn Policy + Send> {
+    match kind {
+        PolicyKind::Orca => Box::new(Orca::new(agent_id)),
+        PolicyKind::GoStraight => Box::new(GoStraight::new(agent_id)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use murmur_protocol::Observation;
+
+    #[test]
+    fn policy_kinds_parse_by_name_and_round_trip() {
+        for k in PolicyKind::ALL {
+            assert_eq!(k.name().parse::<PolicyKind>(), Ok(k));
+            assert_eq!(k.to_string(), k.name());
+        }
+        assert_eq!("orca".parse(), Ok(PolicyKind::Orca));
+        assert_eq!("go-straight".parse(), Ok(PolicyKind::GoStraight));
+    }
+
+    #[test]
+    fn unknown_policy_names_the_value_and_the_valid_names() {
+        let err = "ORCA".parse::<PolicyKind>().unwrap_err();
+        assert_eq!(
+            err,
+            UnknownPolicy {
+                value: "ORCA".into()
+            }
+        );
+        assert_eq!(
+            err.to_string(),
+            "unknown policy \"ORCA\"; valid policies: orca, go-straight"
+        );
+    }
+
+    #[test]
+    fn make_policy_builds_the_named_policy_for_its_agent() {
+        for k in PolicyKind::ALL {
+            let mut p = make_policy(k, 7);
+            assert_eq!(p.name(), k.name());
+            let obs = Observation {
+                agent_id: 7,
+                ..Observation::default()
+            };
+            assert!(p.decide(&obs).is_ok());
+            let other = Observation {
+                agent_id: 8,
+                ..Observation::default()
+            };
+            assert_eq!(
+                p.decide(&other),
+                Err(PolicyError::WrongAgent {
+                    expected: 7,
+                    found: 8
+                })
+            );
+        }
+    }
+}

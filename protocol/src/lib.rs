@@ -13,6 +13,15 @@ pub mod wire;
 pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
 pub use wire::{Action, AgentStatus, EgoState, Neighbor, Observation, ObservationError};
 
+/// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here
+/// because the world (applying turns) and the agents (computing them) must agree on the branch
+/// cut: −π maps to +π, never the other way round.
+pub fn wrap_angle(a: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let w = a.rem_euclid(TAU);
+    if w > PI { w - TAU } else { w }
+}
+
 /// Bumped on every change of a wire type's layout or meaning.
 pub const PROTOCOL_VERSION: u32 = 1;
 
@@ -41,3 +50,19 @@ pub const SENSING_RADIUS: f64 = 8.0;
 pub const DEFAULT_RADIUS: f64 = 0.5;
 /// Default preferred speed, m/s.
 pub const DEFAULT_V_PREF: f64 = 1.0;
+
+#[cfg(test)]
+mod tests {
+    use super::wrap_angle;
+    use std::f64::consts::{PI, TAU};
+
+    #[test]
+    fn wrap_angle_uses_the_half_open_interval() {
+        assert_eq!(wrap_angle(PI), PI);
+        assert_eq!(wrap_angle(-PI), PI);
+        assert_eq!(wrap_angle(0.0), 0.0);
+        assert!((wrap_angle(3.0 * PI / 2.0) - (-PI / 2.0)).abs() < 1e-15);
+        assert!((wrap_angle(-5.0 * PI / 2.0) - (-PI / 2.0)).abs() < 1e-15);
+        assert!((wrap_angle(7.0) - (7.0 - TAU)).abs() < 1e-15);
+    }
+}

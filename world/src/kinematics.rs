@@ -1,16 +1,8 @@
 //! Unicycle kinematics (DESIGN §4): heading first, then position.
 
 use crate::geometry::Vec2;
-use std::f64::consts::PI;
 
-/// Wraps an angle to (−π, π].
-pub fn wrap_angle(a: f64) -> f64 {
-    let mut w = a.rem_euclid(2.0 * PI);
-    if w > PI {
-        w -= 2.0 * PI;
-    }
-    w
-}
+pub use murmur_protocol::wrap_angle;
 
 /// The world's reading of a commanded action: speed clamped to [0, v_pref] (NaN reads as 0, so
 /// a broken policy stands still instead of poisoning the state), turn wrapped to (−π, π].
@@ -38,14 +30,7 @@ pub fn unicycle_step(p: Vec2, heading: f64, speed: f64, turn: f64, dt: f64) -> (
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn wrap_is_half_open() {
-        assert_eq!(wrap_angle(PI), PI);
-        assert_eq!(wrap_angle(-PI), PI);
-        assert_eq!(wrap_angle(0.5), 0.5);
-        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
-    }
+    use std::f64::consts::PI;
 
     #[test]
     fn heading_turns_before_moving() {

@@ -1,0 +1,204 @@
+//! `murmur eval`: many episodes in this process, paper-style tables, results.json and plots.
+
+use crate::BadInput;
+use crate::plot;
+use crate::report::{self, Row};
+use anyhow::{Context, Result, anyhow};
+use indicatif::{ProgressBar, ProgressStyle};
+use murmur_agent::{PolicyKind, make_policy};
+use murmur_world::scenario::{ScenarioOptions, resolve};
+use murmur_world::{EpisodeResult, Scenario, run_episode};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// One table row's setup: a scenario with its options (the seed varies per episode).
+#[derive(Debug, Clone)]
+pub struct Setup {
+    pub scenario: String,
+    pub options: ScenarioOptions,
+}
+
+/// The `--suite paper` setups: Table II (circle, 4 to 50 agents) and Table III (formation of
+/// 16, radius 0.4 / 0.5 / 0.6 m).
+pub fn paper_suite() -> Vec<Setup> {
+    let mut v: Vec<Setup> = [4, 8, 16, 32, 50]
+        .iter()
+        .map(|&n| Setup {
+            scenario: "circle".into(),
+            options: ScenarioOptions {
+                agents: Some(n),
+                ..Default::default()
+            },
+        })
+        .collect();
+    v.extend([0.4, 0.5, 0.6].iter().map(|&r| Setup {
+        scenario: "formation".into(),
+        options: ScenarioOptions {
+            radius: Some(r),
+            ..Default::default()
+        },
+    }));
+    v
+}
+
+pub fn suite(name: &str) -> Result<Vec<Setup>, BadInput> {
+    match name {
+        "paper" => Ok(paper_suite()),
+        other => Err(BadInput(format!(
+            "--suite = {other}: unknown suite, expected one of: paper"
+        ))),
+    }
+}
+
+struct Job {
+    row: usize,
+    seed_index: usize,
+    scenario: Scenario,
+}
+
+/// Runs every setup × policy × seed and returns one row per setup × policy.
+pub fn evaluate(
+    setups: &[Setup],
+    policies: &[String],
+    seeds: u64,
+    seed_base: u64,
+    out: &Path,
+    plots: bool,
+) -> Result<Vec<Row>> {
+    let kinds: Vec<PolicyKind> = policies
+        .iter()
+        .map(|p| {
+            p.parse::<PolicyKind>()
+                .map_err(|e| BadInput(format!("--policy: {e}")))
+        })
+        .collect::<Result<_, _>>()?;
+    if seeds == 0 {
+        return Err(BadInput("--seeds = 0: must be at least 1".into()).into());
+    }
+    // Resolve every scenario first: bad input fails before any episode runs.
+    let mut jobs = Vec::new();
+    let mut rows_meta = Vec::new();
+    for setup in setups {
+        for (p, kind) in kinds.iter().enumerate() {
+            let row = rows_meta.len();
+            let mut first = None;
+            for s in 0..seeds {
+                let options = ScenarioOptions {
+                    seed: seed_base + s,
+                    ..setup.options.clone()
+                };
+                let scenario =
+                    resolve(&setup.scenario, &options).map_err(|e| BadInput(e.to_string()))?;
+                first.get_or_insert_with(|| scenario.clone());
+                jobs.push(Job {
+                    row,
+                    seed_index: s as usize,
+                    scenario,
+                });
+            }
+            rows_meta.push((first.context("no seeds")?, *kind, policies[p].clone()));
+        }
+    }
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output directory {}", out.display()))?;
+
+    let bar = ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} episodes {msg}")
+            .map_err(|e| anyhow!("progress template: {e}"))?
+            .progress_chars("=> "),
+    );
+    let results: Vec<Mutex<Option<EpisodeResult>>> =
+        jobs.iter().map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(jobs.len());
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(job) = jobs.get(k) else { break };
+                    if failure.lock().map(|f| f.is_some()).unwrap_or(true) {
+                        break;
+                    }
+                    let kind = rows_meta[job.row].1;
+                    match run_one(&job.scenario, kind) {
+                        Ok(r) => {
+                            if let Ok(mut slot) = results[k].lock() {
+                                *slot = Some(r);
+                            }
+                        }
+                        Err(e) => {
+                            if let Ok(mut f) = failure.lock() {
+                                f.get_or_insert(e.context(format!(
+                                    "{} with {} agents, seed index {}",
+                                    job.scenario.name,
+                                    job.scenario.agents.len(),
+                                    job.seed_index
+                                )));
+                            }
+                        }
+                    }
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    bar.finish_and_clear();
+    if let Some(e) = failure
+        .into_inner()
+        .map_err(|_| anyhow!("worker panicked"))?
+    {
+        return Err(e);
+    }
+
+    let mut per_row: Vec<Vec<EpisodeResult>> = rows_meta.iter().map(|_| Vec::new()).collect();
+    for (job, slot) in jobs.iter().zip(results) {
+        let r = slot
+            .into_inner()
+            .map_err(|_| anyhow!("worker panicked"))?
+            .context("episode missing")?;
+        per_row[job.row].push(r);
+    }
+    let mut rows = Vec::new();
+    for ((scenario, _, policy), episodes) in rows_meta.into_iter().zip(per_row) {
+        let row = Row::from_episodes(&scenario, &policy, seed_base, &episodes);
+        if plots {
+            let file = out.join(format!("{}.png", row.stem()));
+            let title = format!(
+                "{} · {} agents · {} · seed {} · SR {:.2}",
+                scenario.name,
+                scenario.agents.len(),
+                policy,
+                seed_base,
+                report::metrics_of(&episodes[..1]).sr
+            );
+            plot::trajectory_png(&file, &scenario, &episodes[0].trajectory, &title)?;
+        }
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+fn run_one(scenario: &Scenario, kind: PolicyKind) -> Result<EpisodeResult> {
+    let mut policies: Vec<_> = (0..scenario.agents.len())
+        .map(|i| make_policy(kind, i as u32))
+        .collect();
+    let result = run_episode(scenario, |obs| {
+        let policy = &mut policies[obs.agent_id as usize];
+        policy.decide(obs).map(|d| d.to_action(obs))
+    })?;
+    Ok(result)
+}
+
+/// Default output directory: `runs/eval-<unix seconds>`.
+pub fn default_out() -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    PathBuf::from(format!("runs/eval-{secs}"))
+}

@@ -1,0 +1,185 @@
+//! Result rows: the DESIGN §6 keys in results.json, and paper-style Markdown tables.
+
+use murmur_protocol::DT;
+use murmur_world::{EpisodeResult, Metrics, Scenario, metrics};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// Message counters (all zero for in-process policies that do not talk).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Requests {
+    pub sent: u64,
+    pub answered: u64,
+    pub dropped: u64,
+    pub timed_out: u64,
+}
+
+/// Per-seed figures kept next to the aggregate, so a surprising mean can be traced.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeRow {
+    pub seed: u64,
+    pub ticks: u32,
+    pub sr: f64,
+    pub cr: f64,
+    pub tr: f64,
+    pub tg_total: Option<f64>,
+}
+
+/// One scenario × agent count × policy, over all its seeds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub scenario: String,
+    pub agents: usize,
+    pub radius: f64,
+    pub policy: String,
+    pub comm: String,
+    pub mode: String,
+    /// First seed; the row covers `seeds` consecutive seeds.
+    pub seed: u64,
+    pub seeds: usize,
+    pub ticks: f64,
+    pub sr: f64,
+    pub cr: f64,
+    pub tr: f64,
+    pub crashed: f64,
+    pub tg_total: Option<f64>,
+    pub tg_total_episodes: usize,
+    pub tg_agent: Option<f64>,
+    pub path_ratio: Option<f64>,
+    pub ncr: Option<f64>,
+    pub requests: Requests,
+    /// Request round trips: none in-process (messages are not transported here).
+    pub latency_us: Option<BTreeMap<String, f64>>,
+    pub cycle_ms: f64,
+    pub deadline_misses: u64,
+    pub bytes_per_tick: Option<f64>,
+    pub faults: BTreeMap<String, u64>,
+    /// Every parameter the paper does not give, as used.
+    pub params: BTreeMap<String, String>,
+    pub episodes: Vec<EpisodeRow>,
+}
+
+pub fn metrics_of(episodes: &[EpisodeResult]) -> Metrics {
+    let outcomes: Vec<_> = episodes.iter().map(|e| e.outcome.clone()).collect();
+    metrics(&outcomes)
+}
+
+impl Row {
+    pub fn from_episodes(
+        scenario: &Scenario,
+        policy: &str,
+        seed: u64,
+        episodes: &[EpisodeResult],
+    ) -> Self {
+        let m = metrics_of(episodes);
+        let radius = scenario.agents.first().map_or(0.0, |a| a.radius);
+        Row {
+            scenario: scenario.name.clone(),
+            agents: scenario.agents.len(),
+            radius,
+            policy: policy.to_string(),
+            comm: "none".into(),
+            mode: "in-process".into(),
+            seed,
+            seeds: episodes.len(),
+            ticks: m.ticks,
+            sr: m.sr,
+            cr: m.cr,
+            tr: m.tr,
+            crashed: m.crashed,
+            tg_total: m.tg_total,
+            tg_total_episodes: m.tg_total_episodes,
+            tg_agent: m.tg_agent,
+            path_ratio: m.path_ratio,
+            ncr: m.ncr,
+            requests: Requests {
+                sent: episodes.iter().map(|e| e.outcome.requests_sent).sum(),
+                ..Requests::default()
+            },
+            latency_us: None,
+            cycle_ms: DT * 1000.0,
+            deadline_misses: 0,
+            bytes_per_tick: None,
+            faults: BTreeMap::new(),
+            params: scenario
+                .params
+                .iter()
+                .filter(|(k, _)| k != "seed")
+                .map(|(k, v)| (k.clone(), v.clone()))
+                .collect(),
+            episodes: episodes
+                .iter()
+                .enumerate()
+                .map(|(k, e)| {
+                    let one = metrics(std::slice::from_ref(&e.outcome));
+                    EpisodeRow {
+                        seed: seed + k as u64,
+                        ticks: e.outcome.ticks,
+                        sr: one.sr,
+                        cr: one.cr,
+                        tr: one.tr,
+                        tg_total: one.tg_total,
+                    }
+                })
+                .collect(),
+        }
+    }
+
+    /// File-name stem for this row's figures.
+    pub fn stem(&self) -> String {
+        format!(
+            "{}-n{}-r{}-{}",
+            self.scenario, self.agents, self.radius, self.policy
+        )
+    }
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".to_string(), |x| format!("{x:.digits$}"))
+}
+
+/// The paper's table layout (Table II columns; Table III is its SR/CR/TR part).
+pub fn markdown(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "| Scenario | Agents | Radius | Policy | SR | CR | TR | T_g total | T_g agent | Path ratio | NCR |\n\
+         |---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for r in rows {
+        let tg_total = match r.tg_total {
+            Some(t) if r.tg_total_episodes < r.seeds => {
+                format!("{t:.1} ({}/{})", r.tg_total_episodes, r.seeds)
+            }
+            other => opt(other, 1),
+        };
+        s += &format!(
+            "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} | {} |\n",
+            r.scenario,
+            r.agents,
+            r.radius,
+            r.policy,
+            r.sr,
+            r.cr,
+            r.tr,
+            tg_total,
+            opt(r.tg_agent, 1),
+            opt(r.path_ratio, 2),
+            opt(r.ncr, 2),
+        );
+    }
+    s
+}
+
+/// The chosen parameters of each distinct scenario in `rows`, one line each.
+pub fn params_lines(rows: &[Row]) -> String {
+    let mut seen = std::collections::BTreeSet::new();
+    let mut s = String::new();
+    for r in rows {
+        let line: Vec<String> = r.params.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        let line = format!("{}: {}", r.scenario, line.join(" "));
+        if seen.insert(line.clone()) {
+            s += &line;
+            s.push('\n');
+        }
+    }
+    s
+}

@@ -1,0 +1,201 @@
+//! The `murmur eval` command as a user runs it: the real binary, real files, exit codes.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn murmur(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .args(args)
+        .output()
+        .expect("spawn murmur")
+}
+
+/// A fresh directory per test (tests run in parallel).
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("murmur-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn write_scenario(dir: &Path, text: &str) -> String {
+    let p = dir.join("s.toml");
+    std::fs::write(&p, text).expect("write scenario");
+    p.display().to_string()
+}
+
+const GOOD: &str = "[[agents]]\nstart = [0.0, 0.0]\ngoal = [4.0, 0.0]\n[[agents]]\nstart = [4.0, 0.3]\ngoal = [0.0, 0.3]\n";
+
+#[test]
+fn bad_scenario_files_exit_2_naming_field_and_value() {
+    let dir = scratch("bad-files");
+    let cases = [
+        (
+            GOOD.replace("[4.0, 0.3]", "[0.5, 0.0]"),
+            "agents[0].start = [0, 0] and agents[1].start = [0.5, 0] overlap",
+        ),
+        (
+            format!("{GOOD}radius = -1\n"),
+            "agents[1].radius = -1: must be > 0",
+        ),
+        (
+            format!("{GOOD}v_pref = 0\n"),
+            "agents[1].v_pref = 0: must be > 0",
+        ),
+        (
+            format!("{GOOD}[[obstacles]]\nkind = \"circle\"\ncenter = [4.0, 0.0]\nradius = 0.5\n"),
+            "agents[0].goal = [4, 0]",
+        ),
+        (
+            GOOD.replace("goal = [4.0, 0.0]", "gaol = [4.0, 0.0]"),
+            "unknown field `gaol`",
+        ),
+        (
+            GOOD.replace("goal = [4.0, 0.0]\n", ""),
+            "missing field `goal`",
+        ),
+        ("[[agents]\nstart = ".to_string(), "scenario file"),
+    ];
+    for (text, expected) in cases {
+        let path = write_scenario(&dir, &text);
+        let o = murmur(&[
+            "eval",
+            "--scenario",
+            &path,
+            "--seeds",
+            "1",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{text}\n{}", stderr(&o));
+        assert!(
+            stderr(&o).contains(expected),
+            "expected `{expected}` in: {}",
+            stderr(&o)
+        );
+    }
+    assert!(
+        !dir.join("results.json").exists(),
+        "nothing is written on bad input"
+    );
+}
+
+#[test]
+fn too_many_agents_and_bad_flags_exit_2() {
+    let dir = scratch("bad-flags");
+    let out = dir.to_str().unwrap();
+    let cases: [(&[&str], &str); 6] = [
+        (
+            &["--scenario", "circle", "--agents", "129"],
+            "protocol carries at most 128",
+        ),
+        (&["--scenario", "circel"], "unknown scenario `circel`"),
+        (
+            &["--scenario", "circle", "--radius", "0"],
+            "--radius = 0: must be > 0",
+        ),
+        (
+            &["--scenario", "circle", "--policy", "telepathy"],
+            "telepathy",
+        ),
+        (&["--scenario", "circle", "--seeds", "0"], "--seeds = 0"),
+        (&["--suite", "nope"], "--suite = nope"),
+    ];
+    for (args, expected) in cases {
+        let mut all = vec!["eval", "--out", out];
+        all.extend_from_slice(args);
+        let o = murmur(&all);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(
+            stderr(&o).contains(expected),
+            "{args:?}: expected `{expected}` in {}",
+            stderr(&o)
+        );
+    }
+    let o = murmur(&["eval", "--scenario", "circle", "--bogus-flag"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn eval_writes_results_table_and_plot_deterministically() {
+    let dir = scratch("eval");
+    let out = dir.to_str().unwrap();
+    let run = || {
+        let o = murmur(&[
+            "eval",
+            "--scenario",
+            "circle",
+            "--agents",
+            "4",
+            "--policy",
+            "orca",
+            "--seeds",
+            "2",
+            "--out",
+            out,
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let stdout = String::from_utf8_lossy(&o.stdout).into_owned();
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap())
+                .unwrap();
+        (stdout, json["rows"].clone())
+    };
+    let (table, rows) = run();
+    assert!(table.contains("| circle | 4 | 0.5 | orca |"), "{table}");
+    assert!(
+        table.contains("circle_radius_m=7.000"),
+        "parameters are printed: {table}"
+    );
+    let row = &rows[0];
+    for key in [
+        "scenario",
+        "agents",
+        "policy",
+        "comm",
+        "mode",
+        "seed",
+        "ticks",
+        "sr",
+        "cr",
+        "tr",
+        "tg_total",
+        "tg_agent",
+        "path_ratio",
+        "ncr",
+        "requests",
+        "latency_us",
+        "cycle_ms",
+        "deadline_misses",
+        "bytes_per_tick",
+        "faults",
+    ] {
+        assert!(row.get(key).is_some(), "results.json lacks `{key}`");
+    }
+    assert_eq!(row["agents"], 4);
+    assert_eq!(row["seeds"], 2);
+    // ORCA swaps a 4-agent circle without trouble (paper Table II: SR 1.00).
+    assert_eq!(row["sr"], 1.0);
+    let png = dir.join("circle-n4-r0.5-orca.png");
+    assert!(
+        std::fs::metadata(&png)
+            .map(|m| m.len() > 1000)
+            .unwrap_or(false),
+        "trajectory PNG written"
+    );
+    let (_, again) = run();
+    assert_eq!(rows, again, "same seeds, same results");
+}
+
+#[test]
+fn help_is_available_on_every_command() {
+    for args in [&["--help"][..], &["eval", "--help"][..]] {
+        let o = murmur(args);
+        assert_eq!(o.status.code(), Some(0));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("Usage"));
+    }
+}
