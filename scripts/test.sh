@@ -3,10 +3,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
+echo "== ONNX Runtime library (from PyPI's onnxruntime wheel, cached outside the repo)"
+MURMUR_ORT_DYLIB=$(scripts/setup_ort.sh)
+export MURMUR_ORT_DYLIB
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
-echo "== cargo clippy -D warnings"
-cargo clippy --workspace --all-targets --locked -- -D warnings
+echo "== cargo clippy -D warnings (default members; the transport bench and the Python binding build on their own)"
+cargo clippy --all-targets --locked -- -D warnings
 echo "== cargo test"
-cargo test --workspace --all-targets --locked
+cargo test --all-targets --locked
 echo "== all tests passed"

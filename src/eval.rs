@@ -5,7 +5,7 @@ use crate::plot;
 use crate::report::{self, Row};
 use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
-use murmur_agent::{PolicyKind, make_policy};
+use murmur_agent::{CommMode, MessageBoard, PolicyKind, exchange, make_policy};
 use murmur_world::scenario::{ScenarioOptions, resolve};
 use murmur_world::{EpisodeResult, Scenario, run_episode};
 use std::path::{Path, PathBuf};
@@ -51,6 +51,35 @@ pub fn suite(name: &str) -> Result<Vec<Setup>, BadInput> {
     }
 }
 
+/// A policy as the command line names it: `NAME` (its own link choice, i.e. selective) or
+/// `NAME-broadcast` / `NAME-none` / `NAME-selective` for the communication variants.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PolicySpec {
+    pub kind: PolicyKind,
+    pub comm: CommMode,
+}
+
+impl PolicySpec {
+    pub fn parse(s: &str) -> Result<Self, BadInput> {
+        for mode in CommMode::ALL {
+            if let Some(base) = s.strip_suffix(&format!("-{}", mode.name()))
+                && let Ok(kind) = base.parse::<PolicyKind>()
+            {
+                return Ok(Self { kind, comm: mode });
+            }
+        }
+        let kind = s.parse::<PolicyKind>().map_err(|e| {
+            BadInput(format!(
+                "--policy: {e} (optionally suffixed -selective, -broadcast or -none)"
+            ))
+        })?;
+        Ok(Self {
+            kind,
+            comm: CommMode::Selective,
+        })
+    }
+}
+
 struct Job {
     row: usize,
     seed_index: usize,
@@ -66,12 +95,9 @@ pub fn evaluate(
     out: &Path,
     plots: bool,
 ) -> Result<Vec<Row>> {
-    let kinds: Vec<PolicyKind> = policies
+    let kinds: Vec<PolicySpec> = policies
         .iter()
-        .map(|p| {
-            p.parse::<PolicyKind>()
-                .map_err(|e| BadInput(format!("--policy: {e}")))
-        })
+        .map(|p| PolicySpec::parse(p))
         .collect::<Result<_, _>>()?;
     if seeds == 0 {
         return Err(BadInput("--seeds = 0: must be at least 1".into()).into());
@@ -165,8 +191,9 @@ pub fn evaluate(
         per_row[job.row].push(r);
     }
     let mut rows = Vec::new();
-    for ((scenario, _, policy), episodes) in rows_meta.into_iter().zip(per_row) {
-        let row = Row::from_episodes(&scenario, &policy, seed_base, &episodes);
+    for ((scenario, spec, policy), episodes) in rows_meta.into_iter().zip(per_row) {
+        let mut row = Row::from_episodes(&scenario, &policy, seed_base, &episodes);
+        row.comm = spec.comm.name().to_string();
         if plots {
             let file = out.join(format!("{}.png", row.stem()));
             let title = format!(
@@ -184,13 +211,28 @@ pub fn evaluate(
     Ok(rows)
 }
 
-fn run_one(scenario: &Scenario, kind: PolicyKind) -> Result<EpisodeResult> {
-    let mut policies: Vec<_> = (0..scenario.agents.len())
-        .map(|i| make_policy(kind, i as u32))
-        .collect();
+/// One episode in this process, with the same exchange (plan, links, replies of the previous
+/// tick, act) as an agent process, served from an in-process board.
+pub fn run_one(scenario: &Scenario, spec: PolicySpec) -> Result<EpisodeResult> {
+    let n = scenario.agents.len();
+    let mut policies = (0..n)
+        .map(|i| make_policy(spec.kind, i as u32))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut board = MessageBoard::new(n);
     let result = run_episode(scenario, |obs| {
-        let policy = &mut policies[obs.agent_id as usize];
-        policy.decide(obs).map(|d| d.to_action(obs))
+        let policy = policies[obs.agent_id as usize].as_mut();
+        let done = exchange(policy, obs, spec.comm, |links| {
+            links
+                .iter()
+                .filter_map(|&j| board.serve(j, obs.tick))
+                .collect()
+        })?;
+        if let Some(m) = done.message {
+            board.post(obs.agent_id, obs.tick, m);
+        }
+        let mut action = done.decision.to_action(obs);
+        action.requests_answered = done.answered;
+        Ok::<_, anyhow::Error>(action)
     })?;
     Ok(result)
 }

@@ -4,6 +4,7 @@
 mod eval;
 mod plot;
 mod report;
+mod run;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
@@ -31,6 +32,12 @@ struct Cli {
 enum Command {
     /// Run many episodes in this process and print paper-style tables (fast, deterministic).
     Eval(EvalArgs),
+    /// Run one episode as a swarm of processes over iceoryx2 (murmur-world + one murmur-agent
+    /// per robot): prints the metrics table, writes summary.json, recording.bin and
+    /// trajectory.png to --out.
+    Run(murmur_world::swarm::RunArgs),
+    /// Draw the trajectory figure of a recorded run again.
+    Replay(run::ReplayArgs),
 }
 
 #[derive(Args)]
@@ -131,10 +138,16 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => eval_command(a),
+        Command::Run(a) => run::run(a),
+        Command::Replay(a) => run::replay(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(run::ChildExit(code)) = e.downcast_ref::<run::ChildExit>() {
+                // murmur-world has already said why.
+                return ExitCode::from(*code);
+            }
             eprintln!("error: {e:#}");
             if e.downcast_ref::<BadInput>().is_some() {
                 ExitCode::from(2)

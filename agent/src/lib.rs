@@ -16,16 +16,24 @@
 //! [`Observation`]: murmur_protocol::Observation
 //! [`Action`]: murmur_protocol::Action
 
+pub mod comm;
 pub mod features;
+pub mod ga3c;
+pub mod onnx;
 pub mod orca;
+pub mod orca_intent;
 pub mod policy;
+#[cfg(feature = "ipc")]
+pub mod process;
 
 use std::fmt;
 use std::str::FromStr;
 
+pub use comm::{CommMode, Exchanged, MessageBoard, UnknownCommMode, exchange};
 pub use features::{FLAT_LEN, FeatureError, Features, OCC_SIGMA_CELLS};
 pub use orca::{Orca, OrcaOptions};
-pub use policy::{Decision, GoStraight, Policy, PolicyError};
+pub use orca_intent::OrcaIntent;
+pub use policy::{CommPlan, Decision, GoStraight, Policy, PolicyError, Reply};
 
 pub use murmur_protocol::wrap_angle;
 
@@ -34,19 +42,30 @@ pub use murmur_protocol::wrap_angle;
 pub enum PolicyKind {
     /// Reciprocal velocity obstacles ([`Orca`]): the paper's non-learned baseline.
     Orca,
+    /// ORCA planning against the intents its chosen peers communicate ([`OrcaIntent`]).
+    OrcaIntent,
     /// Heads for the goal ignoring everyone ([`GoStraight`]): a sanity baseline.
     GoStraight,
+    /// GA3C-CADRL from its published checkpoint ([`ga3c::Ga3cCadrl`], ONNX).
+    Ga3cCadrl,
 }
 
 impl PolicyKind {
     /// Every kind, in the order error messages list them.
-    pub const ALL: [PolicyKind; 2] = [PolicyKind::Orca, PolicyKind::GoStraight];
+    pub const ALL: [PolicyKind; 4] = [
+        PolicyKind::Orca,
+        PolicyKind::OrcaIntent,
+        PolicyKind::GoStraight,
+        PolicyKind::Ga3cCadrl,
+    ];
 
     /// The command-line name; [`FromStr`] accepts exactly these.
     pub fn name(self) -> &'static str {
         match self {
             PolicyKind::Orca => "orca",
+            PolicyKind::OrcaIntent => "orca-intent",
             PolicyKind::GoStraight => "go-straight",
+            PolicyKind::Ga3cCadrl => "ga3c-cadrl",
         }
     }
 }
@@ -82,14 +101,31 @@ impl FromStr for PolicyKind {
     }
 }
 
+/// Where shipped models are found: `$MURMUR_MODELS`, else the repository's `models/`.
+pub fn models_dir() -> std::path::PathBuf {
+    std::env::var_os("MURMUR_MODELS")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("..")
+                .join("models")
+        })
+}
+
 /// Builds the policy of one agent. Each agent gets its own instance (as each agent process
 /// would), bound to `agent_id` so that a misrouted observation is refused instead of being
-/// decided on.
-pub fn make_policy(kind: PolicyKind, agent_id: u32) -> Box<dyn Policy + Send> {
-    match kind {
+/// decided on. Model-backed policies load (and check) their model here, so a missing runtime
+/// or file fails before the first tick.
+pub fn make_policy(kind: PolicyKind, agent_id: u32) -> Result<Box<dyn Policy + Send>, PolicyError> {
+    Ok(match kind {
         PolicyKind::Orca => Box::new(Orca::new(agent_id)),
+        PolicyKind::OrcaIntent => Box::new(OrcaIntent::new(agent_id)),
         PolicyKind::GoStraight => Box::new(GoStraight::new(agent_id)),
-    }
+        PolicyKind::Ga3cCadrl => Box::new(ga3c::Ga3cCadrl::load(
+            agent_id,
+            &models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx"),
+        )?),
+    })
 }
 
 #[cfg(test)]
@@ -118,14 +154,15 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "unknown policy \"ORCA\"; valid policies: orca, go-straight"
+            "unknown policy \"ORCA\"; valid policies: orca, orca-intent, go-straight, ga3c-cadrl"
         );
     }
 
     #[test]
     fn make_policy_builds_the_named_policy_for_its_agent() {
         for k in PolicyKind::ALL {
-            let mut p = make_policy(k, 7);
+            let mut p =
+                make_policy(k, 7).expect("policy builds (ga3c-cadrl needs scripts/setup_ort.sh)");
             assert_eq!(p.name(), k.name());
             let obs = Observation {
                 agent_id: 7,

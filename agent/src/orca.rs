@@ -37,7 +37,7 @@ use dodgy_2d::{Agent, AvoidanceOptions, Obstacle, Vec2};
 use murmur_protocol::{DT, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, Neighbor, Observation};
 
 use crate::features::GOAL_DIRECTION_EPS;
-use crate::policy::{Decision, Policy, PolicyError, check, is_finished};
+use crate::policy::{Decision, Policy, PolicyError, Reply, check, is_finished};
 use crate::wrap_angle;
 
 /// How far ahead ORCA looks for other agents, seconds: gym-collision-avoidance's RVO policy
@@ -254,7 +254,7 @@ pub fn unicycle_command(v: [f64; 2], heading: f64, v_pref: f64) -> (f64, f64) {
 
 /// v_pref toward the goal, slowed to arrive in one tick when the goal is closer than
 /// v_pref·dt (so it does not overshoot and oscillate), zero on the goal.
-fn preferred_velocity(obs: &Observation) -> [f64; 2] {
+pub(crate) fn preferred_velocity(obs: &Observation) -> [f64; 2] {
     let e = &obs.ego;
     let d = [
         f64::from(e.goal[0]) - f64::from(e.position[0]),
@@ -314,10 +314,21 @@ impl Orca {
     /// doc), or it returned a non-finite velocity.
     pub fn velocity(&mut self, obs: &Observation) -> Result<Option<[f64; 2]>, PolicyError> {
         check(self.agent_id, obs)?;
-        Ok(self.velocity_unchecked(obs))
+        Ok(self.velocity_unchecked(obs, &[]))
     }
 
-    fn velocity_unchecked(&mut self, obs: &Observation) -> Option<[f64; 2]> {
+    /// As [`Orca::velocity`], with `extra` disks to avoid on top of the observed neighbours
+    /// (e.g. a neighbour as it *says* it will move, beside the same neighbour as it is seen).
+    pub fn velocity_with(
+        &mut self,
+        obs: &Observation,
+        extra: &[Neighbor],
+    ) -> Result<Option<[f64; 2]>, PolicyError> {
+        check(self.agent_id, obs)?;
+        Ok(self.velocity_unchecked(obs, extra))
+    }
+
+    fn velocity_unchecked(&mut self, obs: &Observation, extra: &[Neighbor]) -> Option<[f64; 2]> {
         let e = &obs.ego;
         let me = Agent {
             position: Vec2::new(e.position[0], e.position[1]),
@@ -327,7 +338,7 @@ impl Orca {
         };
         let time_step = solver_time_step();
         self.neighbours.clear();
-        for n in obs.neighbors() {
+        for n in obs.neighbors().iter().chain(extra) {
             // Already collided (the world freezes such agents anyway): stand still.
             if touching(obs, n) {
                 return None;
@@ -400,12 +411,24 @@ impl Policy for Orca {
         "orca"
     }
 
-    fn decide(&mut self, obs: &Observation) -> Result<Decision, PolicyError> {
+    fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {
+        self.decide_with(obs, &[])
+    }
+}
+
+impl Orca {
+    /// The unicycle command toward ORCA's velocity with `extra` disks to avoid (see
+    /// [`Orca::velocity_with`]); stands still when the agent is done or ORCA has no velocity.
+    pub fn decide_with(
+        &mut self,
+        obs: &Observation,
+        extra: &[Neighbor],
+    ) -> Result<Decision, PolicyError> {
         check(self.agent_id, obs)?;
         if is_finished(obs) {
             return Ok(Decision::stop(obs));
         }
-        Ok(match self.velocity_unchecked(obs) {
+        Ok(match self.velocity_unchecked(obs, extra) {
             Some(v) => {
                 let (speed, turn) =
                     unicycle_command(v, f64::from(obs.ego.heading), f64::from(obs.ego.v_pref));

@@ -3,7 +3,7 @@
 //! The runners (in-process, multi-process, training) only know this trait, so policies can be
 //! swapped by name without the runners learning anything about them.
 
-use murmur_protocol::{ACTIONS, Action, AgentStatus, Observation, TURN_ANGLES};
+use murmur_protocol::{ACTIONS, Action, AgentStatus, MSG_DIM, Observation, TURN_ANGLES};
 
 use crate::features::{FeatureError, check_observation};
 use crate::wrap_angle;
@@ -17,6 +17,9 @@ pub enum PolicyError {
     WrongAgent { expected: u32, found: u32 },
     #[error(transparent)]
     Observation(#[from] FeatureError),
+    /// A model could not be loaded or run (missing runtime or file, contract mismatch).
+    #[error("{0}")]
+    Model(String),
 }
 
 /// A policy's choice for one tick, before it is stamped into a wire [`Action`].
@@ -86,13 +89,48 @@ fn observed(obs: &Observation) -> u16 {
     u16::try_from(obs.neighbors().len()).unwrap_or(u16::MAX)
 }
 
+/// A message received from a neighbour: what it made at `tick` (earlier than ours).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reply {
+    pub sender: u32,
+    pub tick: u32,
+    pub message: [f32; MSG_DIM],
+}
+
+/// What a policy wants to say and whom it would ask, before any message moves.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct CommPlan {
+    /// This tick's own message; peers are served it from the next tick on. `None`: silent.
+    pub message: Option<[f32; MSG_DIM]>,
+    /// Neighbour ids the policy would request messages from (its *selective* choice; the
+    /// runtime replaces it by all or none for the broadcast / no-comm variants).
+    pub links: Vec<u32>,
+}
+
 /// A decision maker for ONE agent (as one agent process would be): it may keep state from tick
-/// to tick, which is why `decide` takes `&mut self`.
+/// to tick, which is why its methods take `&mut self`.
+///
+/// A tick has two phases so that the message exchange can sit between them wherever the agent
+/// runs: [`Policy::plan`] (own message, links), then the runtime fetches the chosen peers'
+/// messages (in-process from a board, multi-process over iceoryx2 with a deadline), then
+/// [`Policy::act`] with whatever replies came back in time.
 pub trait Policy {
     /// The name the command line uses for this policy.
     fn name(&self) -> &str;
-    /// Decides for the tick of `obs`; refuses observations that fail validation.
-    fn decide(&mut self, obs: &Observation) -> Result<Decision, PolicyError>;
+    /// Phase 1: the own message and the peers to ask. Policies that do not talk keep the
+    /// default (silent, no links).
+    fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
+        let _ = obs;
+        Ok(CommPlan::default())
+    }
+    /// Phase 2: decides for the tick of `obs` from the replies that arrived; refuses
+    /// observations that fail validation.
+    fn act(&mut self, obs: &Observation, replies: &[Reply]) -> Result<Decision, PolicyError>;
+    /// Both phases without any communication.
+    fn decide(&mut self, obs: &Observation) -> Result<Decision, PolicyError> {
+        self.plan(obs)?;
+        self.act(obs, &[])
+    }
 }
 
 /// Checks shared by every policy: the observation is usable and addressed to this agent.
@@ -150,7 +188,7 @@ impl Policy for GoStraight {
         "go-straight"
     }
 
-    fn decide(&mut self, obs: &Observation) -> Result<Decision, PolicyError> {
+    fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {
         check(self.agent_id, obs)?;
         if is_finished(obs) {
             return Ok(Decision::stop(obs));

@@ -6,12 +6,41 @@
 //! pointers: they can be placed in shared memory as they are (iceoryx2 zero-copy) and their
 //! layout is checked at compile time below, so a change of size is a deliberate protocol change
 //! (bump [`PROTOCOL_VERSION`]).
+//!
+//! # The exchange (multi-process swarm)
+//! Services are named in [`names`]; all processes use [`ipc::config`] sized for the swarm.
+//! 1. **Start.** The world creates, per agent `i`, the `obs` publisher (+ its event notifier),
+//!    the `action` subscriber (service with exactly one publisher), the `world/actions` event
+//!    listener and the `control` publisher (+ event), then spawns the agents (or waits for
+//!    agents started by hand). Each agent opens its services, creates its message server
+//!    (`msg`, with its event listener) and its `replies` listener, and publishes one [`Action`]
+//!    with `tick = READY_TICK` (notifying `world/actions`). The world refuses a
+//!    [`PROTOCOL_VERSION`] mismatch on that first sample, and an agent refuses one on its
+//!    first observation.
+//! 2. **Tick t.** The world publishes `Observation(t)` to every live agent and notifies its
+//!    `obs` event. An agent whose status is `Active` plans (own message for t, served from t+1
+//!    on), requests the messages of the peers it chose (`MsgRequest{tick: t}`; the server
+//!    answers with its newest message of a tick < t, so lockstep is deterministic), waits for
+//!    replies until its comm deadline, acts, and publishes `Action(t)` (notifying
+//!    `world/actions`). Agents whose episode is over publish nothing but keep serving.
+//!    Lockstep: the world waits for every active live agent's action; realtime: until the cycle
+//!    deadline. A missing action means the agent keeps still this tick (a deadline miss).
+//! 3. **End.** The world publishes `Control{Shutdown}` and notifies `control`; agents exit.
+//!    An agent also exits by itself within 2 s when the world's node is dead (checked
+//!    whenever no observation came for 250 ms) or its parent process changed.
 
 pub mod actions;
+#[cfg(feature = "ipc")]
+pub mod ipc;
+pub mod names;
 pub mod wire;
 
 pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
-pub use wire::{Action, AgentStatus, EgoState, Neighbor, Observation, ObservationError};
+pub use names::{RunId, RunIdError};
+pub use wire::{
+    Action, AgentStatus, Control, ControlKind, EgoState, MsgReply, MsgRequest, Neighbor,
+    Observation, ObservationError, READY_TICK, REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE,
+};
 
 /// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here
 /// because the world (applying turns) and the agents (computing them) must agree on the branch

@@ -1,7 +1,9 @@
 //! Fixed-size payloads (DESIGN §3). Plain `#[repr(C)]` data: no pointers, no padding surprises
 //! (sizes are asserted at compile time), so the same bytes can live in shared memory.
 
-use crate::{MAP_LEN, MAX_NEIGHBORS, PROTOCOL_VERSION};
+use crate::{MAP_LEN, MAX_NEIGHBORS, MSG_DIM, PROTOCOL_VERSION};
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
 
 /// Where an agent stands in its episode, as the world sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -51,6 +53,7 @@ impl AgentStatus {
 /// The observing agent's own full state (observable and hidden parts), world frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::EgoState"))]
 pub struct EgoState {
     pub position: [f32; 2],
     pub velocity: [f32; 2],
@@ -66,6 +69,7 @@ pub struct EgoState {
 /// What an agent can observe of a neighbour (its *observable* state only), world frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::Neighbor"))]
 pub struct Neighbor {
     pub id: u32,
     pub position: [f32; 2],
@@ -76,6 +80,11 @@ pub struct Neighbor {
 /// Everything one agent learns from the world at one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
+#[cfg_attr(
+    feature = "ipc",
+    derive(ZeroCopySend),
+    type_name("murmur::Observation")
+)]
 pub struct Observation {
     pub version: u32,
     pub tick: u32,
@@ -148,6 +157,7 @@ impl Observation {
 /// An agent's decision for one tick, plus its counters for that tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::Action"))]
 pub struct Action {
     pub version: u32,
     pub tick: u32,
@@ -167,7 +177,17 @@ pub struct Action {
     pub requests_sent: u16,
     pub requests_answered: u16,
     pub requests_timed_out: u16,
+    /// Requests this agent's server answered / deliberately dropped (fault injection) since
+    /// its previous action.
+    pub replies_served: u16,
+    pub replies_dropped: u16,
+    /// Round trip of each answered request this tick, microseconds (first
+    /// `requests_answered` entries), so the world can build the swarm's latency histogram.
+    pub rtt_us: [u32; MAX_NEIGHBORS],
 }
+
+/// The `tick` of the Action an agent publishes once its ports are up: "ready".
+pub const READY_TICK: u32 = u32::MAX;
 
 impl Action {
     /// A decision with no communication counters yet.
@@ -185,8 +205,76 @@ impl Action {
             requests_sent: 0,
             requests_answered: 0,
             requests_timed_out: 0,
+            replies_served: 0,
+            replies_dropped: 0,
+            rtt_us: [0; MAX_NEIGHBORS],
         }
     }
+}
+
+/// A peer asks agent `j` for its message.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::MsgRequest"))]
+pub struct MsgRequest {
+    pub version: u32,
+    pub requester: u32,
+    /// The requester's current tick: the server answers with its message of an earlier tick.
+    pub tick: u32,
+}
+
+/// Agent `j`'s answer: its message of the previous tick (DESIGN §2).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::MsgReply"))]
+pub struct MsgReply {
+    pub version: u32,
+    pub sender: u32,
+    /// Tick at which the message was made.
+    pub tick: u32,
+    /// [`REPLY_MESSAGE`], [`REPLY_EMPTY`] (no message older than the request's tick yet) or
+    /// [`REPLY_DROPPED`] (lockstep fault injection: stands for a reply that never came).
+    pub valid: u32,
+    pub message: [f32; MSG_DIM],
+}
+
+impl Default for MsgReply {
+    fn default() -> Self {
+        Self {
+            version: PROTOCOL_VERSION,
+            sender: 0,
+            tick: 0,
+            valid: 0,
+            message: [0.0; MSG_DIM],
+        }
+    }
+}
+
+/// `MsgReply::valid`: the reply carries a message.
+pub const REPLY_MESSAGE: u32 = 1;
+/// `MsgReply::valid`: the sender has no message of an earlier tick yet (first tick).
+pub const REPLY_EMPTY: u32 = 0;
+/// `MsgReply::valid`: in lockstep runs a dropped request is answered with this marker instead
+/// of silence, so the requester acts without it at once instead of waiting out its deadline:
+/// the outcome is the same as a lost reply, and lockstep stays independent of machine speed.
+pub const REPLY_DROPPED: u32 = 2;
+
+/// What the world tells every agent at once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ControlKind {
+    /// The episode is over (or the world is stopping): exit.
+    Shutdown = 1,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::Control"))]
+pub struct Control {
+    pub version: u32,
+    /// [`ControlKind`] as `u32`.
+    pub kind: u32,
+    pub tick: u32,
 }
 
 // Layout is part of the protocol: a change here must be a deliberate version bump.
@@ -195,8 +283,11 @@ const _: () = assert!(std::mem::size_of::<Neighbor>() == 24);
 const _: () =
     assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
 const _: () =
-    assert!(std::mem::size_of::<Observation>() % std::mem::align_of::<Observation>() == 0);
-const _: () = assert!(std::mem::size_of::<Action>() == 40);
+    assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
+const _: () = assert!(std::mem::size_of::<Action>() == 44 + 4 * MAX_NEIGHBORS);
+const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
+const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
+const _: () = assert!(std::mem::size_of::<Control>() == 12);
 
 #[cfg(test)]
 mod tests {

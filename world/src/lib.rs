@@ -16,6 +16,8 @@ pub mod reward;
 pub mod scenario;
 pub mod sensing;
 pub mod sim;
+#[cfg(feature = "ipc")]
+pub mod swarm;
 
 pub use episode::{EpisodeResult, Trajectory, run_episode};
 pub use geometry::{Shape, Vec2};

@@ -1,0 +1,212 @@
+//! The agent's message server: a thread that blocks on its request event and answers every
+//! request with the agent's newest message of an earlier tick (DESIGN §2), so serving never
+//! waits for the agent's own inference. Fault injection (dropped and delayed replies) lives
+//! here, on the server side, as a real lost or late reply would.
+
+use crate::comm::MessageBoard;
+use anyhow::{Result, anyhow};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use murmur_protocol::ipc::{IpcError, config, node, service_name, waitset};
+use murmur_protocol::{
+    MsgReply, MsgRequest, PROTOCOL_VERSION, REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE, RunId,
+};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::{Arc, Mutex, mpsc};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Replies served and deliberately dropped since the decision loop last looked.
+#[derive(Debug, Default)]
+pub struct ServerStats {
+    served: AtomicU32,
+    dropped: AtomicU32,
+}
+
+impl ServerStats {
+    /// Takes (and resets) the counters.
+    pub fn take(&self) -> (u16, u16) {
+        let s = self.served.swap(0, Ordering::Relaxed);
+        let d = self.dropped.swap(0, Ordering::Relaxed);
+        (
+            u16::try_from(s).unwrap_or(u16::MAX),
+            u16::try_from(d).unwrap_or(u16::MAX),
+        )
+    }
+}
+
+pub struct ServerConfig {
+    pub run: RunId,
+    pub id: u32,
+    pub agents: usize,
+    pub drop_replies: f64,
+    /// Answer dropped requests with a marker instead of silence (see `AgentArgs::mode`).
+    pub lockstep: bool,
+    pub reply_delay: Duration,
+    pub seed: u64,
+    /// This agent's messages (agent index 0 of a one-agent board).
+    pub slots: Arc<Mutex<MessageBoard>>,
+    pub stats: Arc<ServerStats>,
+    pub stop: Arc<AtomicBool>,
+}
+
+/// Whether the request of `requester` at `tick` to `server` is dropped: a pure function of the
+/// seed, so a faulty run can be reproduced.
+pub fn dropped(seed: u64, server: u32, requester: u32, tick: u32, p: f64) -> bool {
+    if p <= 0.0 {
+        return false;
+    }
+    let mut z = seed ^ (u64::from(server) << 42) ^ (u64::from(requester) << 21) ^ u64::from(tick);
+    // splitmix64 finaliser
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    ((z >> 11) as f64 / (1u64 << 53) as f64) < p
+}
+
+/// Starts the server thread; returns once its ports are up (or with why they are not).
+pub fn spawn(c: ServerConfig) -> Result<JoinHandle<()>> {
+    let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+    let handle = std::thread::Builder::new()
+        .name(format!("msg-server-{}", c.id))
+        .spawn(move || {
+            if let Err(e) = serve(&c, &ready_tx) {
+                // Startup errors went through the channel; later ones end the server only.
+                let _ = ready_tx.send(Err(format!("{e:#}")));
+                eprintln!("murmur-agent {}: message server stopped: {e:#}", c.id);
+            }
+        })?;
+    match ready_rx.recv_timeout(Duration::from_secs(10)) {
+        Ok(Ok(())) => Ok(handle),
+        Ok(Err(e)) => Err(anyhow!("message server: {e}")),
+        Err(_) => Err(anyhow!("message server did not start within 10 s")),
+    }
+}
+
+fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<(), String>>) -> Result<()> {
+    let cfg = config(c.agents);
+    let node = node(&format!("agent-{}-server", c.id), &cfg)?;
+    let name = service_name(&c.run.msg(c.id))?;
+    let server = node
+        .service_builder(&name)
+        .request_response::<MsgRequest, MsgReply>()
+        .open_or_create()
+        .map_err(|e| IpcError::new("opening own message service", e))?
+        .server_builder()
+        .create()
+        .map_err(|e| IpcError::new("message server", e))?;
+    let requests = node
+        .service_builder(&name)
+        .event()
+        .open_or_create()
+        .map_err(|e| IpcError::new("opening own request event", e))?
+        .listener_builder()
+        .create()
+        .map_err(|e| IpcError::new("request listener", e))?;
+    let ws = waitset()?;
+    let _guard = ws
+        .attach_notification(&requests)
+        .map_err(|e| IpcError::new("attaching requests", e))?;
+    let mut wake_requester: HashMap<u32, Notifier<ipc::Service>> = HashMap::new();
+    let _ = ready.send(Ok(()));
+    while !c.stop.load(Ordering::Relaxed) {
+        // The timeout only bounds how late the stop flag is seen.
+        ws.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Continue,
+            Duration::from_millis(100),
+        )
+        .map_err(|e| IpcError::new("waiting for requests", e))?;
+        let _ = requests.try_wait(|_| {});
+        let mut batch = Vec::new();
+        while let Some(req) = server
+            .receive()
+            .map_err(|e| IpcError::new("receiving request", e))?
+        {
+            let drop_it = dropped(c.seed, c.id, req.requester, req.tick, c.drop_replies);
+            if drop_it {
+                c.stats.dropped.fetch_add(1, Ordering::Relaxed);
+                if !c.lockstep {
+                    continue; // dropping the active request: the requester times out
+                }
+            }
+            batch.push((req, drop_it));
+        }
+        if batch.is_empty() {
+            continue;
+        }
+        if !c.reply_delay.is_zero() {
+            std::thread::sleep(c.reply_delay);
+        }
+        for (req, drop_it) in batch {
+            let (requester, tick) = (req.requester, req.tick);
+            let served = c.slots.lock().ok().and_then(|b| b.serve(0, tick));
+            let reply = match served {
+                _ if drop_it => MsgReply {
+                    sender: c.id,
+                    valid: REPLY_DROPPED,
+                    ..MsgReply::default()
+                },
+                Some(r) => MsgReply {
+                    version: PROTOCOL_VERSION,
+                    sender: c.id,
+                    tick: r.tick,
+                    valid: REPLY_MESSAGE,
+                    message: r.message,
+                },
+                None => MsgReply {
+                    sender: c.id,
+                    valid: REPLY_EMPTY,
+                    ..MsgReply::default()
+                },
+            };
+            if req.send_copy(reply).is_ok() {
+                c.stats.served.fetch_add(1, Ordering::Relaxed);
+            }
+            drop(req);
+            if !wake_requester.contains_key(&requester)
+                && let Ok(n) = open_wake(&node, &c.run, requester)
+            {
+                wake_requester.insert(requester, n);
+            }
+            if let Some(n) = wake_requester.get(&requester) {
+                let _ = n.notify();
+            }
+        }
+    }
+    Ok(())
+}
+
+fn open_wake(
+    node: &Node<ipc::Service>,
+    run: &RunId,
+    requester: u32,
+) -> Result<Notifier<ipc::Service>> {
+    Ok(node
+        .service_builder(&service_name(&run.replies(requester))?)
+        .event()
+        .open_or_create()
+        .map_err(|e| IpcError::new(format!("opening replies event of agent {requester}"), e))?
+        .notifier_builder()
+        .create()
+        .map_err(|e| IpcError::new(format!("notifier for agent {requester}"), e))?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn drop_rate_is_close_to_p_and_reproducible() {
+        let n = 20_000;
+        let hits = (0..n)
+            .filter(|&k| dropped(7, 3, k % 50, k / 50, 0.3))
+            .count();
+        let rate = hits as f64 / f64::from(n);
+        assert!((rate - 0.3).abs() < 0.02, "rate {rate}");
+        assert_eq!(dropped(7, 3, 1, 2, 0.3), dropped(7, 3, 1, 2, 0.3));
+        assert!(!dropped(7, 3, 1, 2, 0.0));
+        assert!(dropped(7, 3, 1, 2, 1.0));
+    }
+}

@@ -1,0 +1,695 @@
+//! Many episodes stepped side by side, without Python: what [`crate::BatchEnv`] wraps.
+//!
+//! Row `r = env * agents + agent` of every array is agent `agent` of environment `env`. Each
+//! environment runs one built-in scenario (`scenarios[env % scenarios.len()]`); episode `k` of
+//! environment `env` uses the scenario seed `seed + env + k * n_envs` (wrapping), so two
+//! batches made with the same arguments produce identical arrays, and no two episodes of one
+//! batch share a seed. When every agent of an environment is final (arrived, collided or timed
+//! out) the environment restarts at once with its next seed; the observation returned for its
+//! rows is then the first one of the new episode (tick 0).
+//!
+//! Features come from [`murmur_agent::Features`] applied to the observations of
+//! [`World::observe_all`]; actions go through [`Decision::discrete`] and [`Decision::to_action`]
+//! exactly as an agent process would send them; rewards are [`murmur_world::reward::reward`].
+
+use murmur_agent::{Decision, FLAT_LEN, Features};
+use murmur_protocol::{AgentStatus, MAX_AGENTS, MAX_NEIGHBORS, NUM_ACTIONS, Observation};
+use murmur_world::reward::{RewardInput, RewardTerms, reward};
+use murmur_world::scenario::{BUILTIN_NAMES, ScenarioOptions, builtin};
+use murmur_world::{Command, Scenario, World};
+
+/// Names of the reward components, in the column order of [`StepOut::terms`].
+pub const REWARD_TERMS: [&str; 7] = [
+    "goal",
+    "progress",
+    "collision",
+    "proximity",
+    "action",
+    "comm",
+    "total",
+];
+
+/// How a batch is built.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchConfig {
+    /// Built-in scenario names; environment `e` runs `scenarios[e % len]`.
+    pub scenarios: Vec<String>,
+    pub n_envs: usize,
+    /// Agents per environment (the same for every environment, so rows are fixed).
+    pub agents: usize,
+    pub seed: u64,
+    /// Episode limit override (default: the scenario's, 500 ticks).
+    pub max_ticks: Option<u32>,
+    /// Robot radius and preferred speed overrides (default: the scenario's).
+    pub radius: Option<f64>,
+    pub speed: Option<f64>,
+}
+
+/// One finished episode, reported once when its environment restarts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeSummary {
+    pub env: usize,
+    pub scenario: String,
+    pub seed: u64,
+    pub agents: usize,
+    pub ticks: u32,
+    pub arrived: usize,
+    pub collided: usize,
+    pub timed_out: usize,
+    /// Mean over agents of the undiscounted sum of eq. (6).
+    pub mean_return: f64,
+    /// Links requested, and what broadcast would have requested, over the episode.
+    pub requests: u64,
+    pub broadcast: u64,
+    /// Mean path length / straight line over arrived agents (NaN if none arrived).
+    pub path_ratio: f64,
+    /// Mean ticks to goal over arrived agents (NaN if none arrived).
+    pub tg_agent: f64,
+}
+
+/// Where the observation arrays of all rows go (`n_rows` = `n_envs * agents`).
+pub struct ObsOut<'a> {
+    /// `[n_rows, FLAT_LEN]`, the flat features of `murmur_agent`.
+    pub features: &'a mut [f32],
+    /// `[n_rows, MAX_NEIGHBORS]`: row index of each observed neighbour (the observation's
+    /// neighbour order, nearest first), −1 past the neighbour count.
+    pub nbr_rows: &'a mut [i64],
+    /// `[n_rows]`: number of observed neighbours.
+    pub nbr_count: &'a mut [i32],
+    /// `[n_rows]`: the observation's `AgentStatus` as an integer (0 = active).
+    pub status: &'a mut [i32],
+    /// `[n_rows]`: the observation's tick (0 = first observation of an episode).
+    pub tick: &'a mut [i32],
+}
+
+/// Where the per-step results go.
+pub struct StepOut<'a> {
+    /// `[n_rows]`: eq. (6) for rows that were active before the step, else 0.
+    pub reward: &'a mut [f32],
+    /// `[n_rows, 7]`: the components of [`REWARD_TERMS`] (0 for rows that did not act).
+    pub terms: &'a mut [f32],
+    /// `[n_rows]`: the row was active before the step (it acted and got a reward).
+    pub acted: &'a mut [bool],
+    /// `[n_rows]`: the row's episode ended for it in this step (arrived, collided, timed out).
+    pub done: &'a mut [bool],
+    /// `[n_rows]`: status after the step, before any restart.
+    pub outcome: &'a mut [i32],
+    /// `[n_envs]`: the environment finished and restarted with its next seed.
+    pub env_reset: &'a mut [bool],
+    /// Rows of the environments that restarted, and their final observation's flat features
+    /// (`[final_rows.len(), FLAT_LEN]`): the state each agent ended in, which the restart
+    /// replaced in the observation arrays. Cleared at the start of the step.
+    pub final_rows: &'a mut Vec<i64>,
+    pub final_features: &'a mut Vec<f32>,
+}
+
+struct Slot {
+    scenario: String,
+    world: World,
+    seed: u64,
+    /// Index `k` of the running episode in this environment.
+    episode: u64,
+    obs: Vec<Observation>,
+    returns: Vec<f64>,
+    requests: u64,
+    broadcast: u64,
+}
+
+/// The batch of environments.
+pub struct BatchCore {
+    cfg: BatchConfig,
+    slots: Vec<Slot>,
+    finished: Vec<EpisodeSummary>,
+    features: Features,
+}
+
+fn scenario_for(cfg: &BatchConfig, name: &str, seed: u64) -> Result<Scenario, String> {
+    let opts = ScenarioOptions {
+        agents: Some(cfg.agents),
+        radius: cfg.radius,
+        speed: cfg.speed,
+        offset: None,
+        seed,
+    };
+    let mut s = builtin(name, &opts).map_err(|e| e.to_string())?;
+    if let Some(t) = cfg.max_ticks {
+        s.max_ticks = t;
+    }
+    s.validate().map_err(|e| e.to_string())?;
+    if s.agents.len() != cfg.agents {
+        return Err(format!(
+            "scenario `{name}` made {} agents, expected {}",
+            s.agents.len(),
+            cfg.agents
+        ));
+    }
+    Ok(s)
+}
+
+impl BatchCore {
+    /// Checks the configuration and starts episode 0 of every environment.
+    pub fn new(cfg: BatchConfig) -> Result<Self, String> {
+        if cfg.scenarios.is_empty() {
+            return Err("scenarios: need at least one scenario name".into());
+        }
+        for s in &cfg.scenarios {
+            if !BUILTIN_NAMES.contains(&s.as_str()) {
+                return Err(format!(
+                    "scenarios: unknown scenario `{s}`; expected one of {}",
+                    BUILTIN_NAMES.join(", ")
+                ));
+            }
+            if s.starts_with("pair-") && cfg.agents != 2 {
+                return Err(format!(
+                    "agents = {}: `{s}` has exactly 2 agents",
+                    cfg.agents
+                ));
+            }
+        }
+        if cfg.n_envs == 0 {
+            return Err("n_envs = 0: need at least one environment".into());
+        }
+        if cfg.agents == 0 || cfg.agents > MAX_AGENTS {
+            return Err(format!(
+                "agents = {}: must be in 1..={MAX_AGENTS}",
+                cfg.agents
+            ));
+        }
+        if cfg.max_ticks == Some(0) {
+            return Err("max_ticks = 0: must be > 0".into());
+        }
+        let mut core = Self {
+            slots: Vec::with_capacity(cfg.n_envs),
+            cfg,
+            finished: Vec::new(),
+            features: Features::default(),
+        };
+        for e in 0..core.cfg.n_envs {
+            let name = core.cfg.scenarios[e % core.cfg.scenarios.len()].clone();
+            let slot = core.start(e, name, 0)?;
+            core.slots.push(slot);
+        }
+        Ok(core)
+    }
+
+    pub fn config(&self) -> &BatchConfig {
+        &self.cfg
+    }
+
+    pub fn n_rows(&self) -> usize {
+        self.cfg.n_envs * self.cfg.agents
+    }
+
+    /// Scenario seed of episode `k` of environment `env`.
+    pub fn episode_seed(&self, env: usize, k: u64) -> u64 {
+        self.cfg
+            .seed
+            .wrapping_add(env as u64)
+            .wrapping_add(k.wrapping_mul(self.cfg.n_envs as u64))
+    }
+
+    /// Builds episode `k` (or the first later one whose scenario can be placed) of `env`.
+    fn start(&self, env: usize, scenario: String, mut k: u64) -> Result<Slot, String> {
+        let mut last_err = String::new();
+        for _ in 0..1000 {
+            let seed = self.episode_seed(env, k);
+            match scenario_for(&self.cfg, &scenario, seed) {
+                Ok(s) => {
+                    let world = World::new(&s);
+                    let mut obs = Vec::new();
+                    world.observe_all(&mut obs);
+                    return Ok(Slot {
+                        scenario,
+                        seed,
+                        episode: k,
+                        returns: vec![0.0; world.agents.len()],
+                        world,
+                        obs,
+                        requests: 0,
+                        broadcast: 0,
+                    });
+                }
+                Err(e) => last_err = e,
+            }
+            k += 1;
+        }
+        Err(format!(
+            "environment {env}: no placeable `{scenario}` episode in 1000 seeds: {last_err}"
+        ))
+    }
+
+    /// Restarts the environments. With `seed`: every environment from episode 0 of that base
+    /// seed. Without: every environment that has been stepped moves on to its next episode;
+    /// one still at tick 0 (just built, or just restarted) keeps its fresh episode, so
+    /// `reset()` right after construction is episode 0. Unfinished episodes are not reported.
+    pub fn reset(&mut self, seed: Option<u64>) -> Result<(), String> {
+        if let Some(s) = seed {
+            self.cfg.seed = s;
+        }
+        for e in 0..self.slots.len() {
+            let k = match seed {
+                Some(_) => 0,
+                None if self.slots[e].world.tick == 0 => continue,
+                None => self.slots[e].episode + 1,
+            };
+            let name = self.slots[e].scenario.clone();
+            self.slots[e] = self.start(e, name, k)?;
+        }
+        Ok(())
+    }
+
+    /// The observation of row `row` as the world would publish it.
+    pub fn observation(&self, row: usize) -> &Observation {
+        let a = self.cfg.agents;
+        &self.slots[row / a].obs[row % a]
+    }
+
+    /// The world of environment `env` (positions, goals, statuses).
+    pub fn world(&self, env: usize) -> &World {
+        &self.slots[env].world
+    }
+
+    pub fn scenario_name(&self, env: usize) -> &str {
+        &self.slots[env].scenario
+    }
+
+    /// Writes every row's current observation arrays.
+    pub fn write_obs(&mut self, out: ObsOut<'_>) -> Result<(), String> {
+        let n = self.n_rows();
+        check_len("features", out.features.len(), n * FLAT_LEN)?;
+        check_len("nbr_rows", out.nbr_rows.len(), n * MAX_NEIGHBORS)?;
+        check_len("nbr_count", out.nbr_count.len(), n)?;
+        check_len("status", out.status.len(), n)?;
+        check_len("tick", out.tick.len(), n)?;
+        let a = self.cfg.agents;
+        for (e, slot) in self.slots.iter().enumerate() {
+            for (i, obs) in slot.obs.iter().enumerate() {
+                let row = e * a + i;
+                self.features
+                    .write_into(obs)
+                    .map_err(|err| format!("env {e} agent {i}: {err}"))?;
+                self.features
+                    .write_flat(&mut out.features[row * FLAT_LEN..(row + 1) * FLAT_LEN])
+                    .map_err(|err| err.to_string())?;
+                let ids = &mut out.nbr_rows[row * MAX_NEIGHBORS..(row + 1) * MAX_NEIGHBORS];
+                ids.fill(-1);
+                for (slot_k, nb) in obs.neighbors().iter().enumerate() {
+                    ids[slot_k] = (e * a + nb.id as usize) as i64;
+                }
+                out.nbr_count[row] = obs.neighbors().len() as i32;
+                out.status[row] = obs.status as i32;
+                out.tick[row] = obs.tick as i32;
+            }
+        }
+        Ok(())
+    }
+
+    /// One tick of every environment. `actions[row]` indexes the protocol's 27 actions;
+    /// `links[row]` is the number of messages the row requests this tick (0 ..= its neighbour
+    /// count), used for the communication term. Both are ignored for rows that are not active.
+    pub fn step(&mut self, actions: &[i64], links: &[i64], out: StepOut<'_>) -> Result<(), String> {
+        let n = self.n_rows();
+        let a = self.cfg.agents;
+        check_len("actions", actions.len(), n)?;
+        check_len("links", links.len(), n)?;
+        check_len("reward", out.reward.len(), n)?;
+        check_len("terms", out.terms.len(), n * REWARD_TERMS.len())?;
+        check_len("acted", out.acted.len(), n)?;
+        check_len("done", out.done.len(), n)?;
+        check_len("outcome", out.outcome.len(), n)?;
+        check_len("env_reset", out.env_reset.len(), self.cfg.n_envs)?;
+        // Validate everything before moving anything, so an error leaves the batch unchanged.
+        for (e, slot) in self.slots.iter().enumerate() {
+            for (i, obs) in slot.obs.iter().enumerate() {
+                let row = e * a + i;
+                if slot.world.agents[i].status != AgentStatus::Active {
+                    continue;
+                }
+                let (act, l) = (actions[row], links[row]);
+                if !(0..NUM_ACTIONS as i64).contains(&act) {
+                    return Err(format!(
+                        "actions[{row}] = {act}: must be in 0..{NUM_ACTIONS}"
+                    ));
+                }
+                let count = obs.neighbors().len() as i64;
+                if !(0..=count).contains(&l) {
+                    return Err(format!(
+                        "links[{row}] = {l}: must be in 0..={count} (the row's neighbour count)"
+                    ));
+                }
+            }
+        }
+        out.final_rows.clear();
+        out.final_features.clear();
+        let mut commands = Vec::with_capacity(a);
+        for e in 0..self.slots.len() {
+            let slot = &mut self.slots[e];
+            commands.clear();
+            let mut active_before = vec![false; a];
+            for (i, obs) in slot.obs.iter().enumerate() {
+                let row = e * a + i;
+                active_before[i] = slot.world.agents[i].status == AgentStatus::Active;
+                if !active_before[i] {
+                    commands.push(None);
+                    continue;
+                }
+                // Exactly what an agent process sends and the world applies.
+                let decision = Decision::discrete(obs, actions[row] as u8)
+                    .ok_or_else(|| format!("actions[{row}]: not an action index"))?;
+                let wire = decision.to_action(obs);
+                commands.push(Some(Command {
+                    speed: f64::from(wire.speed),
+                    turn: f64::from(wire.turn),
+                }));
+                slot.requests += links[row] as u64;
+                slot.broadcast += obs.neighbors().len() as u64;
+            }
+            let events = slot.world.step(&commands);
+            for i in 0..a {
+                let row = e * a + i;
+                let st = &slot.world.agents[i];
+                out.outcome[row] = st.status as i32;
+                out.acted[row] = active_before[i];
+                let terms_row =
+                    &mut out.terms[row * REWARD_TERMS.len()..(row + 1) * REWARD_TERMS.len()];
+                if !active_before[i] {
+                    out.reward[row] = 0.0;
+                    out.done[row] = false;
+                    terms_row.fill(0.0);
+                    continue;
+                }
+                let ev = &events[i];
+                let t: RewardTerms = reward(&RewardInput {
+                    arrived: ev.arrived,
+                    collided: ev.collided,
+                    goal_distance_before: ev.goal_distance_before,
+                    goal_distance_after: ev.goal_distance_after,
+                    initial_goal_distance: (st.goal - st.start).norm(),
+                    turn: ev.turn,
+                    requests: links[row] as u32,
+                    obstacle_clearance: slot.world.obstacle_clearance(i),
+                });
+                out.reward[row] = t.total as f32;
+                for (dst, v) in terms_row.iter_mut().zip([
+                    t.goal,
+                    t.progress,
+                    t.collision,
+                    t.proximity,
+                    t.action,
+                    t.comm,
+                    t.total,
+                ]) {
+                    *dst = v as f32;
+                }
+                out.done[row] = st.status.is_final();
+                slot.returns[i] += t.total;
+            }
+            out.env_reset[e] = slot.world.is_done();
+            slot.world.observe_all(&mut slot.obs);
+            if out.env_reset[e] {
+                for (i, obs) in slot.obs.iter().enumerate() {
+                    self.features
+                        .write_into(obs)
+                        .map_err(|err| format!("env {e} agent {i}: {err}"))?;
+                    out.final_rows.push((e * a + i) as i64);
+                    out.final_features
+                        .extend_from_slice(&self.features.to_flat());
+                }
+                let summary = summarize(e, &self.slots[e]);
+                self.finished.push(summary);
+                let (name, k) = (self.slots[e].scenario.clone(), self.slots[e].episode + 1);
+                self.slots[e] = self.start(e, name, k)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Episodes finished since the last call, in the order they finished.
+    pub fn pop_episodes(&mut self) -> Vec<EpisodeSummary> {
+        std::mem::take(&mut self.finished)
+    }
+}
+
+fn summarize(env: usize, slot: &Slot) -> EpisodeSummary {
+    let w = &slot.world;
+    let count = |s: AgentStatus| w.agents.iter().filter(|a| a.status == s).count();
+    let arrived: Vec<_> = w
+        .agents
+        .iter()
+        .filter(|a| a.status == AgentStatus::Arrived)
+        .collect();
+    let mean = |xs: Vec<f64>| {
+        if xs.is_empty() {
+            f64::NAN
+        } else {
+            xs.iter().sum::<f64>() / xs.len() as f64
+        }
+    };
+    EpisodeSummary {
+        env,
+        scenario: slot.scenario.clone(),
+        seed: slot.seed,
+        agents: w.agents.len(),
+        ticks: w.tick,
+        arrived: arrived.len(),
+        collided: count(AgentStatus::Collided),
+        timed_out: count(AgentStatus::TimedOut),
+        mean_return: slot.returns.iter().sum::<f64>() / slot.returns.len().max(1) as f64,
+        requests: slot.requests,
+        broadcast: slot.broadcast,
+        path_ratio: mean(
+            arrived
+                .iter()
+                .filter(|a| (a.goal - a.start).norm() > 0.0)
+                .map(|a| a.path_length / (a.goal - a.start).norm())
+                .collect(),
+        ),
+        tg_agent: mean(
+            arrived
+                .iter()
+                .filter_map(|a| a.final_tick)
+                .map(f64::from)
+                .collect(),
+        ),
+    }
+}
+
+fn check_len(name: &str, found: usize, expected: usize) -> Result<(), String> {
+    if found == expected {
+        Ok(())
+    } else {
+        Err(format!("{name}: length {found}, expected {expected}"))
+    }
+}
+
+/// Owned arrays for one observation of the whole batch (what the binding hands to NumPy).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObsArrays {
+    pub features: Vec<f32>,
+    pub nbr_rows: Vec<i64>,
+    pub nbr_count: Vec<i32>,
+    pub status: Vec<i32>,
+    pub tick: Vec<i32>,
+}
+
+impl ObsArrays {
+    pub fn new(n_rows: usize) -> Self {
+        Self {
+            features: vec![0.0; n_rows * FLAT_LEN],
+            nbr_rows: vec![-1; n_rows * MAX_NEIGHBORS],
+            nbr_count: vec![0; n_rows],
+            status: vec![0; n_rows],
+            tick: vec![0; n_rows],
+        }
+    }
+
+    pub fn out(&mut self) -> ObsOut<'_> {
+        ObsOut {
+            features: &mut self.features,
+            nbr_rows: &mut self.nbr_rows,
+            nbr_count: &mut self.nbr_count,
+            status: &mut self.status,
+            tick: &mut self.tick,
+        }
+    }
+}
+
+/// Owned arrays for one step's results.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepArrays {
+    pub reward: Vec<f32>,
+    pub terms: Vec<f32>,
+    pub acted: Vec<bool>,
+    pub done: Vec<bool>,
+    pub outcome: Vec<i32>,
+    pub env_reset: Vec<bool>,
+    pub final_rows: Vec<i64>,
+    pub final_features: Vec<f32>,
+}
+
+impl StepArrays {
+    pub fn new(n_rows: usize, n_envs: usize) -> Self {
+        Self {
+            reward: vec![0.0; n_rows],
+            terms: vec![0.0; n_rows * REWARD_TERMS.len()],
+            acted: vec![false; n_rows],
+            done: vec![false; n_rows],
+            outcome: vec![0; n_rows],
+            env_reset: vec![false; n_envs],
+            final_rows: Vec::new(),
+            final_features: Vec::new(),
+        }
+    }
+
+    pub fn out(&mut self) -> StepOut<'_> {
+        StepOut {
+            reward: &mut self.reward,
+            terms: &mut self.terms,
+            acted: &mut self.acted,
+            done: &mut self.done,
+            outcome: &mut self.outcome,
+            env_reset: &mut self.env_reset,
+            final_rows: &mut self.final_rows,
+            final_features: &mut self.final_features,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg(seed: u64) -> BatchConfig {
+        BatchConfig {
+            scenarios: vec!["free".into(), "narrow".into(), "sparse".into()],
+            n_envs: 3,
+            agents: 3,
+            seed,
+            max_ticks: Some(40),
+            radius: None,
+            speed: None,
+        }
+    }
+
+    /// Drives a batch with a fixed action pattern and returns every array it produced.
+    fn roll(seed: u64, ticks: usize) -> (Vec<ObsArrays>, Vec<StepArrays>, Vec<EpisodeSummary>) {
+        let mut b = BatchCore::new(cfg(seed)).unwrap();
+        let n = b.n_rows();
+        let mut obs = Vec::new();
+        let mut steps = Vec::new();
+        let mut o = ObsArrays::new(n);
+        b.write_obs(o.out()).unwrap();
+        for t in 0..ticks {
+            let actions: Vec<i64> = (0..n).map(|r| ((t * 7 + r * 3) % 27) as i64).collect();
+            let links: Vec<i64> = (0..n)
+                .map(|r| i64::from(o.nbr_count[r]).min(((t + r) % 3) as i64))
+                .collect();
+            obs.push(o.clone());
+            let mut s = StepArrays::new(n, 3);
+            b.step(&actions, &links, s.out()).unwrap();
+            steps.push(s);
+            b.write_obs(o.out()).unwrap();
+        }
+        obs.push(o);
+        (obs, steps, b.pop_episodes())
+    }
+
+    #[test]
+    fn same_seed_same_arrays_and_episodes_restart() {
+        let (o1, s1, e1) = roll(11, 90);
+        let (o2, s2, e2) = roll(11, 90);
+        assert_eq!(o1, o2);
+        assert_eq!(s1, s2);
+        // NaN path ratios (nobody arrived) compare equal through their printed form.
+        assert_eq!(format!("{e1:?}"), format!("{e2:?}"));
+        // max_ticks 40: every environment finished at least twice in 90 ticks.
+        assert!(e1.len() >= 6, "{} episodes", e1.len());
+        let (o3, _, _) = roll(12, 5);
+        assert_ne!(o1[0].features, o3[0].features);
+    }
+
+    #[test]
+    fn features_equal_those_of_the_world_observations() {
+        let mut b = BatchCore::new(cfg(5)).unwrap();
+        let mut o = ObsArrays::new(b.n_rows());
+        b.write_obs(o.out()).unwrap();
+        for e in 0..3 {
+            let mut published = Vec::new();
+            b.world(e).observe_all(&mut published);
+            for (i, obs) in published.iter().enumerate() {
+                let row = e * 3 + i;
+                let f = Features::from_observation(obs).unwrap().to_flat();
+                assert_eq!(&o.features[row * FLAT_LEN..(row + 1) * FLAT_LEN], &f[..]);
+                for (k, nb) in obs.neighbors().iter().enumerate() {
+                    assert_eq!(
+                        o.nbr_rows[row * MAX_NEIGHBORS + k],
+                        (e * 3) as i64 + i64::from(nb.id)
+                    );
+                }
+                let tail = &o.nbr_rows
+                    [row * MAX_NEIGHBORS + obs.neighbors().len()..(row + 1) * MAX_NEIGHBORS];
+                assert!(tail.iter().all(|&x| x == -1));
+            }
+        }
+    }
+
+    #[test]
+    fn reset_keeps_fresh_episodes_and_advances_stepped_ones() {
+        let mut b = BatchCore::new(cfg(20)).unwrap();
+        b.reset(None).unwrap();
+        assert_eq!(b.slots[1].seed, 21);
+        let n = b.n_rows();
+        let mut s = StepArrays::new(n, 3);
+        b.step(&vec![22; n], &vec![0; n], s.out()).unwrap();
+        b.reset(None).unwrap();
+        assert_eq!((b.slots[1].episode, b.slots[1].seed), (1, 24));
+        assert_eq!(b.world(1).tick, 0);
+        b.reset(Some(7)).unwrap();
+        assert_eq!((b.slots[2].episode, b.slots[2].seed), (0, 9));
+    }
+
+    #[test]
+    fn bad_actions_and_links_are_refused_without_stepping() {
+        let mut b = BatchCore::new(cfg(1)).unwrap();
+        let n = b.n_rows();
+        let mut s = StepArrays::new(n, 3);
+        let err = b.step(&vec![27; n], &vec![0; n], s.out()).unwrap_err();
+        assert!(err.starts_with("actions[0] = 27"), "{err}");
+        let err = b.step(&vec![0; n], &vec![33; n], s.out()).unwrap_err();
+        assert!(err.starts_with("links[0] = 33"), "{err}");
+        assert_eq!(b.world(0).tick, 0);
+        assert!(
+            BatchCore::new(BatchConfig {
+                scenarios: vec!["nope".into()],
+                ..cfg(0)
+            })
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn standing_still_times_out_and_restarts_with_the_next_seed() {
+        let mut c = cfg(3);
+        c.max_ticks = Some(2);
+        let mut b = BatchCore::new(c).unwrap();
+        let n = b.n_rows();
+        let mut s = StepArrays::new(n, 3);
+        b.step(&vec![4; n], &vec![0; n], s.out()).unwrap();
+        assert!(s.env_reset.iter().all(|&r| !r));
+        b.step(&vec![4; n], &vec![0; n], s.out()).unwrap();
+        assert!(s.env_reset.iter().all(|&r| r));
+        assert!(s.done.iter().all(|&d| d));
+        assert!(s.outcome.iter().all(|&o| o == AgentStatus::TimedOut as i32));
+        assert_eq!(s.final_rows, (0..9).collect::<Vec<i64>>());
+        assert_eq!(s.final_features.len(), 9 * FLAT_LEN);
+        let mut o = ObsArrays::new(n);
+        b.write_obs(o.out()).unwrap();
+        assert_ne!(s.final_features, o.features);
+        let eps = b.pop_episodes();
+        assert_eq!(eps.len(), 3);
+        assert_eq!(eps[1].seed, 4);
+        assert_eq!(eps[1].timed_out, 3);
+        assert_eq!(b.world(1).tick, 0);
+        assert_eq!(b.episode_seed(1, 1), 3 + 1 + 3);
+    }
+}

@@ -1,0 +1,307 @@
+"""Export a checkpoint to the two ONNX graphs murmur's Rust agents run (ort), plus MODEL.md.
+
+    python export.py --run small --out ../selcomm_small       # latest.pt of ~/.cache/murmur/train/small
+    python export.py --checkpoint path/to/ckpt.pt --out DIR
+
+Writes DIR/encoder.onnx, DIR/actor.onnx, DIR/model.json (sizes, provenance, check results) and
+DIR/MODEL.md (the I/O contract). Legacy TorchScript exporter, opset 17, dynamic batch and
+neighbour axes. Before writing MODEL.md, both graphs are run with onnxruntime on fixed inputs
+(real simulator features and random ones, several batch and neighbour sizes) and compared with
+PyTorch; any difference above 1e-4 is an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import hashlib
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from network import (  # noqa: E402
+    FLAT_LEN, FLAT_NEIGHBORS, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS, OBS_LEN, ActorGraph, EncoderGraph, Net, NetSize,
+    param_count,
+)
+
+OPSET = 17
+CONTRACT = "murmur-selcomm-v1"
+LINK_THRESHOLD = 0.5
+TOL = 1e-4
+ENCODER_IN = ["features"]
+ENCODER_OUT = ["message", "link_prob", "encoding"]
+ACTOR_IN = ["encoding", "nbr_features", "messages", "msg_mask"]
+ACTOR_OUT = ["logits"]
+
+
+def load_checkpoint(path: Path):
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    net = Net(NetSize(**ck["size"]))
+    net.load_state_dict(ck["net"])
+    net.eval()
+    return net, ck
+
+
+def _export(module, inputs, path, in_names, out_names, dynamic):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the legacy exporter's DeprecationWarning
+        torch.onnx.export(module, inputs, str(path), input_names=in_names, output_names=out_names,
+                          dynamic_axes=dynamic, opset_version=OPSET, dynamo=False, do_constant_folding=True)
+
+
+def _set_metadata(path: Path, meta: dict):
+    import onnx
+
+    m = onnx.load(str(path))
+    del m.metadata_props[:]
+    for k, v in meta.items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, str(v)
+    onnx.checker.check_model(m)
+    onnx.save(m, str(path))
+
+
+def sample_features(n_per: int = 4, seed: int = 7) -> np.ndarray:
+    """Real flat features from the simulator (obstacles in view, several neighbour counts),
+    after a few ticks of random moves so that velocities are non-zero."""
+    import murmur_sim
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for scen, agents in (("narrow", 4), ("sparse", 8), ("intersection", 3), ("obstacles", 32)):
+        env = murmur_sim.BatchEnv([scen], n_envs=1, agents=agents, seed=seed)
+        o = env.reset()
+        for _ in range(5):
+            o = env.step(rng.integers(9, 27, env.n_rows).astype(np.int64), np.zeros(env.n_rows, dtype=np.int64))
+        rows.append(o["features"][:n_per])
+    return np.concatenate(rows).astype(np.float32)
+
+
+def check(net: Net, enc_path: Path, act_path: Path, seed: int = 0) -> dict:
+    """onnxruntime vs PyTorch on fixed inputs; raises if any output differs by more than TOL."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.inter_op_num_threads = 1
+    enc_s = ort.InferenceSession(str(enc_path), so, providers=["CPUExecutionProvider"])
+    act_s = ort.InferenceSession(str(act_path), so, providers=["CPUExecutionProvider"])
+    assert [i.name for i in enc_s.get_inputs()] == ENCODER_IN
+    assert [o.name for o in enc_s.get_outputs()] == ENCODER_OUT
+    assert [i.name for i in act_s.get_inputs()] == ACTOR_IN
+    assert [o.name for o in act_s.get_outputs()] == ACTOR_OUT
+    g = torch.Generator().manual_seed(seed)
+    real = sample_features()
+    rand = torch.rand(5, FLAT_LEN, generator=g).numpy()
+    rand[:, 235:267] = (rand[:, 235:267] > 0.5)  # a valid 0/1 mask
+    worst = {}
+    enc_g, act_g = EncoderGraph(net).eval(), ActorGraph(net).eval()
+    cases = [real, real[:1], rand]
+    for flat in cases:
+        with torch.no_grad():
+            ref = [t.numpy() for t in enc_g(torch.from_numpy(flat))]
+        got = enc_s.run(None, {"features": flat})
+        for name, r, o in zip(ENCODER_OUT, ref, got):
+            assert r.shape == o.shape, (name, r.shape, o.shape)
+            worst[name] = max(worst.get(name, 0.0), float(np.abs(r - o).max()))
+        encoding = ref[2]
+        b = flat.shape[0]
+        for k in (1, 3, 7, MAX_NEIGHBORS):
+            nbr = flat[:, FLAT_NEIGHBORS:FLAT_NEIGHBORS + MAX_NEIGHBORS * OBS_LEN].reshape(b, MAX_NEIGHBORS, OBS_LEN)[:, :k]
+            msgs = (torch.rand(b, k, MSG_DIM, generator=g) * 2 - 1).numpy()
+            mask = (torch.rand(b, k, generator=g) > 0.4).float().numpy()
+            mask[0] = 0.0  # one row with no message at all
+            with torch.no_grad():
+                ref = act_g(*(torch.from_numpy(np.ascontiguousarray(x)) for x in (encoding, nbr, msgs, mask))).numpy()
+            got = act_s.run(None, {"encoding": encoding, "nbr_features": np.ascontiguousarray(nbr), "messages": msgs,
+                                   "msg_mask": mask})[0]
+            assert got.shape == (b, NUM_ACTIONS)
+            worst["logits"] = max(worst.get("logits", 0.0), float(np.abs(ref - got).max()))
+    bad = {k: v for k, v in worst.items() if not v <= TOL}
+    if bad:
+        raise AssertionError(f"onnxruntime differs from torch by more than {TOL}: {bad}")
+    return worst
+
+
+def export(net: Net, out: Path, name: str, provenance: dict | None = None) -> dict:
+    out.mkdir(parents=True, exist_ok=True)
+    net.eval()
+    E = net.enc_dim
+    b, k = 3, 5
+    flat = torch.from_numpy(sample_features()[:b])
+    enc_path, act_path = out / "encoder.onnx", out / "actor.onnx"
+    _export(EncoderGraph(net), (flat,), enc_path, ENCODER_IN, ENCODER_OUT,
+            {n: {0: "batch"} for n in ENCODER_IN + ENCODER_OUT})
+    with torch.no_grad():
+        encoding = EncoderGraph(net)(flat)[2]
+    inputs = (encoding, torch.zeros(b, k, OBS_LEN), torch.zeros(b, k, MSG_DIM), torch.ones(b, k))
+    dyn = {"encoding": {0: "batch"}, "nbr_features": {0: "batch", 1: "k"}, "messages": {0: "batch", 1: "k"},
+           "msg_mask": {0: "batch", 1: "k"}, "logits": {0: "batch"}}
+    _export(ActorGraph(net), inputs, act_path, ACTOR_IN, ACTOR_OUT, dyn)
+    meta = {"murmur.contract": CONTRACT, "murmur.flat_len": FLAT_LEN, "murmur.encoding_dim": E,
+            "murmur.msg_dim": MSG_DIM, "murmur.max_neighbors": MAX_NEIGHBORS, "murmur.num_actions": NUM_ACTIONS,
+            "murmur.link_threshold": LINK_THRESHOLD, "murmur.model": name}
+    for p in (enc_path, act_path):
+        _set_metadata(p, meta)
+    worst = check(net, enc_path, act_path)
+    info = dict(name=name, contract=CONTRACT, opset=OPSET, encoding_dim=E, size=net.size.to_dict(),
+                parameters=param_count(net), link_threshold=LINK_THRESHOLD, check_max_abs_diff=worst,
+                exported_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
+                sha256={p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (enc_path, act_path)},
+                **(provenance or {}))
+    (out / "model.json").write_text(json.dumps(info, indent=2) + "\n")
+    (out / "MODEL.md").write_text(model_card(info))
+    return info
+
+
+def model_card(i: dict) -> str:
+    E = i["encoding_dim"]
+    s = i["size"]
+    tr = i.get("training", {})
+    if tr:
+        train_line = (f"checkpoint `{tr.get('checkpoint')}`: update {tr.get('update')}, {tr.get('agent_steps'):,} agent-steps, "
+                      f"{tr.get('wall_h', 0):.1f} h, curriculum stage {tr.get('stage')} ({tr.get('agents')} agents); rolling "
+                      f"SR {tr.get('sr', float('nan')):.2f}, CR {tr.get('cr', float('nan')):.2f}, "
+                      f"TR {tr.get('tr', float('nan')):.2f}, NCR {tr.get('ncr', float('nan')):.2f} over the last "
+                      f"{tr.get('window_episodes')} training episodes (stochastic policy, training maps).")
+    else:
+        train_line = "untrained weights (export smoke test)."
+    diffs = ", ".join(f"{k} {v:.1e}" for k, v in i["check_max_abs_diff"].items())
+    return f"""# {i['name']} — learned selective communication (paper §IV), ONNX
+
+Contract `{i['contract']}`; exported {i['exported_utc']} UTC by `models/train/export.py`.
+Training state: {train_line}
+
+Network size `{s}` ({i['parameters']:,} parameters): ViT over 25 patches of 6×6 → d={s['d']},
+{s['vit_blocks']} block(s), {s['vit_heads']} heads; neighbour self-attention d={s['d']} with
+{s['nbr_heads']} heads (the paper's 10 does not divide 128: the paper size uses 8); message head 3 FC
+→ 32 (tanh); link head 2 FC → 2-way softmax; aggregator 3 dense + self-attention
+({s['agg_heads']} heads) over [null token, [s_obs_j, m_j]...]; actor 3 FC → 27 logits. Encoding
+width E = 4 + 2·d = **{E}**. Input scaling is inside the graphs: feed the raw features.
+
+## Files
+| file | what |
+|---|---|
+| `encoder.onnx` | per-tick encoder of one agent's own observation |
+| `actor.onnx` | the action head, after the message exchange |
+| `model.json` | sizes, training provenance, ONNX-vs-torch check, sha256 of both graphs |
+
+Both: ONNX opset {i['opset']} (legacy TorchScript exporter), all tensors **float32**, batch axis
+dynamic (`batch`), neighbour axis of the actor dynamic (`k`). Metadata props on both graphs:
+`murmur.contract={i['contract']}`, `murmur.encoding_dim={E}`, `murmur.flat_len=1167`,
+`murmur.msg_dim=32`, `murmur.max_neighbors=32`, `murmur.num_actions=27`,
+`murmur.link_threshold={i['link_threshold']}` — check them at load time.
+Checked with onnxruntime 1.31.1 against PyTorch on fixed inputs (real simulator features and random
+ones, several batch sizes incl. 1, K = 1/3/7/32): max |diff| {diffs} (limit {TOL:g}).
+
+## encoder.onnx
+| | name | shape | meaning |
+|---|---|---|---|
+| in | `features` | [B, 1167] | `murmur_agent::Features::write_flat` of the agent's Observation, unchanged: ego 4, ego token 7, 32 neighbour rows × 7 (nearest first, zero padded), mask 32 (1.0 = valid row), occupancy 900 |
+| out | `message` | [B, 32] | m_i(t): this agent's message of this tick, in (−1, 1). Keep it and serve it from tick t+1 on (MsgReply.message) |
+| out | `link_prob` | [B, 32] | p_link per neighbour **slot** k = the k-th neighbour of the Observation (same order as `Observation.neighbors` / `Features.neighbor_ids`); exactly 0 on padding slots (k ≥ neighbor_count) |
+| out | `encoding` | [B, {E}] | observed-state encoding [s_ego scaled, e_obs, e_occ]; pass to the actor unchanged |
+
+## actor.onnx
+| | name | shape | meaning |
+|---|---|---|---|
+| in | `encoding` | [B, {E}] | the encoder's `encoding` of this tick |
+| in | `nbr_features` | [B, K, 7] | for each received message, the 7-float neighbour row of the *receiver's* features for that sender, i.e. `features[11 + 7·k .. 18 + 7·k]` where k is the sender's slot (raw, unscaled) |
+| in | `messages` | [B, K, 32] | the senders' messages m_j(t−1) (MsgReply.message), row-aligned with `nbr_features` |
+| in | `msg_mask` | [B, K] | 1.0 = use this row, 0.0 = ignore it (no reply, `valid == 0`, padding). Rows with 0 have no effect at all |
+| out | `logits` | [B, 27] | unnormalised scores over `murmur_protocol::ACTIONS` (index = 9·speed_index + turn_index; speed = speed_factor · v_pref) |
+
+Order of the K rows does not matter (the aggregator is permutation invariant); K may differ per
+call (1..=32 checked). **K = 0 is not supported** (onnxruntime's MatMul refuses the empty axis):
+with nothing received pass K = 1 with mask 0 — any K with an all-zero mask gives exactly the same
+"no message" logits. Padding rows (mask 0) may hold anything.
+
+## Per tick, per agent (what training did)
+1. `features` ← Features of Observation(t); run the encoder (batch 1).
+2. Own message m_i(t) ← `message`; serve it to requests from t+1 on. Training computed the
+   message every tick for **every** agent, also agents already arrived or collided, so keep
+   running the encoder for finished agents (they keep serving) if you can.
+3. Links (selective): request slot k iff `link_prob[k] > {i['link_threshold']}` (training sampled a
+   Bernoulli(p_link) per valid slot; > 0.5 is its mode). Broadcast: every valid slot; none: no
+   slot. The reward's communication term counted every request made, answered or not.
+4. Requests carry tick t; replies are m_j(t−1) (the previous tick's message, DESIGN §2). At the
+   first tick of an episode nobody has a message yet (`valid == 0`) → mask 0, as in training.
+5. Actor with the rows of the replies that arrived valid → `logits`; deterministic deployment
+   takes argmax, training sampled Categorical(softmax(logits)).
+6. Finished agents (status ≠ active) do not act.
+
+```text
+flat      = Features::from_observation(&obs)?.to_flat()                 // [1167]
+(m_i, p, enc) = encoder(features = flat[1, 1167])
+serve m_i from tick t+1 on
+links     = [k for k in 0..obs.neighbor_count if p[k] > 0.5]           // selective
+replies   = request(links, tick t)                                      // m_j(t-1), may be invalid
+rows      = [(flat[11+7k .. 18+7k], r.message) for each valid reply r from slot k]
+K         = max(1, rows.len()); pad with (zeros, zeros, mask 0)
+logits    = actor(enc, nbr_features[1,K,7], messages[1,K,32], msg_mask[1,K])
+action    = ACTIONS[argmax(logits)]
+```
+
+## Training (models/train/train.py)
+PPO with parameter sharing over all agents (why not GA3C: synchronous batched rollouts from the
+vectorised Rust simulator on one CPU process, stable clipped updates with the factored action;
+GA3C's asynchronous GPU queues buy nothing on 2 CPU cores). Factored action: 27-way move + one
+Bernoulli link per valid neighbour, log-probabilities summed. Messages of the previous tick,
+recomputed inside each minibatch (minibatch = whole environments × whole rollout) so gradients
+reach the message head through the neighbours' actions. Critic: encoding + aggregator over all
+neighbours' previous-tick messages (same weights). Reward eq. (6) from `murmur_world::reward`
+with n_c = links requested. Collision/arrival terminal, time-out bootstrapped. Curriculum 2 → 4 → 8
+agents on free / intersection / narrow / sparse. Hyper-parameters: `args` in the checkpoint and
+the run directory's `args.json`.
+"""
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--checkpoint", help="a .pt checkpoint of train.py")
+    p.add_argument("--run", help="run name: uses ~/.cache/murmur/train/RUN/latest.pt")
+    p.add_argument("--run-dir", help="run directory: uses RUN_DIR/latest.pt")
+    p.add_argument("--out", required=True, help="output directory (e.g. models/selcomm_small)")
+    p.add_argument("--name", help="model name (default: the output directory's name)")
+    p.add_argument("--untrained", choices=["small", "paper"], help="export fresh weights of this size (tests)")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    out = Path(a.out)
+    name = a.name or out.resolve().name
+    if a.untrained:
+        from network import SIZES
+
+        torch.manual_seed(0)
+        info = export(Net(SIZES[a.untrained]), out, name)
+    else:
+        if a.checkpoint:
+            ck_path = Path(a.checkpoint)
+        else:
+            run_dir = Path(a.run_dir) if a.run_dir else Path.home() / ".cache" / "murmur" / "train" / (a.run or "small")
+            ck_path = run_dir / "latest.pt"
+        if not ck_path.exists():
+            sys.exit(f"export: no checkpoint at {ck_path}")
+        net, ck = load_checkpoint(ck_path)
+        stw = ck.get("window", [])
+        agents_n = sum(e["agents"] for e in stw) or 1
+        bc = sum(e["broadcast"] for e in stw)
+        st = ck["state"]
+        prov = dict(training=dict(
+            checkpoint=str(ck_path), update=st["update"], agent_steps=st["global_step"], wall_h=st["wall"] / 3600,
+            stage=st["stage"], agents=[int(x) for x in ck["args"]["stage_agents"].split(",")][st["stage"]],
+            window_episodes=len(stw),
+            sr=sum(e["arrived"] for e in stw) / agents_n, cr=sum(e["collided"] for e in stw) / agents_n,
+            tr=sum(e["timed_out"] for e in stw) / agents_n,
+            ncr=sum(e["requests"] for e in stw) / bc if bc else float("nan"),
+            args=ck["args"]))
+        info = export(net, out, name, prov)
+    print(f"exported {name} to {out}: encoding_dim {info['encoding_dim']}, check {info['check_max_abs_diff']}")
+
+
+if __name__ == "__main__":
+    main()

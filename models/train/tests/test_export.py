@@ -1,0 +1,58 @@
+"""ONNX export: names, shapes, dtypes, dynamic axes, and onnxruntime == torch within 1e-4."""
+
+import json
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+
+import export
+from network import SIZES, Net
+
+
+def perturbed(size):
+    torch.manual_seed(3)
+    net = Net(SIZES[size])
+    with torch.no_grad():  # larger weights than the init, so the outputs are not near-constant
+        for p in net.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    return net.eval()
+
+
+def test_export_contract_and_numerics(tmp_path):
+    info = export.export(perturbed("small"), tmp_path / "m", "test-small")
+    assert all(v <= 1e-4 for v in info["check_max_abs_diff"].values())
+    E = info["encoding_dim"]
+    assert E == 4 + 2 * 64
+    enc = ort.InferenceSession(str(tmp_path / "m" / "encoder.onnx"), providers=["CPUExecutionProvider"])
+    act = ort.InferenceSession(str(tmp_path / "m" / "actor.onnx"), providers=["CPUExecutionProvider"])
+    sig = lambda xs: [(x.name, x.shape, x.type) for x in xs]  # noqa: E731
+    assert sig(enc.get_inputs()) == [("features", ["batch", 1167], "tensor(float)")]
+    assert sig(enc.get_outputs()) == [("message", ["batch", 32], "tensor(float)"),
+                                      ("link_prob", ["batch", 32], "tensor(float)"),
+                                      ("encoding", ["batch", E], "tensor(float)")]
+    assert sig(act.get_inputs()) == [("encoding", ["batch", E], "tensor(float)"),
+                                     ("nbr_features", ["batch", "k", 7], "tensor(float)"),
+                                     ("messages", ["batch", "k", 32], "tensor(float)"),
+                                     ("msg_mask", ["batch", "k"], "tensor(float)")]
+    assert sig(act.get_outputs()) == [("logits", ["batch", 27], "tensor(float)")]
+    m = onnx.load(str(tmp_path / "m" / "encoder.onnx"))
+    assert m.opset_import[0].version == 17
+    meta = {p.key: p.value for p in m.metadata_props}
+    assert meta["murmur.encoding_dim"] == str(E) and meta["murmur.link_threshold"] == "0.5"
+    card = (tmp_path / "m" / "MODEL.md").read_text()
+    for name in ("features", "message", "link_prob", "encoding", "nbr_features", "messages", "msg_mask", "logits"):
+        assert f"`{name}`" in card
+    assert json.loads((tmp_path / "m" / "model.json").read_text())["contract"] == export.CONTRACT
+    # link_prob is exactly 0 on padding slots; batch 1 works
+    flat = export.sample_features()[:1]
+    _, lp, _ = enc.run(None, {"features": flat})
+    n = int(flat[0, 235:267].sum())
+    assert np.all(lp[0, n:] == 0) and np.all(lp[0, :n] > 0)
+
+
+def test_paper_size_exports(tmp_path):
+    info = export.export(perturbed("paper"), tmp_path / "p", "test-paper")
+    assert info["encoding_dim"] == 4 + 2 * 128
+    assert all(v <= 1e-4 for v in info["check_max_abs_diff"].values())

@@ -1,0 +1,442 @@
+"""PPO training of the paper's selective-communication policy on murmur's simulator.
+
+One file, top to bottom (CleanRL style): hyper-parameters, environment (the Rust `murmur_sim`
+binding), rollout, GAE, PPO update, logging, checkpoints, curriculum.
+
+    python train.py --run-name small                 # ~/.cache/murmur/train/small/
+    python train.py --run-name small --resume        # continue from its latest.pt
+    python train.py --smoke --run-dir /tmp/x         # tiny config, a few updates
+
+Design choices (also in models/<name>/MODEL.md):
+  * PPO, not the paper's GA3C: synchronous batched rollouts fit a vectorised simulator and one
+    CPU process; PPO's clipped objective is stable with the factored action below, and it is the
+    usual choice for multi-agent parameter sharing (MAPPO). GA3C's value is its asynchronous
+    GPU queueing, which we have no use for on 2 CPU cores.
+  * Factored action per agent and tick: a 27-way move (Categorical) and one Bernoulli link per
+    observed neighbour (p_link from the link head); the log-probability is the sum of the move's
+    and of every valid neighbour's link log-probability; entropies likewise (the link entropy with
+    its own small coefficient).
+  * Messages of the PREVIOUS tick, as in the paper and as the swarm serves them (DESIGN §2): at
+    tick t agent i receives m_j(t−1) = message_head(encode(obs_j(t−1))) from every linked j. In
+    the update the messages are recomputed from the stored observations of t−1 inside the same
+    minibatch (minibatches are whole environments over the whole rollout), so the policy gradient
+    of agent i reaches j's message generator. At an episode's first tick there is no previous
+    message (mask 0), exactly like an invalid MsgReply. Every agent, also one already arrived or
+    collided, makes a message every tick (finished agents keep serving).
+  * Critic: the encoding plus the aggregation of ALL observed neighbours' previous-tick messages
+    through the same aggregator (centralised information, only at training time).
+  * Reward: eq. (6) computed in Rust, with the number of links the agent requested that tick as
+    n_c. Collisions and arrivals end the agent's episode (terminal); a time-out is a truncation,
+    bootstrapped with the agent's value at its last state.
+  * Curriculum: 2 → 4 → 8 agents over free / intersection / narrow / sparse (env e runs
+    scenarios[e % 4]); a stage ends after its agent-step budget, or earlier when the rolling
+    success rate reaches `promote_sr`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import math
+import os
+import random
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import murmur_sim  # noqa: E402
+from network import FLAT_LEN, MAX_NEIGHBORS, SIZES, Net, param_count  # noqa: E402
+from plot import write_curves  # noqa: E402
+
+
+# ---------------------------------------------------------------------------------------------
+# Hyper-parameters
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Args:
+    run_name: str = "small"
+    run_dir: str = ""  # default: ~/.cache/murmur/train/<run_name>
+    resume: bool = False
+    size: str = "small"  # network size: small | paper
+    seed: int = 1
+    threads: int = 1  # torch intra-op threads (2 is slower than 1 on the contended 2-core box)
+    # curriculum: agents per stage, environments per stage, agent-step budget per stage
+    scenarios: str = "free,intersection,narrow,sparse"
+    stage_agents: str = "2,4,8"
+    stage_envs: str = "32,16,8"  # 64 rows (agents) per tick in every stage
+    stage_steps: str = "2e6,4e6,0"  # 0 = until total_steps
+    promote_sr: float = 0.9  # leave a stage early at this rolling SR ...
+    promote_min_frac: float = 0.25  # ... once this fraction of its budget is spent
+    total_steps: float = 5e7  # agent-steps over all stages
+    max_ticks: int = 500
+    # PPO
+    rollout: int = 64  # ticks per update (x 64 rows = 4096 agent-steps at most)
+    epochs: int = 4
+    minibatches: int = 4  # split over environments
+    lr: float = 3e-4
+    anneal_lr: bool = False
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    ent_coef: float = 0.01
+    link_ent_coef: float = 0.001
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float = 0.05  # stop the epochs of an update early beyond this KL (0 = never)
+    # bookkeeping
+    window: int = 200  # episodes in the rolling metrics
+    ckpt_every: int = 25  # updates
+    ckpt_minutes: float = 8.0  # ... and after the first update that ends this long after the last
+    keep_ckpts: int = 3
+    plot_every: int = 10
+    max_updates: int = 0  # stop after this many updates in total (0 = until total_steps)
+    smoke: bool = False
+
+
+SMOKE = dict(
+    stage_envs="2,2,1", stage_steps="96,160,0", total_steps=1e9, rollout=16, epochs=2,
+    minibatches=2, max_updates=4, ckpt_every=2, plot_every=2, window=20, max_ticks=12,
+)
+
+
+def parse_args(argv=None) -> Args:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
+        else:
+            typ = {"int": int, "float": float, "str": str}.get(f.type, str)
+            p.add_argument(flag, type=typ, default=None)
+    ns = p.parse_args(argv)
+    given = {k: v for k, v in vars(ns).items() if v is not None}
+    args = Args()
+    if given.get("smoke"):
+        args = dataclasses.replace(args, **SMOKE)
+    return dataclasses.replace(args, **given)
+
+
+def floats(s: str):
+    return [float(x) for x in s.split(",")]
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkpoints (atomic; latest.pt + the last `keep_ckpts` numbered ones)
+# ---------------------------------------------------------------------------------------------
+def save_checkpoint(run_dir: Path, state: dict, keep: int) -> Path:
+    path = run_dir / f"ckpt_{state['state']['update']:07d}.pt"
+    tmp = run_dir / ".tmp.pt"
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+    torch.save(state, tmp)
+    os.replace(tmp, run_dir / "latest.pt")
+    for old in sorted(run_dir.glob("ckpt_*.pt"))[:-keep]:
+        old.unlink()
+    return path
+
+
+CSV_FIELDS = [
+    "update", "agent_steps", "wall_s", "stage", "agents", "episodes", "ep_return", "sr", "cr", "tr",
+    "ncr", "path_ratio", "pg_loss", "v_loss", "entropy", "link_entropy", "link_rate", "approx_kl",
+    "clipfrac", "explained_var", "sps", "lr",
+]
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    run_dir = Path(args.run_dir or Path.home() / ".cache" / "murmur" / "train" / args.run_name).expanduser()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(args.threads)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # already set (main() called twice in one process, e.g. by tests)
+        pass
+
+    stage_agents = [int(x) for x in args.stage_agents.split(",")]
+    stage_envs = [int(x) for x in args.stage_envs.split(",")]
+    stage_budget = floats(args.stage_steps)
+    scenarios = args.scenarios.split(",")
+    assert len(stage_agents) == len(stage_envs) == len(stage_budget), "one value per stage"
+
+    # ---- network, optimiser, state (fresh or resumed) ----------------------------------------
+    net = Net(SIZES[args.size])
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
+    st = dict(update=0, global_step=0, stage=0, stage_step=0, wall=0.0, episodes=0)
+    window = deque(maxlen=args.window)
+    if args.resume and (run_dir / "latest.pt").exists():
+        ck = torch.load(run_dir / "latest.pt", weights_only=False)
+        if ck["args"]["size"] != args.size:
+            sys.exit(f"--resume: checkpoint has size {ck['args']['size']}, not {args.size}")
+        net.load_state_dict(ck["net"])
+        opt.load_state_dict(ck["opt"])
+        st = ck["state"]
+        window.extend(ck["window"])
+        torch.set_rng_state(ck["torch_rng"])
+        np.random.set_state(ck["np_rng"])
+        random.setstate(ck["py_rng"])
+        print(f"resumed {run_dir / 'latest.pt'} at update {st['update']}, {st['global_step']} agent-steps, stage {st['stage']}")
+    else:
+        if args.resume:
+            print(f"--resume: no {run_dir / 'latest.pt'} yet, starting fresh")
+        random.seed(args.seed)
+        np.random.seed(args.seed)
+        torch.manual_seed(args.seed)
+        if (run_dir / "train.csv").exists():  # a fresh run replaces the old curve (train.log is appended)
+            (run_dir / "train.csv").unlink()
+    (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
+    csv_path = run_dir / "train.csv"
+    new_csv = not csv_path.exists()
+    csv_file = open(csv_path, "a", newline="")
+    writer = csv.DictWriter(csv_file, fieldnames=CSV_FIELDS)
+    if new_csv:
+        writer.writeheader()
+    print(f"run dir {run_dir}; net {args.size} {SIZES[args.size]} ({param_count(net)} parameters); threads {args.threads}")
+
+    def make_env(stage: int):
+        seed = (args.seed * 1_000_003 + st["update"] * 10_007 + stage * 7) % (2**62)
+        return murmur_sim.BatchEnv(scenarios, n_envs=stage_envs[stage], agents=stage_agents[stage], seed=seed,
+                                   max_ticks=args.max_ticks)
+
+    def checkpoint():
+        state = dict(net=net.state_dict(), opt=opt.state_dict(), state=dict(st), window=list(window),
+                     args=dataclasses.asdict(args), size=SIZES[args.size].to_dict(),
+                     torch_rng=torch.get_rng_state(), np_rng=np.random.get_state(), py_rng=random.getstate())
+        return save_checkpoint(run_dir, state, args.keep_ckpts)
+
+    T = args.rollout
+    t_start = time.time() - st["wall"]
+    last_ckpt, last_ckpt_update = time.time(), st["update"]
+    updates_this_run = 0
+    env = None
+    while True:
+        # ---- curriculum ----------------------------------------------------------------------
+        if args.max_updates and st["update"] >= args.max_updates:
+            break
+        if st["global_step"] >= args.total_steps:
+            break
+        s = st["stage"]
+        if env is None or env.agents != stage_agents[s]:
+            env = make_env(s)
+            obs = env.reset()
+            N, A, n_envs = env.n_rows, env.agents, env.n_envs
+            X = torch.zeros(T + 1, N, FLAT_LEN)  # X[0]: observation of the tick before the rollout
+            prev_msg = torch.zeros(N, 32)
+            print(f"stage {s}: {A} agents x {n_envs} envs ({N} rows), scenarios {env.env_scenarios[:len(scenarios)]}")
+        if args.anneal_lr:
+            opt.param_groups[0]["lr"] = args.lr * max(0.05, 1.0 - st["global_step"] / args.total_steps)
+
+        # ---- rollout -------------------------------------------------------------------------
+        NB = torch.full((T, N, MAX_NEIGHBORS), -1, dtype=torch.long)
+        PREV_OK = torch.zeros(T, N, dtype=torch.bool)
+        ACTIVE = torch.zeros(T, N, dtype=torch.bool)
+        ACT = torch.zeros(T, N, dtype=torch.long)
+        LINKS = torch.zeros(T, N, MAX_NEIGHBORS, dtype=torch.bool)
+        LOGP = torch.zeros(T, N)
+        VAL = torch.zeros(T, N)
+        REW = torch.zeros(T, N)
+        DONE = torch.zeros(T, N, dtype=torch.bool)
+        TRUNC = torch.zeros(T, N, dtype=torch.bool)
+        KMAX = torch.zeros(T, dtype=torch.long)
+        finished = []
+        links_sent = links_possible = 0
+        t_roll = time.time()
+        for t in range(T):
+            flat = torch.from_numpy(obs["features"])
+            X[t + 1] = flat
+            nb = torch.from_numpy(obs["nbr_rows"])
+            NB[t] = nb
+            PREV_OK[t] = torch.from_numpy(obs["tick"] > 0)
+            active = torch.from_numpy(obs["status"] == 0)
+            ACTIVE[t] = active
+            k = max(1, int(obs["nbr_count"].max()))
+            KMAX[t] = k
+            with torch.no_grad():
+                enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
+                lp = F.log_softmax(link_logits, dim=-1)  # [N, k, 2]
+                valid = (mask > 0) & active[:, None]
+                links = (torch.rand(N, k) < lp[..., 1].exp()) & valid
+                nbk = nb[:, :k]
+                base = (nbk >= 0) & PREV_OK[t][:, None]
+                m_nb = prev_msg[nbk.clamp(min=0)]
+                logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
+                dist = torch.distributions.Categorical(logits=logits)
+                a = dist.sample()
+                link_lp = torch.where(links, lp[..., 1], lp[..., 0]) * valid
+                LOGP[t] = dist.log_prob(a) + link_lp.sum(1)
+                VAL[t] = net.value(enc, nbr, m_nb, base.float())
+            prev_msg = msg
+            ACT[t] = a
+            LINKS[t, :, :k] = links
+            n_links = links.sum(1)
+            links_sent += int(n_links.sum())
+            links_possible += int(valid.sum())
+            obs = env.step(a.numpy().astype(np.int64), n_links.numpy().astype(np.int64))
+            REW[t] = torch.from_numpy(obs["reward"])
+            DONE[t] = torch.from_numpy(obs["done"])
+            TRUNC[t] = torch.from_numpy(obs["done"] & (obs["outcome"] == 3))
+            finished += env.pop_episodes()
+        # bootstrap value of the observation after the last tick
+        flat = torch.from_numpy(obs["features"])
+        nb = torch.from_numpy(obs["nbr_rows"])
+        k = max(1, int(obs["nbr_count"].max()))
+        with torch.no_grad():
+            enc, _, _, nbr, _ = net.encode(flat, k, skip_empty=True)
+            base = (nb[:, :k] >= 0) & torch.from_numpy(obs["tick"] > 0)[:, None]
+            next_value = net.value(enc, nbr, prev_msg[nb[:, :k].clamp(min=0)], base.float())
+        t_roll = time.time() - t_roll
+
+        # ---- GAE (per row; inactive ticks carry no signal) ------------------------------------
+        adv = torch.zeros(T, N)
+        last = torch.zeros(N)
+        for t in reversed(range(T)):
+            nv = next_value if t == T - 1 else VAL[t + 1]
+            nv = torch.where(TRUNC[t], VAL[t], nv)  # time-out: bootstrap with its own value
+            cont = (~DONE[t]).float()
+            boot = torch.where(TRUNC[t], torch.ones(N), cont)
+            delta = REW[t] + args.gamma * nv * boot - VAL[t]
+            last = delta + args.gamma * args.gae_lambda * cont * last
+            last = last * ACTIVE[t]
+            adv[t] = last
+        RET = adv + VAL
+
+        # ---- PPO update (minibatches = whole environments over the whole rollout) ------------
+        t_upd = time.time()
+        stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[])
+        rows_of = torch.arange(N).reshape(n_envs, A)
+        mb_envs = max(1, n_envs // args.minibatches)
+        stop = False
+        for epoch in range(args.epochs):
+            perm = torch.randperm(n_envs)
+            for start in range(0, n_envs, mb_envs):
+                envs = perm[start:start + mb_envs]
+                rows = rows_of[envs].reshape(-1)
+                R = rows.numel()
+                lut = torch.full((N,), -1, dtype=torch.long)
+                lut[rows] = torch.arange(R)
+                k = int(KMAX.max())
+                enc, msg, link_logits, nbr, mask = net.encode(X[:, rows].reshape(-1, FLAT_LEN), k, skip_empty=True)
+                E = enc.shape[1]
+                enc = enc.reshape(T + 1, R, E)[1:].reshape(T * R, E)
+                prev = msg.reshape(T + 1, R, 32)[:-1]  # messages of tick t-1 for ticks 0..T-1
+                link_logits = link_logits.reshape(T + 1, R, k, 2)[1:].reshape(T * R, k, 2)
+                nbr = nbr.reshape(T + 1, R, k, 7)[1:].reshape(T * R, k, 7)
+                mask = mask.reshape(T + 1, R, k)[1:].reshape(T * R, k)
+                nbk = NB[:, rows, :k]  # [T, R, k] global rows
+                local = torch.where(nbk >= 0, lut[nbk.clamp(min=0)], torch.zeros_like(nbk))
+                tix = torch.arange(T)[:, None, None].expand_as(local)
+                m_nb = prev[tix, local].reshape(T * R, k, 32)
+                base = ((nbk >= 0) & PREV_OK[:, rows, None]).reshape(T * R, k)
+                links = LINKS[:, rows, :k].reshape(T * R, k)
+                act = ACTIVE[:, rows].reshape(-1)
+                logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
+                values = net.value(enc, nbr, m_nb, base.float())
+                dist = torch.distributions.Categorical(logits=logits)
+                lp = F.log_softmax(link_logits, dim=-1)
+                valid = (mask > 0) & act[:, None]
+                link_lp = (torch.where(links, lp[..., 1], lp[..., 0]) * valid).sum(1)
+                newlogp = dist.log_prob(ACT[:, rows].reshape(-1)) + link_lp
+                link_ent = (-(lp.exp() * lp).sum(-1) * valid).sum(1)
+                oldlogp = LOGP[:, rows].reshape(-1)
+                b_adv = adv[:, rows].reshape(-1)
+                b_ret = RET[:, rows].reshape(-1)
+                n_act = act.sum().clamp(min=1)
+                am = act.float()
+                mean = (b_adv * am).sum() / n_act
+                std = (((b_adv - mean) ** 2 * am).sum() / n_act).sqrt()
+                nadv = (b_adv - mean) / (std + 1e-8)
+                logratio = newlogp - oldlogp
+                ratio = logratio.exp()
+                pg = torch.max(-nadv * ratio, -nadv * ratio.clamp(1 - args.clip, 1 + args.clip))
+                pg_loss = (pg * am).sum() / n_act
+                v_loss = 0.5 * (((values - b_ret) ** 2) * am).sum() / n_act
+                ent = (dist.entropy() * am).sum() / n_act
+                lent = (link_ent * am).sum() / n_act
+                loss = pg_loss + args.vf_coef * v_loss - args.ent_coef * ent - args.link_ent_coef * lent
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    kl = ((((ratio - 1) - logratio) * am).sum() / n_act).item()
+                    cf = ((((ratio - 1).abs() > args.clip).float() * am).sum() / n_act).item()
+                for key, v in zip(("pg", "v", "ent", "lent", "kl", "cf"),
+                                  (pg_loss.item(), v_loss.item(), ent.item(), lent.item(), kl, cf)):
+                    stats[key].append(v)
+                if args.target_kl and kl > args.target_kl:
+                    stop = True
+                    break
+            if stop:
+                break
+        t_upd = time.time() - t_upd
+        X[0] = X[T]  # the last observation becomes the "previous tick" of the next rollout
+
+        # ---- bookkeeping, logging ------------------------------------------------------------
+        steps = int(ACTIVE.sum())
+        st["update"] += 1
+        st["global_step"] += steps
+        st["stage_step"] += steps
+        st["episodes"] += len(finished)
+        st["wall"] = time.time() - t_start
+        updates_this_run += 1
+        window.extend(finished)
+        agents_n = sum(e["agents"] for e in window) or 1
+        ratio_of = lambda key: sum(e[key] for e in window) / agents_n  # noqa: E731
+        sr, cr, tr = ratio_of("arrived"), ratio_of("collided"), ratio_of("timed_out")
+        bc = sum(e["broadcast"] for e in window)
+        ncr = sum(e["requests"] for e in window) / bc if bc else float("nan")
+        prs = [e["path_ratio"] for e in window if e["arrived"] and math.isfinite(e["path_ratio"])]
+        ret = float(np.mean([e["mean_return"] for e in window])) if window else float("nan")
+        y, yhat = RET[ACTIVE], VAL[ACTIVE]
+        ev = float(1 - (y - yhat).var() / y.var()) if y.numel() > 1 and y.var() > 0 else float("nan")
+        sps = steps / (t_roll + t_upd)
+        row = dict(update=st["update"], agent_steps=st["global_step"], wall_s=round(st["wall"], 1), stage=s, agents=A,
+                   episodes=st["episodes"], ep_return=ret, sr=sr, cr=cr, tr=tr, ncr=ncr,
+                   path_ratio=float(np.mean(prs)) if prs else float("nan"),
+                   pg_loss=np.mean(stats["pg"]), v_loss=np.mean(stats["v"]), entropy=np.mean(stats["ent"]),
+                   link_entropy=np.mean(stats["lent"]), link_rate=links_sent / max(1, links_possible),
+                   approx_kl=np.mean(stats["kl"]), clipfrac=np.mean(stats["cf"]), explained_var=ev, sps=sps,
+                   lr=opt.param_groups[0]["lr"])
+        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        csv_file.flush()
+        print(f"upd {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:7.1f} min | stage {s} ({A} ag) "
+              f"| ret {ret:+.3f} SR {sr:.2f} CR {cr:.2f} TR {tr:.2f} NCR {ncr:.2f} | pg {row['pg_loss']:+.4f} "
+              f"v {row['v_loss']:.4f} ent {row['entropy']:.2f} kl {row['approx_kl']:.4f} | {sps:,.0f} sps "
+              f"(roll {t_roll:.1f}s upd {t_upd:.1f}s)", flush=True)
+
+        # ---- curriculum: advance the stage --------------------------------------------------
+        budget = stage_budget[s]
+        last_stage = s == len(stage_agents) - 1
+        full = len(window) >= min(args.window, 50)
+        if not last_stage and ((budget and st["stage_step"] >= budget) or
+                               (full and sr >= args.promote_sr and st["stage_step"] >= args.promote_min_frac * budget)):
+            st["stage"] += 1
+            st["stage_step"] = 0
+            window.clear()
+            print(f"curriculum: stage {s} -> {st['stage']} after {st['global_step']:,} agent-steps (SR {sr:.2f})")
+
+        if st["update"] % args.plot_every == 0:
+            write_curves(str(csv_path), str(run_dir / "train.png"), f"{args.run_name} ({args.size})")
+        if st["update"] % args.ckpt_every == 0 or time.time() - last_ckpt >= 60 * args.ckpt_minutes:
+            path = checkpoint()
+            last_ckpt, last_ckpt_update = time.time(), st["update"]
+            print(f"checkpoint {path}", flush=True)
+
+    if updates_this_run:
+        write_curves(str(csv_path), str(run_dir / "train.png"), f"{args.run_name} ({args.size})")
+        if last_ckpt_update != st["update"]:
+            print(f"checkpoint {checkpoint()}")
+    csv_file.close()
+    print(f"done: {st['update']} updates, {st['global_step']:,} agent-steps, {st['wall'] / 60:.1f} min; run dir {run_dir}")
+
+
+if __name__ == "__main__":
+    main()

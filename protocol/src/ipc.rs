@@ -1,0 +1,86 @@
+//! iceoryx2 set-up shared by the world and the agents: one configuration sized for the swarm,
+//! quiet logs, and nodes that leave signal handling to us.
+
+use iceoryx2::config::Config;
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::prelude::*;
+
+/// A failure of the shared-memory layer, with what was being attempted.
+#[derive(Debug, thiserror::Error)]
+#[error("iceoryx2: {what}: {detail}")]
+pub struct IpcError {
+    pub what: String,
+    pub detail: String,
+}
+
+impl IpcError {
+    pub fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
+        Self {
+            what: what.into(),
+            detail: format!("{detail:?}"),
+        }
+    }
+}
+
+/// Nodes one swarm of `agents` may open on any one service: every agent runs two nodes (its
+/// decision loop and its message server), plus the world and some slack for tools.
+pub fn max_nodes(agents: usize) -> usize {
+    2 * agents + 4
+}
+
+/// A configuration whose defaults fit a swarm of `agents` (iceoryx2's defaults, 8 clients and
+/// 20 nodes per service, are too few for 64 agents). Passing it explicitly also avoids the
+/// config-file lookup and its warning.
+pub fn config(agents: usize) -> Config {
+    let n = max_nodes(agents);
+    let mut cfg = Config::default();
+    cfg.defaults.publish_subscribe.max_nodes = n;
+    cfg.defaults.publish_subscribe.max_subscribers = 4;
+    cfg.defaults.publish_subscribe.max_publishers = 2;
+    cfg.defaults.request_response.max_nodes = n;
+    cfg.defaults.request_response.max_clients = n;
+    cfg.defaults.request_response.max_servers = 1;
+    cfg.defaults.event.max_nodes = n;
+    cfg.defaults.event.max_notifiers = n;
+    cfg.defaults.event.max_listeners = 2;
+    cfg
+}
+
+/// Keeps iceoryx2's console logger to errors unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn quiet_logs() {
+    set_log_level_from_env_or(LogLevel::Error);
+}
+
+/// A node for inter-process services. Signal handling is ours (the world reaps its children
+/// on SIGINT/SIGTERM; an agent must die on SIGTERM like any process).
+pub fn node(name: &str, cfg: &Config) -> Result<Node<ipc::Service>, IpcError> {
+    let node_name =
+        NodeName::new(name).map_err(|e| IpcError::new(format!("node name {name}"), e))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(cfg)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| IpcError::new(format!("creating node {name}"), e))
+}
+
+/// A service name, checked.
+pub fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(name).map_err(|e| IpcError::new(format!("service name {name}"), e))
+}
+
+/// A WaitSet that leaves signals alone (see [`node`]).
+pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| IpcError::new("creating waitset", e))
+}
+
+/// Whether the node `id` is still alive (false when dead or gone).
+pub fn node_alive(cfg: &Config, id: UniqueNodeId) -> bool {
+    matches!(
+        Node::<ipc::Service>::state_of(cfg, id),
+        Ok(Some(NodeState::Alive(_)))
+    )
+}

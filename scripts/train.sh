@@ -1,0 +1,96 @@
+#!/usr/bin/env bash
+# Training pipeline of the learned policy (models/train, models/binding).
+#
+#   scripts/train.sh [TRAIN.PY ARGS]           build, then python models/train/train.py ARGS (foreground)
+#   scripts/train.sh --background [ARGS]       same, detached: nohup nice -n 19, log in the run dir
+#   scripts/train.sh --export [EXPORT.PY ARGS] build, then python models/train/export.py ARGS
+#   scripts/train.sh --test                    build, then the pytest suite of models/train/tests
+#   scripts/train.sh --smoke                   --test, then a tiny training (3 curriculum stages),
+#                                              a resume, and an ONNX export + check (a few minutes)
+#
+# Every mode first runs scripts/setup_python.sh (idempotent) and installs
+# models/train/requirements.txt into that venv, then builds the `murmur_sim` binding with maturin
+# into it. Cargo builds go to $MURMUR_PY_TARGET (default: ../target-py next to the repo, so the
+# binding never blocks the workspace's own target/), niced, with at most 2 jobs.
+# Run directories: ~/.cache/murmur/train/<run-name>/ (checkpoints latest.pt + ckpt_*.pt,
+# train.csv, train.png, train.log, args.json). Resume with --resume and the same --run-name.
+set -euo pipefail
+CALLER_PWD=$(pwd)
+cd "$(dirname "$0")/.."
+REPO=$(pwd -P)
+CACHE=${MURMUR_CACHE:-$HOME/.cache/murmur}
+export CARGO_TARGET_DIR=${MURMUR_PY_TARGET:-$(dirname "$REPO")/target-py}
+export CARGO_BUILD_JOBS=${CARGO_BUILD_JOBS:-2}
+say() { printf 'train.sh: %s\n' "$*" >&2; }
+die() { printf 'train.sh: ERROR: %s\n' "$*" >&2; exit 1; }
+
+MODE=train
+case "${1:-}" in
+  --smoke | --test | --export | --background) MODE=${1#--}; shift ;;
+esac
+
+# 1. Python env (+ our extra pins).
+scripts/setup_python.sh >&2 || die "scripts/setup_python.sh failed"
+VENV=$CACHE/venv
+PY=$VENV/bin/python
+[ -x "$PY" ] || die "no python at $PY after setup_python.sh"
+mapfile -t REQS < <(grep -vE '^\s*(#|$)' models/train/requirements.txt)
+if ! "$PY" -m pip install --quiet --no-index --find-links "$CACHE/wheels" --no-warn-conflicts "${REQS[@]}" 2>/dev/null; then
+  say "downloading ${REQS[*]} into $CACHE/wheels"
+  "$PY" -m pip download --quiet --only-binary=:all: -d "$CACHE/wheels" "${REQS[@]}" || die "pip download failed"
+  "$PY" -m pip install --quiet --no-index --find-links "$CACHE/wheels" --no-warn-conflicts "${REQS[@]}" ||
+    die "pip install of models/train/requirements.txt failed"
+fi
+
+# 2. The binding (pyo3 module into the venv) and the Rust reference binary of the tests.
+say "building murmur_sim into $VENV (target $CARGO_TARGET_DIR)"
+VIRTUAL_ENV=$VENV PATH="$VENV/bin:$PATH" nice -n 10 maturin develop --release --quiet \
+  -m models/binding/Cargo.toml >&2 || die "maturin develop failed"
+if [ "$MODE" = test ] || [ "$MODE" = smoke ]; then
+  nice -n 10 cargo build --release --quiet -p murmur-py --no-default-features --bin murmur-features >&2 ||
+    die "cargo build of murmur-features failed"
+  export MURMUR_FEATURES_BIN=$CARGO_TARGET_DIR/release/murmur-features
+fi
+
+# Paths given by the caller (--out, --run-dir, --checkpoint) are relative to where it stood.
+cd "$CALLER_PWD"
+TRAIN=$REPO/models/train
+case "$MODE" in
+  train) exec nice -n 10 "$PY" "$TRAIN/train.py" "$@" ;;
+  export) exec nice -n 10 "$PY" "$TRAIN/export.py" "$@" ;;
+  background)
+    RUN=small
+    RUN_DIR=
+    prev=
+    for a in "$@"; do
+      case "$prev" in --run-name) RUN=$a ;; --run-dir) RUN_DIR=$a ;; esac
+      case "$a" in --run-name=*) RUN=${a#*=} ;; --run-dir=*) RUN_DIR=${a#*=} ;; esac
+      prev=$a
+    done
+    RUN_DIR=${RUN_DIR:-$CACHE/train/$RUN}
+    mkdir -p "$RUN_DIR"
+    nohup nice -n 19 "$PY" -u "$TRAIN/train.py" "$@" >>"$RUN_DIR/train.log" 2>&1 </dev/null &
+    pid=$!
+    echo "$pid" >"$RUN_DIR/train.pid"
+    say "training in the background: pid $pid, log $RUN_DIR/train.log"
+    echo "$pid"
+    ;;
+  test) exec nice -n 10 "$PY" -m pytest -q "$TRAIN/tests" ;;
+  smoke)
+    T0=$(date +%s)
+    nice -n 10 "$PY" -m pytest -q "$TRAIN/tests" || die "pytest failed"
+    TMP=$(mktemp -d /tmp/murmur-smoke.XXXXXX)
+    trap 'rm -rf "$TMP"' EXIT
+    say "smoke training in $TMP"
+    nice -n 10 "$PY" "$TRAIN/train.py" --smoke --run-name smoke --run-dir "$TMP/run" || die "smoke training failed"
+    nice -n 10 "$PY" "$TRAIN/train.py" --smoke --run-name smoke --run-dir "$TMP/run" --resume --max-updates 6 ||
+      die "smoke resume failed"
+    grep -q '^6,' "$TMP/run/train.csv" || die "resume did not continue to update 6"
+    nice -n 10 "$PY" "$TRAIN/export.py" --run-dir "$TMP/run" --out "$TMP/model" --name smoke || die "export failed"
+    for f in encoder.onnx actor.onnx MODEL.md model.json; do
+      [ -s "$TMP/model/$f" ] || die "export wrote no $f"
+    done
+    [ -s "$TMP/run/train.png" ] || die "no training curve"
+    say "smoke passed in $(($(date +%s) - T0)) s"
+    ;;
+esac

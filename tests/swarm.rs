@@ -1,0 +1,631 @@
+//! The multi-process swarm as a user runs it: real `murmur`, `murmur-world` and `murmur-agent`
+//! processes over iceoryx2, each test with its own run id (tests run in parallel).
+//!
+//! The binaries are looked up next to `murmur` (target/<profile>/); `cargo test --workspace`
+//! builds them all. Tests b (NCR) and c (dropped replies) live with the agent's tests.
+
+use iceoryx2::prelude::*;
+use murmur_agent::{PolicyKind, make_policy};
+use murmur_protocol::{Action, AgentStatus, RunId, ipc as mipc};
+use murmur_world::scenario::{ScenarioOptions, resolve};
+use murmur_world::swarm::recording::{self, Recording};
+use murmur_world::{EpisodeOutcome, metrics, run_episode};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+fn bin_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_murmur"))
+        .parent()
+        .expect("murmur has a directory")
+        .to_path_buf()
+}
+
+/// A workspace binary beside `murmur`, or a failure that says how to build it.
+fn binary(name: &str, package: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.is_file(),
+        "{} is not built: run `cargo build -p {package}` (or `cargo test --workspace`)",
+        p.display()
+    );
+    p
+}
+
+fn world_bin() -> PathBuf {
+    binary("murmur-world", "murmur-world")
+}
+
+fn agent_bin() -> PathBuf {
+    binary("murmur-agent", "murmur-agent")
+}
+
+/// A run id no other test (or test process) uses.
+fn run_id(tag: &str) -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .subsec_nanos();
+    format!(
+        "t{tag}-{}-{}-{nanos}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+fn out_dir(run: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("murmur-swarm-{run}"));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// Pids of live processes (other than this one) whose command line mentions `run`.
+fn processes_of(run: &str) -> Vec<u32> {
+    let me = std::process::id();
+    let mut pids = vec![];
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if pid == me {
+            continue;
+        }
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline"))
+            && String::from_utf8_lossy(&cmd).contains(run)
+        {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+fn wait_for(child: &mut Child, limit: Duration, what: &str) -> ExitStatus {
+    let until = Instant::now() + limit;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() >= until {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn output_within(mut cmd: Command, limit: Duration, what: &str) -> Output {
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawning {what}: {e}"));
+    // Drain the pipes on threads so a chatty child never blocks.
+    let mut so = child.stdout.take().unwrap();
+    let mut se = child.stderr.take().unwrap();
+    let ho = std::thread::spawn(move || {
+        let mut v = vec![];
+        std::io::Read::read_to_end(&mut so, &mut v).unwrap();
+        v
+    });
+    let he = std::thread::spawn(move || {
+        let mut v = vec![];
+        std::io::Read::read_to_end(&mut se, &mut v).unwrap();
+        v
+    });
+    let status = wait_for(&mut child, limit, what);
+    Output {
+        status,
+        stdout: ho.join().unwrap(),
+        stderr: he.join().unwrap(),
+    }
+}
+
+/// `murmur run ARGS --run-id RUN --out OUT`, with a time limit.
+fn murmur_run(run: &str, out: &Path, args: &[&str]) -> Output {
+    world_bin();
+    agent_bin();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_murmur"));
+    cmd.arg("run")
+        .args(args)
+        .args(["--run-id", run, "--out"])
+        .arg(out);
+    output_within(cmd, Duration::from_secs(180), "murmur run")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn assert_ok(o: &Output, what: &str) {
+    assert!(
+        o.status.success(),
+        "{what}: {}\nstdout:\n{}\nstderr:\n{}",
+        o.status,
+        text(&o.stdout),
+        text(&o.stderr)
+    );
+}
+
+fn summary(out: &Path) -> Value {
+    let s = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&s).expect("summary.json is JSON")
+}
+
+/// The same episode in this process: ORCA per agent, exactly as the in-process runner does it.
+fn in_process(n: usize, seed: u64) -> (murmur_world::Scenario, murmur_world::EpisodeResult) {
+    let scenario = resolve(
+        "circle",
+        &ScenarioOptions {
+            agents: Some(n),
+            seed,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut policies: Vec<_> = (0..n as u32)
+        .map(|i| make_policy(PolicyKind::Orca, i).expect("orca"))
+        .collect();
+    let result = run_episode(&scenario, |obs| {
+        policies[obs.agent_id as usize]
+            .decide(obs)
+            .map(|d| d.to_action(obs))
+    })
+    .unwrap();
+    (scenario, result)
+}
+
+/// Every tick's positions of the recording equal the in-process runner's, bit for bit.
+fn assert_same_as_in_process(rec: &Recording, n: usize, seed: u64, s: &Value) {
+    let (scenario, expected) = in_process(n, seed);
+    assert_eq!(rec.scenario, scenario, "the swarm ran another scenario");
+    let got = rec.trajectory();
+    assert_eq!(
+        got.positions.len(),
+        expected.trajectory.positions.len(),
+        "episode length differs from the in-process runner"
+    );
+    for (t, (a, b)) in got
+        .positions
+        .iter()
+        .zip(&expected.trajectory.positions)
+        .enumerate()
+    {
+        assert_eq!(a, b, "positions differ at tick {t}");
+        assert_eq!(rec.frames[t].tick as usize, t);
+    }
+    assert_eq!(got.final_status, expected.trajectory.final_status);
+    let m = metrics(std::slice::from_ref::<EpisodeOutcome>(&expected.outcome));
+    assert_eq!(s["sr"].as_f64(), Some(m.sr));
+    assert_eq!(s["cr"].as_f64(), Some(m.cr));
+    assert_eq!(s["tg_total"].as_f64(), m.tg_total);
+    assert_eq!(s["tg_agent"].as_f64(), m.tg_agent);
+    assert_eq!(s["ticks"].as_u64(), Some(u64::from(expected.outcome.ticks)));
+}
+
+const SUMMARY_KEYS: &[&str] = &[
+    "scenario",
+    "agents",
+    "policy",
+    "comm",
+    "mode",
+    "seed",
+    "ticks",
+    "sr",
+    "cr",
+    "tr",
+    "tg_total",
+    "tg_agent",
+    "path_ratio",
+    "ncr",
+    "requests",
+    "latency_us",
+    "cycle_ms",
+    "deadline_misses",
+    "bytes_per_tick",
+    "faults",
+    "crashed",
+    "decision_us",
+    "comm_wait_us",
+    "cycle_share_p99",
+    "cpu",
+    "wall_s",
+];
+
+/// (a) Lockstep ORCA over processes = the in-process runner, every tick, exactly.
+#[test]
+fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
+    let run = run_id("a");
+    let out = out_dir(&run);
+    let o = murmur_run(
+        &run,
+        &out,
+        &[
+            "--scenario",
+            "circle",
+            "--agents",
+            "8",
+            "--policy",
+            "orca",
+            "--comm",
+            "none",
+            "--mode",
+            "lockstep",
+            "--seed",
+            "3",
+        ],
+    );
+    assert_ok(&o, "murmur run");
+    assert!(text(&o.stdout).contains("| circle | 8 | orca | none | lockstep |"));
+    let s = summary(&out);
+    let mut keys: Vec<&str> = s.as_object().unwrap().keys().map(String::as_str).collect();
+    keys.sort();
+    let mut want = SUMMARY_KEYS.to_vec();
+    want.sort();
+    assert_eq!(keys, want, "summary.json keys");
+    for k in ["sent", "answered", "dropped", "timed_out"] {
+        assert!(s["requests"][k].is_u64(), "requests.{k}");
+    }
+    for k in ["observations", "requests", "replies", "total", "broadcast"] {
+        assert!(s["bytes_per_tick"][k].is_f64(), "bytes_per_tick.{k}");
+    }
+    assert_eq!(s["deadline_misses"], 0);
+    assert_eq!(s["faults"]["agents_crashed"], 0);
+    let rec = recording::read(&out.join("recording.bin")).unwrap();
+    assert_same_as_in_process(&rec, 8, 3, &s);
+    assert!(out.join("trajectory.png").is_file(), "trajectory.png drawn");
+    for i in 0..8 {
+        assert!(out.join(format!("agent-{i}.log")).is_file());
+    }
+    assert!(processes_of(&run).is_empty(), "processes of the run left");
+
+    // `murmur replay` draws the same recording again.
+    let png = out.join("again.png");
+    let o = Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .arg("replay")
+        .arg(&out)
+        .arg("--out")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert_ok(&o, "murmur replay");
+    assert!(png.is_file());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// (d) An agent SIGKILLed at tick 20 is reported crashed, the others finish, nothing of the
+/// run is left, and the same run id starts again.
+#[test]
+fn d_killed_agent_is_crashed_others_finish_and_the_run_id_is_reusable() {
+    let run = run_id("d");
+    let out = out_dir(&run);
+    let args = [
+        "--scenario",
+        "circle",
+        "--agents",
+        "6",
+        "--policy",
+        "orca",
+        "--comm",
+        "none",
+        "--seed",
+        "1",
+    ];
+    let mut with_kill = args.to_vec();
+    with_kill.extend(["--kill-agent", "3@20"]);
+    let o = murmur_run(&run, &out, &with_kill);
+    assert_ok(&o, "murmur run --kill-agent 3@20");
+    let s = summary(&out);
+    assert_eq!(s["faults"]["agents_killed"], 1);
+    assert_eq!(s["faults"]["agents_crashed"], 1);
+    assert_eq!(s["crashed"].as_f64(), Some(1.0 / 6.0));
+    assert_eq!(s["cr"].as_f64(), Some(0.0), "a crash is not a collision");
+    let rec = recording::read(&out.join("recording.bin")).unwrap();
+    let last = rec.frames.last().unwrap();
+    assert!(
+        u64::from(last.tick) < 500,
+        "the episode finished before the limit"
+    );
+    for (i, &st) in last.statuses.iter().enumerate() {
+        let st = AgentStatus::from_u32(u32::from(st)).unwrap();
+        if i == 3 {
+            assert_eq!(st, AgentStatus::Crashed);
+        } else {
+            assert!(
+                st.is_final() && st != AgentStatus::Crashed,
+                "agent {i}: {st:?}"
+            );
+        }
+    }
+    // Agent 3 stands still from tick 20 on.
+    let at20 = rec.frames[20].positions[3];
+    assert!(rec.frames[20..].iter().all(|f| f.positions[3] == at20));
+    assert!(processes_of(&run).is_empty(), "processes of the run left");
+
+    let out2 = out_dir(&format!("{run}-again"));
+    let o = murmur_run(&run, &out2, &args);
+    assert_ok(&o, "second run with the same run id");
+    assert_eq!(summary(&out2)["crashed"].as_f64(), Some(0.0));
+    assert!(processes_of(&run).is_empty());
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&out2);
+}
+
+/// (e) SIGKILL of the world: every agent of its run is gone within 3 s, and the run id can be
+/// used again (stale shared memory is cleaned).
+#[test]
+fn e_agents_do_not_outlive_a_killed_world() {
+    let run = run_id("e");
+    let out = out_dir(&run);
+    let agent = agent_bin();
+    let mut world = Command::new(world_bin())
+        .args([
+            "--scenario",
+            "circle",
+            "--agents",
+            "6",
+            "--policy",
+            "orca",
+            "--comm",
+            "none",
+            "--mode",
+            "realtime",
+            "--run-id",
+            &run,
+        ])
+        .arg("--out")
+        .arg(&out)
+        .arg("--agent-bin")
+        .arg(&agent)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until all six agents run and a few realtime ticks (100 ms each) have passed.
+    let until = Instant::now() + Duration::from_secs(20);
+    while processes_of(&run).len() < 7 {
+        assert!(Instant::now() < until, "the agents did not start");
+        assert!(world.try_wait().unwrap().is_none(), "the world ended early");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    assert!(world.try_wait().unwrap().is_none(), "the world ended early");
+    world.kill().unwrap(); // SIGKILL
+    world.wait().unwrap();
+    let killed = Instant::now();
+    loop {
+        let left = processes_of(&run);
+        if left.is_empty() {
+            break;
+        }
+        assert!(
+            killed.elapsed() < Duration::from_secs(3),
+            "agents still alive 3 s after the world's SIGKILL: {left:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let out2 = out_dir(&format!("{run}-again"));
+    let o = murmur_run(
+        &run,
+        &out2,
+        &[
+            "--scenario",
+            "circle",
+            "--agents",
+            "4",
+            "--policy",
+            "orca",
+            "--comm",
+            "none",
+        ],
+    );
+    assert_ok(&o, "a run with the id of the killed world");
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&out2);
+}
+
+/// (f) Two swarms at once, with different run ids, both complete with the right results.
+#[test]
+fn f_two_swarms_at_once_do_not_meet() {
+    let runs = [run_id("f1"), run_id("f2")];
+    let outs: Vec<PathBuf> = runs.iter().map(|r| out_dir(r)).collect();
+    let seeds = ["5", "6"];
+    let handles: Vec<_> = (0..2)
+        .map(|k| {
+            let (run, out, seed) = (runs[k].clone(), outs[k].clone(), seeds[k]);
+            std::thread::spawn(move || {
+                murmur_run(
+                    &run,
+                    &out,
+                    &[
+                        "--scenario",
+                        "circle",
+                        "--agents",
+                        "5",
+                        "--policy",
+                        "orca",
+                        "--comm",
+                        "none",
+                        "--seed",
+                        seed,
+                    ],
+                )
+            })
+        })
+        .collect();
+    for (k, h) in handles.into_iter().enumerate() {
+        let o = h.join().unwrap();
+        assert_ok(&o, &format!("swarm {k}"));
+        let s = summary(&outs[k]);
+        let rec = recording::read(&outs[k].join("recording.bin")).unwrap();
+        assert_same_as_in_process(&rec, 5, seeds[k].parse().unwrap(), &s);
+        assert!(processes_of(&runs[k]).is_empty());
+        let _ = std::fs::remove_dir_all(&outs[k]);
+    }
+}
+
+/// (g) An agent's action service takes exactly one publisher: with a real agent holding it, a
+/// second one (from this process) is refused. The world (`--no-spawn`, waiting for the agent
+/// that never comes) then fails with the missing id, and the hand-started agent exits.
+#[test]
+fn g_second_publisher_on_an_action_service_is_refused() {
+    let run = run_id("g");
+    let out = out_dir(&run);
+    let mut world = Command::new(world_bin())
+        .args([
+            "--scenario",
+            "circle",
+            "--agents",
+            "2",
+            "--policy",
+            "orca",
+            "--comm",
+            "none",
+            "--no-spawn",
+            "--ready-timeout-s",
+            "8",
+            "--run-id",
+            &run,
+        ])
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let cfg = mipc::config(2);
+    let rid = RunId::new(&run).unwrap();
+    let node = mipc::node("swarm-test", &cfg).unwrap();
+    let name = mipc::service_name(&rid.action(0)).unwrap();
+    // The world creates the services first; agents open them.
+    let until = Instant::now() + Duration::from_secs(10);
+    let service = loop {
+        if let Ok(s) = node
+            .service_builder(&name)
+            .publish_subscribe::<Action>()
+            .open()
+        {
+            break s;
+        }
+        assert!(
+            Instant::now() < until,
+            "the world's services did not appear"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    // ... and the control event last: once it exists, all of them do.
+    let control = mipc::service_name(&rid.control()).unwrap();
+    while node.service_builder(&control).event().open().is_err() {
+        assert!(
+            Instant::now() < until,
+            "the world's control service did not appear"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut agent = Command::new(agent_bin())
+        .args([
+            "--run-id", &run, "--id", "0", "--agents", "2", "--policy", "orca", "--comm", "none",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    while service.dynamic_config().number_of_publishers() < 1 {
+        assert!(
+            Instant::now() < until,
+            "agent 0 did not create its publisher"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let second = service.publisher_builder().create();
+    assert!(
+        second.is_err(),
+        "a second publisher on agent 0's action service was accepted"
+    );
+    drop(second);
+    drop(service);
+    drop(node);
+
+    let status = wait_for(
+        &mut world,
+        Duration::from_secs(30),
+        "murmur-world --no-spawn",
+    );
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut world.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("missing ids 1"), "{err}");
+    // The hand-started agent is told to shut down (or sees the world gone) and exits.
+    wait_for(&mut agent, Duration::from_secs(5), "hand-started agent 0");
+    assert!(processes_of(&run).is_empty());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// (h) Bad input exits 2, names the flag or field and the value, and spawns nothing.
+#[test]
+fn h_bad_input_exits_2_naming_the_field_and_spawns_nothing() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["--drop-replies", "1.5"], "--drop-replies = 1.5"),
+        (&["--kill-agent", "9@3"], "--kill-agent = 9@3"),
+        (&["--kill-agent", "x"], "--kill-agent = x"),
+        (&["--dt-ms", "0"], "--dt-ms = 0"),
+        (&["--policy", "nope"], "--policy = nope"),
+        (&["--radius=-1"], "--radius = -1"),
+        (&["--mode", "sometimes"], "sometimes"),
+        (
+            &["--agent-bin", "/nonexistent/agent"],
+            "--agent-bin = /nonexistent/agent",
+        ),
+    ];
+    for (extra, needle) in cases {
+        for front in ["murmur", "murmur-world"] {
+            let run = run_id("h");
+            let out = out_dir(&run);
+            let mut cmd = if front == "murmur" {
+                let mut c = Command::new(env!("CARGO_BIN_EXE_murmur"));
+                c.arg("run");
+                c
+            } else {
+                Command::new(world_bin())
+            };
+            cmd.args(["--scenario", "circle", "--agents", "4"])
+                .args(*extra)
+                .args(["--run-id", &run, "--out"])
+                .arg(&out);
+            let o = output_within(cmd, Duration::from_secs(30), front);
+            let err = text(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{front} {extra:?}: {err}");
+            assert!(
+                err.contains(needle),
+                "{front} {extra:?}: `{needle}` not in: {err}"
+            );
+            assert!(
+                !out.exists(),
+                "{front} {extra:?}: created {}",
+                out.display()
+            );
+            assert!(processes_of(&run).is_empty());
+        }
+    }
+    let run = run_id("h");
+    let o = Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .args(["run", "--scenario", "circle", "--run-id", "a b"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        text(&o.stderr).contains("--run-id: run id `a b`"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(processes_of(&run).is_empty());
+    let o = Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .args(["replay", "/nonexistent/run"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o.stderr).contains("/nonexistent/run"));
+}

@@ -1,0 +1,69 @@
+//! `murmur-world`: the world process of a multi-process swarm. It validates its flags (exit 2
+//! on bad input, before anything is created or spawned), creates the iceoryx2 services of the
+//! run, spawns one `murmur-agent` per robot, runs the episode (lockstep or realtime), shuts
+//! the agents down, writes `summary.json` and `recording.bin` and prints a metrics table.
+//! Exit codes: 0 success, 1 runtime failure (or interrupted), 2 bad input.
+
+use clap::Parser;
+use murmur_world::swarm::{self, RunArgs, RunConfig};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "murmur-world",
+    version,
+    about = "World process of a murmur swarm: physics and sensing, observations out over \
+             iceoryx2, actions in, agent processes spawned and supervised"
+)]
+struct Cli {
+    #[command(flatten)]
+    args: RunArgs,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let cfg = match RunConfig::parse_and_validate(cli.args) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let stop = match swarm::supervise::stop_flag() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            return ExitCode::from(1);
+        }
+    };
+    eprintln!(
+        "murmur-world: run `{}`: {} ({} agents), policy {}, comm {}, mode {}, seed {} -> {}",
+        cfg.run_id,
+        cfg.scenario.name,
+        cfg.agents,
+        cfg.policy,
+        cfg.comm.as_str(),
+        cfg.mode.as_str(),
+        cfg.seed,
+        cfg.out.display()
+    );
+    match swarm::run(&cfg, stop) {
+        Ok(out) => {
+            println!("{}", swarm::stats::markdown(&out.summary));
+            let params = cfg.scenario.params_line();
+            if !params.is_empty() {
+                println!("Parameters not given by the paper, as used: {params}");
+            }
+            eprintln!(
+                "murmur-world: wrote {} and {}",
+                out.summary_path.display(),
+                out.recording_path.display()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

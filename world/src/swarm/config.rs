@@ -1,0 +1,518 @@
+//! The command line of a swarm run (`murmur-world` and `murmur run` share it), and its
+//! validation. Everything a user can get wrong is checked here, before any service is created
+//! or any process spawned (DESIGN §7); a refusal names the flag or field and the value.
+
+use crate::scenario::{Scenario, ScenarioOptions, resolve};
+use murmur_protocol::{MAX_TICKS, RunId};
+use std::ffi::OsString;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Input the user can fix: exit code 2 (DESIGN §6). The message names the field and value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
+
+/// Which peers an agent asks for messages (passed through to every agent).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Comm {
+    /// The learned link head chooses (the paper's method).
+    Selective,
+    /// Ask every observed neighbour.
+    Broadcast,
+    /// Ask nobody.
+    None,
+}
+
+impl Comm {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Comm::Selective => "selective",
+            Comm::Broadcast => "broadcast",
+            Comm::None => "none",
+        }
+    }
+}
+
+/// How the world paces ticks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Wait for every active agent's action: deterministic, independent of machine speed.
+    Lockstep,
+    /// One tick per `--dt-ms` of wall clock; an action not in by then is a deadline miss.
+    Realtime,
+}
+
+impl Mode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        }
+    }
+}
+
+/// The flags of a swarm run, as typed. [`RunConfig::parse_and_validate`] turns them into a
+/// checked [`RunConfig`].
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Built-in scenario name (circle, formation, obstacles, free, intersection, narrow,
+    /// sparse, pair-parallel, pair-opposite) or a path to a TOML scenario file.
+    #[arg(long)]
+    pub scenario: String,
+    /// Number of agents (built-in scenarios only).
+    #[arg(long)]
+    pub agents: Option<usize>,
+    /// Robot radius in metres (built-in scenarios only).
+    #[arg(long)]
+    pub radius: Option<f64>,
+    /// Preferred speed in m/s (built-in scenarios only).
+    #[arg(long)]
+    pub speed: Option<f64>,
+    /// Lateral offset x in metres (pair-parallel, pair-opposite).
+    #[arg(long)]
+    pub offset: Option<f64>,
+    /// Policy every agent runs (as murmur-agent names them, e.g. orca, go-straight).
+    #[arg(long, default_value = "orca")]
+    pub policy: String,
+    /// Communication variant every agent uses.
+    #[arg(long, value_enum, default_value_t = Comm::Selective)]
+    pub comm: Comm,
+    /// Tick pacing: lockstep (deterministic) or realtime (wall clock, deadlines).
+    #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
+    pub mode: Mode,
+    /// Seed of the scenario noise and of every agent.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output directory for summary.json, recording.bin and the agents' logs
+    /// (default: runs/<run id>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Run id scoping every service name (default: murmur-<pid>-<unix ms>).
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Wall-clock planning cycle in realtime mode, ms (the physics always steps 0.1 s).
+    #[arg(long, default_value_t = 100)]
+    pub dt_ms: u64,
+    /// How long an agent waits for replies before acting on what it has, ms.
+    #[arg(long, default_value_t = 20)]
+    pub comm_deadline_ms: u64,
+    /// Spawn no agents: wait for agents started by hand (start the world first).
+    #[arg(long)]
+    pub no_spawn: bool,
+    /// The agent executable (default: murmur-agent next to this executable).
+    #[arg(long)]
+    pub agent_bin: Option<PathBuf>,
+    /// Fault: every agent's server drops each reply with this probability.
+    #[arg(long)]
+    pub drop_replies: Option<f64>,
+    /// Fault: every agent's server delays each reply by this many ms.
+    #[arg(long)]
+    pub reply_delay_ms: Option<u64>,
+    /// Fault: SIGKILL agent ID at the start of tick TICK (repeatable), e.g. 3@20.
+    #[arg(long = "kill-agent", value_name = "ID@TICK")]
+    pub kill_agent: Vec<String>,
+    /// Seconds to wait for every agent's READY (and, in lockstep, for any one action).
+    #[arg(long, default_value_t = 20.0)]
+    pub ready_timeout_s: f64,
+}
+
+/// A fault to inject: SIGKILL agent `agent` at the start of tick `tick`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Kill {
+    pub agent: u32,
+    pub tick: u32,
+}
+
+/// A checked swarm run: everything [`crate::swarm::run`] needs.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    /// `--scenario` as given (name or file path), kept to forward it.
+    pub scenario_arg: String,
+    pub options: ScenarioOptions,
+    pub scenario: Scenario,
+    pub agents: usize,
+    pub policy: String,
+    pub comm: Comm,
+    pub mode: Mode,
+    pub seed: u64,
+    pub out: PathBuf,
+    pub run_id: RunId,
+    pub dt: Duration,
+    pub comm_deadline_ms: u64,
+    /// The agent executable, or `None` with `--no-spawn`.
+    pub agent_bin: Option<PathBuf>,
+    pub drop_replies: Option<f64>,
+    pub reply_delay_ms: Option<u64>,
+    pub kills: Vec<Kill>,
+    pub ready_timeout: Duration,
+}
+
+/// Longest delay or deadline a flag may ask for, ms: anything longer is a typo, not a setup.
+const MAX_MS: u64 = 60_000;
+
+/// The default run id: unique per process and millisecond.
+pub fn default_run_id() -> String {
+    let ms = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis());
+    format!("murmur-{}-{ms}", std::process::id())
+}
+
+/// `name` next to the running executable (where cargo puts every binary of the workspace).
+pub fn sibling_executable(name: &str) -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("locating this executable: {e}"))?;
+    let dir = exe
+        .parent()
+        .ok_or_else(|| format!("{} has no parent directory", exe.display()))?;
+    Ok(dir.join(name))
+}
+
+fn is_executable(p: &std::path::Path) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::metadata(p).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+}
+
+fn parse_kill(s: &str, agents: usize) -> Result<Kill, BadInput> {
+    let bad = |why: &str| BadInput(format!("--kill-agent = {s}: {why}"));
+    let (id, tick) = s
+        .split_once('@')
+        .ok_or_else(|| bad("expected ID@TICK, e.g. 3@20"))?;
+    let agent: u32 = id
+        .trim()
+        .parse()
+        .map_err(|_| bad("ID must be a non-negative integer"))?;
+    let tick: u32 = tick
+        .trim()
+        .parse()
+        .map_err(|_| bad("TICK must be a non-negative integer"))?;
+    if agent as usize >= agents {
+        return Err(bad(&format!(
+            "agent id {agent} does not exist (the scenario has {agents} agents, ids 0..{})",
+            agents - 1
+        )));
+    }
+    if tick >= MAX_TICKS {
+        return Err(bad(&format!(
+            "tick {tick} is past the episode limit of {MAX_TICKS} ticks"
+        )));
+    }
+    Ok(Kill { agent, tick })
+}
+
+impl RunConfig {
+    /// Checks every flag and resolves the scenario; creates nothing and spawns nothing.
+    pub fn parse_and_validate(a: RunArgs) -> Result<RunConfig, BadInput> {
+        let options = ScenarioOptions {
+            agents: a.agents,
+            radius: a.radius,
+            speed: a.speed,
+            offset: a.offset,
+            seed: a.seed,
+        };
+        let scenario = resolve(&a.scenario, &options)
+            .map_err(|e| BadInput(format!("--scenario = {}: {e}", a.scenario)))?;
+        let agents = scenario.agents.len();
+        let kind = a
+            .policy
+            .parse::<murmur_agent::PolicyKind>()
+            .map_err(|e| BadInput(format!("--policy = {}: {e}", a.policy)))?;
+        // Model-backed policies load and check their model here: a bad model file fails
+        // before any agent is spawned (DESIGN §7).
+        murmur_agent::make_policy(kind, 0)
+            .map_err(|e| BadInput(format!("--policy = {}: {e}", a.policy)))?;
+        if a.dt_ms == 0 || a.dt_ms > MAX_MS {
+            return Err(BadInput(format!(
+                "--dt-ms = {}: must be in 1..={MAX_MS}",
+                a.dt_ms
+            )));
+        }
+        if a.comm_deadline_ms > MAX_MS {
+            return Err(BadInput(format!(
+                "--comm-deadline-ms = {}: must be in 0..={MAX_MS}",
+                a.comm_deadline_ms
+            )));
+        }
+        if a.mode == Mode::Realtime && a.comm_deadline_ms >= a.dt_ms {
+            return Err(BadInput(format!(
+                "--comm-deadline-ms = {}: must be shorter than the realtime cycle --dt-ms = {}",
+                a.comm_deadline_ms, a.dt_ms
+            )));
+        }
+        if let Some(p) = a.drop_replies
+            && !(p.is_finite() && (0.0..=1.0).contains(&p))
+        {
+            return Err(BadInput(format!(
+                "--drop-replies = {p}: must be a probability in [0, 1]"
+            )));
+        }
+        if let Some(d) = a.reply_delay_ms
+            && d > MAX_MS
+        {
+            return Err(BadInput(format!(
+                "--reply-delay-ms = {d}: must be in 0..={MAX_MS}"
+            )));
+        }
+        if !(a.ready_timeout_s.is_finite() && a.ready_timeout_s > 0.0 && a.ready_timeout_s <= 600.0)
+        {
+            return Err(BadInput(format!(
+                "--ready-timeout-s = {}: must be in (0, 600]",
+                a.ready_timeout_s
+            )));
+        }
+        let mut kills = Vec::new();
+        for s in &a.kill_agent {
+            let k = parse_kill(s, agents)?;
+            if kills.iter().any(|o: &Kill| o.agent == k.agent) {
+                return Err(BadInput(format!(
+                    "--kill-agent = {s}: agent {} is already killed by an earlier --kill-agent",
+                    k.agent
+                )));
+            }
+            kills.push(k);
+        }
+        if a.no_spawn && !kills.is_empty() {
+            return Err(BadInput(
+                "--kill-agent: not possible with --no-spawn (the world kills only agents it spawned)"
+                    .into(),
+            ));
+        }
+        if a.no_spawn && a.agent_bin.is_some() {
+            return Err(BadInput(
+                "--agent-bin: not used with --no-spawn (nothing is spawned)".into(),
+            ));
+        }
+        let run_id = RunId::new(a.run_id.as_deref().unwrap_or(&default_run_id()))
+            .map_err(|e| BadInput(format!("--run-id: {e}")))?;
+        let agent_bin = if a.no_spawn {
+            None
+        } else {
+            let p = match a.agent_bin {
+                Some(p) => p,
+                None => sibling_executable("murmur-agent").map_err(BadInput)?,
+            };
+            if !is_executable(&p) {
+                return Err(BadInput(format!(
+                    "--agent-bin = {}: no such executable (build it: cargo build -p murmur-agent)",
+                    p.display()
+                )));
+            }
+            Some(p)
+        };
+        let out = a
+            .out
+            .unwrap_or_else(|| PathBuf::from("runs").join(run_id.as_str()));
+        if out.exists() && !out.is_dir() {
+            return Err(BadInput(format!(
+                "--out = {}: exists and is not a directory",
+                out.display()
+            )));
+        }
+        Ok(RunConfig {
+            scenario_arg: a.scenario,
+            options,
+            scenario,
+            agents,
+            policy: a.policy,
+            comm: a.comm,
+            mode: a.mode,
+            seed: a.seed,
+            out,
+            run_id,
+            dt: Duration::from_millis(a.dt_ms),
+            comm_deadline_ms: a.comm_deadline_ms,
+            agent_bin,
+            drop_replies: a.drop_replies,
+            reply_delay_ms: a.reply_delay_ms,
+            kills,
+            ready_timeout: Duration::from_secs_f64(a.ready_timeout_s),
+        })
+    }
+
+    /// The flags that reproduce this configuration exactly (defaults resolved: run id, output
+    /// directory, agent executable), e.g. to hand it from `murmur run` to `murmur-world`.
+    pub fn to_args(&self) -> Vec<OsString> {
+        let mut v: Vec<OsString> = Vec::new();
+        let mut flag = |k: &str, val: OsString| {
+            v.push(k.into());
+            v.push(val);
+        };
+        flag("--scenario", self.scenario_arg.clone().into());
+        let o = &self.options;
+        if let Some(n) = o.agents {
+            flag("--agents", n.to_string().into());
+        }
+        if let Some(r) = o.radius {
+            flag("--radius", r.to_string().into());
+        }
+        if let Some(s) = o.speed {
+            flag("--speed", s.to_string().into());
+        }
+        if let Some(x) = o.offset {
+            flag("--offset", x.to_string().into());
+        }
+        flag("--policy", self.policy.clone().into());
+        flag("--comm", self.comm.as_str().into());
+        flag("--mode", self.mode.as_str().into());
+        flag("--seed", self.seed.to_string().into());
+        flag("--out", self.out.clone().into());
+        flag("--run-id", self.run_id.as_str().into());
+        flag("--dt-ms", self.dt.as_millis().to_string().into());
+        flag(
+            "--comm-deadline-ms",
+            self.comm_deadline_ms.to_string().into(),
+        );
+        match &self.agent_bin {
+            Some(p) => flag("--agent-bin", p.clone().into()),
+            None => v.push("--no-spawn".into()),
+        }
+        let mut flag = |k: &str, val: OsString| {
+            v.push(k.into());
+            v.push(val);
+        };
+        if let Some(p) = self.drop_replies {
+            flag("--drop-replies", p.to_string().into());
+        }
+        if let Some(d) = self.reply_delay_ms {
+            flag("--reply-delay-ms", d.to_string().into());
+        }
+        for k in &self.kills {
+            flag("--kill-agent", format!("{}@{}", k.agent, k.tick).into());
+        }
+        flag(
+            "--ready-timeout-s",
+            self.ready_timeout.as_secs_f64().to_string().into(),
+        );
+        v
+    }
+
+    /// The command line of agent `i` (the murmur-agent contract).
+    pub fn agent_args(&self, i: usize) -> Vec<String> {
+        let mut v = vec![
+            "--run-id".to_string(),
+            self.run_id.as_str().to_string(),
+            "--id".into(),
+            i.to_string(),
+            "--agents".into(),
+            self.agents.to_string(),
+            "--policy".into(),
+            self.policy.clone(),
+            "--comm".into(),
+            self.comm.as_str().into(),
+            "--comm-deadline-ms".into(),
+            self.comm_deadline_ms.to_string(),
+            "--seed".into(),
+            self.seed.to_string(),
+            "--mode".into(),
+            self.mode.as_str().into(),
+        ];
+        if let Some(p) = self.drop_replies {
+            v.extend(["--drop-replies".into(), p.to_string()]);
+        }
+        if let Some(d) = self.reply_delay_ms {
+            v.extend(["--reply-delay-ms".into(), d.to_string()]);
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: RunArgs,
+    }
+
+    fn check(extra: &[&str]) -> Result<RunConfig, BadInput> {
+        let mut argv = vec![
+            "t",
+            "--scenario",
+            "circle",
+            "--agents",
+            "4",
+            "--no-spawn",
+            "--out",
+            "/tmp/murmur-config-test",
+        ];
+        argv.extend_from_slice(extra);
+        RunConfig::parse_and_validate(Cli::try_parse_from(argv).unwrap().args)
+    }
+
+    fn err(extra: &[&str]) -> String {
+        check(extra).unwrap_err().0
+    }
+
+    #[test]
+    fn defaults_validate() {
+        let c = check(&[]).unwrap();
+        assert_eq!(c.agents, 4);
+        assert_eq!(c.mode, Mode::Lockstep);
+        assert!(c.run_id.as_str().starts_with("murmur-"));
+        assert!(c.agent_bin.is_none());
+    }
+
+    #[test]
+    fn flags_are_named_with_their_values() {
+        assert!(err(&["--drop-replies", "1.5"]).starts_with("--drop-replies = 1.5"));
+        assert!(err(&["--dt-ms", "0"]).starts_with("--dt-ms = 0"));
+        assert!(err(&["--run-id", "a/b"]).contains("a/b"));
+        assert!(err(&["--policy", "nope"]).starts_with("--policy = nope"));
+        assert!(err(&["--ready-timeout-s", "0"]).starts_with("--ready-timeout-s = 0"));
+        assert!(
+            err(&["--mode", "realtime", "--comm-deadline-ms", "100"])
+                .starts_with("--comm-deadline-ms = 100")
+        );
+    }
+
+    #[test]
+    fn kill_specs_are_checked() {
+        let mut argv = vec!["t", "--scenario", "circle", "--agents", "4"];
+        argv.extend(["--agent-bin", "/bin/true", "--kill-agent", "4@3"]);
+        let e = RunConfig::parse_and_validate(Cli::try_parse_from(&argv).unwrap().args)
+            .unwrap_err()
+            .0;
+        assert!(
+            e.starts_with("--kill-agent = 4@3: agent id 4 does not exist"),
+            "{e}"
+        );
+        let last = argv.len() - 1;
+        argv[last] = "3-20";
+        let e = RunConfig::parse_and_validate(Cli::try_parse_from(&argv).unwrap().args)
+            .unwrap_err()
+            .0;
+        assert!(
+            e.starts_with("--kill-agent = 3-20: expected ID@TICK"),
+            "{e}"
+        );
+        argv[last] = "3@20";
+        let c = RunConfig::parse_and_validate(Cli::try_parse_from(&argv).unwrap().args).unwrap();
+        assert_eq!(c.kills, vec![Kill { agent: 3, tick: 20 }]);
+        assert!(err(&["--kill-agent", "1@2"]).contains("--no-spawn"));
+    }
+
+    #[test]
+    fn scenario_errors_name_the_flag() {
+        let argv = ["t", "--scenario", "circel", "--no-spawn"];
+        let e = RunConfig::parse_and_validate(Cli::try_parse_from(argv).unwrap().args)
+            .unwrap_err()
+            .0;
+        assert!(
+            e.starts_with("--scenario = circel: unknown scenario"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn to_args_round_trips() {
+        let c = check(&["--drop-replies", "0.25", "--reply-delay-ms", "3"]).unwrap();
+        let mut argv: Vec<OsString> = vec!["t".into()];
+        argv.extend(c.to_args());
+        let again = RunConfig::parse_and_validate(Cli::try_parse_from(argv).unwrap().args).unwrap();
+        assert_eq!(again.to_args(), c.to_args());
+        assert_eq!(again.run_id, c.run_id);
+    }
+}

@@ -1,0 +1,786 @@
+//! The multi-process swarm, world side (DESIGN §2, §3, §7): the world owns physics and sensing,
+//! publishes each agent's [`Observation`] over iceoryx2, collects each agent's [`Action`], and
+//! spawns and supervises the `murmur-agent` processes. It follows "The exchange" of the
+//! `murmur_protocol` crate doc exactly; [`run`] is the whole of it.
+//!
+//! Services the world creates (it is their creator, so these limits are the ones in force; an
+//! agent should `open` them and may only ask for less):
+//!
+//! | service | pattern | limits |
+//! |---|---|---|
+//! | `agent/i/obs` | pub-sub `Observation` + event | 1 publisher, 4 subscribers, history 1, buffer ≤ 4 |
+//! | `agent/i/action` | pub-sub `Action` | **1 publisher**, 4 subscribers, history 1, buffer ≤ 16 |
+//! | `world/actions` | event | notifiers per [`murmur_protocol::ipc::config`] (2N+4), 2 listeners |
+//! | `control` | pub-sub `Control` + event | 1 publisher, 2N+4 subscribers / listeners, history 1 |
+//!
+//! Every wait is a WaitSet wait of at most 50 ms, so that the stop flag (SIGINT/SIGTERM) and
+//! the children's exits are seen at least that often; nothing busy-polls.
+
+pub mod children;
+pub mod config;
+pub mod recording;
+pub mod stats;
+pub mod supervise;
+
+pub use config::{BadInput, Comm, Kill, Mode, RunArgs, RunConfig};
+pub use recording::{Frame, Recording};
+
+use crate::episode::outcome;
+use crate::sim::{Command, World};
+use anyhow::{Context, Result, anyhow, bail};
+use children::AgentChild;
+use iceoryx2::config::Config;
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use murmur_protocol::{
+    Action, AgentStatus, Control, ControlKind, DT, Observation, PROTOCOL_VERSION, READY_TICK,
+    RunId, ipc as mipc,
+};
+use serde_json::Value;
+use stats::{Cpu, Stats};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+type Svc = ipc::Service;
+
+/// The longest any wait blocks: the stop flag and child exits are looked at this often.
+const POLL: Duration = Duration::from_millis(50);
+/// How often the nodes of hand-started (`--no-spawn`) agents are checked for liveness.
+const NODE_CHECK: Duration = Duration::from_millis(250);
+/// How long agents get to exit by themselves after `Control{Shutdown}`.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
+/// How long a run waits for the services of an earlier run with the same id to go away.
+const STALE_WAIT: Duration = Duration::from_secs(5);
+
+/// Why a run stopped early on request.
+#[derive(Debug, thiserror::Error)]
+#[error("interrupted (SIGINT/SIGTERM): the agents were shut down and nothing was written")]
+pub struct Interrupted;
+
+/// What a finished run produced.
+#[derive(Debug)]
+pub struct RunOutcome {
+    pub summary: Value,
+    pub summary_path: PathBuf,
+    pub recording_path: PathBuf,
+}
+
+/// The world's ports of one swarm.
+struct Ports {
+    obs: Vec<Publisher<Svc, Observation, ()>>,
+    obs_wake: Vec<Notifier<Svc>>,
+    action_services: Vec<PubSubFactory<Svc, Action, ()>>,
+    actions: Vec<Subscriber<Svc, Action, ()>>,
+    actions_ready: Listener<Svc>,
+    control: Publisher<Svc, Control, ()>,
+    control_wake: Notifier<Svc>,
+}
+
+fn ipc_err(what: impl Into<String>) -> impl FnOnce(mipc::IpcError) -> anyhow::Error {
+    let what = what.into();
+    move |e| anyhow!("{what}: {e}")
+}
+
+fn fail<E: std::fmt::Debug>(what: String) -> impl FnOnce(E) -> anyhow::Error {
+    move |e| {
+        let detail = format!("{e:?}");
+        let hint = if detail.contains("AlreadyExists") {
+            " (the world must create its services: with --no-spawn, start the agents only \
+             once the world is waiting for them)"
+        } else {
+            ""
+        };
+        anyhow!("iceoryx2: {what}: {detail}{hint}")
+    }
+}
+
+impl Ports {
+    fn create(node: &Node<Svc>, run: &RunId, n: usize) -> Result<Self> {
+        let max_nodes = mipc::max_nodes(n);
+        let mut obs = Vec::with_capacity(n);
+        let mut obs_wake = Vec::with_capacity(n);
+        let mut action_services = Vec::with_capacity(n);
+        let mut actions = Vec::with_capacity(n);
+        for i in 0..n as u32 {
+            let name = run.obs(i);
+            let sn = mipc::service_name(&name).map_err(ipc_err("obs service name"))?;
+            let svc = node
+                .service_builder(&sn)
+                .publish_subscribe::<Observation>()
+                .max_publishers(1)
+                .max_subscribers(4)
+                .history_size(1)
+                .subscriber_max_buffer_size(4)
+                .enable_safe_overflow(true)
+                .create()
+                .map_err(fail(format!("creating {name}")))?;
+            obs.push(
+                svc.publisher_builder()
+                    .create()
+                    .map_err(fail(format!("publisher on {name}")))?,
+            );
+            let ev = node
+                .service_builder(&sn)
+                .event()
+                .max_listeners(4)
+                .create()
+                .map_err(fail(format!("creating event {name}")))?;
+            obs_wake.push(
+                ev.notifier_builder()
+                    .create()
+                    .map_err(fail(format!("notifier on {name}")))?,
+            );
+
+            let name = run.action(i);
+            let sn = mipc::service_name(&name).map_err(ipc_err("action service name"))?;
+            let svc = node
+                .service_builder(&sn)
+                .publish_subscribe::<Action>()
+                .max_publishers(1)
+                .max_subscribers(4)
+                .history_size(1)
+                .subscriber_max_buffer_size(16)
+                .enable_safe_overflow(true)
+                .create()
+                .map_err(fail(format!("creating {name}")))?;
+            actions.push(
+                svc.subscriber_builder()
+                    .create()
+                    .map_err(fail(format!("subscriber on {name}")))?,
+            );
+            action_services.push(svc);
+        }
+        let name = run.actions_ready();
+        let sn = mipc::service_name(&name).map_err(ipc_err("service name"))?;
+        let actions_ready = node
+            .service_builder(&sn)
+            .event()
+            .max_notifiers(max_nodes)
+            .max_listeners(2)
+            .create()
+            .map_err(fail(format!("creating event {name}")))?
+            .listener_builder()
+            .create()
+            .map_err(fail(format!("listener on {name}")))?;
+        let name = run.control();
+        let sn = mipc::service_name(&name).map_err(ipc_err("service name"))?;
+        let control = node
+            .service_builder(&sn)
+            .publish_subscribe::<Control>()
+            .max_publishers(1)
+            .max_subscribers(max_nodes)
+            .history_size(1)
+            .subscriber_max_buffer_size(4)
+            .enable_safe_overflow(true)
+            .create()
+            .map_err(fail(format!("creating {name}")))?
+            .publisher_builder()
+            .create()
+            .map_err(fail(format!("publisher on {name}")))?;
+        let control_wake = node
+            .service_builder(&sn)
+            .event()
+            .max_listeners(max_nodes)
+            .max_notifiers(max_nodes)
+            .create()
+            .map_err(fail(format!("creating event {name}")))?
+            .notifier_builder()
+            .create()
+            .map_err(fail(format!("notifier on {name}")))?;
+        Ok(Self {
+            obs,
+            obs_wake,
+            action_services,
+            actions,
+            actions_ready,
+            control,
+            control_wake,
+        })
+    }
+
+    /// Publishes `Control{Shutdown}` and wakes every agent.
+    fn shutdown(&self, tick: u32) {
+        let c = Control {
+            version: PROTOCOL_VERSION,
+            kind: ControlKind::Shutdown as u32,
+            tick,
+        };
+        if let Err(e) = self.control.send_copy(c) {
+            eprintln!("murmur-world: publishing Control{{Shutdown}}: {e:?}");
+        }
+        let _ = self.control_wake.notify();
+    }
+
+    /// The node of the one publisher on agent `i`'s action service.
+    fn action_publisher_node(&self, i: usize) -> Option<UniqueNodeId> {
+        let mut id = None;
+        self.action_services[i]
+            .dynamic_config()
+            .list_publishers(|p| {
+                id = Some(p.node_id);
+                CallbackProgression::Stop
+            });
+        id
+    }
+}
+
+/// Removes what dead iceoryx2 nodes (of any run: a crashed world, SIGKILLed agents) left
+/// behind. Returns how many were removed.
+pub fn remove_dead_nodes(cfg: &Config) -> usize {
+    let mut removed = 0;
+    let _ = Node::<Svc>::list(cfg, |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
+        }
+        CallbackProgression::Continue
+    });
+    removed
+}
+
+/// A service of one run and how many of the nodes attached to it are alive.
+#[derive(Debug, Clone)]
+pub struct RunService {
+    pub name: String,
+    pub pattern: MessagingPattern,
+    pub alive_nodes: usize,
+    pub other_nodes: usize,
+}
+
+/// The services that exist for run `run`.
+pub fn services_of_run(cfg: &Config, run: &RunId) -> Vec<RunService> {
+    let prefix = format!("murmur/{}/", run.as_str());
+    let mut found = Vec::new();
+    let _ = <Svc as iceoryx2::service::Service>::list(cfg, |details| {
+        let name = details.static_details.name().as_str();
+        if name.starts_with(&prefix) {
+            let nodes = details
+                .dynamic_details
+                .as_ref()
+                .map_or(&[][..], |d| &d.nodes[..]);
+            let alive_nodes = nodes
+                .iter()
+                .filter(|n| matches!(n, NodeState::Alive(_)))
+                .count();
+            found.push(RunService {
+                name: name.to_string(),
+                pattern: match details
+                    .static_details
+                    .messaging_pattern()
+                    .to_string()
+                    .as_str()
+                {
+                    "Event" => MessagingPattern::Event,
+                    "RequestResponse" => MessagingPattern::RequestResponse,
+                    "Blackboard" => MessagingPattern::Blackboard,
+                    _ => MessagingPattern::PublishSubscribe,
+                },
+                alive_nodes,
+                other_nodes: nodes.len() - alive_nodes,
+            });
+        }
+        CallbackProgression::Continue
+    });
+    found.sort_by(|a, b| a.name.cmp(&b.name));
+    found
+}
+
+/// Cleans what an earlier run with this id left behind (DESIGN §7: a crashed run never blocks
+/// the next one). Dead nodes are removed (another process may be removing them at the same
+/// time, hence the waits); agents of an earlier world that are still shutting down get
+/// [`STALE_WAIT`]; remnants without any live node are then removed by force. A live swarm
+/// with the same id is an error.
+fn clear_stale(node: &Node<Svc>, run: &RunId) -> Result<()> {
+    let until = Instant::now() + STALE_WAIT;
+    let mut orphans_since: Option<Instant> = None;
+    loop {
+        node.blocking_cleanup_dead_nodes(Duration::from_millis(500));
+        let left = services_of_run(node.config(), run);
+        if left.is_empty() {
+            return Ok(());
+        }
+        let alive: Vec<&RunService> = left.iter().filter(|s| s.alive_nodes > 0).collect();
+        if alive.is_empty() {
+            // Nothing alive uses them: wait a moment (a cleanup may be finishing), then force.
+            let since = *orphans_since.get_or_insert_with(Instant::now);
+            if since.elapsed() >= Duration::from_secs(1) {
+                for s in &left {
+                    let name = mipc::service_name(&s.name).map_err(|e| anyhow!("{e}"))?;
+                    // SAFETY: no live process is attached to the service (checked above).
+                    let removed = unsafe { node.force_remove_service(&name, s.pattern) };
+                    if let Err(e) = removed {
+                        eprintln!("murmur-world: removing stale service {}: {e:?}", s.name);
+                    }
+                }
+                orphans_since = None;
+            }
+        } else {
+            orphans_since = None;
+            if Instant::now() >= until {
+                bail!(
+                    "run id `{run}` is in use: {} service(s) of it have live processes attached \
+                     (another swarm with this run id?), e.g. {} with {} live node(s)",
+                    alive.len(),
+                    alive[0].name,
+                    alive[0].alive_nodes
+                );
+            }
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The last lines of an agent's log, for error messages.
+fn log_tail(path: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    let tail = &lines[lines.len().saturating_sub(8)..];
+    if tail.is_empty() {
+        format!("(its log {} is empty)", path.display())
+    } else {
+        format!("last lines of {}:\n  {}", path.display(), tail.join("\n  "))
+    }
+}
+
+/// Runs one swarm episode end to end: services, agents, READY, ticks, shutdown, cleanup,
+/// `summary.json` and `recording.bin`. `stop` is the SIGINT/SIGTERM flag.
+pub fn run(cfg: &RunConfig, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
+    let started = Instant::now();
+    mipc::quiet_logs();
+    std::fs::create_dir_all(&cfg.out)
+        .with_context(|| format!("creating output directory {}", cfg.out.display()))?;
+    let icfg = mipc::config(cfg.agents);
+    let node = mipc::node("murmur-world", &icfg).map_err(|e| anyhow!("{e}"))?;
+    clear_stale(&node, &cfg.run_id)?;
+    let ports = Ports::create(&node, &cfg.run_id, cfg.agents)?;
+    let mut kids: Vec<AgentChild> = Vec::new();
+    let mut ex = Exchange {
+        cfg,
+        icfg: &icfg,
+        ports: &ports,
+        stop: &stop,
+        stats: Stats::default(),
+        live: vec![true; cfg.agents],
+        died: 0,
+        nodes: vec![None; cfg.agents],
+        last_poll: Instant::now(),
+        last_node_check: Instant::now(),
+    };
+    let result = ex.episode(&mut kids);
+    let last_tick = result.as_ref().map_or(0, |(w, _)| w.tick);
+    ports.shutdown(last_tick);
+    children::stop_all(&mut kids, SHUTDOWN_GRACE);
+    let Exchange { stats, died, .. } = ex;
+    drop(ports);
+    drop(node);
+    remove_dead_nodes(&icfg);
+    let (world, frames) = result?;
+    let wall_s = started.elapsed().as_secs_f64();
+
+    let cpu = cfg.agent_bin.is_some().then(|| Cpu {
+        seconds: kids.iter().filter_map(|c| c.cpu_s).collect(),
+        shares: kids
+            .iter()
+            .filter_map(|c| Some(c.cpu_s? / c.wall_s?.max(1e-9)))
+            .collect(),
+    });
+    let mut out = outcome(&world);
+    out.requests_sent = stats.requests_sent;
+    out.broadcast_requests = stats.neighbors_observed;
+    let summary = stats::summary(cfg, &out, &stats, cpu.as_ref(), died, wall_s);
+    let summary_path = cfg.out.join("summary.json");
+    std::fs::write(
+        &summary_path,
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )
+    .with_context(|| format!("writing {}", summary_path.display()))?;
+    let recording_path = cfg.out.join("recording.bin");
+    recording::write(
+        &recording_path,
+        &Recording {
+            scenario: cfg.scenario.clone(),
+            dt: DT,
+            frames,
+        },
+    )?;
+    Ok(RunOutcome {
+        summary,
+        summary_path,
+        recording_path,
+    })
+}
+
+/// The state of the exchange between the world and its agents.
+struct Exchange<'a> {
+    cfg: &'a RunConfig,
+    icfg: &'a Config,
+    ports: &'a Ports,
+    stop: &'a AtomicBool,
+    stats: Stats,
+    /// Whether agent i's process is (as far as we know) alive.
+    live: Vec<bool>,
+    /// Agent processes that died before shutdown (killed ones included).
+    died: u64,
+    /// With `--no-spawn`: the node of each agent's action publisher, to see it die.
+    nodes: Vec<Option<UniqueNodeId>>,
+    last_poll: Instant,
+    last_node_check: Instant,
+}
+
+/// One received action, already checked.
+enum Received {
+    Ready,
+    Action(Action),
+}
+
+impl Exchange<'_> {
+    fn check_stop(&self) -> Result<()> {
+        if self.stop.load(Ordering::Relaxed) {
+            return Err(Interrupted.into());
+        }
+        Ok(())
+    }
+
+    /// Waits for a wake-up on `world/actions` or at most `timeout` (capped at [`POLL`]).
+    fn wait(&self, ws: &WaitSet<Svc>, timeout: Duration) -> Result<()> {
+        let listener = &self.ports.actions_ready;
+        ws.wait_and_process_once_with_timeout(
+            |_| {
+                let _ = listener.try_wait(|_| {});
+                CallbackProgression::Continue
+            },
+            timeout.min(POLL).max(Duration::from_millis(1)),
+        )
+        .map_err(|e| anyhow!("iceoryx2: waiting for actions: {e:?}"))?;
+        Ok(())
+    }
+
+    /// Drains every action subscriber; `f(agent, received)`.
+    fn drain(&mut self, mut f: impl FnMut(&mut Self, usize, Received) -> Result<()>) -> Result<()> {
+        for i in 0..self.cfg.agents {
+            loop {
+                let sample = self.ports.actions[i]
+                    .receive()
+                    .map_err(|e| anyhow!("iceoryx2: receiving agent {i}'s action: {e:?}"))?;
+                let Some(sample) = sample else { break };
+                let a: Action = *sample;
+                drop(sample);
+                if a.version != PROTOCOL_VERSION {
+                    bail!(
+                        "agent {i}: protocol version mismatch: the world speaks version \
+                         {PROTOCOL_VERSION}, the agent sent version {} (rebuild both from the \
+                         same source)",
+                        a.version
+                    );
+                }
+                if a.agent_id as usize != i {
+                    bail!(
+                        "agent {i}'s action service carried an action of agent {} (mis-wired agent)",
+                        a.agent_id
+                    );
+                }
+                if a.tick == READY_TICK {
+                    f(self, i, Received::Ready)?;
+                } else {
+                    f(self, i, Received::Action(a))?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Looks at the agents' processes (at most every [`POLL`] unless `force`); returns the
+    /// agents newly found dead.
+    fn poll_agents(&mut self, kids: &mut [AgentChild], force: bool) -> Vec<usize> {
+        if !force && self.last_poll.elapsed() < POLL {
+            return vec![];
+        }
+        self.last_poll = Instant::now();
+        let mut dead = vec![];
+        if self.cfg.agent_bin.is_some() {
+            for c in kids.iter_mut() {
+                if self.live[c.id] && !c.poll() {
+                    dead.push(c.id);
+                }
+            }
+        } else if self.last_node_check.elapsed() >= NODE_CHECK {
+            // Hand-started agents: their nodes' liveness (a directory scan, hence rarer).
+            self.last_node_check = Instant::now();
+            for i in 0..self.cfg.agents {
+                if self.live[i]
+                    && let Some(id) = &self.nodes[i]
+                    && !mipc::node_alive(self.icfg, *id)
+                {
+                    dead.push(i);
+                }
+            }
+        }
+        for &i in &dead {
+            self.live[i] = false;
+            self.died += 1;
+        }
+        dead
+    }
+
+    fn spawn(&mut self, kids: &mut Vec<AgentChild>) -> Result<()> {
+        let Some(bin) = &self.cfg.agent_bin else {
+            eprintln!(
+                "murmur-world: --no-spawn: waiting {:.0} s for {} agents of run `{}` \
+                 (murmur-agent --run-id {} --id I --agents {} ...)",
+                self.cfg.ready_timeout.as_secs_f64(),
+                self.cfg.agents,
+                self.cfg.run_id,
+                self.cfg.run_id,
+                self.cfg.agents
+            );
+            return Ok(());
+        };
+        for i in 0..self.cfg.agents {
+            let log = self.cfg.out.join(format!("agent-{i}.log"));
+            kids.push(AgentChild::spawn(i, bin, &self.cfg.agent_args(i), &log)?);
+        }
+        Ok(())
+    }
+
+    /// Start of the exchange: every agent's READY, version checked.
+    fn await_ready(&mut self, kids: &mut [AgentChild], ws: &WaitSet<Svc>) -> Result<()> {
+        let n = self.cfg.agents;
+        let mut ready = vec![false; n];
+        let until = Instant::now() + self.cfg.ready_timeout;
+        loop {
+            self.drain(|ex, i, r| {
+                match r {
+                    Received::Ready => {
+                        ready[i] = true;
+                        if ex.cfg.agent_bin.is_none() {
+                            ex.nodes[i] = ex.ports.action_publisher_node(i);
+                        }
+                    }
+                    Received::Action(a) => eprintln!(
+                        "murmur-world: agent {i} sent an action for tick {} before the start; ignored",
+                        a.tick
+                    ),
+                }
+                Ok(())
+            })?;
+            if ready.iter().all(|&r| r) {
+                return Ok(());
+            }
+            self.check_stop()?;
+            if let Some(&i) = self.poll_agents(kids, false).first() {
+                let c = kids.iter().find(|c| c.id == i);
+                bail!(
+                    "agent {i} {} before it was ready; {}",
+                    c.map_or("died".into(), |c| c.describe_exit()),
+                    c.map_or(String::new(), |c| log_tail(&c.log))
+                );
+            }
+            let now = Instant::now();
+            if now >= until {
+                let missing: Vec<String> = (0..n)
+                    .filter(|&i| !ready[i])
+                    .map(|i| i.to_string())
+                    .collect();
+                bail!(
+                    "agents not ready after {:.1} s (--ready-timeout-s): missing ids {}",
+                    self.cfg.ready_timeout.as_secs_f64(),
+                    missing.join(", ")
+                );
+            }
+            self.wait(ws, until - now)?;
+        }
+    }
+
+    /// Publishes `Observation(t)` to every live agent and wakes it.
+    fn publish(&mut self, world: &World) -> Result<()> {
+        let positions: Vec<crate::Vec2> = world.agents.iter().map(|a| a.position).collect();
+        for i in 0..self.cfg.agents {
+            if !self.live[i] {
+                continue;
+            }
+            let mut sample = self.ports.obs[i]
+                .loan_uninit()
+                .map_err(|e| anyhow!("iceoryx2: loaning agent {i}'s observation: {e:?}"))?;
+            // SAFETY: every field of Observation is a plain integer or float (the status is a
+            // u32 on the wire), so the zeroed slot is a valid value that observe_into fills.
+            let obs: &mut Observation = unsafe {
+                let p = sample.payload_mut().as_mut_ptr();
+                std::ptr::write_bytes(p, 0, 1);
+                &mut *p
+            };
+            world.observe_into(i, &positions, obs);
+            unsafe { sample.assume_init() }
+                .send()
+                .map_err(|e| anyhow!("iceoryx2: publishing agent {i}'s observation: {e:?}"))?;
+            self.stats.observations_published += 1;
+        }
+        // Wake everyone only once every observation is out: a woken agent may preempt the
+        // world (2 cores, many agents), which would otherwise delay the later observations.
+        for i in 0..self.cfg.agents {
+            if self.live[i] {
+                self.ports.obs_wake[i]
+                    .notify()
+                    .map_err(|e| anyhow!("iceoryx2: waking agent {i}: {e:?}"))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Counts an action that is not the one awaited (late, duplicate or early).
+    fn late(&mut self, a: &Action) {
+        self.stats.late_actions += 1;
+        self.stats.add_action(a);
+    }
+
+    /// The whole episode; returns the final world and one frame per tick.
+    fn episode(&mut self, kids: &mut Vec<AgentChild>) -> Result<(World, Vec<Frame>)> {
+        let ws = mipc::waitset().map_err(|e| anyhow!("{e}"))?;
+        let _guard = ws
+            .attach_notification(&self.ports.actions_ready)
+            .map_err(|e| anyhow!("iceoryx2: attaching the actions listener: {e:?}"))?;
+        self.spawn(kids)?;
+        self.await_ready(kids, &ws)?;
+
+        let n = self.cfg.agents;
+        let mut world = World::new(&self.cfg.scenario);
+        let mut frames = vec![Frame::of(&world)];
+        let mut commands: Vec<Option<Command>> = vec![None; n];
+        let mut cycle_start = Instant::now();
+        while !world.is_done() {
+            let t = world.tick;
+            for k in self.cfg.kills.clone() {
+                if k.tick == t && self.live[k.agent as usize] {
+                    let i = k.agent as usize;
+                    if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
+                        c.kill();
+                    }
+                    self.live[i] = false;
+                    self.died += 1;
+                    self.stats.agents_killed += 1;
+                    world.mark_crashed(i);
+                }
+            }
+            for i in self.poll_agents(kids, true) {
+                world.mark_crashed(i);
+            }
+            self.publish(&world)?;
+            let mut expected: Vec<bool> = (0..n)
+                .map(|i| self.live[i] && world.agents[i].status == AgentStatus::Active)
+                .collect();
+            commands.iter_mut().for_each(|c| *c = None);
+            let cycle_end = cycle_start + self.cfg.dt;
+            let mut last_progress = Instant::now();
+            loop {
+                let mut progress = false;
+                self.drain(|ex, i, r| {
+                    match r {
+                        Received::Ready => {}
+                        Received::Action(a) => {
+                            if a.tick == t && expected[i] && commands[i].is_none() {
+                                ex.stats.add_action(&a);
+                                commands[i] = Some(Command {
+                                    speed: f64::from(a.speed),
+                                    turn: f64::from(a.turn),
+                                });
+                                progress = true;
+                            } else {
+                                ex.late(&a);
+                            }
+                        }
+                    }
+                    Ok(())
+                })?;
+                if progress {
+                    last_progress = Instant::now();
+                }
+                for i in self.poll_agents(kids, false) {
+                    expected[i] = false;
+                    commands[i] = None;
+                    world.mark_crashed(i);
+                }
+                let waiting: Vec<usize> = (0..n)
+                    .filter(|&i| expected[i] && commands[i].is_none())
+                    .collect();
+                if waiting.is_empty() {
+                    break;
+                }
+                self.check_stop()?;
+                let now = Instant::now();
+                let timeout = match self.cfg.mode {
+                    Mode::Realtime => {
+                        if now >= cycle_end {
+                            self.stats.deadline_misses += waiting.len() as u64;
+                            break;
+                        }
+                        cycle_end - now
+                    }
+                    Mode::Lockstep => {
+                        let stalled_at = last_progress + self.cfg.ready_timeout;
+                        if now >= stalled_at {
+                            // Nothing hangs (DESIGN §7): an agent that stopped answering is
+                            // treated as crashed, and the others finish.
+                            for &i in &waiting {
+                                eprintln!(
+                                    "murmur-world: agent {i} sent no action for tick {t} within \
+                                     {:.1} s; killing it and counting it as crashed",
+                                    self.cfg.ready_timeout.as_secs_f64()
+                                );
+                                if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
+                                    c.kill();
+                                }
+                                self.live[i] = false;
+                                self.died += 1;
+                                expected[i] = false;
+                                world.mark_crashed(i);
+                            }
+                            continue;
+                        }
+                        stalled_at - now
+                    }
+                };
+                self.wait(&ws, timeout)?;
+            }
+            world.step(&commands);
+            frames.push(Frame::of(&world));
+            if self.cfg.mode == Mode::Realtime {
+                // The next cycle starts dt after this one (or now, after an overrun); until
+                // then, late actions are counted and discarded.
+                let next = cycle_end.max(Instant::now());
+                loop {
+                    self.drain(|ex, _, r| {
+                        if let Received::Action(a) = r {
+                            ex.late(&a);
+                        }
+                        Ok(())
+                    })?;
+                    for i in self.poll_agents(kids, false) {
+                        world.mark_crashed(i);
+                    }
+                    self.check_stop()?;
+                    let now = Instant::now();
+                    if now >= next || world.is_done() {
+                        break;
+                    }
+                    self.wait(&ws, next - now)?;
+                }
+                cycle_start = next;
+            }
+        }
+        // Actions still in flight at the end are late too.
+        self.drain(|ex, _, r| {
+            if let Received::Action(a) = r {
+                ex.late(&a);
+            }
+            Ok(())
+        })?;
+        Ok((world, frames))
+    }
+}

@@ -1,0 +1,71 @@
+//! Signals: the stop flag of the world, and running a child that gets our SIGINT/SIGTERM
+//! forwarded (what `murmur run` does with `murmur-world`).
+
+use anyhow::{Context, Result};
+use std::process::{Command, ExitStatus};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Duration;
+
+/// A flag that SIGINT and SIGTERM set (instead of killing the process).
+pub fn stop_flag() -> Result<Arc<AtomicBool>> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&flag))
+            .with_context(|| format!("installing the handler of signal {sig}"))?;
+    }
+    Ok(flag)
+}
+
+/// Spawns `cmd`, forwards every SIGINT/SIGTERM this process receives to it, and returns its
+/// exit status once it has exited (polled every 50 ms). The child gets SIGTERM if this
+/// process dies first.
+pub fn run_forwarding_signals(cmd: &mut Command) -> Result<ExitStatus> {
+    // The last signal received (0 = none) and how many have been forwarded.
+    let last = Arc::new(AtomicUsize::new(0));
+    let mut ids = vec![];
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let last = Arc::clone(&last);
+        // SAFETY: the handler only stores into an atomic (async-signal-safe).
+        let id = unsafe {
+            signal_hook::low_level::register(sig, move || {
+                last.store(sig as usize, Ordering::SeqCst)
+            })
+        }
+        .with_context(|| format!("installing the handler of signal {sig}"))?;
+        ids.push(id);
+    }
+    let parent = unsafe { libc::getpid() };
+    // SAFETY: only async-signal-safe calls between fork and exec. The child gets SIGTERM
+    // should this process die first (it then shuts down in order instead of running on).
+    unsafe {
+        std::os::unix::process::CommandExt::pre_exec(cmd, move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM, 0, 0, 0) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != parent {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+    let result = (|| {
+        let mut child = cmd.spawn().with_context(|| format!("spawning {cmd:?}"))?;
+        loop {
+            let sig = last.swap(0, Ordering::SeqCst);
+            if sig != 0 {
+                unsafe {
+                    libc::kill(child.id() as i32, sig as i32);
+                }
+            }
+            if let Some(status) = child.try_wait().context("waiting for the child")? {
+                return Ok(status);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    })();
+    for id in ids {
+        signal_hook::low_level::unregister(id);
+    }
+    result
+}
