@@ -12,4 +12,6 @@ echo "== cargo clippy -D warnings (default members; the transport bench and the 
 cargo clippy --all-targets --locked -- -D warnings
 echo "== cargo test"
 cargo test --all-targets --locked
+echo "== training smoke test (Python env and binding cached under ~/.cache/murmur)"
+scripts/train.sh --smoke
 echo "== all tests passed"

@@ -11,8 +11,10 @@ const REQ_BYTES: u64 = std::mem::size_of::<MsgRequest>() as u64;
 const REPLY_BYTES: u64 = std::mem::size_of::<MsgReply>() as u64;
 
 fn histogram() -> Histogram<u64> {
-    // Auto-resizing, 3 significant digits: exact enough for percentiles of microseconds.
-    Histogram::new(3).expect("3 significant digits is a valid histogram precision")
+    // 1 µs to 100 s at 3 significant digits. Fixed bounds, not auto-resizing: hdrhistogram's
+    // `saturating_record` clamps to the *current* range of an auto-resizing histogram, which
+    // capped every figure at 2047 µs.
+    Histogram::new_with_bounds(1, 100_000_000, 3).expect("valid histogram bounds")
 }
 
 /// Counters and histograms over every action the world received.
@@ -250,4 +252,19 @@ pub fn markdown(s: &Value) -> String {
         opt(&s["wall_s"], 2),
     );
     out
+}
+
+#[cfg(test)]
+mod histogram_tests {
+    use super::histogram;
+
+    #[test]
+    fn large_latencies_are_not_clamped() {
+        let mut h = histogram();
+        h.saturating_record(30);
+        h.saturating_record(5_000);
+        h.saturating_record(50_000);
+        assert!(h.max() >= 49_950, "max {}", h.max());
+        assert!(h.value_at_quantile(0.5) >= 4_990);
+    }
 }
