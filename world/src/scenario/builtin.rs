@@ -386,25 +386,11 @@ fn intersection(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenari
             _ => [across, -along],
         }
     };
-    let (mut agents, mut tries) = (Vec::new(), 0);
-    while agents.len() < n {
-        tries += 1;
-        if tries > 100_000 {
-            return Err(ScenarioError::Invalid(format!(
-                "--agents = {n}: cannot place that many agents of radius {radius} in `intersection`"
-            )));
-        }
+    let agents = place_pairs("intersection", n, radius, v_pref, |_| {
         let from = d.index(4);
         let to = (from + 1 + d.index(3)) % 4;
-        let (s, g) = (arm_point(from, &mut d), arm_point(to, &mut d));
-        let clear = |p: [f64; 2], q: [f64; 2]| (v2(p) - v2(q)).norm() > 2.0 * radius + 0.2;
-        if agents
-            .iter()
-            .all(|a: &AgentSpec| clear(a.start, s) && clear(a.goal, g))
-        {
-            agents.push(spec(s, g, radius, v_pref));
-        }
-    }
+        (arm_point(from, &mut d), arm_point(to, &mut d))
+    })?;
     Ok(scenario(
         "intersection",
         agents,
@@ -416,6 +402,34 @@ fn intersection(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenari
             ("corridor_width_m", "3".into()),
         ],
     ))
+}
+
+/// Rejection sampling of `n` start/goal pairs from `draw(agents placed so far)`: a pair is
+/// kept when its start and its goal keep 0.2 m between disks from every kept start and goal.
+fn place_pairs(
+    name: &str,
+    n: usize,
+    radius: f64,
+    v_pref: f64,
+    mut draw: impl FnMut(usize) -> ([f64; 2], [f64; 2]),
+) -> Result<Vec<AgentSpec>, ScenarioError> {
+    let clear = |p: [f64; 2], q: [f64; 2]| (v2(p) - v2(q)).norm() > 2.0 * radius + 0.2;
+    let mut agents: Vec<AgentSpec> = Vec::with_capacity(n);
+    for _ in 0..100_000 {
+        if agents.len() == n {
+            return Ok(agents);
+        }
+        let (s, g) = draw(agents.len());
+        if agents.iter().all(|a| clear(a.start, s) && clear(a.goal, g)) {
+            agents.push(spec(s, g, radius, v_pref));
+        }
+    }
+    if agents.len() == n {
+        return Ok(agents);
+    }
+    Err(ScenarioError::Invalid(format!(
+        "--agents = {n}: cannot place that many agents of radius {radius} in `{name}`"
+    )))
 }
 
 /// `narrow` (Fig. 2b): a 0.4 m thick wall along x = 0 from y = ±0.8 m to ±10 m, leaving a
@@ -433,25 +447,12 @@ fn narrow(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenario, Sce
         },
     ];
     let mut d = Draw::new(seed, 5);
-    let (mut agents, mut tries) = (Vec::new(), 0);
-    while agents.len() < n {
-        tries += 1;
-        if tries > 100_000 {
-            return Err(ScenarioError::Invalid(format!(
-                "--agents = {n}: cannot place that many agents of radius {radius} in `narrow`"
-            )));
-        }
-        let side = if agents.len() % 2 == 0 { -1.0 } else { 1.0 };
+    let agents = place_pairs("narrow", n, radius, v_pref, |placed| {
+        let side = if placed % 2 == 0 { -1.0 } else { 1.0 };
         let s = [side * d.range(2.0, 5.0), d.range(-3.0, 3.0)];
         let g = [-side * d.range(2.0, 5.0), d.range(-3.0, 3.0)];
-        let clear = |p: [f64; 2], q: [f64; 2]| (v2(p) - v2(q)).norm() > 2.0 * radius + 0.2;
-        if agents
-            .iter()
-            .all(|a: &AgentSpec| clear(a.start, s) && clear(a.goal, g))
-        {
-            agents.push(spec(s, g, radius, v_pref));
-        }
-    }
+        (s, g)
+    })?;
     Ok(scenario(
         "narrow",
         agents,
