@@ -10,6 +10,8 @@ echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy -D warnings (default members; the transport bench and the Python binding build on their own)"
 cargo clippy --all-targets --locked -- -D warnings
+echo "== cargo build --bins (the swarm tests spawn murmur-world and murmur-agent)"
+cargo build --bins --locked
 echo "== cargo test"
 cargo test --all-targets --locked
 echo "== training smoke test (Python env and binding cached under ~/.cache/murmur)"
