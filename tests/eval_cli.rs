@@ -1,5 +1,7 @@
 //! The `murmur eval` command as a user runs it: the real binary, real files, exit codes.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -152,28 +154,7 @@ fn eval_writes_results_table_and_plot_deterministically() {
         "parameters are printed: {table}"
     );
     let row = &rows[0];
-    for key in [
-        "scenario",
-        "agents",
-        "policy",
-        "comm",
-        "mode",
-        "seed",
-        "ticks",
-        "sr",
-        "cr",
-        "tr",
-        "tg_total",
-        "tg_agent",
-        "path_ratio",
-        "ncr",
-        "requests",
-        "latency_us",
-        "cycle_ms",
-        "deadline_misses",
-        "bytes_per_tick",
-        "faults",
-    ] {
+    for key in common::DESIGN_KEYS {
         assert!(row.get(key).is_some(), "results.json lacks `{key}`");
     }
     assert_eq!(row["agents"], 4);

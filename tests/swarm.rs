@@ -4,6 +4,8 @@
 //! The binaries are looked up next to `murmur` (target/<profile>/); `cargo test --workspace`
 //! builds them all. Tests b (NCR) and c (dropped replies) live with the agent's tests.
 
+mod common;
+
 use iceoryx2::prelude::*;
 use murmur_agent::{PolicyKind, make_policy};
 use murmur_protocol::{Action, AgentStatus, RunId, ipc as mipc};
@@ -206,27 +208,8 @@ fn assert_same_as_in_process(rec: &Recording, n: usize, seed: u64, s: &Value) {
     assert_eq!(s["ticks"].as_u64(), Some(u64::from(expected.outcome.ticks)));
 }
 
-const SUMMARY_KEYS: &[&str] = &[
-    "scenario",
-    "agents",
-    "policy",
-    "comm",
-    "mode",
-    "seed",
-    "ticks",
-    "sr",
-    "cr",
-    "tr",
-    "tg_total",
-    "tg_agent",
-    "path_ratio",
-    "ncr",
-    "requests",
-    "latency_us",
-    "cycle_ms",
-    "deadline_misses",
-    "bytes_per_tick",
-    "faults",
+/// Keys summary.json has beyond the DESIGN §6 contract.
+const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "crashed",
     "decision_us",
     "comm_wait_us",
@@ -263,7 +246,11 @@ fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
     let s = summary(&out);
     let mut keys: Vec<&str> = s.as_object().unwrap().keys().map(String::as_str).collect();
     keys.sort();
-    let mut want = SUMMARY_KEYS.to_vec();
+    let mut want: Vec<&str> = common::DESIGN_KEYS
+        .iter()
+        .chain(EXTRA_SUMMARY_KEYS)
+        .copied()
+        .collect();
     want.sort();
     assert_eq!(keys, want, "summary.json keys");
     for k in ["sent", "answered", "dropped", "timed_out"] {

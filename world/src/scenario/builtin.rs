@@ -129,6 +129,22 @@ pub fn builtin(name: &str, o: &ScenarioOptions) -> Result<Scenario, ScenarioErro
     Ok(s)
 }
 
+/// Prepends the parameters every scenario with `n` agents records.
+fn with_common(
+    n: usize,
+    radius: f64,
+    v_pref: f64,
+    mut rest: Vec<(&'static str, String)>,
+) -> Vec<(&'static str, String)> {
+    let mut v = vec![
+        ("agents", n.to_string()),
+        ("radius", radius.to_string()),
+        ("v_pref", v_pref.to_string()),
+    ];
+    v.append(&mut rest);
+    v
+}
+
 fn spec(start: [f64; 2], goal: [f64; 2], radius: f64, v_pref: f64) -> AgentSpec {
     AgentSpec {
         start,
@@ -182,13 +198,15 @@ pub fn circle(n: usize, radius: f64, v_pref: f64, seed: u64) -> Scenario {
         "circle",
         agents,
         vec![],
-        vec![
-            ("agents", n.to_string()),
-            ("radius", radius.to_string()),
-            ("v_pref", v_pref.to_string()),
-            ("circle_radius_m", format!("{big_r:.3}")),
-            ("noise_m", "0.1".into()),
-        ],
+        with_common(
+            n,
+            radius,
+            v_pref,
+            vec![
+                ("circle_radius_m", format!("{big_r:.3}")),
+                ("noise_m", "0.1".into()),
+            ],
+        ),
     )
 }
 
@@ -222,13 +240,12 @@ pub fn formation(n: usize, radius: f64, v_pref: f64) -> Result<Scenario, Scenari
         "formation",
         agents,
         vec![],
-        vec![
-            ("agents", n.to_string()),
-            ("radius", radius.to_string()),
-            ("v_pref", v_pref.to_string()),
-            ("spacing_m", spacing.to_string()),
-            ("noise_m", "0".into()),
-        ],
+        with_common(
+            n,
+            radius,
+            v_pref,
+            vec![("spacing_m", spacing.to_string()), ("noise_m", "0".into())],
+        ),
     ))
 }
 
@@ -324,13 +341,15 @@ fn random_map(
         name,
         agents,
         obstacles,
-        vec![
-            ("agents", n.to_string()),
-            ("radius", radius.to_string()),
-            ("v_pref", v_pref.to_string()),
-            ("area_m", "[-5,5]^2".into()),
-            ("min_start_goal_m", "3".into()),
-        ],
+        with_common(
+            n,
+            radius,
+            v_pref,
+            vec![
+                ("area_m", "[-5,5]^2".into()),
+                ("min_start_goal_m", "3".into()),
+            ],
+        ),
     ))
 }
 
@@ -395,12 +414,7 @@ fn intersection(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenari
         "intersection",
         agents,
         blocks,
-        vec![
-            ("agents", n.to_string()),
-            ("radius", radius.to_string()),
-            ("v_pref", v_pref.to_string()),
-            ("corridor_width_m", "3".into()),
-        ],
+        with_common(n, radius, v_pref, vec![("corridor_width_m", "3".into())]),
     ))
 }
 
@@ -457,12 +471,7 @@ fn narrow(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenario, Sce
         "narrow",
         agents,
         walls,
-        vec![
-            ("agents", n.to_string()),
-            ("radius", radius.to_string()),
-            ("v_pref", v_pref.to_string()),
-            ("gap_m", "1.6".into()),
-        ],
+        with_common(n, radius, v_pref, vec![("gap_m", "1.6".into())]),
     ))
 }
 
