@@ -5,7 +5,8 @@ use crate::plot;
 use crate::report::{self, Row};
 use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
-use murmur_agent::{CommMode, MessageBoard, PolicyKind, exchange, make_policy};
+use murmur_agent::{CommMode, MessageBoard, PolicyKind, exchange, make_policies};
+use murmur_world::metrics::CommByDistance;
 use murmur_world::scenario::{ScenarioOptions, resolve};
 use murmur_world::{EpisodeResult, Scenario, run_episode};
 use std::path::{Path, PathBuf};
@@ -94,6 +95,7 @@ pub fn evaluate(
     seed_base: u64,
     out: &Path,
     plots: bool,
+    model: Option<&Path>,
 ) -> Result<Vec<Row>> {
     let kinds: Vec<PolicySpec> = policies
         .iter()
@@ -135,7 +137,7 @@ pub fn evaluate(
             .map_err(|e| anyhow!("progress template: {e}"))?
             .progress_chars("=> "),
     );
-    let results: Vec<Mutex<Option<EpisodeResult>>> =
+    let results: Vec<Mutex<Option<(EpisodeResult, CommByDistance)>>> =
         jobs.iter().map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
     let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
@@ -152,7 +154,7 @@ pub fn evaluate(
                         break;
                     }
                     let kind = rows_meta[job.row].1;
-                    match run_one(&job.scenario, kind) {
+                    match run_one(&job.scenario, kind, model) {
                         Ok(r) => {
                             if let Ok(mut slot) = results[k].lock() {
                                 *slot = Some(r);
@@ -183,17 +185,24 @@ pub fn evaluate(
     }
 
     let mut per_row: Vec<Vec<EpisodeResult>> = rows_meta.iter().map(|_| Vec::new()).collect();
+    let mut comm_rows: Vec<CommByDistance> = rows_meta.iter().map(|_| Default::default()).collect();
     for (job, slot) in jobs.iter().zip(results) {
-        let r = slot
+        let (r, c) = slot
             .into_inner()
             .map_err(|_| anyhow!("worker panicked"))?
             .context("episode missing")?;
         per_row[job.row].push(r);
+        comm_rows[job.row].merge(&c);
     }
     let mut rows = Vec::new();
-    for ((scenario, spec, policy), episodes) in rows_meta.into_iter().zip(per_row) {
+    for (((scenario, spec, policy), episodes), comm) in
+        rows_meta.into_iter().zip(per_row).zip(comm_rows)
+    {
         let mut row = Row::from_episodes(&scenario, &policy, seed_base, &episodes);
         row.comm = spec.comm.name().to_string();
+        if spec.comm != CommMode::None && spec.kind.communicates() {
+            row.comm_by_distance = Some(comm);
+        }
         if plots {
             let file = out.join(format!("{}.png", row.stem()));
             let title = format!(
@@ -212,21 +221,33 @@ pub fn evaluate(
 }
 
 /// One episode in this process, with the same exchange (plan, links, replies of the previous
-/// tick, act) as an agent process, served from an in-process board.
-pub fn run_one(scenario: &Scenario, spec: PolicySpec) -> Result<EpisodeResult> {
+/// tick, act) as an agent process, served from an in-process board. Also returns who asked
+/// whom by distance (Table IV).
+pub fn run_one(
+    scenario: &Scenario,
+    spec: PolicySpec,
+    model: Option<&Path>,
+) -> Result<(EpisodeResult, CommByDistance)> {
     let n = scenario.agents.len();
-    let mut policies = (0..n)
-        .map(|i| make_policy(spec.kind, i as u32))
-        .collect::<Result<Vec<_>, _>>()?;
+    let ids: Vec<u32> = (0..n as u32).collect();
+    let mut policies = make_policies(spec.kind, &ids, model)?;
     let mut board = MessageBoard::new(n);
+    let mut comm = CommByDistance::default();
     let result = run_episode(scenario, |obs| {
         let policy = policies[obs.agent_id as usize].as_mut();
+        let mut asked = Vec::new();
         let done = exchange(policy, obs, spec.comm, |links| {
+            asked = links.to_vec();
             links
                 .iter()
                 .filter_map(|&j| board.serve(j, obs.tick))
                 .collect()
         })?;
+        let p = obs.ego.position;
+        for nb in obs.neighbors() {
+            let d = f64::from(nb.position[0] - p[0]).hypot(f64::from(nb.position[1] - p[1]));
+            comm.record(d, asked.contains(&nb.id));
+        }
         if let Some(m) = done.message {
             board.post(obs.agent_id, obs.tick, m);
         }
@@ -234,7 +255,7 @@ pub fn run_one(scenario: &Scenario, spec: PolicySpec) -> Result<EpisodeResult> {
         action.requests_answered = done.answered;
         Ok::<_, anyhow::Error>(action)
     })?;
-    Ok(result)
+    Ok((result, comm))
 }
 
 /// Default output directory: `runs/eval-<unix seconds>`.

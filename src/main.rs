@@ -1,21 +1,12 @@
 //! `murmur`: the command-line front of the murmur swarm (evaluation now; the multi-process
 //! `run` and `replay` commands build on the same scenarios and metrics).
 
-mod eval;
-mod plot;
-mod report;
-mod run;
-
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use murmur::{BadInput, eval, report, run};
 use murmur_world::ScenarioOptions;
 use std::path::PathBuf;
 use std::process::ExitCode;
-
-/// Input the user can fix: reported with exit code 2 (DESIGN §6), naming field and value.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct BadInput(pub String);
 
 #[derive(Parser)]
 #[command(
@@ -61,7 +52,8 @@ struct EvalArgs {
     /// Lateral offset x in metres (pair-parallel, pair-opposite).
     #[arg(long)]
     offset: Option<f64>,
-    /// Policies to evaluate, comma separated (orca, go-straight).
+    /// Policies to evaluate, comma separated (orca, orca-intent, go-straight, ga3c-cadrl,
+    /// learned), each optionally suffixed -selective, -broadcast or -none.
     #[arg(
         long = "policy",
         alias = "policies",
@@ -82,6 +74,9 @@ struct EvalArgs {
     /// Skip the trajectory figures.
     #[arg(long)]
     no_plot: bool,
+    /// Model directory of the `learned` policies (default: the shipped model in models/).
+    #[arg(long)]
+    model: Option<PathBuf>,
 }
 
 fn eval_command(a: EvalArgs) -> Result<()> {
@@ -109,8 +104,22 @@ fn eval_command(a: EvalArgs) -> Result<()> {
     };
     let out = a.out.unwrap_or_else(eval::default_out);
     let started = std::time::Instant::now();
-    let rows = eval::evaluate(&setups, &a.policies, a.seeds, a.seed, &out, !a.no_plot)?;
-    let table = report::markdown(&rows);
+    let rows = eval::evaluate(
+        &setups,
+        &a.policies,
+        a.seeds,
+        a.seed,
+        &out,
+        !a.no_plot,
+        a.model.as_deref(),
+    )?;
+    let mut table = report::markdown(&rows);
+    let likelihood = report::comm_likelihood_markdown(&rows, "circle", 1000);
+    if !likelihood.is_empty() {
+        table += &format!(
+            "\nCommunication likelihood by inter-agent distance (Table IV; circle rows pooled):\n\n{likelihood}"
+        );
+    }
     let params = report::params_lines(&rows);
     println!("{table}");
     println!("Parameters not given by the paper, as used:\n{params}");

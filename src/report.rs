@@ -1,6 +1,7 @@
 //! Result rows: the DESIGN §6 keys in results.json, and paper-style Markdown tables.
 
 use murmur_protocol::DT;
+use murmur_world::metrics::CommByDistance;
 use murmur_world::{EpisodeResult, Metrics, Scenario, metrics};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -54,6 +55,9 @@ pub struct Row {
     pub deadline_misses: u64,
     pub bytes_per_tick: Option<f64>,
     pub faults: BTreeMap<String, u64>,
+    /// Table IV data: requests per observed neighbour by distance (rows whose agents talk).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comm_by_distance: Option<CommByDistance>,
     /// Every parameter the paper does not give, as used.
     pub params: BTreeMap<String, String>,
     pub episodes: Vec<EpisodeRow>,
@@ -101,6 +105,7 @@ impl Row {
             deadline_misses: 0,
             bytes_per_tick: None,
             faults: BTreeMap::new(),
+            comm_by_distance: None,
             params: scenario
                 .params
                 .iter()
@@ -165,6 +170,52 @@ pub fn markdown(rows: &[Row]) -> String {
             opt(r.path_ratio, 2),
             opt(r.ncr, 2),
         );
+    }
+    s
+}
+
+/// Paper Table IV: communication likelihood per 1 m distance bin, one column per policy, over
+/// every row of that policy that recorded it (e.g. all circle sizes). Bins with fewer than
+/// `min_points` observations are shown with their count in parentheses, as the paper only
+/// reports bins with at least 1000 points. Empty when no row recorded any.
+pub fn comm_likelihood_markdown(rows: &[Row], scenario: &str, min_points: u64) -> String {
+    let mut per_policy: Vec<(String, CommByDistance)> = Vec::new();
+    for r in rows.iter().filter(|r| r.scenario == scenario) {
+        let Some(c) = &r.comm_by_distance else {
+            continue;
+        };
+        match per_policy.iter_mut().find(|(p, _)| *p == r.policy) {
+            Some((_, acc)) => acc.merge(c),
+            None => per_policy.push((r.policy.clone(), c.clone())),
+        }
+    }
+    per_policy.retain(|(_, c)| !c.is_empty());
+    if per_policy.is_empty() {
+        return String::new();
+    }
+    let bins = per_policy
+        .iter()
+        .map(|(_, c)| c.observed.len())
+        .max()
+        .unwrap_or(0);
+    let mut s = String::from("| Inter-agent distance (m) |");
+    for (p, _) in &per_policy {
+        s += &format!(" {p} |");
+    }
+    s += "\n|---:|";
+    s += &"---:|".repeat(per_policy.len());
+    s.push('\n');
+    for bin in 0..bins {
+        s += &format!("| {bin} |");
+        for (_, c) in &per_policy {
+            let n = c.observed.get(bin).copied().unwrap_or(0);
+            s += &match c.likelihood(bin) {
+                Some(l) if n >= min_points => format!(" {l:.3} |"),
+                Some(l) => format!(" {l:.3} ({n} pts) |"),
+                None => " - |".to_string(),
+            };
+        }
+        s.push('\n');
     }
     s
 }

@@ -169,7 +169,7 @@ fn in_process(n: usize, seed: u64) -> (murmur_world::Scenario, murmur_world::Epi
     )
     .unwrap();
     let mut policies: Vec<_> = (0..n as u32)
-        .map(|i| make_policy(PolicyKind::Orca, i).expect("orca"))
+        .map(|i| make_policy(PolicyKind::Orca, i, None).expect("orca"))
         .collect();
     let result = run_episode(&scenario, |obs| {
         policies[obs.agent_id as usize]

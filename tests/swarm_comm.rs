@@ -20,6 +20,11 @@ fn bin(name: &str) -> PathBuf {
 }
 
 fn swarm(tag: &str, extra: &[&str]) -> serde_json::Value {
+    swarm_at(tag, extra).0
+}
+
+/// Runs a lockstep 6-agent circle (seed 3) with `extra` flags; its summary and output dir.
+fn swarm_at(tag: &str, extra: &[&str]) -> (serde_json::Value, PathBuf) {
     let out = std::env::temp_dir().join(format!("murmur-comm-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let run_id = format!("tc-{}-{tag}", std::process::id());
@@ -48,7 +53,10 @@ fn swarm(tag: &str, extra: &[&str]) -> serde_json::Value {
         String::from_utf8_lossy(&o.stderr)
     );
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("summary.json parses")
+    (
+        serde_json::from_str(&text).expect("summary.json parses"),
+        out,
+    )
 }
 
 fn f(v: &serde_json::Value, key: &str) -> f64 {
@@ -124,4 +132,107 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
         "{timed_out} timed out, {dropped} dropped"
     );
     assert!(f(&s, "ticks") > 0.0);
+}
+
+/// The learned policy over processes (one ONNX Runtime per agent, messages over iceoryx2)
+/// makes exactly the moves of the in-process runner `murmur eval` uses, tick for tick, and
+/// asks for exactly as many messages.
+#[test]
+fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
+    use murmur::eval::{PolicySpec, run_one};
+    use murmur_agent::{CommMode, PolicyKind};
+    use murmur_world::scenario::{ScenarioOptions, resolve};
+    use murmur_world::swarm::recording;
+
+    let scenario = resolve(
+        "circle",
+        &ScenarioOptions {
+            agents: Some(6),
+            seed: 3,
+            ..Default::default()
+        },
+    )
+    .expect("circle resolves");
+    for comm in [CommMode::Selective, CommMode::Broadcast] {
+        let (s, out) = swarm_at(
+            &format!("learned-{comm}"),
+            &["--policy", "learned", "--comm", comm.name()],
+        );
+        let spec = PolicySpec {
+            kind: PolicyKind::Learned,
+            comm,
+        };
+        let (expected, _) = run_one(&scenario, spec, None).expect("in-process learned episode");
+        let rec = recording::read(&out.join("recording.bin")).expect("recording.bin");
+        let got = rec.trajectory();
+        assert_eq!(
+            got.positions.len(),
+            expected.trajectory.positions.len(),
+            "{comm}: episode length differs"
+        );
+        for (t, (a, b)) in got
+            .positions
+            .iter()
+            .zip(&expected.trajectory.positions)
+            .enumerate()
+        {
+            assert_eq!(a, b, "{comm}: positions differ at tick {t}");
+        }
+        assert_eq!(got.final_status, expected.trajectory.final_status);
+        let sent = s["requests"]["sent"].as_u64().expect("requests.sent");
+        assert_eq!(
+            sent, expected.outcome.requests_sent,
+            "{comm}: requests sent"
+        );
+        if comm == CommMode::Broadcast {
+            assert!(sent > 0, "broadcast asked nobody");
+            assert_eq!(f(&s, "ncr"), 1.0);
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
+/// A model directory that does not exist fails the run at start, naming the path, with no
+/// agent spawned (exit 2: the user can fix it).
+#[test]
+fn a_missing_learned_model_is_a_clear_error_at_start() {
+    let o = Command::new(bin("murmur-world"))
+        .args([
+            "--scenario",
+            "circle",
+            "--agents",
+            "4",
+            "--policy",
+            "learned",
+            "--model",
+            "/nonexistent/murmur-model",
+            "--run-id",
+            &format!("tc-{}-nomodel", std::process::id()),
+        ])
+        .output()
+        .expect("spawn murmur-world");
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("/nonexistent/murmur-model") && err.contains("encoder.onnx"),
+        "{err}"
+    );
+    let o = Command::new(bin("murmur-agent"))
+        .args([
+            "--run-id",
+            "x",
+            "--id",
+            "0",
+            "--agents",
+            "1",
+            "--policy",
+            "learned",
+            "--model",
+            "/nonexistent/murmur-model",
+        ])
+        .output()
+        .expect("spawn murmur-agent");
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("/nonexistent/murmur-model"), "{err}");
 }

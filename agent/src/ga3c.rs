@@ -9,7 +9,7 @@
 
 use crate::features::{EgoFrame, ego_state};
 use crate::onnx::{self, Port};
-use crate::policy::{Decision, Policy, PolicyError, Reply, check, is_finished};
+use crate::policy::{Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
 use murmur_protocol::Observation;
 use ort::session::Session;
 use ort::value::TensorRef;
@@ -84,17 +84,6 @@ pub fn network_input(obs: &Observation) -> [f32; INPUT_LEN] {
         x[5 + 7 * k..12 + 7 * k].copy_from_slice(row);
     }
     x
-}
-
-/// Index of the largest probability (the first on ties).
-pub fn argmax(p: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &v) in p.iter().enumerate() {
-        if v > p[best] {
-            best = i;
-        }
-    }
-    best
 }
 
 pub struct Ga3cCadrl {
@@ -218,12 +207,6 @@ mod tests {
         assert!((x[5 + 7 * 18 + 6] - 0.2).abs() < 1e-6);
         // The first row is the 19th closest: 19 × 1.2 m = 22.8 m, surface 21.8 m.
         assert!((x[5 + 6] - 21.8).abs() < 1e-4);
-    }
-
-    #[test]
-    fn argmax_takes_the_first_maximum() {
-        assert_eq!(argmax(&[0.1, 0.4, 0.4, 0.1]), 1);
-        assert_eq!(argmax(&[0.9]), 0);
     }
 }
 

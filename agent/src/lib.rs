@@ -11,7 +11,11 @@
 //!   only (one implementation for training and deployment).
 //! - [`policy`]: the [`Policy`] trait, the [`Decision`] it returns and the [`GoStraight`]
 //!   baseline.
-//! - [`orca`]: the ORCA baseline of the paper, built on `dodgy_2d`.
+//! - [`orca`]: the ORCA baseline of the paper, built on `dodgy_2d`; [`orca_intent`] adds
+//!   communicated intents.
+//! - [`ga3c`]: GA3C-CADRL from its published checkpoint; [`learned`]: murmur's trained
+//!   selective-communication policy. Both run ONNX graphs through [`onnx`].
+//! - [`comm`]: the message exchange between a tick's two phases, shared by every runtime.
 //!
 //! [`Observation`]: murmur_protocol::Observation
 //! [`Action`]: murmur_protocol::Action
@@ -19,6 +23,7 @@
 pub mod comm;
 pub mod features;
 pub mod ga3c;
+pub mod learned;
 pub mod onnx;
 pub mod orca;
 pub mod orca_intent;
@@ -31,6 +36,7 @@ use std::str::FromStr;
 
 pub use comm::{CommMode, Exchanged, MessageBoard, UnknownCommMode, exchange};
 pub use features::{FLAT_LEN, FeatureError, Features, OCC_SIGMA_CELLS};
+pub use learned::{Learned, LearnedModel};
 pub use orca::{Orca, OrcaOptions};
 pub use orca_intent::OrcaIntent;
 pub use policy::{CommPlan, Decision, GoStraight, Policy, PolicyError, Reply};
@@ -48,15 +54,18 @@ pub enum PolicyKind {
     GoStraight,
     /// GA3C-CADRL from its published checkpoint ([`ga3c::Ga3cCadrl`], ONNX).
     Ga3cCadrl,
+    /// murmur's trained selective-communication policy ([`Learned`], two ONNX graphs).
+    Learned,
 }
 
 impl PolicyKind {
     /// Every kind, in the order error messages list them.
-    pub const ALL: [PolicyKind; 4] = [
+    pub const ALL: [PolicyKind; 5] = [
         PolicyKind::Orca,
         PolicyKind::OrcaIntent,
         PolicyKind::GoStraight,
         PolicyKind::Ga3cCadrl,
+        PolicyKind::Learned,
     ];
 
     /// The command-line name; [`FromStr`] accepts exactly these.
@@ -66,7 +75,14 @@ impl PolicyKind {
             PolicyKind::OrcaIntent => "orca-intent",
             PolicyKind::GoStraight => "go-straight",
             PolicyKind::Ga3cCadrl => "ga3c-cadrl",
+            PolicyKind::Learned => "learned",
         }
+    }
+
+    /// Whether the policy makes messages and chooses links (the others never ask anyone, so
+    /// their communication statistics are empty by construction).
+    pub fn communicates(self) -> bool {
+        matches!(self, PolicyKind::OrcaIntent | PolicyKind::Learned)
     }
 }
 
@@ -115,17 +131,49 @@ pub fn models_dir() -> std::path::PathBuf {
 /// Builds the policy of one agent. Each agent gets its own instance (as each agent process
 /// would), bound to `agent_id` so that a misrouted observation is refused instead of being
 /// decided on. Model-backed policies load (and check) their model here, so a missing runtime
-/// or file fails before the first tick.
-pub fn make_policy(kind: PolicyKind, agent_id: u32) -> Result<Box<dyn Policy + Send>, PolicyError> {
-    Ok(match kind {
-        PolicyKind::Orca => Box::new(Orca::new(agent_id)),
-        PolicyKind::OrcaIntent => Box::new(OrcaIntent::new(agent_id)),
-        PolicyKind::GoStraight => Box::new(GoStraight::new(agent_id)),
-        PolicyKind::Ga3cCadrl => Box::new(ga3c::Ga3cCadrl::load(
-            agent_id,
-            &models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx"),
-        )?),
-    })
+/// or file fails before the first tick. `model` is the model directory of `learned` (default:
+/// [`learned::DEFAULT_MODEL`] under [`models_dir`]); the other policies ignore it.
+pub fn make_policy(
+    kind: PolicyKind,
+    agent_id: u32,
+    model: Option<&std::path::Path>,
+) -> Result<Box<dyn Policy + Send>, PolicyError> {
+    let mut v = make_policies(kind, &[agent_id], model)?;
+    v.pop()
+        .ok_or_else(|| PolicyError::Model("no policy built".into()))
+}
+
+/// [`make_policy`] for several agents of one process: a learned model is loaded once and
+/// shared (each call still runs at batch 1, so results equal one process per agent).
+pub fn make_policies(
+    kind: PolicyKind,
+    agent_ids: &[u32],
+    model: Option<&std::path::Path>,
+) -> Result<Vec<Box<dyn Policy + Send>>, PolicyError> {
+    let shared = match kind {
+        PolicyKind::Learned => Some(std::sync::Arc::new(std::sync::Mutex::new(
+            LearnedModel::load(&learned::model_dir(model))?,
+        ))),
+        _ => None,
+    };
+    agent_ids
+        .iter()
+        .map(|&id| -> Result<Box<dyn Policy + Send>, PolicyError> {
+            Ok(match (kind, &shared) {
+                (PolicyKind::Orca, _) => Box::new(Orca::new(id)),
+                (PolicyKind::OrcaIntent, _) => Box::new(OrcaIntent::new(id)),
+                (PolicyKind::GoStraight, _) => Box::new(GoStraight::new(id)),
+                (PolicyKind::Ga3cCadrl, _) => Box::new(ga3c::Ga3cCadrl::load(
+                    id,
+                    &models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx"),
+                )?),
+                (PolicyKind::Learned, Some(m)) => Box::new(Learned::new(id, m.clone())),
+                (PolicyKind::Learned, None) => {
+                    return Err(PolicyError::Model("learned model not loaded".into()));
+                }
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -154,15 +202,15 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "unknown policy \"ORCA\"; valid policies: orca, orca-intent, go-straight, ga3c-cadrl"
+            "unknown policy \"ORCA\"; valid policies: orca, orca-intent, go-straight, ga3c-cadrl, learned"
         );
     }
 
     #[test]
     fn make_policy_builds_the_named_policy_for_its_agent() {
         for k in PolicyKind::ALL {
-            let mut p =
-                make_policy(k, 7).expect("policy builds (ga3c-cadrl needs scripts/setup_ort.sh)");
+            let mut p = make_policy(k, 7, None)
+                .expect("policy builds (ga3c-cadrl and learned need scripts/setup_ort.sh)");
             assert_eq!(p.name(), k.name());
             let obs = Observation {
                 agent_id: 7,

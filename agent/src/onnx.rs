@@ -71,14 +71,22 @@ pub fn environment() -> Result<&'static Environment, OnnxError> {
 
 /// One input or output a policy expects: name, f32, shape with −1 for dynamic axes.
 #[derive(Debug, Clone, Copy)]
-pub struct Port {
-    pub name: &'static str,
-    pub shape: &'static [i64],
+pub struct Port<'a> {
+    pub name: &'a str,
+    pub shape: &'a [i64],
 }
 
 /// Opens `path` with one intra-op and one inter-op thread (one agent, one core share) and
 /// checks its inputs and outputs against `inputs` / `outputs`.
 pub fn load(path: &Path, inputs: &[Port], outputs: &[Port]) -> Result<Session, OnnxError> {
+    let session = open(path)?;
+    check_contract(path, &session, inputs, outputs)?;
+    Ok(session)
+}
+
+/// Opens `path` without checking its ports, for models whose expected shapes depend on their
+/// own metadata (read it with [`metadata`], then call [`check_contract`]).
+pub fn open(path: &Path) -> Result<Session, OnnxError> {
     let env = environment()?;
     let shown = path.display().to_string();
     if !path.exists() {
@@ -87,19 +95,30 @@ pub fn load(path: &Path, inputs: &[Port], outputs: &[Port]) -> Result<Session, O
             detail: "file not found".into(),
         });
     }
-    let session = build(env, path).map_err(|e| OnnxError::Model {
-        path: shown.clone(),
-        detail: e.to_string(),
-    })?;
-    check_ports("input", session.inputs(), inputs).map_err(|d| OnnxError::Contract {
-        path: shown.clone(),
-        detail: d,
-    })?;
-    check_ports("output", session.outputs(), outputs).map_err(|d| OnnxError::Contract {
+    build(env, path).map_err(|e| OnnxError::Model {
         path: shown,
-        detail: d,
-    })?;
-    Ok(session)
+        detail: e.to_string(),
+    })
+}
+
+/// Checks the session's inputs and outputs (names in order, f32, shapes) against the contract.
+pub fn check_contract(
+    path: &Path,
+    session: &Session,
+    inputs: &[Port],
+    outputs: &[Port],
+) -> Result<(), OnnxError> {
+    let contract = |detail| OnnxError::Contract {
+        path: path.display().to_string(),
+        detail,
+    };
+    check_ports("input", session.inputs(), inputs).map_err(contract)?;
+    check_ports("output", session.outputs(), outputs).map_err(contract)
+}
+
+/// The model's custom metadata property `key` (ONNX `metadata_props`), `None` if absent.
+pub fn metadata(session: &Session, key: &str) -> Option<String> {
+    session.metadata().ok()?.custom(key)
 }
 
 fn build(env: &Environment, path: &Path) -> ort::Result<Session> {

@@ -133,6 +133,18 @@ pub trait Policy {
     }
 }
 
+/// Index of the largest score (the first on ties): how the network policies turn
+/// probabilities or logits into their deterministic action.
+pub fn argmax(scores: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in scores.iter().enumerate() {
+        if v > scores[best] {
+            best = i;
+        }
+    }
+    best
+}
+
 /// Checks shared by every policy: the observation is usable and addressed to this agent.
 pub(crate) fn check(agent_id: u32, obs: &Observation) -> Result<(), PolicyError> {
     check_observation(obs)?;
@@ -313,5 +325,12 @@ mod tests {
             ..at([0.0, 0.0], 0.0, [1.0, 0.0])
         };
         assert!(matches!(p.decide(&o), Err(PolicyError::Observation(_))));
+    }
+
+    #[test]
+    fn argmax_takes_the_first_maximum() {
+        assert_eq!(argmax(&[0.1, 0.4, 0.4, 0.1]), 1);
+        assert_eq!(argmax(&[-3.0]), 0);
+        assert_eq!(argmax(&[0.0, 2.0, -1.0, 2.0]), 1);
     }
 }

@@ -25,7 +25,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from network import (  # noqa: E402
-    FLAT_LEN, FLAT_NEIGHBORS, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS, OBS_LEN, ActorGraph, EncoderGraph, Net, NetSize,
+    FLAT_LEN, FLAT_MASK, FLAT_NEIGHBORS, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS, OBS_LEN, ActorGraph, EncoderGraph, Net, NetSize,
     param_count,
 )
 
@@ -128,6 +128,37 @@ def check(net: Net, enc_path: Path, act_path: Path, seed: int = 0) -> dict:
     return worst
 
 
+def write_fixture(net: Net, path: Path, seed: int = 3) -> None:
+    """PyTorch's outputs on a few real feature rows, at batch 1 each, for the Rust test that runs
+    the same rows through `murmur_agent::LearnedModel` (ort): it checks the Rust side's tensor
+    plumbing (names, shapes, row layout of the received messages), not just the graphs."""
+    g = torch.Generator().manual_seed(seed)
+    enc_g, act_g = EncoderGraph(net).eval(), ActorGraph(net).eval()
+    feats = sample_features()
+    # Rows with 1, several and many neighbours (the narrow, sparse and obstacles maps).
+    picks = [0, 4, 12]
+    cases = []
+    for i in picks:
+        flat = torch.from_numpy(feats[i:i + 1])
+        with torch.no_grad():
+            message, link_prob, encoding = enc_g(flat)
+        count = int(feats[i, FLAT_MASK:FLAT_MASK + MAX_NEIGHBORS].sum())
+        slots = list(range(min(count, 3)))
+        msgs = torch.rand(1, max(len(slots), 1), MSG_DIM, generator=g) * 2 - 1
+        nbr = torch.zeros(1, max(len(slots), 1), OBS_LEN)
+        for r, k in enumerate(slots):
+            nbr[0, r] = flat[0, FLAT_NEIGHBORS + OBS_LEN * k:FLAT_NEIGHBORS + OBS_LEN * (k + 1)]
+        mask = torch.zeros(1, max(len(slots), 1))
+        mask[0, :len(slots)] = 1.0
+        with torch.no_grad():
+            logits = act_g(encoding, nbr, msgs, mask)
+            silent = act_g(encoding, torch.zeros(1, 1, OBS_LEN), torch.zeros(1, 1, MSG_DIM), torch.zeros(1, 1))
+        cases.append(dict(features=feats[i].tolist(), message=message[0].tolist(), link_prob=link_prob[0].tolist(),
+                          encoding=encoding[0].tolist(), slots=slots, messages=msgs[0, :len(slots)].tolist(),
+                          logits=logits[0].tolist(), logits_silent=silent[0].tolist()))
+    path.write_text(json.dumps(dict(tolerance=TOL, cases=cases)) + "\n")
+
+
 def export(net: Net, out: Path, name: str, provenance: dict | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     net.eval()
@@ -149,6 +180,7 @@ def export(net: Net, out: Path, name: str, provenance: dict | None = None) -> di
     for p in (enc_path, act_path):
         _set_metadata(p, meta)
     worst = check(net, enc_path, act_path)
+    write_fixture(net, out / "torch_fixture.json")
     info = dict(name=name, contract=CONTRACT, opset=OPSET, encoding_dim=E, size=net.size.to_dict(),
                 parameters=param_count(net), link_threshold=LINK_THRESHOLD, check_max_abs_diff=worst,
                 exported_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
@@ -172,6 +204,7 @@ def model_card(i: dict) -> str:
     else:
         train_line = "untrained weights (export smoke test)."
     diffs = ", ".join(f"{k} {v:.1e}" for k, v in i["check_max_abs_diff"].items())
+    maps = " / ".join(tr.get("args", {}).get("scenarios", "free,intersection,narrow,sparse").split(","))
     return f"""# {i['name']} — learned selective communication (paper §IV), ONNX
 
 Contract `{i['contract']}`; exported {i['exported_utc']} UTC by `models/train/export.py`.
@@ -256,7 +289,7 @@ recomputed inside each minibatch (minibatch = whole environments × whole rollou
 reach the message head through the neighbours' actions. Critic: encoding + aggregator over all
 neighbours' previous-tick messages (same weights). Reward eq. (6) from `murmur_world::reward`
 with n_c = links requested. Collision/arrival terminal, time-out bootstrapped. Curriculum 2 → 4 → 8
-agents on free / intersection / narrow / sparse. Hyper-parameters: `args` in the checkpoint and
+agents on {maps}. Hyper-parameters: `args` in the checkpoint and
 the run directory's `args.json`.
 """
 

@@ -25,7 +25,7 @@ fn main() -> R<()> {
     let id: u32 = get("--id").ok_or("--id missing")?.parse()?;
     let n: usize = get("--agents").ok_or("--agents missing")?.parse()?;
     let kind: murmur_agent::PolicyKind = get("--policy").unwrap_or("orca".into()).parse()?;
-    let mut policy = murmur_agent::make_policy(kind, id)?;
+    let mut policy = murmur_agent::make_policy(kind, id, None)?;
     let parent = unsafe { libc::getppid() };
 
     let cfg = mipc::config(n);

@@ -107,6 +107,55 @@ pub fn metrics(episodes: &[EpisodeOutcome]) -> Metrics {
     }
 }
 
+/// Communication likelihood by inter-agent distance (paper Table IV): for every (agent,
+/// observed neighbour, tick) whether the agent asked that neighbour, binned by the centre
+/// distance rounded to the nearest metre, as the paper bins it.
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct CommByDistance {
+    /// Per bin (index = metres): observed (agent, neighbour, tick) triples.
+    pub observed: Vec<u64>,
+    /// Per bin: how many of those asked the neighbour for its message.
+    pub requested: Vec<u64>,
+}
+
+impl CommByDistance {
+    /// One observed neighbour at centre distance `distance` (m), asked or not. Non-finite or
+    /// negative distances are not recorded (they cannot come from a valid observation).
+    pub fn record(&mut self, distance: f64, requested: bool) {
+        if !distance.is_finite() || distance < 0.0 {
+            return;
+        }
+        let bin = distance.round() as usize;
+        if self.observed.len() <= bin {
+            self.observed.resize(bin + 1, 0);
+            self.requested.resize(bin + 1, 0);
+        }
+        self.observed[bin] += 1;
+        self.requested[bin] += u64::from(requested);
+    }
+
+    /// Adds another episode's counts.
+    pub fn merge(&mut self, other: &CommByDistance) {
+        let n = self.observed.len().max(other.observed.len());
+        self.observed.resize(n, 0);
+        self.requested.resize(n, 0);
+        for (k, (&o, &r)) in other.observed.iter().zip(&other.requested).enumerate() {
+            self.observed[k] += o;
+            self.requested[k] += r;
+        }
+    }
+
+    /// Fraction of bin `bin`'s observations that asked; `None` for an empty bin.
+    pub fn likelihood(&self, bin: usize) -> Option<f64> {
+        let o = *self.observed.get(bin)?;
+        (o > 0).then(|| self.requested[bin] as f64 / o as f64)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.observed.iter().all(|&o| o == 0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -194,5 +243,27 @@ mod tests {
             (m.tg_total, m.tg_agent, m.path_ratio, m.ncr),
             (None, None, None, None)
         );
+    }
+
+    #[test]
+    fn comm_by_distance_rounds_to_the_nearest_metre() {
+        let mut c = CommByDistance::default();
+        c.record(0.4, true);
+        c.record(0.6, false);
+        c.record(1.49, true);
+        c.record(2.5, false); // rounds half away from zero: bin 3
+        c.record(f64::NAN, true);
+        assert_eq!(c.observed, vec![1, 2, 0, 1]);
+        assert_eq!(c.requested, vec![1, 1, 0, 0]);
+        assert_eq!(c.likelihood(1), Some(0.5));
+        assert_eq!(c.likelihood(2), None);
+        assert_eq!(c.likelihood(9), None);
+        let mut d = CommByDistance::default();
+        d.record(5.0, true);
+        d.merge(&c);
+        assert_eq!(d.observed, vec![1, 2, 0, 1, 0, 1]);
+        assert_eq!(d.requested, vec![1, 1, 0, 0, 0, 1]);
+        assert!(!d.is_empty());
+        assert!(CommByDistance::default().is_empty());
     }
 }

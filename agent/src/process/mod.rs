@@ -48,9 +48,13 @@ pub struct AgentArgs {
     /// Number of agents in the swarm (sizes the iceoryx2 limits).
     #[arg(long)]
     pub agents: usize,
-    /// Policy name (orca, orca-intent, go-straight).
+    /// Policy name (orca, orca-intent, go-straight, ga3c-cadrl, learned).
     #[arg(long)]
     pub policy: String,
+    /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the
+    /// shipped model under models/. Other policies ignore it.
+    #[arg(long)]
+    pub model: Option<std::path::PathBuf>,
     /// Whom to ask for messages: selective (the policy's choice), broadcast, none.
     #[arg(long, default_value = "selective")]
     pub comm: String,
@@ -82,6 +86,7 @@ struct Settings {
     id: u32,
     agents: usize,
     kind: PolicyKind,
+    model: Option<std::path::PathBuf>,
     comm: CommMode,
     deadline: Duration,
 }
@@ -106,6 +111,7 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
         id: a.id,
         agents: a.agents,
         kind: a.policy.parse().map_err(|e| anyhow!("--policy: {e}"))?,
+        model: a.model.clone(),
         comm: a.comm.parse().map_err(|e| anyhow!("--comm: {e}"))?,
         deadline: if a.mode == "lockstep" {
             Duration::from_millis(a.comm_deadline_ms).max(LOCKSTEP_DEADLINE)
@@ -127,6 +133,9 @@ struct Peer {
 /// Runs the agent until the world says stop or is gone; returns why it stopped.
 pub fn run(args: &AgentArgs) -> Result<&'static str> {
     let s = validate(args)?;
+    // Loaded before anything is announced: a missing runtime or model, or one that breaks the
+    // contract, fails here, naming what was expected, before the world counts this agent ready.
+    let mut policy = make_policy(s.kind, s.id, s.model.as_deref())?;
     quiet_logs();
     let cfg = config(s.agents);
     let node = node(&format!("agent-{}", s.id), &cfg)?;
@@ -231,7 +240,6 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         .notify()
         .map_err(|e| ipc("notifying world", &e))?;
 
-    let mut policy = make_policy(s.kind, s.id)?;
     let mut peers: HashMap<u32, Peer> = HashMap::new();
     let replies_ws = waitset()?;
     let _replies_guard = replies_ws

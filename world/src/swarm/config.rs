@@ -72,9 +72,12 @@ pub struct RunArgs {
     /// Lateral offset x in metres (pair-parallel, pair-opposite).
     #[arg(long)]
     pub offset: Option<f64>,
-    /// Policy every agent runs (as murmur-agent names them, e.g. orca, go-straight).
+    /// Policy every agent runs (as murmur-agent names them, e.g. orca, go-straight, learned).
     #[arg(long, default_value = "orca")]
     pub policy: String,
+    /// Model directory of `--policy learned` (default: the shipped model in models/).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Communication variant every agent uses.
     #[arg(long, value_enum, default_value_t = Comm::Selective)]
     pub comm: Comm,
@@ -133,6 +136,8 @@ pub struct RunConfig {
     pub scenario: Scenario,
     pub agents: usize,
     pub policy: String,
+    /// `--model`, made absolute (agents may be started from elsewhere).
+    pub model: Option<String>,
     pub comm: Comm,
     pub mode: Mode,
     pub seed: u64,
@@ -219,7 +224,17 @@ impl RunConfig {
             .map_err(|e| BadInput(format!("--policy = {}: {e}", a.policy)))?;
         // Model-backed policies load and check their model here: a bad model file fails
         // before any agent is spawned (DESIGN §7).
-        murmur_agent::make_policy(kind, 0)
+        let model = match &a.model {
+            None => None,
+            Some(p) => {
+                let abs = std::path::absolute(p)
+                    .map_err(|e| BadInput(format!("--model = {}: {e}", p.display())))?;
+                Some(abs.to_str().map(str::to_string).ok_or_else(|| {
+                    BadInput(format!("--model = {}: not valid UTF-8", p.display()))
+                })?)
+            }
+        };
+        murmur_agent::make_policy(kind, 0, model.as_deref().map(std::path::Path::new))
             .map_err(|e| BadInput(format!("--policy = {}: {e}", a.policy)))?;
         if a.dt_ms == 0 || a.dt_ms > MAX_MS {
             return Err(BadInput(format!(
@@ -314,6 +329,7 @@ impl RunConfig {
             scenario,
             agents,
             policy: a.policy,
+            model,
             comm: a.comm,
             mode: a.mode,
             seed: a.seed,
@@ -352,6 +368,9 @@ impl RunConfig {
             flag("--offset", x.to_string().into());
         }
         flag("--policy", self.policy.clone().into());
+        if let Some(m) = &self.model {
+            flag("--model", m.into());
+        }
         flag("--comm", self.comm.as_str().into());
         flag("--mode", self.mode.as_str().into());
         flag("--seed", self.seed.to_string().into());
@@ -406,6 +425,9 @@ impl RunConfig {
             "--mode".into(),
             self.mode.as_str().into(),
         ];
+        if let Some(m) = &self.model {
+            v.extend(["--model".into(), m.clone()]);
+        }
         if let Some(p) = self.drop_replies {
             v.extend(["--drop-replies".into(), p.to_string()]);
         }

@@ -1,0 +1,590 @@
+//! The learned selective-communication policy (paper §IV) from its two ONNX graphs.
+//!
+//! The network is split at the message exchange, because that is where the tick is split:
+//! `encoder.onnx` turns the agent's own features into its message, one link probability per
+//! neighbour slot and an encoding ([`Policy::plan`]); the runtime then fetches the chosen
+//! peers' messages of the previous tick; `actor.onnx` turns the encoding and whatever came
+//! back into 27 logits ([`Policy::act`]). The contract both graphs must meet is
+//! [`CONTRACT`], documented in `models/<name>/MODEL.md`; it is checked at load, so a model of
+//! another size, version or layout fails at start with what was expected and what was found.
+//!
+//! Every call runs at batch 1 with one intra-op thread: that is what one agent process does,
+//! and the in-process runner does exactly the same so that the two agree action for action.
+
+use crate::features::{FLAT_LEN, Features, OBS_LEN};
+use crate::onnx::{self, Port};
+use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
+use murmur_protocol::{ACTIONS, MAX_NEIGHBORS, MSG_DIM, Observation};
+use ort::session::Session;
+use ort::value::TensorRef;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+/// The contract version both graphs carry in their `murmur.contract` metadata property.
+pub const CONTRACT: &str = "murmur-selcomm-v1";
+/// The model shipped in `models/` and used when no `--model` is given.
+pub const DEFAULT_MODEL: &str = "selcomm_small";
+
+/// The metadata every graph must carry with exactly these values (the Rust side's constants):
+/// a model trained against another feature layout would otherwise run and steer garbage.
+fn required_metadata() -> [(&'static str, String); 5] {
+    [
+        ("murmur.contract", CONTRACT.to_string()),
+        ("murmur.flat_len", FLAT_LEN.to_string()),
+        ("murmur.msg_dim", MSG_DIM.to_string()),
+        ("murmur.max_neighbors", MAX_NEIGHBORS.to_string()),
+        ("murmur.num_actions", ACTIONS.len().to_string()),
+    ]
+}
+
+/// The two sessions of one model and the numbers read from its metadata.
+pub struct LearnedModel {
+    dir: PathBuf,
+    encoder: Session,
+    actor: Session,
+    encoding_dim: usize,
+    link_threshold: f32,
+}
+
+impl std::fmt::Debug for LearnedModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LearnedModel")
+            .field("dir", &self.dir)
+            .field("encoding_dim", &self.encoding_dim)
+            .field("link_threshold", &self.link_threshold)
+            .finish()
+    }
+}
+
+/// What one encoder call gives.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Encoded {
+    pub message: [f32; MSG_DIM],
+    pub link_prob: [f32; MAX_NEIGHBORS],
+    pub encoding: Vec<f32>,
+}
+
+fn model_error(path: &Path, detail: impl std::fmt::Display) -> PolicyError {
+    PolicyError::Model(format!("model {}: {detail}", path.display()))
+}
+
+/// Reads metadata property `key` of the graph at `path`, naming the file and key if absent.
+fn property(path: &Path, session: &Session, key: &str) -> Result<String, PolicyError> {
+    onnx::metadata(session, key).ok_or_else(|| {
+        model_error(
+            path,
+            format!("metadata property `{key}` missing (expected a {CONTRACT} export)"),
+        )
+    })
+}
+
+fn parse_property<T: std::str::FromStr>(
+    path: &Path,
+    session: &Session,
+    key: &str,
+) -> Result<T, PolicyError> {
+    let v = property(path, session, key)?;
+    v.trim().parse().map_err(|_| {
+        model_error(
+            path,
+            format!("metadata property `{key}` = {v:?} is not a number"),
+        )
+    })
+}
+
+impl LearnedModel {
+    /// Loads `dir/encoder.onnx` and `dir/actor.onnx` and checks them against [`CONTRACT`].
+    pub fn load(dir: &Path) -> Result<Self, PolicyError> {
+        if !dir.is_dir() {
+            return Err(model_error(
+                dir,
+                "not a directory (expected a model directory holding encoder.onnx and actor.onnx)",
+            ));
+        }
+        let enc_path = dir.join("encoder.onnx");
+        let act_path = dir.join("actor.onnx");
+        let open = |p: &Path| onnx::open(p).map_err(|e| PolicyError::Model(e.to_string()));
+        let encoder = open(&enc_path)?;
+        let actor = open(&act_path)?;
+        for (path, session) in [(&enc_path, &encoder), (&act_path, &actor)] {
+            for (key, want) in required_metadata() {
+                let got = property(path, session, key)?;
+                if got != want {
+                    return Err(model_error(
+                        path,
+                        format!("metadata `{key}` is {got:?}, expected {want:?}"),
+                    ));
+                }
+            }
+        }
+        let encoding_dim: usize = parse_property(&enc_path, &encoder, "murmur.encoding_dim")?;
+        let actor_dim: usize = parse_property(&act_path, &actor, "murmur.encoding_dim")?;
+        if actor_dim != encoding_dim {
+            return Err(model_error(
+                dir,
+                format!(
+                    "encoder encoding_dim {encoding_dim} but actor encoding_dim {actor_dim}: the two graphs come from different models"
+                ),
+            ));
+        }
+        let link_threshold: f32 = parse_property(&enc_path, &encoder, "murmur.link_threshold")?;
+        if !(0.0..=1.0).contains(&link_threshold) {
+            return Err(model_error(
+                &enc_path,
+                format!("murmur.link_threshold = {link_threshold} is outside [0, 1]"),
+            ));
+        }
+        let e = encoding_dim as i64;
+        let (flat, msg, k) = (FLAT_LEN as i64, MSG_DIM as i64, MAX_NEIGHBORS as i64);
+        let check = |path: &Path, s: &Session, i: &[Port], o: &[Port]| {
+            onnx::check_contract(path, s, i, o).map_err(|e| PolicyError::Model(e.to_string()))
+        };
+        check(
+            &enc_path,
+            &encoder,
+            &[Port {
+                name: "features",
+                shape: &[-1, flat],
+            }],
+            &[
+                Port {
+                    name: "message",
+                    shape: &[-1, msg],
+                },
+                Port {
+                    name: "link_prob",
+                    shape: &[-1, k],
+                },
+                Port {
+                    name: "encoding",
+                    shape: &[-1, e],
+                },
+            ],
+        )?;
+        check(
+            &act_path,
+            &actor,
+            &[
+                Port {
+                    name: "encoding",
+                    shape: &[-1, e],
+                },
+                Port {
+                    name: "nbr_features",
+                    shape: &[-1, -1, OBS_LEN as i64],
+                },
+                Port {
+                    name: "messages",
+                    shape: &[-1, -1, msg],
+                },
+                Port {
+                    name: "msg_mask",
+                    shape: &[-1, -1],
+                },
+            ],
+            &[Port {
+                name: "logits",
+                shape: &[-1, ACTIONS.len() as i64],
+            }],
+        )?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            encoder,
+            actor,
+            encoding_dim,
+            link_threshold,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// p_link above which a neighbour is asked (the model card's threshold).
+    pub fn link_threshold(&self) -> f32 {
+        self.link_threshold
+    }
+
+    pub fn encoding_dim(&self) -> usize {
+        self.encoding_dim
+    }
+
+    /// The encoder at batch 1 on one flat feature vector.
+    pub fn encode(&mut self, flat: &[f32; FLAT_LEN]) -> Result<Encoded, PolicyError> {
+        let dim = self.encoding_dim;
+        let run = |s: &mut Session| -> ort::Result<Encoded> {
+            let out = s.run(ort::inputs![
+                "features" => TensorRef::from_array_view(([1usize, FLAT_LEN], &flat[..]))?
+            ])?;
+            let (_, m) = out["message"].try_extract_tensor::<f32>()?;
+            let (_, p) = out["link_prob"].try_extract_tensor::<f32>()?;
+            let (_, e) = out["encoding"].try_extract_tensor::<f32>()?;
+            let mut message = [0.0; MSG_DIM];
+            message.copy_from_slice(&m[..MSG_DIM]);
+            let mut link_prob = [0.0; MAX_NEIGHBORS];
+            link_prob.copy_from_slice(&p[..MAX_NEIGHBORS]);
+            Ok(Encoded {
+                message,
+                link_prob,
+                encoding: e[..dim].to_vec(),
+            })
+        };
+        run(&mut self.encoder).map_err(|e| PolicyError::Model(format!("encoder inference: {e}")))
+    }
+
+    /// The actor at batch 1: `rows` are (receiver's neighbour row of the sender, message).
+    /// With no rows it passes one masked row, which the contract defines as "no message".
+    pub fn logits(
+        &mut self,
+        encoding: &[f32],
+        rows: &[([f32; OBS_LEN], [f32; MSG_DIM])],
+    ) -> Result<[f32; 27], PolicyError> {
+        if encoding.len() != self.encoding_dim {
+            return Err(PolicyError::Model(format!(
+                "actor: encoding has {} floats, expected {}",
+                encoding.len(),
+                self.encoding_dim
+            )));
+        }
+        let k = rows.len().max(1);
+        let mut nbr = vec![0.0f32; k * OBS_LEN];
+        let mut msgs = vec![0.0f32; k * MSG_DIM];
+        let mut mask = vec![0.0f32; k];
+        for (i, (row, m)) in rows.iter().enumerate() {
+            nbr[i * OBS_LEN..(i + 1) * OBS_LEN].copy_from_slice(row);
+            msgs[i * MSG_DIM..(i + 1) * MSG_DIM].copy_from_slice(m);
+            mask[i] = 1.0;
+        }
+        let dim = self.encoding_dim;
+        let run = |s: &mut Session| -> ort::Result<[f32; 27]> {
+            let out = s.run(ort::inputs![
+                "encoding" => TensorRef::from_array_view(([1usize, dim], encoding))?,
+                "nbr_features" => TensorRef::from_array_view(([1usize, k, OBS_LEN], &nbr[..]))?,
+                "messages" => TensorRef::from_array_view(([1usize, k, MSG_DIM], &msgs[..]))?,
+                "msg_mask" => TensorRef::from_array_view(([1usize, k], &mask[..]))?,
+            ])?;
+            let (_, l) = out["logits"].try_extract_tensor::<f32>()?;
+            let mut logits = [0.0f32; 27];
+            logits.copy_from_slice(&l[..27]);
+            Ok(logits)
+        };
+        run(&mut self.actor).map_err(|e| PolicyError::Model(format!("actor inference: {e}")))
+    }
+}
+
+/// The model directory `--model` names, or the shipped default under [`crate::models_dir`].
+pub fn model_dir(model: Option<&Path>) -> PathBuf {
+    model.map_or_else(
+        || crate::models_dir().join(DEFAULT_MODEL),
+        Path::to_path_buf,
+    )
+}
+
+/// Links of the selective mode: the ids of the observed neighbours whose p_link exceeds the
+/// threshold, nearest first (pure, so it is tested without a model).
+pub fn links_above(
+    features: &Features,
+    link_prob: &[f32; MAX_NEIGHBORS],
+    threshold: f32,
+) -> Vec<u32> {
+    (0..features.neighbor_count)
+        .filter(|&k| link_prob[k] > threshold)
+        .map(|k| features.neighbor_ids[k])
+        .collect()
+}
+
+/// The actor's rows for the replies: the receiver's own feature row of each sender (so the
+/// message is read relative to where the receiver sees it), paired with the message. Replies
+/// from ids no longer observed are dropped: the actor could not place them.
+pub fn reply_rows(features: &Features, replies: &[Reply]) -> Vec<([f32; OBS_LEN], [f32; MSG_DIM])> {
+    replies
+        .iter()
+        .filter_map(|r| {
+            let k = features.neighbor_ids[..features.neighbor_count]
+                .iter()
+                .position(|&id| id == r.sender)?;
+            Some((features.neighbors[k], r.message))
+        })
+        .collect()
+}
+
+/// One agent's learned policy. The model may be shared by the agents of one in-process
+/// episode (they run one after another, so the lock is never contended); an agent process
+/// holds its own.
+pub struct Learned {
+    agent_id: u32,
+    model: Arc<Mutex<LearnedModel>>,
+    features: Features,
+    flat: Box<[f32; FLAT_LEN]>,
+    /// The tick `plan` encoded, with its encoding, so `act` reuses it.
+    planned: Option<(u32, Vec<f32>)>,
+}
+
+impl std::fmt::Debug for Learned {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Learned")
+            .field("agent_id", &self.agent_id)
+            .finish()
+    }
+}
+
+impl Learned {
+    pub fn new(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
+        Self {
+            agent_id,
+            model,
+            features: Features::default(),
+            flat: Box::new([0.0; FLAT_LEN]),
+            planned: None,
+        }
+    }
+
+    fn with_model<T>(
+        &self,
+        f: impl FnOnce(&mut LearnedModel) -> Result<T, PolicyError>,
+    ) -> Result<T, PolicyError> {
+        let mut m = self
+            .model
+            .lock()
+            .map_err(|_| PolicyError::Model("learned model lock poisoned".into()))?;
+        f(&mut m)
+    }
+
+    fn encode(&mut self, obs: &Observation) -> Result<Encoded, PolicyError> {
+        self.features.write_into(obs)?;
+        self.features.write_flat(&mut self.flat[..])?;
+        let flat = &*self.flat;
+        let mut m = self
+            .model
+            .lock()
+            .map_err(|_| PolicyError::Model("learned model lock poisoned".into()))?;
+        m.encode(flat)
+    }
+}
+
+impl Policy for Learned {
+    fn name(&self) -> &str {
+        "learned"
+    }
+
+    fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
+        check(self.agent_id, obs)?;
+        let enc = self.encode(obs)?;
+        let threshold = self.with_model(|m| Ok(m.link_threshold()))?;
+        let links = links_above(&self.features, &enc.link_prob, threshold);
+        self.planned = Some((obs.tick, enc.encoding));
+        Ok(CommPlan {
+            message: Some(enc.message),
+            links,
+        })
+    }
+
+    fn act(&mut self, obs: &Observation, replies: &[Reply]) -> Result<Decision, PolicyError> {
+        check(self.agent_id, obs)?;
+        if is_finished(obs) {
+            return Ok(Decision::stop(obs));
+        }
+        let encoding = match self.planned.take() {
+            Some((tick, e)) if tick == obs.tick => e,
+            // `act` without `plan` for this tick: encode now (nothing was requested).
+            _ => self.encode(obs)?.encoding,
+        };
+        let rows = reply_rows(&self.features, replies);
+        let logits = self.with_model(|m| m.logits(&encoding, &rows))?;
+        let index = argmax(&logits);
+        // 27 logits, so the index always fits and names an action.
+        Decision::discrete(obs, index as u8)
+            .ok_or_else(|| PolicyError::Model(format!("actor chose action {index} of 27")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::features::FLAT_NEIGHBORS;
+    use murmur_protocol::{EgoState, Neighbor};
+
+    fn obs() -> Observation {
+        let mut o = Observation {
+            agent_id: 3,
+            ego: EgoState {
+                position: [0.0, 0.0],
+                velocity: [0.0, 0.0],
+                goal: [5.0, 0.0],
+                heading: 0.0,
+                radius: 0.5,
+                v_pref: 1.0,
+                initial_goal_distance: 5.0,
+            },
+            ..Observation::default()
+        };
+        for (k, id) in [7u32, 2, 9].into_iter().enumerate() {
+            o.neighbors[k] = Neighbor {
+                id,
+                position: [1.5 + k as f32, 0.0],
+                velocity: [0.0, 0.0],
+                radius: 0.5,
+            };
+        }
+        o.neighbor_count = 3;
+        o
+    }
+
+    #[test]
+    fn links_are_the_slots_above_threshold_and_never_padding() {
+        let f = Features::from_observation(&obs()).unwrap();
+        let mut p = [0.0; MAX_NEIGHBORS];
+        p[0] = 0.9;
+        p[1] = 0.5; // not strictly above
+        p[2] = 0.51;
+        p[5] = 1.0; // a padding slot: never a link
+        assert_eq!(links_above(&f, &p, 0.5), vec![7, 9]);
+        assert_eq!(links_above(&f, &p, 0.95), Vec::<u32>::new());
+    }
+
+    #[test]
+    fn reply_rows_use_the_receivers_row_of_the_sender() {
+        let f = Features::from_observation(&obs()).unwrap();
+        let reply = |sender, v| Reply {
+            sender,
+            tick: 0,
+            message: [v; MSG_DIM],
+        };
+        let rows = reply_rows(&f, &[reply(9, 1.0), reply(44, 2.0), reply(7, 3.0)]);
+        assert_eq!(rows.len(), 2, "an id not observed is dropped");
+        assert_eq!(rows[0], (f.neighbors[2], [1.0; MSG_DIM]));
+        assert_eq!(rows[1], (f.neighbors[0], [3.0; MSG_DIM]));
+        let flat = f.to_flat();
+        assert_eq!(
+            &flat[FLAT_NEIGHBORS + 2 * OBS_LEN..FLAT_NEIGHBORS + 3 * OBS_LEN],
+            &rows[0].0[..],
+            "the row is the flat layout's slice the model card names"
+        );
+    }
+
+    #[test]
+    fn a_missing_model_directory_is_named() {
+        let err = LearnedModel::load(Path::new("/nonexistent/murmur-model")).unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("/nonexistent/murmur-model"), "{msg}");
+        assert!(msg.contains("encoder.onnx"), "{msg}");
+    }
+}
+
+/// The shipped model through the Rust runtime path against PyTorch itself
+/// (models/<name>/torch_fixture.json, written by export.py), and contract mismatches.
+#[cfg(test)]
+mod against_torch {
+    use super::*;
+    use serde_json::Value;
+
+    fn floats(v: &Value) -> Vec<f32> {
+        v.as_array()
+            .expect("array")
+            .iter()
+            .map(|x| x.as_f64().expect("number") as f32)
+            .collect()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    fn shipped() -> PathBuf {
+        model_dir(None)
+    }
+
+    #[test]
+    fn ort_in_rust_matches_torch_on_the_fixture() {
+        let dir = shipped();
+        let text = std::fs::read_to_string(dir.join("torch_fixture.json")).expect("fixture");
+        let fx: Value = serde_json::from_str(&text).expect("fixture is JSON");
+        let tol = fx["tolerance"].as_f64().expect("tolerance") as f32;
+        let mut m = LearnedModel::load(&dir).expect("shipped model loads (scripts/setup_ort.sh)");
+        assert_eq!(m.link_threshold(), 0.5);
+        let cases = fx["cases"].as_array().expect("cases");
+        assert!(cases.len() >= 3);
+        for c in cases {
+            let mut flat = [0.0f32; FLAT_LEN];
+            flat.copy_from_slice(&floats(&c["features"]));
+            let e = m.encode(&flat).unwrap();
+            assert!(max_diff(&e.message, &floats(&c["message"])) < tol);
+            assert!(max_diff(&e.link_prob, &floats(&c["link_prob"])) < tol);
+            assert!(max_diff(&e.encoding, &floats(&c["encoding"])) < tol);
+            let slots: Vec<usize> = c["slots"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|s| s.as_u64().unwrap() as usize)
+                .collect();
+            let msgs = c["messages"].as_array().unwrap();
+            let rows: Vec<_> = slots
+                .iter()
+                .zip(msgs)
+                .map(|(&k, msg)| {
+                    let mut row = [0.0; OBS_LEN];
+                    row.copy_from_slice(
+                        &flat[crate::features::FLAT_NEIGHBORS + OBS_LEN * k
+                            ..crate::features::FLAT_NEIGHBORS + OBS_LEN * (k + 1)],
+                    );
+                    let mut m = [0.0; MSG_DIM];
+                    m.copy_from_slice(&floats(msg));
+                    (row, m)
+                })
+                .collect();
+            let logits = m.logits(&e.encoding, &rows).unwrap();
+            assert!(max_diff(&logits, &floats(&c["logits"])) < tol);
+            let silent = m.logits(&e.encoding, &[]).unwrap();
+            assert!(max_diff(&silent, &floats(&c["logits_silent"])) < tol);
+        }
+    }
+
+    /// A scratch model directory holding `encoder` and `actor` copied from the given files.
+    fn scratch(tag: &str, encoder: &Path, actor: Option<&Path>) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("murmur-model-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::copy(encoder, d.join("encoder.onnx")).unwrap();
+        if let Some(a) = actor {
+            std::fs::copy(a, d.join("actor.onnx")).unwrap();
+        }
+        d
+    }
+
+    #[test]
+    fn models_that_break_the_contract_are_refused_naming_what_differs() {
+        let dir = shipped();
+        let (enc, act) = (dir.join("encoder.onnx"), dir.join("actor.onnx"));
+        let err = |d: &Path| LearnedModel::load(d).unwrap_err().to_string();
+
+        let d = scratch("noactor", &enc, None);
+        let e = err(&d);
+        assert!(e.contains("actor.onnx: file not found"), "{e}");
+
+        // The encoder where the actor belongs: metadata agrees, the ports do not.
+        let d = scratch("swapped", &enc, Some(&enc));
+        let e = err(&d);
+        assert!(
+            e.contains("actor.onnx")
+                && e.contains("[\"features\"]")
+                && e.contains("[\"encoding\", \"nbr_features\", \"messages\", \"msg_mask\"]"),
+            "{e}"
+        );
+
+        // Another network entirely (GA3C-CADRL): no murmur contract in its metadata.
+        let ga3c = crate::models_dir()
+            .join("ga3c_cadrl")
+            .join("ga3c_cadrl.onnx");
+        let d = scratch("ga3c", &ga3c, Some(&act));
+        let e = err(&d);
+        assert!(
+            e.contains("encoder.onnx") && e.contains("`murmur.contract` missing"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

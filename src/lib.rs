@@ -1,0 +1,14 @@
+//! The `murmur` command's library: the in-process evaluation runner (`murmur eval`), its
+//! paper-style reports and plots, and the front of the multi-process swarm (`murmur run`,
+//! `murmur replay`). It is a library beside the binary so that the integration tests can run
+//! the very in-process runner the command uses and compare it with the swarm, tick for tick.
+
+pub mod eval;
+pub mod plot;
+pub mod report;
+pub mod run;
+
+/// Input the user can fix: reported with exit code 2 (DESIGN §6), naming field and value.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
