@@ -43,11 +43,34 @@ pub fn paper_suite() -> Vec<Setup> {
     v
 }
 
+/// The `--suite fig5` setups (paper Fig. 5): two agents side by side going the same way
+/// (pair-parallel) or towards each other (pair-opposite), lateral offset x ∈ {2, 3} m, speed
+/// v ∈ {1, 0.2} m/s.
+pub fn fig5_suite() -> Vec<Setup> {
+    let mut v = Vec::new();
+    for scenario in ["pair-parallel", "pair-opposite"] {
+        for speed in [1.0, 0.2] {
+            for offset in [2.0, 3.0] {
+                v.push(Setup {
+                    scenario: scenario.into(),
+                    options: ScenarioOptions {
+                        offset: Some(offset),
+                        speed: Some(speed),
+                        ..Default::default()
+                    },
+                });
+            }
+        }
+    }
+    v
+}
+
 pub fn suite(name: &str) -> Result<Vec<Setup>, BadInput> {
     match name {
         "paper" => Ok(paper_suite()),
+        "fig5" => Ok(fig5_suite()),
         other => Err(BadInput(format!(
-            "--suite = {other}: unknown suite, expected one of: paper"
+            "--suite = {other}: unknown suite, expected one of: paper, fig5"
         ))),
     }
 }

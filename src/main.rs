@@ -37,7 +37,9 @@ struct EvalArgs {
     /// sparse, pair-parallel, pair-opposite) or a path to a TOML scenario file.
     #[arg(long, conflicts_with = "suite", required_unless_present = "suite")]
     scenario: Option<String>,
-    /// A named set of scenarios: `paper` = circle 4/8/16/32/50 and formation r 0.4/0.5/0.6.
+    /// A named set of scenarios: `paper` = circle 4/8/16/32/50 and formation r 0.4/0.5/0.6;
+    /// `fig5` = pair-parallel and pair-opposite at x 2/3 m and v 1/0.2 m/s, with an NCR heatmap
+    /// per policy (fig5-<policy>.png).
     #[arg(long)]
     suite: Option<String>,
     /// Number of agents (built-in scenarios only).
@@ -128,6 +130,26 @@ fn eval_command(a: EvalArgs) -> Result<()> {
         "wall_s": started.elapsed().as_secs_f64(),
         "rows": rows,
     });
+    if !a.no_plot {
+        let mut policies: Vec<&str> = Vec::new();
+        for r in &rows {
+            if !policies.contains(&r.policy.as_str()) {
+                policies.push(&r.policy);
+            }
+        }
+        for p in policies {
+            let cells = murmur::plot::ncr_cells(&rows, p);
+            if cells.len() > 1 {
+                let png = out.join(format!("fig5-{p}.png"));
+                murmur::plot::ncr_heatmap_png(
+                    &png,
+                    &cells,
+                    &format!("NCR of {p}: two agents, offset x, speed v"),
+                )?;
+                eprintln!("wrote {}", png.display());
+            }
+        }
+    }
     let path = out.join("results.json");
     std::fs::write(&path, serde_json::to_string_pretty(&json)?)
         .with_context(|| format!("writing {}", path.display()))?;

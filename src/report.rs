@@ -156,9 +156,14 @@ pub fn markdown(rows: &[Row]) -> String {
             }
             other => opt(other, 1),
         };
+        // Pair scenarios differ only in offset and speed: show them, or the rows look alike.
+        let scenario = match (r.params.get("offset_m"), r.params.get("v_pref")) {
+            (Some(x), Some(v)) => format!("{} x={x} v={v}", r.scenario),
+            _ => r.scenario.clone(),
+        };
         s += &format!(
             "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} | {} |\n",
-            r.scenario,
+            scenario,
             r.agents,
             r.radius,
             r.policy,

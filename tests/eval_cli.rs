@@ -180,3 +180,76 @@ fn help_is_available_on_every_command() {
         assert!(String::from_utf8_lossy(&o.stdout).contains("Usage"));
     }
 }
+
+/// `--suite fig5` draws one NCR heatmap per policy, and talking policies on the circle get
+/// the Table IV section (likelihood per distance bin) in results.md and results.json.
+#[test]
+fn fig5_heatmap_and_table_iv_are_written_for_talking_policies() {
+    let dir = scratch("fig5");
+    let out = dir.join("fig5");
+    let o = murmur(&[
+        "eval",
+        "--suite",
+        "fig5",
+        "--policy",
+        "orca-intent,orca-intent-none",
+        "--seeds",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(out.join("fig5-orca-intent.png").is_file());
+    assert!(out.join("fig5-orca-intent-none.png").is_file());
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("| pair-opposite x=3 v=0.2 | 2 |"), "{md}");
+
+    let out = dir.join("circle");
+    let o = murmur(&[
+        "eval",
+        "--scenario",
+        "circle",
+        "--agents",
+        "6",
+        "--policy",
+        "orca-intent,orca-intent-none,orca",
+        "--seeds",
+        "1",
+        "--no-plot",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(md.contains("Table IV"), "{md}");
+    assert!(
+        md.contains("| Inter-agent distance (m) | orca-intent |\n"),
+        "only the talking, asking row gets a column:\n{md}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let rows = json["rows"].as_array().unwrap();
+    let c = &rows[0]["comm_by_distance"];
+    let observed: u64 = c["observed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    let requested: u64 = c["requested"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(requested, rows[0]["requests"]["sent"].as_u64().unwrap());
+    assert!(observed >= requested && observed > 0);
+    assert!(
+        rows[1].get("comm_by_distance").is_none(),
+        "-none asks nobody"
+    );
+    assert!(
+        rows[2].get("comm_by_distance").is_none(),
+        "orca does not talk"
+    );
+}
