@@ -159,7 +159,7 @@ def write_fixture(net: Net, path: Path, seed: int = 3) -> None:
     path.write_text(json.dumps(dict(tolerance=TOL, cases=cases)) + "\n")
 
 
-def export(net: Net, out: Path, name: str, provenance: dict | None = None) -> dict:
+def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "") -> dict:
     out.mkdir(parents=True, exist_ok=True)
     net.eval()
     E = net.enc_dim
@@ -187,7 +187,7 @@ def export(net: Net, out: Path, name: str, provenance: dict | None = None) -> di
                 sha256={p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (enc_path, act_path)},
                 **(provenance or {}))
     (out / "model.json").write_text(json.dumps(info, indent=2) + "\n")
-    (out / "MODEL.md").write_text(model_card(info))
+    (out / "MODEL.md").write_text(model_card(info) + evaluation)
     return info
 
 
@@ -302,7 +302,19 @@ def main(argv=None):
     p.add_argument("--out", required=True, help="output directory (e.g. models/selcomm_small)")
     p.add_argument("--name", help="model name (default: the output directory's name)")
     p.add_argument("--untrained", choices=["small", "paper"], help="export fresh weights of this size (tests)")
+    p.add_argument("--evaluation", nargs="*", default=[], metavar="MD",
+                   help="Markdown files (e.g. murmur eval's results.md, a written summary) appended to MODEL.md "
+                        "under '## Evaluation', in order")
     a = p.parse_args(argv)
+    evaluation = ""
+    if a.evaluation:
+        parts = []
+        for f in a.evaluation:
+            fp = Path(f)
+            if not fp.is_file():
+                sys.exit(f"export: --evaluation {f}: no such file")
+            parts.append(fp.read_text().rstrip() + "\n")
+        evaluation = "\n## Evaluation\n\n" + "\n".join(parts)
     torch.set_num_threads(1)
     out = Path(a.out)
     name = a.name or out.resolve().name
@@ -310,7 +322,7 @@ def main(argv=None):
         from network import SIZES
 
         torch.manual_seed(0)
-        info = export(Net(SIZES[a.untrained]), out, name)
+        info = export(Net(SIZES[a.untrained]), out, name, evaluation=evaluation)
     else:
         if a.checkpoint:
             ck_path = Path(a.checkpoint)
@@ -332,7 +344,7 @@ def main(argv=None):
             tr=sum(e["timed_out"] for e in stw) / agents_n,
             ncr=sum(e["requests"] for e in stw) / bc if bc else float("nan"),
             args=ck["args"]))
-        info = export(net, out, name, prov)
+        info = export(net, out, name, prov, evaluation)
     print(f"exported {name} to {out}: encoding_dim {info['encoding_dim']}, check {info['check_max_abs_diff']}")
 
 

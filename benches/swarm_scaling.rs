@@ -1,0 +1,323 @@
+//! Swarm scaling: the real multi-process swarm (one murmur-world, N murmur-agent processes,
+//! iceoryx2) in realtime on the circle scenario, for N = 4 … 64 agents, orca-intent with
+//! selective and with broadcast messaging. Per run: request round-trip percentiles, deadline
+//! misses, CPU per agent process, bytes per tick (observations, requests, replies). Writes
+//! swarm_scaling.csv, swarm_scaling.md and swarm_scaling.png.
+//!
+//!     cargo build --release --bins && \
+//!     cargo bench --bench swarm_scaling -- [--agents 4,8,16,32,64] [--seed 1] [--out DIR]
+//!
+//! (`scripts/bench.sh` does both.) Each run takes up to 500 ticks × 100 ms of wall clock; the
+//! two comm modes alternate for each N so that machine load falls on both alike.
+
+use anyhow::{Context, Result, bail};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// One finished run's figures, as summary.json reports them.
+#[derive(Debug, Clone)]
+struct Run {
+    agents: usize,
+    comm: String,
+    ticks: u64,
+    sr: f64,
+    ncr: f64,
+    rtt: [f64; 5], // p50, p90, p99, p99.9, max (µs)
+    requests: u64,
+    timed_out: u64,
+    deadline_misses: u64,
+    cpu_share_mean: f64,
+    cpu_share_max: f64,
+    bytes: [f64; 4], // observations, requests, replies, total per tick
+    wall_s: f64,
+}
+
+fn num(v: &Value, path: &[&str]) -> Result<f64> {
+    let mut x = v;
+    for k in path {
+        x = &x[*k];
+    }
+    x.as_f64()
+        .with_context(|| format!("summary.json: `{}` missing or not a number", path.join(".")))
+}
+
+fn parse_run(agents: usize, comm: &str, s: &Value) -> Result<Run> {
+    let lat = |k: &str| num(s, &["latency_us", k]);
+    Ok(Run {
+        agents,
+        comm: comm.to_string(),
+        ticks: num(s, &["ticks"])? as u64,
+        sr: num(s, &["sr"])?,
+        ncr: num(s, &["ncr"]).unwrap_or(0.0),
+        rtt: [
+            lat("p50")?,
+            lat("p90")?,
+            lat("p99")?,
+            lat("p999")?,
+            lat("max")?,
+        ],
+        requests: num(s, &["requests", "sent"])? as u64,
+        timed_out: num(s, &["requests", "timed_out"])? as u64,
+        deadline_misses: num(s, &["deadline_misses"])? as u64,
+        cpu_share_mean: num(s, &["cpu", "per_agent_share", "mean"])?,
+        cpu_share_max: num(s, &["cpu", "per_agent_share", "max"])?,
+        bytes: [
+            num(s, &["bytes_per_tick", "observations"])?,
+            num(s, &["bytes_per_tick", "requests"])?,
+            num(s, &["bytes_per_tick", "replies"])?,
+            num(s, &["bytes_per_tick", "total"])?,
+        ],
+        wall_s: num(s, &["wall_s"])?,
+    })
+}
+
+fn world_bin() -> Result<PathBuf> {
+    let dir = Path::new(env!("CARGO_BIN_EXE_murmur"))
+        .parent()
+        .context("murmur has a directory")?
+        .to_path_buf();
+    let p = dir.join("murmur-world");
+    if !p.is_file() || !dir.join("murmur-agent").is_file() {
+        bail!(
+            "{} or murmur-agent is not built: run `cargo build --release --bins` first",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+fn run_one(world: &Path, agents: usize, comm: &str, seed: u64, out: &Path) -> Result<Run> {
+    let dir = out.join("runs").join(format!("n{agents}-{comm}"));
+    let run_id = format!("bench-scaling-{}-{agents}-{comm}", std::process::id());
+    let o = Command::new(world)
+        .args(["--scenario", "circle", "--agents", &agents.to_string()])
+        .args([
+            "--policy",
+            "orca-intent",
+            "--comm",
+            comm,
+            "--mode",
+            "realtime",
+        ])
+        .args(["--seed", &seed.to_string(), "--run-id", &run_id, "--out"])
+        .arg(&dir)
+        .output()
+        .with_context(|| format!("spawning {}", world.display()))?;
+    if !o.status.success() {
+        bail!(
+            "murmur-world with {agents} agents, {comm}: {}\n{}",
+            o.status,
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    let path = dir.join("summary.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    parse_run(agents, comm, &serde_json::from_str(&text)?)
+}
+
+fn main() -> Result<()> {
+    let mut counts = vec![4usize, 8, 16, 32, 64];
+    let mut seed = 1u64;
+    let mut out = PathBuf::from("benches/results/scaling");
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        match a.as_str() {
+            "--agents" => {
+                counts = args
+                    .next()
+                    .context("--agents N,N,…")?
+                    .split(',')
+                    .map(|s| s.trim().parse().with_context(|| format!("--agents: {s:?}")))
+                    .collect::<Result<_>>()?
+            }
+            "--seed" => seed = args.next().context("--seed S")?.parse()?,
+            "--out" => out = args.next().context("--out DIR")?.into(),
+            "--bench" => {}
+            other => bail!("unknown argument {other:?} (expected --agents, --seed, --out)"),
+        }
+    }
+    if let Some(&n) = counts
+        .iter()
+        .find(|&&n| n == 0 || n > murmur_protocol::MAX_AGENTS)
+    {
+        bail!(
+            "--agents: {n} is outside 1..={}",
+            murmur_protocol::MAX_AGENTS
+        );
+    }
+    let world = world_bin()?;
+    std::fs::create_dir_all(&out)?;
+    let mut runs = Vec::new();
+    for &n in &counts {
+        for comm in ["selective", "broadcast"] {
+            eprintln!("swarm_scaling: {n} agents, {comm} …");
+            let r = run_one(&world, n, comm, seed, &out)?;
+            eprintln!(
+                "  {} ticks in {:.1} s, RTT p50 {} µs p99 {} µs, {} misses",
+                r.ticks, r.wall_s, r.rtt[0], r.rtt[2], r.deadline_misses
+            );
+            runs.push(r);
+        }
+    }
+    let mut csv = String::from(
+        "agents,comm,ticks,sr,ncr,rtt_p50_us,rtt_p90_us,rtt_p99_us,rtt_p999_us,rtt_max_us,requests,timed_out,deadline_misses,cpu_share_mean,cpu_share_max,bytes_obs,bytes_requests,bytes_replies,bytes_total,wall_s\n",
+    );
+    let mut md = String::from(
+        "| agents | comm | ticks | NCR | RTT p50 / p90 / p99 / p99.9 µs | timed out | deadline misses | CPU per agent (mean / max, % of a core) | KB per tick (obs + req + rep = total) |\n|---:|---|---:|---:|---|---:|---:|---|---|\n",
+    );
+    for r in &runs {
+        csv += &format!(
+            "{},{},{},{:.3},{:.4},{},{},{},{},{},{},{},{},{:.5},{:.5},{:.1},{:.1},{:.1},{:.1},{:.2}\n",
+            r.agents,
+            r.comm,
+            r.ticks,
+            r.sr,
+            r.ncr,
+            r.rtt[0],
+            r.rtt[1],
+            r.rtt[2],
+            r.rtt[3],
+            r.rtt[4],
+            r.requests,
+            r.timed_out,
+            r.deadline_misses,
+            r.cpu_share_mean,
+            r.cpu_share_max,
+            r.bytes[0],
+            r.bytes[1],
+            r.bytes[2],
+            r.bytes[3],
+            r.wall_s
+        );
+        md += &format!(
+            "| {} | {} | {} | {:.3} | {} / {} / {} / {} | {} of {} | {} | {:.2} / {:.2} | {:.1} + {:.1} + {:.1} = {:.1} |\n",
+            r.agents,
+            r.comm,
+            r.ticks,
+            r.ncr,
+            r.rtt[0],
+            r.rtt[1],
+            r.rtt[2],
+            r.rtt[3],
+            r.timed_out,
+            r.requests,
+            r.deadline_misses,
+            100.0 * r.cpu_share_mean,
+            100.0 * r.cpu_share_max,
+            r.bytes[0] / 1e3,
+            r.bytes[1] / 1e3,
+            r.bytes[2] / 1e3,
+            r.bytes[3] / 1e3
+        );
+    }
+    std::fs::write(out.join("swarm_scaling.csv"), &csv)?;
+    std::fs::write(out.join("swarm_scaling.md"), &md)?;
+    println!("{md}");
+    png(&runs, &out.join("swarm_scaling.png"))?;
+    eprintln!("wrote {}/swarm_scaling.{{csv,md,png}}", out.display());
+    Ok(())
+}
+
+/// Two panels against the agent count (log scales): request RTT p50 and p99 per comm mode,
+/// and bytes per tick per comm mode.
+fn png(runs: &[Run], path: &Path) -> Result<()> {
+    use plotters::prelude::*;
+    let font = [
+        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    ]
+    .iter()
+    .find_map(|p| std::fs::read(p).ok());
+    let text = match font {
+        Some(bytes) => plotters::style::register_font(
+            "sans-serif",
+            plotters::style::FontStyle::Normal,
+            Box::leak(bytes.into_boxed_slice()),
+        )
+        .is_ok(),
+        None => false,
+    };
+    let root = BitMapBackend::new(path, (1200, 480)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((1, 2));
+    let nmax = runs.iter().map(|r| r.agents).max().unwrap_or(64) as f64 * 1.3;
+    let nmin = runs.iter().map(|r| r.agents).min().unwrap_or(4) as f64 / 1.3;
+    let modes = [("selective", BLUE), ("broadcast", RED)];
+    type Panel = (&'static str, &'static str, fn(&Run) -> Vec<(String, f64)>);
+    let specs: [Panel; 2] = [
+        ("Request round trip", "µs", |r| {
+            vec![("p50".into(), r.rtt[0]), ("p99".into(), r.rtt[2])]
+        }),
+        ("Bytes per tick", "bytes", |r| {
+            vec![
+                ("total".into(), r.bytes[3]),
+                ("req+rep".into(), r.bytes[1] + r.bytes[2]),
+            ]
+        }),
+    ];
+    for (area, (title, unit, values)) in panels.iter().zip(specs) {
+        let all: Vec<f64> = runs
+            .iter()
+            .flat_map(|r| values(r).into_iter().map(|(_, v)| v))
+            .filter(|v| *v > 0.0)
+            .collect();
+        let lo = all.iter().copied().fold(f64::INFINITY, f64::min).max(1.0) / 1.5;
+        let hi = all.iter().copied().fold(1.0, f64::max) * 1.5;
+        let mut b = ChartBuilder::on(area);
+        b.margin(16);
+        if text {
+            b.caption(title, ("sans-serif", 20))
+                .x_label_area_size(36)
+                .y_label_area_size(64);
+        }
+        let mut chart = b.build_cartesian_2d((nmin..nmax).log_scale(), (lo..hi).log_scale())?;
+        if text {
+            chart
+                .configure_mesh()
+                .x_desc("agents")
+                .y_desc(unit)
+                .x_label_formatter(&|x| format!("{x:.0}"))
+                .y_label_formatter(&|y| format!("{y:.0}"))
+                .draw()?;
+        }
+        for (mode, colour) in modes {
+            let pts: Vec<&Run> = runs.iter().filter(|r| r.comm == mode).collect();
+            let series = pts.first().map_or(0, |r| values(r).len());
+            for k in 0..series {
+                let line: Vec<(f64, f64)> = pts
+                    .iter()
+                    .map(|r| (r.agents as f64, values(r)[k].1.max(lo)))
+                    .collect();
+                let name = format!(
+                    "{mode} {}",
+                    pts.first()
+                        .map_or(String::new(), |r| values(r)[k].0.clone())
+                );
+                let style = if k == 0 {
+                    colour.stroke_width(2)
+                } else {
+                    colour.mix(0.5).stroke_width(2)
+                };
+                chart.draw_series(line.iter().map(|&p| Circle::new(p, 3, colour.filled())))?;
+                let s = chart.draw_series(LineSeries::new(line, style))?;
+                if text {
+                    s.label(name)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], style));
+                }
+            }
+        }
+        if text {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()?;
+        }
+    }
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
