@@ -127,6 +127,12 @@ pub fn evaluate(
     if seeds == 0 {
         return Err(BadInput("--seeds = 0: must be at least 1".into()).into());
     }
+    // Model-backed policies load (and check) their model once here, so a missing runtime,
+    // model file or contract mismatch is one clear error before any episode runs.
+    for (spec, name) in kinds.iter().zip(policies) {
+        make_policies(spec.kind, &[0], model)
+            .map_err(|e| BadInput(format!("--policy = {name}: {e}")))?;
+    }
     // Resolve every scenario first: bad input fails before any episode runs.
     let mut jobs = Vec::new();
     let mut rows_meta = Vec::new();

@@ -1,6 +1,6 @@
 //! Messaging across real processes: link choices show in NCR, and dropped replies are counted.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// murmur-world and murmur-agent sit next to the murmur binary (`cargo test` builds the
@@ -217,6 +217,44 @@ fn a_missing_learned_model_is_a_clear_error_at_start() {
         err.contains("/nonexistent/murmur-model") && err.contains("encoder.onnx"),
         "{err}"
     );
+    // No ONNX Runtime library where the agent looks: the same, naming the path and the fix,
+    // in the swarm and in the in-process evaluator.
+    let lib = "/nonexistent/libonnxruntime.so.1.31.1";
+    let o = Command::new(bin("murmur-world"))
+        .env("MURMUR_ORT_DYLIB", lib)
+        .args([
+            "--scenario",
+            "circle",
+            "--agents",
+            "4",
+            "--policy",
+            "learned",
+        ])
+        .args(["--run-id", &format!("tc-{}-nolib", std::process::id())])
+        .output()
+        .expect("spawn murmur-world");
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!("ONNX Runtime library not usable at {lib}"))
+            && err.contains("scripts/setup_ort.sh"),
+        "{err}"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .env("MURMUR_ORT_DYLIB", lib)
+        .args(["eval", "--scenario", "circle", "--agents", "4"])
+        .args(["--policy", "orca,learned", "--seeds", "1", "--no-plot"])
+        .args(["--out", "/tmp/murmur-never-written"])
+        .output()
+        .expect("spawn murmur eval");
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--policy = learned") && err.contains(lib),
+        "{err}"
+    );
+    assert!(!Path::new("/tmp/murmur-never-written").exists());
+
     let o = Command::new(bin("murmur-agent"))
         .args([
             "--run-id",
