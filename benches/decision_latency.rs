@@ -19,6 +19,11 @@ fn main() -> Result<()> {
     let mut agents = 16usize;
     let mut seeds = 3u64;
     let mut out: Option<std::path::PathBuf> = None;
+    // Under `cargo test --all-targets` (no --bench flag) a short run checks that it works.
+    if !std::env::args().any(|a| a == "--bench") {
+        agents = 4;
+        seeds = 1;
+    }
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {

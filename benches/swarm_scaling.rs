@@ -121,6 +121,12 @@ fn main() -> Result<()> {
     let mut counts = vec![4usize, 8, 16, 32, 64];
     let mut seed = 1u64;
     let mut out = PathBuf::from("benches/results/scaling");
+    // `cargo bench` passes --bench; `cargo test --all-targets` runs bench targets without it,
+    // and a whole realtime sweep (minutes) has no place in the test suite: check the report
+    // path on canned figures instead.
+    if !std::env::args().any(|a| a == "--bench") {
+        return smoke();
+    }
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -217,6 +223,35 @@ fn main() -> Result<()> {
     println!("{md}");
     png(&runs, &out.join("swarm_scaling.png"))?;
     eprintln!("wrote {}/swarm_scaling.{{csv,md,png}}", out.display());
+    Ok(())
+}
+
+/// The report path (summary parsing, PNG) on a canned summary: what `cargo test` runs.
+fn smoke() -> Result<()> {
+    let summary = serde_json::json!({
+        "ticks": 100, "sr": 1.0, "ncr": 0.25, "wall_s": 10.0, "deadline_misses": 0,
+        "latency_us": {"p50": 500, "p90": 800, "p99": 2000, "p999": 5000, "max": 9000},
+        "requests": {"sent": 40, "timed_out": 1},
+        "cpu": {"per_agent_share": {"mean": 0.004, "max": 0.005}},
+        "bytes_per_tick": {"observations": 6912.0, "requests": 10.0, "replies": 200.0, "total": 7122.0},
+    });
+    let mut runs = Vec::new();
+    for n in [4, 8] {
+        for comm in ["selective", "broadcast"] {
+            runs.push(parse_run(n, comm, &summary)?);
+        }
+    }
+    if parse_run(4, "selective", &serde_json::json!({"ticks": 1})).is_ok() {
+        bail!("a summary without latency must be refused");
+    }
+    let path = std::env::temp_dir().join(format!("murmur-scaling-{}.png", std::process::id()));
+    png(&runs, &path)?;
+    let size = std::fs::metadata(&path)?.len();
+    let _ = std::fs::remove_file(&path);
+    if size == 0 {
+        bail!("empty PNG");
+    }
+    eprintln!("swarm_scaling: report path checked (run it with cargo bench)");
     Ok(())
 }
 
