@@ -15,5 +15,5 @@ cargo build --bins --locked
 echo "== cargo test"
 cargo test --all-targets --locked
 echo "== training smoke test (Python env and binding cached under ~/.cache/murmur)"
-scripts/train.sh --smoke
+MURMUR_SMOKE_REQUIRE_RUST=1 MURMUR_BIN_DIR="${CARGO_TARGET_DIR:-$(pwd)/target}/debug" scripts/train.sh --smoke
 echo "== all tests passed"

@@ -6,7 +6,8 @@
 #   scripts/train.sh --export [EXPORT.PY ARGS] build, then python models/train/export.py ARGS
 #   scripts/train.sh --test                    build, then the pytest suite of models/train/tests
 #   scripts/train.sh --smoke                   --test, then a tiny training (3 curriculum stages),
-#                                              a resume, and an ONNX export + check (a few minutes)
+#                                              a resume, an ONNX export + check, and the export
+#                                              run by murmur eval and a lockstep swarm (minutes)
 #
 # Every mode first runs scripts/setup_python.sh (idempotent) and installs
 # models/train/requirements.txt into that venv, then builds the `murmur_sim` binding with maturin
@@ -91,6 +92,25 @@ case "$MODE" in
       [ -s "$TMP/model/$f" ] || die "export wrote no $f"
     done
     [ -s "$TMP/run/train.png" ] || die "no training curve"
+    # The Rust side runs the exported model: in-process eval and a lockstep swarm (one ONNX
+    # Runtime per agent process, messages over iceoryx2; the pair starts within sensing range,
+    # so broadcast must ask). scripts/test.sh builds the binaries first and sets
+    # MURMUR_SMOKE_REQUIRE_RUST=1 so this part cannot be skipped there.
+    BIN=${MURMUR_BIN_DIR:-$REPO/target/debug}
+    if [ -x "$BIN/murmur" ] && [ -x "$BIN/murmur-world" ] && [ -x "$BIN/murmur-agent" ]; then
+      "$BIN/murmur" eval --scenario circle --agents 4 --policy learned,learned-broadcast \
+        --model "$TMP/model" --seeds 1 --no-plot --out "$TMP/eval" >/dev/null ||
+        die "murmur eval could not run the exported model"
+      "$BIN/murmur-world" --scenario pair-opposite --policy learned --model "$TMP/model" \
+        --comm broadcast --mode lockstep --run-id "smoke-$$" --out "$TMP/swarm" >/dev/null ||
+        die "the swarm could not run the exported model"
+      grep -q '"ncr": 1.0' "$TMP/swarm/summary.json" || die "broadcast swarm summary lacks ncr 1.0"
+      say "the exported model ran in murmur eval and in a 2-agent lockstep swarm"
+    elif [ "${MURMUR_SMOKE_REQUIRE_RUST:-0}" = 1 ]; then
+      die "no murmur binaries in $BIN (cargo build --bins first)"
+    else
+      say "not running the exported model in Rust: no binaries in $BIN (cargo build --bins)"
+    fi
     say "smoke passed in $(($(date +%s) - T0)) s"
     ;;
 esac
