@@ -196,19 +196,21 @@ fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
 /// agent spawned (exit 2: the user can fix it).
 #[test]
 fn a_missing_learned_model_is_a_clear_error_at_start() {
-    let o = Command::new(bin("murmur-world"))
-        .args([
+    let learned_world = |tag: &str| {
+        let mut c = Command::new(bin("murmur-world"));
+        c.args([
             "--scenario",
             "circle",
             "--agents",
             "4",
             "--policy",
             "learned",
-            "--model",
-            "/nonexistent/murmur-model",
-            "--run-id",
-            &format!("tc-{}-nomodel", std::process::id()),
         ])
+        .args(["--run-id", &format!("tc-{}-{tag}", std::process::id())]);
+        c
+    };
+    let o = learned_world("nomodel")
+        .args(["--model", "/nonexistent/murmur-model"])
         .output()
         .expect("spawn murmur-world");
     assert_eq!(o.status.code(), Some(2));
@@ -220,17 +222,8 @@ fn a_missing_learned_model_is_a_clear_error_at_start() {
     // No ONNX Runtime library where the agent looks: the same, naming the path and the fix,
     // in the swarm and in the in-process evaluator.
     let lib = "/nonexistent/libonnxruntime.so.1.31.1";
-    let o = Command::new(bin("murmur-world"))
+    let o = learned_world("nolib")
         .env("MURMUR_ORT_DYLIB", lib)
-        .args([
-            "--scenario",
-            "circle",
-            "--agents",
-            "4",
-            "--policy",
-            "learned",
-        ])
-        .args(["--run-id", &format!("tc-{}-nolib", std::process::id())])
         .output()
         .expect("spawn murmur-world");
     assert_eq!(o.status.code(), Some(2));
