@@ -77,9 +77,6 @@ pub struct AgentArgs {
     pub mode: String,
 }
 
-/// Peers whose ports an agent opens ahead of need per tick (see the decision loop).
-const PREOPEN_PER_TICK: usize = 4;
-
 /// Lower bound of the comm deadline in lockstep: only a stalled or dead peer reaches it.
 pub const LOCKSTEP_DEADLINE: Duration = Duration::from_secs(2);
 
@@ -349,24 +346,6 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         world_wake
             .notify()
             .map_err(|e| ipc("notifying world", &e))?;
-        // The first request to a peer pays for opening its client and event ports
-        // (milliseconds: longer than the realtime comm deadline). Open them for newly seen
-        // neighbours here, after the action is out, a few per tick, nearest first. A failure
-        // is not fatal here: `fetch` opens on demand again and reports it then.
-        if s.comm != CommMode::None && s.kind.communicates() {
-            let new: Vec<u32> = obs
-                .neighbors()
-                .iter()
-                .map(|n| n.id)
-                .filter(|j| !peers.contains_key(j))
-                .take(PREOPEN_PER_TICK)
-                .collect();
-            for j in new {
-                if let Ok(p) = open_peer(&node, &s, j) {
-                    peers.insert(j, p);
-                }
-            }
-        }
     };
     stop.store(true, Ordering::Relaxed);
     let _ = server.join();
