@@ -339,27 +339,21 @@ impl Learned {
         }
     }
 
-    fn with_model<T>(
-        &self,
-        f: impl FnOnce(&mut LearnedModel) -> Result<T, PolicyError>,
-    ) -> Result<T, PolicyError> {
-        let mut m = self
-            .model
-            .lock()
-            .map_err(|_| PolicyError::Model("learned model lock poisoned".into()))?;
-        f(&mut m)
-    }
-
-    fn encode(&mut self, obs: &Observation) -> Result<Encoded, PolicyError> {
+    /// Features of `obs`, the encoder on them, and the link threshold, under one lock.
+    fn encode(&mut self, obs: &Observation) -> Result<(Encoded, f32), PolicyError> {
         self.features.write_into(obs)?;
         self.features.write_flat(&mut self.flat[..])?;
-        let flat = &*self.flat;
-        let mut m = self
-            .model
-            .lock()
-            .map_err(|_| PolicyError::Model("learned model lock poisoned".into()))?;
-        m.encode(flat)
+        let mut m = lock(&self.model)?;
+        Ok((m.encode(&self.flat)?, m.link_threshold()))
     }
+}
+
+fn lock(
+    model: &Mutex<LearnedModel>,
+) -> Result<std::sync::MutexGuard<'_, LearnedModel>, PolicyError> {
+    model
+        .lock()
+        .map_err(|_| PolicyError::Model("learned model lock poisoned".into()))
 }
 
 impl Policy for Learned {
@@ -369,8 +363,7 @@ impl Policy for Learned {
 
     fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
         check(self.agent_id, obs)?;
-        let enc = self.encode(obs)?;
-        let threshold = self.with_model(|m| Ok(m.link_threshold()))?;
+        let (enc, threshold) = self.encode(obs)?;
         let links = links_above(&self.features, &enc.link_prob, threshold);
         self.planned = Some((obs.tick, enc.encoding));
         Ok(CommPlan {
@@ -387,10 +380,10 @@ impl Policy for Learned {
         let encoding = match self.planned.take() {
             Some((tick, e)) if tick == obs.tick => e,
             // `act` without `plan` for this tick: encode now (nothing was requested).
-            _ => self.encode(obs)?.encoding,
+            _ => self.encode(obs)?.0.encoding,
         };
         let rows = reply_rows(&self.features, replies);
-        let logits = self.with_model(|m| m.logits(&encoding, &rows))?;
+        let logits = lock(&self.model)?.logits(&encoding, &rows)?;
         let index = argmax(&logits);
         // 27 logits, so the index always fits and names an action.
         Decision::discrete(obs, index as u8)

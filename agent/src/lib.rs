@@ -150,30 +150,23 @@ pub fn make_policies(
     agent_ids: &[u32],
     model: Option<&std::path::Path>,
 ) -> Result<Vec<Box<dyn Policy + Send>>, PolicyError> {
-    let shared = match kind {
-        PolicyKind::Learned => Some(std::sync::Arc::new(std::sync::Mutex::new(
-            LearnedModel::load(&learned::model_dir(model))?,
-        ))),
-        _ => None,
+    type Make = Box<dyn Fn(u32) -> Result<Box<dyn Policy + Send>, PolicyError>>;
+    let make: Make = match kind {
+        PolicyKind::Orca => Box::new(|id| Ok(Box::new(Orca::new(id)))),
+        PolicyKind::OrcaIntent => Box::new(|id| Ok(Box::new(OrcaIntent::new(id)))),
+        PolicyKind::GoStraight => Box::new(|id| Ok(Box::new(GoStraight::new(id)))),
+        PolicyKind::Ga3cCadrl => {
+            let path = models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx");
+            Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::load(id, &path)?)))
+        }
+        PolicyKind::Learned => {
+            let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
+                &learned::model_dir(model),
+            )?));
+            Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
+        }
     };
-    agent_ids
-        .iter()
-        .map(|&id| -> Result<Box<dyn Policy + Send>, PolicyError> {
-            Ok(match (kind, &shared) {
-                (PolicyKind::Orca, _) => Box::new(Orca::new(id)),
-                (PolicyKind::OrcaIntent, _) => Box::new(OrcaIntent::new(id)),
-                (PolicyKind::GoStraight, _) => Box::new(GoStraight::new(id)),
-                (PolicyKind::Ga3cCadrl, _) => Box::new(ga3c::Ga3cCadrl::load(
-                    id,
-                    &models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx"),
-                )?),
-                (PolicyKind::Learned, Some(m)) => Box::new(Learned::new(id, m.clone())),
-                (PolicyKind::Learned, None) => {
-                    return Err(PolicyError::Model("learned model not loaded".into()));
-                }
-            })
-        })
-        .collect()
+    agent_ids.iter().map(|&id| make(id)).collect()
 }
 
 #[cfg(test)]
