@@ -87,6 +87,10 @@ case "$MODE" in
     nice -n 10 "$PY" "$TRAIN/train.py" --smoke --run-name smoke --run-dir "$TMP/run" --resume --max-updates 6 ||
       die "smoke resume failed"
     grep -q '^6,' "$TMP/run/train.csv" || die "resume did not continue to update 6"
+    nice -n 10 "$PY" "$TRAIN/train.py" --smoke --run-name fork --run-dir "$TMP/fork" \
+      --init-from "$TMP/run/latest.pt" --start-stage 2 --max-updates 7 || die "smoke fork (--init-from) failed"
+    # the fork continues the parent's counters (update 7) at the stage it was asked for (stage 2)
+    grep -q '^7,[0-9]*,[0-9.]*,2,' "$TMP/fork/train.csv" || die "fork did not run update 7 at stage 2"
     nice -n 10 "$PY" "$TRAIN/export.py" --run-dir "$TMP/run" --out "$TMP/model" --name smoke || die "export failed"
     for f in encoder.onnx actor.onnx MODEL.md model.json; do
       [ -s "$TMP/model/$f" ] || die "export wrote no $f"

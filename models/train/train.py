@@ -6,6 +6,8 @@ binding), rollout, GAE, PPO update, logging, checkpoints, curriculum.
     python train.py --run-name small                 # ~/.cache/murmur/train/small/
     python train.py --run-name small --resume        # continue from its latest.pt
     python train.py --smoke --run-dir /tmp/x         # tiny config, a few updates
+    python train.py --run-name small8 --init-from ~/.cache/murmur/train/small/latest.pt --start-stage 2
+                                                     # a new run forked from another run's checkpoint
 
 Design choices (also in models/<name>/MODEL.md):
   * PPO, not the paper's GA3C: synchronous batched rollouts fit a vectorised simulator and one
@@ -65,7 +67,9 @@ from plot import write_curves  # noqa: E402
 class Args:
     run_name: str = "small"
     run_dir: str = ""  # default: ~/.cache/murmur/train/<run_name>
-    resume: bool = False
+    resume: bool = False  # hyper-parameters come from the checkpoint; flags given now override them
+    init_from: str = ""  # start a NEW run from this checkpoint (weights, optimiser, counters)
+    start_stage: int = -1  # with a fresh run or --init-from: begin at this curriculum stage (-1 = as is)
     size: str = "small"  # network size: small | paper
     seed: int = 1
     threads: int = 1  # torch intra-op threads (2 is slower than 1 on the contended 2-core box)
@@ -108,7 +112,8 @@ SMOKE = dict(
 )
 
 
-def parse_args(argv=None) -> Args:
+def parse_args(argv=None) -> tuple[Args, dict]:
+    """The arguments, and the flags actually given (a resume overrides the checkpoint's with those)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     for f in dataclasses.fields(Args):
         flag = "--" + f.name.replace("_", "-")
@@ -122,7 +127,22 @@ def parse_args(argv=None) -> Args:
     args = Args()
     if given.get("smoke"):
         args = dataclasses.replace(args, **SMOKE)
-    return dataclasses.replace(args, **given)
+    return dataclasses.replace(args, **given), given
+
+
+def resumed_args(saved: dict, given: dict) -> Args:
+    """A resumed run's hyper-parameters: the checkpoint's, then the flags given on this command line.
+
+    Without this a resume silently took the defaults for every flag not repeated (for example the
+    curriculum's maps); bookkeeping flags (run name and dir, resume, init-from) are never inherited."""
+    known = {f.name for f in dataclasses.fields(Args)}
+    base = {k: v for k, v in saved.items() if k in known and k not in ("run_name", "run_dir", "resume", "init_from")}
+    args = dataclasses.replace(Args(), **base)
+    args = dataclasses.replace(args, **given)
+    for k in sorted(given):
+        if k in base and base[k] != given[k]:
+            print(f"--resume: {k} = {given[k]!r} (checkpoint had {base[k]!r})")
+    return args
 
 
 def floats(s: str):
@@ -152,9 +172,20 @@ CSV_FIELDS = [
 
 
 def main(argv=None):
-    args = parse_args(argv)
+    args, given = parse_args(argv)
     run_dir = Path(args.run_dir or Path.home() / ".cache" / "murmur" / "train" / args.run_name).expanduser()
     run_dir.mkdir(parents=True, exist_ok=True)
+    if args.resume and args.init_from:
+        sys.exit("--resume and --init-from exclude each other: --resume continues this run, --init-from starts a new one")
+    source = run_dir / "latest.pt" if args.resume else Path(args.init_from).expanduser() if args.init_from else None
+    if args.init_from and not source.is_file():
+        sys.exit(f"--init-from: no checkpoint at {source}")
+    ck = torch.load(source, weights_only=False) if source is not None and source.exists() else None
+    if ck is not None:
+        if args.resume:
+            args = resumed_args(ck["args"], given)
+        if ck["args"]["size"] != args.size:
+            sys.exit(f"--resume/--init-from: checkpoint {source} has size {ck['args']['size']}, not {args.size}")
     torch.set_num_threads(args.threads)
     try:
         torch.set_num_interop_threads(1)
@@ -166,32 +197,44 @@ def main(argv=None):
     stage_budget = floats(args.stage_steps)
     scenarios = args.scenarios.split(",")
     assert len(stage_agents) == len(stage_envs) == len(stage_budget), "one value per stage"
+    if args.start_stage >= len(stage_agents):
+        sys.exit(f"--start-stage {args.start_stage}: the curriculum has stages 0..{len(stage_agents) - 1}")
 
     # ---- network, optimiser, state (fresh or resumed) ----------------------------------------
     net = Net(SIZES[args.size])
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
     st = dict(update=0, global_step=0, stage=0, stage_step=0, wall=0.0, episodes=0)
     window = deque(maxlen=args.window)
-    if args.resume and (run_dir / "latest.pt").exists():
-        ck = torch.load(run_dir / "latest.pt", weights_only=False)
-        if ck["args"]["size"] != args.size:
-            sys.exit(f"--resume: checkpoint has size {ck['args']['size']}, not {args.size}")
+    if ck is not None:
         net.load_state_dict(ck["net"])
         opt.load_state_dict(ck["opt"])
         st = ck["state"]
         window.extend(ck["window"])
-        torch.set_rng_state(ck["torch_rng"])
-        np.random.set_state(ck["np_rng"])
-        random.setstate(ck["py_rng"])
-        print(f"resumed {run_dir / 'latest.pt'} at update {st['update']}, {st['global_step']} agent-steps, stage {st['stage']}")
+        if args.resume:
+            torch.set_rng_state(ck["torch_rng"])
+            np.random.set_state(ck["np_rng"])
+            random.setstate(ck["py_rng"])
+        else:  # a fork draws its own samples, not a replay of its parent's
+            fork_seed = args.seed * 1_000_003 + st["update"]
+            random.seed(fork_seed)
+            np.random.seed(fork_seed % 2**32)
+            torch.manual_seed(fork_seed)
+        print(f"{'resumed' if args.resume else 'initialised from'} {source} at update {st['update']}, "
+              f"{st['global_step']} agent-steps, stage {st['stage']}")
+        if args.init_from:
+            st["parent"] = str(source)
     else:
         if args.resume:
             print(f"--resume: no {run_dir / 'latest.pt'} yet, starting fresh")
         random.seed(args.seed)
         np.random.seed(args.seed)
         torch.manual_seed(args.seed)
-        if (run_dir / "train.csv").exists():  # a fresh run replaces the old curve (train.log is appended)
+    if not args.resume:
+        if (run_dir / "train.csv").exists():  # a new run replaces the old curve (train.log is appended)
             (run_dir / "train.csv").unlink()
+        if args.start_stage >= 0:
+            st.update(stage=args.start_stage, stage_step=0)
+            window.clear()
     (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
     csv_path = run_dir / "train.csv"
     new_csv = not csv_path.exists()
