@@ -159,7 +159,10 @@ def write_fixture(net: Net, path: Path, seed: int = 3) -> None:
     path.write_text(json.dumps(dict(tolerance=TOL, cases=cases)) + "\n")
 
 
-def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "") -> dict:
+def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "",
+           link_threshold: float = LINK_THRESHOLD) -> dict:
+    if not 0.0 <= link_threshold < 1.0:
+        raise ValueError(f"link_threshold = {link_threshold}: must be in [0, 1)")
     out.mkdir(parents=True, exist_ok=True)
     net.eval()
     E = net.enc_dim
@@ -176,13 +179,13 @@ def export(net: Net, out: Path, name: str, provenance: dict | None = None, evalu
     _export(ActorGraph(net), inputs, act_path, ACTOR_IN, ACTOR_OUT, dyn)
     meta = {"murmur.contract": CONTRACT, "murmur.flat_len": FLAT_LEN, "murmur.encoding_dim": E,
             "murmur.msg_dim": MSG_DIM, "murmur.max_neighbors": MAX_NEIGHBORS, "murmur.num_actions": NUM_ACTIONS,
-            "murmur.link_threshold": LINK_THRESHOLD, "murmur.model": name}
+            "murmur.link_threshold": link_threshold, "murmur.model": name}
     for p in (enc_path, act_path):
         _set_metadata(p, meta)
     worst = check(net, enc_path, act_path)
     write_fixture(net, out / "torch_fixture.json")
     info = dict(name=name, contract=CONTRACT, opset=OPSET, encoding_dim=E, size=net.size.to_dict(),
-                parameters=param_count(net), link_threshold=LINK_THRESHOLD, check_max_abs_diff=worst,
+                parameters=param_count(net), link_threshold=link_threshold, check_max_abs_diff=worst,
                 exported_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
                 sha256={p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (enc_path, act_path)},
                 **(provenance or {}))
@@ -260,8 +263,9 @@ with nothing received pass K = 1 with mask 0 — any K with an all-zero mask giv
    message every tick for **every** agent, also agents already arrived or collided, so keep
    running the encoder for finished agents (they keep serving) if you can.
 3. Links (selective): request slot k iff `link_prob[k] > {i['link_threshold']}` (training sampled a
-   Bernoulli(p_link) per valid slot; > 0.5 is its mode). Broadcast: every valid slot; none: no
-   slot. The reward's communication term counted every request made, answered or not.
+   Bernoulli(p_link) per valid slot, whose mode is p > 0.5; a threshold other than 0.5 was
+   chosen on selection seeds apart from the evaluation's, see Evaluation). Broadcast: every
+   valid slot; none: no slot. The reward's communication term counted every request made, answered or not.
 4. Requests carry tick t; replies are m_j(t−1) (the previous tick's message, DESIGN §2). At the
    first tick of an episode nobody has a message yet (`valid == 0`) → mask 0, as in training.
 5. Actor with the rows of the replies that arrived valid → `logits`; deterministic deployment
@@ -305,7 +309,12 @@ def main(argv=None):
     p.add_argument("--evaluation", nargs="*", default=[], metavar="MD",
                    help="Markdown files (e.g. murmur eval's results.md, a written summary) appended to MODEL.md "
                         "under '## Evaluation', in order")
+    p.add_argument("--link-threshold", type=float, default=LINK_THRESHOLD,
+                   help="deployment links slot k iff link_prob[k] > this (written to the metadata; default: "
+                        "0.5, the mode of training's Bernoulli); choose it on seeds apart from the evaluation's")
     a = p.parse_args(argv)
+    if not 0.0 <= a.link_threshold < 1.0:
+        sys.exit(f"export: --link-threshold = {a.link_threshold}: must be in [0, 1)")
     evaluation = ""
     if a.evaluation:
         parts = []
@@ -322,7 +331,7 @@ def main(argv=None):
         from network import SIZES
 
         torch.manual_seed(0)
-        info = export(Net(SIZES[a.untrained]), out, name, evaluation=evaluation)
+        info = export(Net(SIZES[a.untrained]), out, name, evaluation=evaluation, link_threshold=a.link_threshold)
     else:
         if a.checkpoint:
             ck_path = Path(a.checkpoint)
@@ -344,7 +353,7 @@ def main(argv=None):
             tr=sum(e["timed_out"] for e in stw) / agents_n,
             ncr=sum(e["requests"] for e in stw) / bc if bc else float("nan"),
             args=ck["args"]))
-        info = export(net, out, name, prov, evaluation)
+        info = export(net, out, name, prov, evaluation, link_threshold=a.link_threshold)
     print(f"exported {name} to {out}: encoding_dim {info['encoding_dim']}, check {info['check_max_abs_diff']}")
 
 

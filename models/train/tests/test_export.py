@@ -56,3 +56,19 @@ def test_paper_size_exports(tmp_path):
     info = export.export(perturbed("paper"), tmp_path / "p", "test-paper")
     assert info["encoding_dim"] == 4 + 2 * 128
     assert all(v <= 1e-4 for v in info["check_max_abs_diff"].values())
+
+
+def test_link_threshold_reaches_metadata_card_and_json(tmp_path):
+    export.export(perturbed("small"), tmp_path / "t", "test-thr", link_threshold=0.3)
+    for g in ("encoder.onnx", "actor.onnx"):
+        meta = {p.key: p.value for p in onnx.load(str(tmp_path / "t" / g)).metadata_props}
+        assert meta["murmur.link_threshold"] == "0.3"
+    assert json.loads((tmp_path / "t" / "model.json").read_text())["link_threshold"] == 0.3
+    assert "`link_prob[k] > 0.3`" in (tmp_path / "t" / "MODEL.md").read_text()
+
+
+def test_link_threshold_outside_unit_interval_is_refused(tmp_path):
+    import pytest
+
+    with pytest.raises(ValueError, match="link_threshold = 1.0"):
+        export.export(perturbed("small"), tmp_path / "bad", "test-bad", link_threshold=1.0)
