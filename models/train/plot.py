@@ -1,6 +1,7 @@
 """Training curves as a PNG with nothing but numpy and zlib (matplotlib is not in the venv).
 
-`write_curves(csv_path, png_path)` draws one panel per metric group against agent-steps:
+`write_curves(csv_path, png_path)` (or a list of CSVs, parent runs first: `python plot.py OUT.png
+PARENT.csv FORK.csv`) draws one panel per metric group against agent-steps:
 episode return; SR / CR / TR; NCR and link rate; policy / value loss. Each panel has a frame,
 the min and max of its y range and the x range written in a 3×5 pixel font, and a legend of
 coloured names.
@@ -118,9 +119,23 @@ def panel(cv: Canvas, x0, y0, w, h, title, xs, series):
                 cv.line(px[i], py[i], px[i], py[i], color, width=3)
 
 
-def write_curves(csv_path: str, png_path: str, title: str = "") -> None:
-    with open(csv_path) as f:
-        rows = list(csv.DictReader(f))
+def lineage_rows(csv_paths: list[str]) -> list[dict]:
+    """The rows of a run and the runs it was forked from (`--init-from`), oldest first: each
+    earlier CSV is cut where the next one begins, so the curve is the history of the last run's
+    weights, not of the parent's own continuation."""
+    rows: list[dict] = []
+    for path in csv_paths:
+        with open(path) as f:
+            nxt = list(csv.DictReader(f))
+        if nxt:
+            first = int(nxt[0]["update"])
+            rows = [r for r in rows if int(r["update"]) < first]
+        rows += nxt
+    return rows
+
+
+def write_curves(csv_path: str | list[str], png_path: str, title: str = "") -> None:
+    rows = lineage_rows([csv_path] if isinstance(csv_path, str) else list(csv_path))
     col = lambda k: [float(r[k]) if r.get(k, "") not in ("", "nan") else float("nan") for r in rows]  # noqa: E731
     xs = col("agent_steps")
     cv = Canvas(1000, 700)
@@ -137,3 +152,11 @@ def write_curves(csv_path: str, png_path: str, title: str = "") -> None:
         panel(cv, 60 + c * 480, 50 + r * 330, 420, 260, t, xs, s)
     cv.text(420, 680, "AGENT STEPS", (90, 90, 90))
     cv.save_png(png_path)
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) < 3:
+        sys.exit("usage: plot.py OUT.png TRAIN.csv [FORK.csv ...]   (parent runs first)")
+    write_curves(sys.argv[2:], sys.argv[1], sys.argv[2] if len(sys.argv) == 3 else "lineage")

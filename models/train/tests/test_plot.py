@@ -1,0 +1,31 @@
+"""Training-curve lineage: a fork's curve continues its parent's up to the fork point only."""
+
+import csv
+
+from plot import lineage_rows, write_curves
+
+FIELDS = ["update", "agent_steps", "ep_return", "sr", "cr", "tr", "ncr", "pg_loss", "v_loss"]
+
+
+def write(path, updates):
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        w.writeheader()
+        for u in updates:
+            w.writerow(dict(update=u, agent_steps=100 * u, ep_return=0.1, sr=0.5, cr=0.2, tr=0.3, ncr=0.4,
+                            pg_loss=0.0, v_loss=0.1))
+
+
+def test_parent_is_cut_where_the_fork_begins(tmp_path):
+    write(tmp_path / "parent.csv", range(1, 11))  # the parent went on to update 10
+    write(tmp_path / "fork.csv", range(6, 9))  # forked from its checkpoint at update 5
+    rows = lineage_rows([str(tmp_path / "parent.csv"), str(tmp_path / "fork.csv")])
+    assert [int(r["update"]) for r in rows] == [1, 2, 3, 4, 5, 6, 7, 8]
+
+
+def test_png_of_a_lineage_is_written(tmp_path):
+    write(tmp_path / "a.csv", range(1, 4))
+    write(tmp_path / "b.csv", range(3, 6))
+    out = tmp_path / "c.png"
+    write_curves([str(tmp_path / "a.csv"), str(tmp_path / "b.csv")], str(out), "x")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
