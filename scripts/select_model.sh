@@ -94,7 +94,7 @@ lines = [f"# Checkpoint selection: `{suite}` suite, policy learned, seeds {seed}
          "|---:|---|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(head)]
 for i, c in enumerate(cands, 1):
     steps = f"{c['agent_steps']:,}" if c["agent_steps"] is not None else "-"
-    lines.append(f"| {i} | `{Path(c['checkpoint']).name}` | {c['update']} | {steps} | {c['stage']} | "
+    lines.append(f"| {i} | `{Path(c['checkpoint']).parent.name}/{Path(c['checkpoint']).name}` | {c['update']} | {steps} | {c['stage']} | "
                  f"{c['threshold']:g} | {c['mean_sr']:.3f} | {c['mean_cr']:.3f} | {c['mean_ncr']:.3f} | "
                  + " | ".join(f"{r['sr']:.2f}" for r in c["rows"]) + " |")
 lines += ["", f"Best: `{best['checkpoint']}` at threshold {best['threshold']:g} "

@@ -498,7 +498,13 @@ mod against_torch {
         let fx: Value = serde_json::from_str(&text).expect("fixture is JSON");
         let tol = fx["tolerance"].as_f64().expect("tolerance") as f32;
         let mut m = LearnedModel::load(&dir).expect("shipped model loads (scripts/setup_ort.sh)");
-        assert_eq!(m.link_threshold(), 0.5);
+        // The threshold read from the ONNX metadata is the one export.py wrote to model.json.
+        let card: Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("model.json")).expect("model.json"),
+        )
+        .expect("model.json is JSON");
+        let written = card["link_threshold"].as_f64().expect("link_threshold") as f32;
+        assert_eq!(m.link_threshold(), written);
         let cases = fx["cases"].as_array().expect("cases");
         assert!(cases.len() >= 3);
         for c in cases {

@@ -159,4 +159,7 @@ if __name__ == "__main__":
 
     if len(sys.argv) < 3:
         sys.exit("usage: plot.py OUT.png TRAIN.csv [FORK.csv ...]   (parent runs first)")
-    write_curves(sys.argv[2:], sys.argv[1], sys.argv[2] if len(sys.argv) == 3 else "lineage")
+    from pathlib import Path
+
+    # title: the run directories, parent first ("small + small8")
+    write_curves(sys.argv[2:], sys.argv[1], " + ".join(Path(c).resolve().parent.name for c in sys.argv[2:]))
