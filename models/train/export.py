@@ -159,10 +159,15 @@ def write_fixture(net: Net, path: Path, seed: int = 3) -> None:
     path.write_text(json.dumps(dict(tolerance=TOL, cases=cases)) + "\n")
 
 
+def threshold_error(t: float) -> str | None:
+    """Why `t` cannot be a link threshold (p_link lies in [0, 1]; 1 would never link), or None."""
+    return None if 0.0 <= t < 1.0 else f"link_threshold = {t}: must be in [0, 1)"
+
+
 def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "",
            link_threshold: float = LINK_THRESHOLD) -> dict:
-    if not 0.0 <= link_threshold < 1.0:
-        raise ValueError(f"link_threshold = {link_threshold}: must be in [0, 1)")
+    if err := threshold_error(link_threshold):
+        raise ValueError(err)
     out.mkdir(parents=True, exist_ok=True)
     net.eval()
     E = net.enc_dim
@@ -313,8 +318,8 @@ def main(argv=None):
                    help="deployment links slot k iff link_prob[k] > this (written to the metadata; default: "
                         "0.5, the mode of training's Bernoulli); choose it on seeds apart from the evaluation's")
     a = p.parse_args(argv)
-    if not 0.0 <= a.link_threshold < 1.0:
-        sys.exit(f"export: --link-threshold = {a.link_threshold}: must be in [0, 1)")
+    if err := threshold_error(a.link_threshold):  # before loading anything
+        sys.exit(f"export: --link-threshold: {err}")
     evaluation = ""
     if a.evaluation:
         parts = []

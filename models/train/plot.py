@@ -12,7 +12,9 @@ from __future__ import annotations
 import csv
 import math
 import struct
+import sys
 import zlib
+from pathlib import Path
 
 import numpy as np
 
@@ -155,11 +157,7 @@ def write_curves(csv_path: str | list[str], png_path: str, title: str = "") -> N
 
 
 if __name__ == "__main__":
-    import sys
-
     if len(sys.argv) < 3:
         sys.exit("usage: plot.py OUT.png TRAIN.csv [FORK.csv ...]   (parent runs first)")
-    from pathlib import Path
-
     # title: the run directories, parent first ("small + small8")
     write_curves(sys.argv[2:], sys.argv[1], " + ".join(Path(c).resolve().parent.name for c in sys.argv[2:]))

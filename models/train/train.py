@@ -138,8 +138,7 @@ def resumed_args(saved: dict, given: dict) -> Args:
     curriculum's maps); bookkeeping flags (run name and dir, resume, init-from) are never inherited."""
     known = {f.name for f in dataclasses.fields(Args)}
     base = {k: v for k, v in saved.items() if k in known and k not in ("run_name", "run_dir", "resume", "init_from")}
-    args = dataclasses.replace(Args(), **base)
-    args = dataclasses.replace(args, **given)
+    args = dataclasses.replace(Args(), **{**base, **given})
     for k in sorted(given):
         if k in base and base[k] != given[k]:
             print(f"--resume: {k} = {given[k]!r} (checkpoint had {base[k]!r})")
