@@ -41,7 +41,9 @@ fn main() -> Result<()> {
         (PolicyKind::Learned, CommMode::Selective),
         (PolicyKind::Learned, CommMode::Broadcast),
     ];
-    let mut samples: Vec<Vec<u32>> = vec![Vec::new(); kinds.len()];
+    // One row per policy, then the encoder and actor graphs alone.
+    let mut samples: Vec<Vec<u32>> = vec![Vec::new(); kinds.len() + 2];
+    let mut model = LearnedModel::load(&model_dir(None))?;
     for seed in 0..seeds {
         let scenario = resolve(
             "circle",
@@ -67,9 +69,11 @@ fn main() -> Result<()> {
                 Ok::<_, anyhow::Error>(done.decision.to_action(obs))
             })?;
         }
+        // In the same seed loop as the policies, so that VM drift between loops cannot make
+        // a graph alone look slower than the whole decision that contains it.
+        let (enc, act) = samples.split_at_mut(kinds.len() + 1);
+        graph_latencies(&mut model, &scenario, &mut enc[kinds.len()], &mut act[0])?;
     }
-    // The two learned graphs alone, on the observations of one episode.
-    let (enc, act) = graph_latencies(agents)?;
     let names: Vec<String> = kinds
         .iter()
         .map(|(k, c)| format!("{k} ({c})"))
@@ -78,8 +82,6 @@ fn main() -> Result<()> {
             "learned actor.onnx (K=1)".into(),
         ])
         .collect();
-    samples.push(enc);
-    samples.push(act);
     let base = percentile(&mut samples[0].clone(), 0.5).max(1) as f64;
     let mut md = String::from(
         "| policy | decisions | p50 µs | p90 µs | p99 µs | max µs | p50 / ORCA |\n|---|---:|---:|---:|---:|---:|---:|\n",
@@ -105,19 +107,17 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-/// Encoder and actor call times of the shipped learned model on one episode's observations.
-fn graph_latencies(agents: usize) -> Result<(Vec<u32>, Vec<u32>)> {
-    let mut model = LearnedModel::load(&model_dir(None))?;
-    let scenario = resolve(
-        "circle",
-        &ScenarioOptions {
-            agents: Some(agents),
-            ..Default::default()
-        },
-    )?;
-    let mut world = murmur_world::World::new(&scenario);
+/// Encoder and actor call times of the shipped learned model on `scenario`'s observations,
+/// appended to `enc` and `act`.
+fn graph_latencies(
+    model: &mut LearnedModel,
+    scenario: &murmur_world::scenario::Scenario,
+    enc: &mut Vec<u32>,
+    act: &mut Vec<u32>,
+) -> Result<()> {
+    let agents = scenario.agents.len();
+    let mut world = murmur_world::World::new(scenario);
     let mut obs = Vec::new();
-    let (mut enc, mut act) = (Vec::new(), Vec::new());
     let mut f = Features::default();
     for _ in 0..100 {
         world.observe_all(&mut obs);
@@ -135,7 +135,7 @@ fn graph_latencies(agents: usize) -> Result<(Vec<u32>, Vec<u32>)> {
         // Everyone stands still: the observations stay realistic (neighbours, maps) and cheap.
         world.step(&vec![None; agents]);
     }
-    Ok((enc, act))
+    Ok(())
 }
 
 /// The `q` quantile (nearest rank) of `s`; sorts `s`.

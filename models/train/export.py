@@ -213,6 +213,7 @@ def model_card(i: dict) -> str:
         train_line = "untrained weights (export smoke test)."
     diffs = ", ".join(f"{k} {v:.1e}" for k, v in i["check_max_abs_diff"].items())
     maps = " / ".join(tr.get("args", {}).get("scenarios", "free,intersection,narrow,sparse").split(","))
+    curriculum = " → ".join(tr.get("args", {}).get("stage_agents", "2,4,8").split(","))
     return f"""# {i['name']} — learned selective communication (paper §IV), ONNX
 
 Contract `{i['contract']}`; exported {i['exported_utc']} UTC by `models/train/export.py`.
@@ -231,6 +232,13 @@ width E = 4 + 2·d = **{E}**. Input scaling is inside the graphs: feed the raw f
 | `encoder.onnx` | per-tick encoder of one agent's own observation |
 | `actor.onnx` | the action head, after the message exchange |
 | `model.json` | sizes, training provenance, ONNX-vs-torch check, sha256 of both graphs |
+| `torch_fixture.json` | fixed inputs and PyTorch outputs; the Rust test `ort` vs torch reads it |
+| `selection.md` | which checkpoint and link threshold, chosen how (`scripts/select_model.sh`; release step) |
+| `fig5.png` | NCR heatmap of `murmur eval --suite fig5` (release step) |
+| `training.png` | training curves of the run lineage (`models/train/plot.py`; release step) |
+
+Files marked "release step" are added beside the export by `scripts/release_model.sh`; a bare
+export has the first four.
 
 Both: ONNX opset {i['opset']} (legacy TorchScript exporter), all tensors **float32**, batch axis
 dynamic (`batch`), neighbour axis of the actor dynamic (`k`). Metadata props on both graphs:
@@ -281,7 +289,7 @@ with nothing received pass K = 1 with mask 0 — any K with an all-zero mask giv
 flat      = Features::from_observation(&obs)?.to_flat()                 // [1167]
 (m_i, p, enc) = encoder(features = flat[1, 1167])
 serve m_i from tick t+1 on
-links     = [k for k in 0..obs.neighbor_count if p[k] > 0.5]           // selective
+links     = [k for k in 0..obs.neighbor_count if p[k] > {i['link_threshold']}]           // selective
 replies   = request(links, tick t)                                      // m_j(t-1), may be invalid
 rows      = [(flat[11+7k .. 18+7k], r.message) for each valid reply r from slot k]
 K         = max(1, rows.len()); pad with (zeros, zeros, mask 0)
@@ -297,7 +305,7 @@ Bernoulli link per valid neighbour, log-probabilities summed. Messages of the pr
 recomputed inside each minibatch (minibatch = whole environments × whole rollout) so gradients
 reach the message head through the neighbours' actions. Critic: encoding + aggregator over all
 neighbours' previous-tick messages (same weights). Reward eq. (6) from `murmur_world::reward`
-with n_c = links requested. Collision/arrival terminal, time-out bootstrapped. Curriculum 2 → 4 → 8
+with n_c = links requested. Collision/arrival terminal, time-out bootstrapped. Curriculum {curriculum}
 agents on {maps}. Hyper-parameters: `args` in the checkpoint and
 the run directory's `args.json`.
 """

@@ -1,7 +1,7 @@
 """Training curves as a PNG with nothing but numpy and zlib (matplotlib is not in the venv).
 
 `write_curves(csv_path, png_path)` (or a list of CSVs, parent runs first: `python plot.py OUT.png
-PARENT.csv FORK.csv`) draws one panel per metric group against agent-steps:
+PARENT.csv FORK.csv`, or `python plot.py OUT.png --lineage CKPT` to find them from a checkpoint) draws one panel per metric group against agent-steps:
 episode return; SR / CR / TR; NCR and link rate; policy / value loss. Each panel has a frame,
 the min and max of its y range and the x range written in a 3×5 pixel font, and a legend of
 coloured names.
@@ -121,10 +121,11 @@ def panel(cv: Canvas, x0, y0, w, h, title, xs, series):
                 cv.line(px[i], py[i], px[i], py[i], color, width=3)
 
 
-def lineage_rows(csv_paths: list[str]) -> list[dict]:
+def lineage_rows(csv_paths: list[str], until: int | None = None) -> list[dict]:
     """The rows of a run and the runs it was forked from (`--init-from`), oldest first: each
     earlier CSV is cut where the next one begins, so the curve is the history of the last run's
-    weights, not of the parent's own continuation."""
+    weights, not of the parent's own continuation. With `until`, rows after that update are
+    dropped (a checkpoint's curve ends at its update even if its run went on)."""
     rows: list[dict] = []
     for path in csv_paths:
         with open(path) as f:
@@ -133,11 +134,39 @@ def lineage_rows(csv_paths: list[str]) -> list[dict]:
             first = int(nxt[0]["update"])
             rows = [r for r in rows if int(r["update"]) < first]
         rows += nxt
-    return rows
+    return rows if until is None else [r for r in rows if int(r["update"]) <= until]
 
 
-def write_curves(csv_path: str | list[str], png_path: str, title: str = "") -> None:
-    rows = lineage_rows([csv_path] if isinstance(csv_path, str) else list(csv_path))
+def run_dir_of(args: dict) -> Path:
+    """Where train.py put the run whose checkpoint has these `args` (its --run-dir or the default)."""
+    return Path(args.get("run_dir") or Path.home() / ".cache" / "murmur" / "train" / args["run_name"]).expanduser()
+
+
+def checkpoint_lineage(ckpt: str | Path, load=None) -> tuple[list[Path], int]:
+    """The train.csv of the checkpoint's run and of every run it was forked from (the `parent`
+    that train.py records in a fork's state), oldest first, and the checkpoint's update: the
+    curve of a shipped model ends there even if its run went on. `load` reads a checkpoint
+    (default torch.load; tests pass a dict lookup)."""
+    if load is None:
+        import torch
+
+        load = lambda p: torch.load(p, map_location="cpu", weights_only=False)  # noqa: E731
+    csvs: list[Path] = []
+    seen: set[str] = set()
+    path, update = str(ckpt), None
+    while path:
+        if path in seen:
+            raise ValueError(f"checkpoint lineage loops at {path}")
+        seen.add(path)
+        ck = load(path)
+        update = ck["state"]["update"] if update is None else update
+        csvs.insert(0, run_dir_of(ck["args"]) / "train.csv")
+        path = ck["state"].get("parent", "")
+    return csvs, update
+
+
+def write_curves(csv_path: str | list[str], png_path: str, title: str = "", until: int | None = None) -> None:
+    rows = lineage_rows([csv_path] if isinstance(csv_path, str) else list(csv_path), until)
     col = lambda k: [float(r[k]) if r.get(k, "") not in ("", "nan") else float("nan") for r in rows]  # noqa: E731
     xs = col("agent_steps")
     cv = Canvas(1000, 700)
@@ -157,7 +186,14 @@ def write_curves(csv_path: str | list[str], png_path: str, title: str = "") -> N
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 3:
-        sys.exit("usage: plot.py OUT.png TRAIN.csv [FORK.csv ...]   (parent runs first)")
-    # title: the run directories, parent first ("small + small8")
-    write_curves(sys.argv[2:], sys.argv[1], " + ".join(Path(c).resolve().parent.name for c in sys.argv[2:]))
+    if len(sys.argv) == 4 and sys.argv[2] == "--lineage":
+        # the shipped model's history: its run and the runs it was forked from, up to its update
+        csvs, update = checkpoint_lineage(sys.argv[3])
+        write_curves([str(c) for c in csvs], sys.argv[1],
+                     " + ".join(c.parent.name for c in csvs) + f" to update {update}", until=update)
+    elif len(sys.argv) >= 3 and not sys.argv[2].startswith("--"):
+        # title: the run directories, parent first ("small + small8")
+        write_curves(sys.argv[2:], sys.argv[1], " + ".join(Path(c).resolve().parent.name for c in sys.argv[2:]))
+    else:
+        sys.exit("usage: plot.py OUT.png TRAIN.csv [FORK.csv ...]   (parent runs first)\n"
+                 "       plot.py OUT.png --lineage CHECKPOINT.pt      (that checkpoint's runs, up to its update)")

@@ -108,7 +108,7 @@ class Args:
 
 
 SMOKE = dict(
-    stage_envs="2,2,1", stage_steps="96,160,0", total_steps=1e9, rollout=16, epochs=2,
+    stage_envs="4,4,4", stage_steps="96,160,0", total_steps=1e9, rollout=16, epochs=2,
     minibatches=2, max_updates=4, ckpt_every=2, plot_every=2, window=20, max_ticks=12,
 )
 
@@ -147,6 +147,24 @@ def resumed_args(saved: dict, given: dict) -> Args:
 
 def floats(s: str):
     return [float(x) for x in s.split(",")]
+
+
+def curriculum_error(args: Args) -> str | None:
+    """Why the curriculum flags cannot run, or None. Environment e of a stage plays scenario
+    e % len(scenarios), so a stage with fewer environments than scenarios would silently never
+    draw the last ones (a 16-agent fork with 4 envs once trained without `circle` that way)."""
+    per_stage = {"stage_agents": args.stage_agents, "stage_envs": args.stage_envs, "stage_steps": args.stage_steps}
+    lengths = {k: len(v.split(",")) for k, v in per_stage.items()}
+    if len(set(lengths.values())) != 1:
+        return "one value per stage: " + ", ".join(f"--{k.replace('_', '-')} has {n}" for k, n in lengths.items())
+    if args.start_stage >= lengths["stage_agents"]:
+        return f"--start-stage {args.start_stage}: the curriculum has stages 0..{lengths['stage_agents'] - 1}"
+    scenarios = args.scenarios.split(",")
+    for stage, n in enumerate(int(x) for x in args.stage_envs.split(",")):
+        if stage >= max(args.start_stage, 0) and n < len(scenarios):
+            return (f"--stage-envs: stage {stage} has {n} environments, fewer than the {len(scenarios)} scenarios "
+                    f"({args.scenarios}); scenario {scenarios[n]!r} would never be played")
+    return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -196,9 +214,8 @@ def main(argv=None):
     stage_envs = [int(x) for x in args.stage_envs.split(",")]
     stage_budget = floats(args.stage_steps)
     scenarios = args.scenarios.split(",")
-    assert len(stage_agents) == len(stage_envs) == len(stage_budget), "one value per stage"
-    if args.start_stage >= len(stage_agents):
-        sys.exit(f"--start-stage {args.start_stage}: the curriculum has stages 0..{len(stage_agents) - 1}")
+    if err := curriculum_error(args):
+        sys.exit(f"train.py: {err}")
 
     # ---- network, optimiser, state (fresh or resumed) ----------------------------------------
     net = Net(SIZES[args.size])

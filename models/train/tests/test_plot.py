@@ -29,3 +29,32 @@ def test_png_of_a_lineage_is_written(tmp_path):
     out = tmp_path / "c.png"
     write_curves([str(tmp_path / "a.csv"), str(tmp_path / "b.csv")], str(out), "x")
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_checkpoint_lineage_follows_parents_to_the_first_run(tmp_path):
+    from plot import checkpoint_lineage
+
+    cks = {
+        "c/shipped.pt": dict(state=dict(update=1529, parent="b/parent.pt"), args=dict(run_name="c", run_dir=str(tmp_path / "c"))),
+        "b/parent.pt": dict(state=dict(update=985), args=dict(run_name="b", run_dir=str(tmp_path / "b"))),
+    }
+    csvs, update = checkpoint_lineage("c/shipped.pt", load=cks.__getitem__)
+    assert csvs == [tmp_path / "b" / "train.csv", tmp_path / "c" / "train.csv"]
+    assert update == 1529
+
+
+def test_checkpoint_lineage_refuses_a_loop():
+    import pytest
+    from plot import checkpoint_lineage
+
+    cks = {"a": dict(state=dict(update=1, parent="b"), args=dict(run_name="a")),
+           "b": dict(state=dict(update=1, parent="a"), args=dict(run_name="b"))}
+    with pytest.raises(ValueError, match="loops at a"):
+        checkpoint_lineage("a", load=cks.__getitem__)
+
+
+def test_curve_of_a_checkpoint_ends_at_its_update(tmp_path):
+    write(tmp_path / "parent.csv", range(1, 11))
+    write(tmp_path / "fork.csv", range(6, 20))  # the fork went on past the shipped update 8
+    rows = lineage_rows([str(tmp_path / "parent.csv"), str(tmp_path / "fork.csv")], until=8)
+    assert [int(r["update"]) for r in rows] == [1, 2, 3, 4, 5, 6, 7, 8]
