@@ -5,7 +5,7 @@ use crate::plot;
 use crate::report::{self, Row};
 use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
-use murmur_agent::{CommMode, MessageBoard, PolicyKind, exchange, make_policies};
+use murmur_agent::{CommMode, MessageBoard, PolicyFactory, PolicyKind, exchange, make_policies};
 use murmur_world::metrics::CommByDistance;
 use murmur_world::scenario::{ScenarioOptions, resolve};
 use murmur_world::{EpisodeResult, Scenario, run_episode};
@@ -176,14 +176,18 @@ pub fn evaluate(
     std::thread::scope(|scope| {
         for _ in 0..threads {
             scope.spawn(|| {
+                // Each worker loads a model once per policy kind, not once per episode.
+                let mut factories: Vec<PolicyFactory> = Vec::new();
                 loop {
                     let k = next.fetch_add(1, Ordering::Relaxed);
                     let Some(job) = jobs.get(k) else { break };
                     if failure.lock().map(|f| f.is_some()).unwrap_or(true) {
                         break;
                     }
-                    let kind = rows_meta[job.row].1;
-                    match run_one(&job.scenario, kind, model) {
+                    let spec = rows_meta[job.row].1;
+                    let run = factory(&mut factories, spec.kind, model)
+                        .and_then(|f| run_with(&job.scenario, spec.comm, f));
+                    match run {
                         Ok(r) => {
                             if let Ok(mut slot) = results[k].lock() {
                                 *slot = Some(r);
@@ -257,15 +261,40 @@ pub fn run_one(
     spec: PolicySpec,
     model: Option<&Path>,
 ) -> Result<(EpisodeResult, CommByDistance)> {
+    run_with(scenario, spec.comm, &PolicyFactory::new(spec.kind, model)?)
+}
+
+/// The factory of `kind` in `cache`, loaded on first use.
+fn factory<'a>(
+    cache: &'a mut Vec<PolicyFactory>,
+    kind: PolicyKind,
+    model: Option<&Path>,
+) -> Result<&'a PolicyFactory> {
+    let i = match cache.iter().position(|f| f.kind() == kind) {
+        Some(i) => i,
+        None => {
+            cache.push(PolicyFactory::new(kind, model)?);
+            cache.len() - 1
+        }
+    };
+    Ok(&cache[i])
+}
+
+/// [`run_one`] with agents built by `factory`.
+fn run_with(
+    scenario: &Scenario,
+    mode: CommMode,
+    factory: &PolicyFactory,
+) -> Result<(EpisodeResult, CommByDistance)> {
     let n = scenario.agents.len();
     let ids: Vec<u32> = (0..n as u32).collect();
-    let mut policies = make_policies(spec.kind, &ids, model)?;
+    let mut policies = factory.make(&ids)?;
     let mut board = MessageBoard::new(n);
     let mut comm = CommByDistance::default();
     let result = run_episode(scenario, |obs| {
         let policy = policies[obs.agent_id as usize].as_mut();
         let mut asked = Vec::new();
-        let done = exchange(policy, obs, spec.comm, |links| {
+        let done = exchange(policy, obs, mode, |links| {
             asked = links.to_vec();
             links
                 .iter()

@@ -150,23 +150,52 @@ pub fn make_policies(
     agent_ids: &[u32],
     model: Option<&std::path::Path>,
 ) -> Result<Vec<Box<dyn Policy + Send>>, PolicyError> {
-    type Make = Box<dyn Fn(u32) -> Result<Box<dyn Policy + Send>, PolicyError>>;
-    let make: Make = match kind {
-        PolicyKind::Orca => Box::new(|id| Ok(Box::new(Orca::new(id)))),
-        PolicyKind::OrcaIntent => Box::new(|id| Ok(Box::new(OrcaIntent::new(id)))),
-        PolicyKind::GoStraight => Box::new(|id| Ok(Box::new(GoStraight::new(id)))),
-        PolicyKind::Ga3cCadrl => {
-            let path = models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx");
-            Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::load(id, &path)?)))
-        }
-        PolicyKind::Learned => {
-            let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
-                &learned::model_dir(model),
-            )?));
-            Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
-        }
-    };
-    agent_ids.iter().map(|&id| make(id)).collect()
+    PolicyFactory::new(kind, model)?.make(agent_ids)
+}
+
+/// Builds agents of one policy kind from what it loaded once: the learned model (shared by
+/// every agent it builds, in this and later episodes) or the GA3C-CADRL network's path. An
+/// evaluation keeps one per worker thread, so that hundreds of episodes do not each load and
+/// check the model again; agents of one episode never share anything but the model, whose
+/// calls are stateless.
+pub struct PolicyFactory {
+    kind: PolicyKind,
+    make: MakePolicy,
+}
+
+/// One agent's policy from its id.
+type MakePolicy = Box<dyn Fn(u32) -> Result<Box<dyn Policy + Send>, PolicyError>>;
+
+impl PolicyFactory {
+    /// Loads (and checks) what `kind` needs; see [`make_policy`] for `model`.
+    pub fn new(kind: PolicyKind, model: Option<&std::path::Path>) -> Result<Self, PolicyError> {
+        let make: MakePolicy = match kind {
+            PolicyKind::Orca => Box::new(|id| Ok(Box::new(Orca::new(id)))),
+            PolicyKind::OrcaIntent => Box::new(|id| Ok(Box::new(OrcaIntent::new(id)))),
+            PolicyKind::GoStraight => Box::new(|id| Ok(Box::new(GoStraight::new(id)))),
+            PolicyKind::Ga3cCadrl => {
+                let path = models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx");
+                Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::load(id, &path)?)))
+            }
+            PolicyKind::Learned => {
+                let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
+                    &learned::model_dir(model),
+                )?));
+                Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
+            }
+        };
+        Ok(Self { kind, make })
+    }
+
+    /// The kind of policy this factory builds.
+    pub fn kind(&self) -> PolicyKind {
+        self.kind
+    }
+
+    /// Fresh policies, one per id, in order.
+    pub fn make(&self, agent_ids: &[u32]) -> Result<Vec<Box<dyn Policy + Send>>, PolicyError> {
+        agent_ids.iter().map(|&id| (self.make)(id)).collect()
+    }
 }
 
 #[cfg(test)]
