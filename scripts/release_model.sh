@@ -2,7 +2,7 @@
 # Ship a checkpoint as a model directory, with the evaluation its card reports.
 #
 #   scripts/release_model.sh --checkpoint CKPT --threshold T [--out models/selcomm_small]
-#                            [--name NAME] [--selection DIR] [--notes MD] [--seeds 10] [--runs DIR]
+#                            [--name NAME] [--selection DIR] [--notes MD]... [--seeds 10] [--runs DIR]
 #
 # 1. exports CKPT to OUT (encoder.onnx, actor.onnx, model.json, torch_fixture.json, MODEL.md)
 #    with link threshold T (choose it with scripts/select_model.sh, never on the seeds below);
@@ -11,14 +11,17 @@
 #    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME);
 # 3. adds OUT/fig5.png (the learned heatmap), OUT/training.png (the checkpoint's lineage, from
 #    the `parent` that forks record) and OUT/selection.md (from --selection DIR, if given);
-# 4. writes the card again with '## Evaluation' = NOTES (your reading of the numbers, if given),
-#    then the two results.md, and checks that the ONNX files are byte for byte the evaluated ones.
+# 4. writes the card again with '## Evaluation' = the --notes files in order (your reading of
+#    the numbers, deviations), then the two results.md, and checks that the ONNX files are
+#    byte for byte the evaluated ones.
 # Minutes: the paper suite is about 2 min on this 2-core machine with nothing else running.
 set -euo pipefail
 say() { printf 'release_model.sh: %s\n' "$*" >&2; }
 die() { printf 'release_model.sh: ERROR: %s\n' "$*" >&2; exit 1; }
+bad() { printf 'release_model.sh: ERROR: %s\n' "$*" >&2; exit 2; }  # bad input
 
-CKPT= THR= OUT=models/selcomm_small NAME= SELECTION= NOTES= SEEDS=10 RUNS=
+CKPT= THR= OUT=models/selcomm_small NAME= SELECTION= SEEDS=10 RUNS=
+NOTES=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --checkpoint) CKPT=${2:?--checkpoint CKPT}; shift 2 ;;
@@ -26,25 +29,25 @@ while [ $# -gt 0 ]; do
     --out) OUT=${2:?--out DIR}; shift 2 ;;
     --name) NAME=${2:?--name NAME}; shift 2 ;;
     --selection) SELECTION=${2:?--selection DIR}; shift 2 ;;
-    --notes) NOTES=${2:?--notes MD}; shift 2 ;;
+    --notes) NOTES+=("${2:?--notes MD}"); shift 2 ;;
     --seeds) SEEDS=${2:?--seeds N}; shift 2 ;;
     --runs) RUNS=${2:?--runs DIR}; shift 2 ;;
     -h | --help) sed -n '2,17p' "$0"; exit 0 ;;
-    *) die "unknown argument \"$1\" (see --help)" ;;
+    *) bad "unknown argument \"$1\" (see --help)" ;;
   esac
 done
-[ -n "$CKPT" ] || die "--checkpoint CKPT is required"
-[ -f "$CKPT" ] || die "--checkpoint $CKPT: no such file"
-[ -n "$THR" ] || die "--threshold T is required (the link threshold chosen by scripts/select_model.sh)"
-[[ "$SEEDS" =~ ^[1-9][0-9]*$ ]] || die "--seeds $SEEDS: expected a positive integer"
-[ -z "$SELECTION" ] || [ -f "$SELECTION/selection.md" ] || die "--selection $SELECTION: no selection.md in it"
-[ -z "$NOTES" ] || [ -f "$NOTES" ] || die "--notes $NOTES: no such file"
+[ -n "$CKPT" ] || bad "--checkpoint CKPT is required"
+[ -f "$CKPT" ] || bad "--checkpoint $CKPT: no such file"
+[ -n "$THR" ] || bad "--threshold T is required (the link threshold chosen by scripts/select_model.sh)"
+[[ "$SEEDS" =~ ^[1-9][0-9]*$ ]] || bad "--seeds $SEEDS: expected a positive integer"
+[ -z "$SELECTION" ] || [ -f "$SELECTION/selection.md" ] || bad "--selection $SELECTION: no selection.md in it"
+for f in "${NOTES[@]}"; do [ -f "$f" ] || bad "--notes $f: no such file"; done
 NAME=${NAME:-$(basename "$OUT")}
 # paths are the caller's; the steps below run at the repository root
 abs() { realpath -m -- "$1"; }
 CKPT=$(abs "$CKPT") OUT=$(abs "$OUT")
 [ -z "$SELECTION" ] || SELECTION=$(abs "$SELECTION")
-[ -z "$NOTES" ] || NOTES=$(abs "$NOTES")
+for i in "${!NOTES[@]}"; do NOTES[i]=$(abs "${NOTES[i]}"); done
 [ -z "$RUNS" ] || RUNS=$(abs "$RUNS")
 cd "$(dirname "$0")/.."
 RUNS=${RUNS:-runs/release-$NAME}
@@ -71,8 +74,7 @@ cp "$RUNS/fig5/fig5-learned.png" "$OUT/fig5.png"
 "$PY" models/train/plot.py "$OUT/training.png" --lineage "$CKPT" || die "training plot failed"
 [ -z "$SELECTION" ] || cp "$SELECTION/selection.md" "$OUT/selection.md"
 
-evaluation=()
-[ -z "$NOTES" ] || evaluation+=("$NOTES")
+evaluation=("${NOTES[@]}")
 {
   echo "Paper suite, seeds 0..$((SEEDS - 1)) (\`murmur eval --suite paper --policy learned,learned-broadcast,learned-none,orca --seeds $SEEDS\`):"
   echo

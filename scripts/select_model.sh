@@ -11,6 +11,7 @@
 #
 # The evaluation reported in models/*/MODEL.md uses seeds 0..9, so selection seeds must not
 # overlap them (refused). Copy a live run's latest.pt before passing it: the run rewrites it.
+# Run again with the same DIR to continue a selection that stopped: finished candidates are reused.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -26,7 +27,7 @@ while [ $# -gt 0 ]; do
     --suite) SUITE=${2:?--suite needs a value}; shift 2 ;;
     --thresholds) THRESHOLDS=${2:?--thresholds needs a value}; shift 2 ;;
     --out) OUT=${2:?--out needs a value}; shift 2 ;;
-    -h | --help) sed -n '2,14p' "$0"; exit 0 ;;
+    -h | --help) sed -n '2,15p' "$0"; exit 0 ;;
     -*) die "unknown option $1 (see --help)" ;;
     *) CKPTS+=("$1"); shift ;;
   esac
@@ -50,16 +51,38 @@ fi
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 
+# A candidate already evaluated in DIR (same checkpoint, threshold, suite and seeds) is reused,
+# so a selection cut short continues where it stopped.
+done_before() {
+  python3 - "$1" "$2" "$3" "$SUITE" "$SEED" "$SEEDS" <<'PY' 2>/dev/null
+import json, sys
+d, ck, t, suite = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
+seed, seeds = int(sys.argv[5]), int(sys.argv[6])
+m = json.load(open(f"{d}/model.json"))
+r = json.load(open(f"{d}/eval/results.json"))
+cmd = r.get("command", "") + " "
+ok = (m.get("training", {}).get("checkpoint") == ck and m.get("link_threshold") == t and f"--suite {suite} " in cmd
+      and f"--seeds {seeds} " in cmd and f"--seed {seed} " in cmd)
+sys.exit(0 if ok else 1)
+PY
+}
+
+: >"$OUT/candidates.tsv"
 n=0
 for c in "${CKPTS[@]}"; do
   for t in "${THR[@]}"; do
     d="$OUT/cand-$n-t$t"
+    printf '%s\t%s\t%s\n' "$n" "$t" "$(realpath "$c")" >>"$OUT/candidates.tsv"
+    if done_before "$d" "$(realpath "$c")" "$t"; then
+      say "candidate $n: $c, threshold $t (evaluated before in $d, reused)"
+      continue
+    fi
     say "candidate $n: $c, threshold $t"
+    rm -rf "$d/eval"
     "$ROOT/scripts/train.sh" --export --checkpoint "$(realpath "$c")" --out "$d" --name candidate \
       --link-threshold "$t" >"$d.export.log" 2>&1 || die "export of $c failed (log: $d.export.log)"
     "$BIN/murmur" eval --suite "$SUITE" --policy learned --model "$d" --seeds "$SEEDS" --seed "$SEED" \
       --no-plot --out "$d/eval" >"$d.eval.log" 2>&1 || die "murmur eval of $d failed (log: $d.eval.log)"
-    printf '%s\t%s\t%s\n' "$n" "$t" "$(realpath "$c")" >>"$OUT/candidates.tsv"
   done
   n=$((n + 1))
 done
@@ -68,6 +91,8 @@ python3 - "$OUT" "$SUITE" "$SEED" "$SEEDS" <<'EOF'
 import json, sys
 from pathlib import Path
 out, suite, seed, seeds = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+def mean(xs):  # NCR is undefined (null) in a row where no agent ever had a neighbour to ask
+    return sum(xs) / len(xs) if xs else float("nan")
 cands = []
 for line in (out / "candidates.tsv").read_text().splitlines():
     n, t, ck = line.split("\t")
@@ -77,7 +102,7 @@ for line in (out / "candidates.tsv").read_text().splitlines():
     cands.append(dict(candidate=int(n), threshold=float(t), checkpoint=ck, update=info.get("update"),
                       agent_steps=info.get("agent_steps"), stage=info.get("stage"),
                       mean_sr=sum(r["sr"] for r in rows) / len(rows), mean_cr=sum(r["cr"] for r in rows) / len(rows),
-                      mean_ncr=sum(r["ncr"] for r in rows) / len(rows),
+                      mean_ncr=mean([r["ncr"] for r in rows if r["ncr"] is not None]),
                       rows=[dict(scenario=r["scenario"], agents=r["agents"], radius=r.get("radius"), sr=r["sr"],
                                  cr=r["cr"], ncr=r["ncr"]) for r in rows]))
 cands.sort(key=lambda c: (-c["mean_sr"], c["mean_cr"], c["candidate"]))

@@ -91,6 +91,10 @@ case "$MODE" in
       --init-from "$TMP/run/latest.pt" --start-stage 2 --max-updates 7 || die "smoke fork (--init-from) failed"
     # the fork continues the parent's counters (update 7) at the stage it was asked for (stage 2)
     grep -q '^7,[0-9]*,[0-9.]*,2,' "$TMP/fork/train.csv" || die "fork did not run update 7 at stage 2"
+    # ... keeps its own copy of the parent, and the lineage plot finds both runs through it
+    cmp -s "$TMP/run/latest.pt" "$TMP/fork/parent.pt" || die "fork kept no copy of its parent (parent.pt)"
+    nice -n 10 "$PY" "$TRAIN/plot.py" "$TMP/lineage.png" --lineage "$TMP/fork/latest.pt" >/dev/null ||
+      die "plot.py --lineage of the fork failed"
     nice -n 10 "$PY" "$TRAIN/export.py" --run-dir "$TMP/run" --out "$TMP/model" --name smoke || die "export failed"
     for f in encoder.onnx actor.onnx MODEL.md model.json; do
       [ -s "$TMP/model/$f" ] || die "export wrote no $f"

@@ -142,15 +142,16 @@ def run_dir_of(args: dict) -> Path:
     return Path(args.get("run_dir") or Path.home() / ".cache" / "murmur" / "train" / args["run_name"]).expanduser()
 
 
-def checkpoint_lineage(ckpt: str | Path, load=None) -> tuple[list[Path], int]:
+def checkpoint_lineage(ckpt: str | Path, load=None, exists=None) -> tuple[list[Path], int]:
     """The train.csv of the checkpoint's run and of every run it was forked from (the `parent`
     that train.py records in a fork's state), oldest first, and the checkpoint's update: the
     curve of a shipped model ends there even if its run went on. `load` reads a checkpoint
-    (default torch.load; tests pass a dict lookup)."""
+    (default torch.load; tests pass a dict lookup) and `exists` says whether a path is there."""
     if load is None:
         import torch
 
         load = lambda p: torch.load(p, map_location="cpu", weights_only=False)  # noqa: E731
+    exists = exists or (lambda p: Path(p).exists())
     csvs: list[Path] = []
     seen: set[str] = set()
     path, update = str(ckpt), None
@@ -158,9 +159,17 @@ def checkpoint_lineage(ckpt: str | Path, load=None) -> tuple[list[Path], int]:
         if path in seen:
             raise ValueError(f"checkpoint lineage loops at {path}")
         seen.add(path)
-        ck = load(path)
-        update = ck["state"]["update"] if update is None else update
-        csvs.insert(0, run_dir_of(ck["args"]) / "train.csv")
+        if update is not None and not exists(path):
+            # A parent recorded before forks kept a copy (parent.pt) may have been rotated away
+            # by its run; train.py writes every checkpoint into its run's directory, so that
+            # run's latest.pt has the same run and the same ancestry.
+            csvs.insert(0, Path(path).parent / "train.csv")
+            path = str(Path(path).parent / "latest.pt")
+            ck = load(path)
+        else:
+            ck = load(path)
+            update = ck["state"]["update"] if update is None else update
+            csvs.insert(0, run_dir_of(ck["args"]) / "train.csv")
         path = ck["state"].get("parent", "")
     return csvs, update
 

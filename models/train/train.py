@@ -44,6 +44,7 @@ import json
 import math
 import os
 import random
+import shutil
 import signal
 import sys
 import time
@@ -239,7 +240,12 @@ def main(argv=None):
         print(f"{'resumed' if args.resume else 'initialised from'} {source} at update {st['update']}, "
               f"{st['global_step']} agent-steps, stage {st['stage']}")
         if args.init_from:
-            st["parent"] = str(source)
+            # A copy in this run's directory: the parent run rotates its numbered checkpoints
+            # away, and the lineage (plot.py --lineage, model cards) must still find it.
+            parent = run_dir / "parent.pt"
+            if source.resolve() != parent.resolve():
+                shutil.copyfile(source, parent)
+            st["parent"] = str(parent)
     else:
         if args.resume:
             print(f"--resume: no {run_dir / 'latest.pt'} yet, starting fresh")

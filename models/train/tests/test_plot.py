@@ -1,6 +1,7 @@
 """Training-curve lineage: a fork's curve continues its parent's up to the fork point only."""
 
 import csv
+from pathlib import Path
 
 from plot import lineage_rows, write_curves
 
@@ -38,7 +39,7 @@ def test_checkpoint_lineage_follows_parents_to_the_first_run(tmp_path):
         "c/shipped.pt": dict(state=dict(update=1529, parent="b/parent.pt"), args=dict(run_name="c", run_dir=str(tmp_path / "c"))),
         "b/parent.pt": dict(state=dict(update=985), args=dict(run_name="b", run_dir=str(tmp_path / "b"))),
     }
-    csvs, update = checkpoint_lineage("c/shipped.pt", load=cks.__getitem__)
+    csvs, update = checkpoint_lineage("c/shipped.pt", load=cks.__getitem__, exists=cks.__contains__)
     assert csvs == [tmp_path / "b" / "train.csv", tmp_path / "c" / "train.csv"]
     assert update == 1529
 
@@ -50,7 +51,7 @@ def test_checkpoint_lineage_refuses_a_loop():
     cks = {"a": dict(state=dict(update=1, parent="b"), args=dict(run_name="a")),
            "b": dict(state=dict(update=1, parent="a"), args=dict(run_name="b"))}
     with pytest.raises(ValueError, match="loops at a"):
-        checkpoint_lineage("a", load=cks.__getitem__)
+        checkpoint_lineage("a", load=cks.__getitem__, exists=cks.__contains__)
 
 
 def test_curve_of_a_checkpoint_ends_at_its_update(tmp_path):
@@ -58,3 +59,17 @@ def test_curve_of_a_checkpoint_ends_at_its_update(tmp_path):
     write(tmp_path / "fork.csv", range(6, 20))  # the fork went on past the shipped update 8
     rows = lineage_rows([str(tmp_path / "parent.csv"), str(tmp_path / "fork.csv")], until=8)
     assert [int(r["update"]) for r in rows] == [1, 2, 3, 4, 5, 6, 7, 8]
+
+
+def test_a_parent_rotated_away_is_found_through_its_run_directory(tmp_path):
+    from plot import checkpoint_lineage
+
+    # the fork recorded b/ckpt_5.pt, which run b later deleted; b/latest.pt still knows b's parent
+    cks = {
+        "c/latest.pt": dict(state=dict(update=9, parent="b/ckpt_5.pt"), args=dict(run_name="c", run_dir="c")),
+        "b/latest.pt": dict(state=dict(update=40, parent="a/latest.pt"), args=dict(run_name="b", run_dir="b")),
+        "a/latest.pt": dict(state=dict(update=3), args=dict(run_name="a", run_dir="a")),
+    }
+    csvs, update = checkpoint_lineage("c/latest.pt", load=cks.__getitem__, exists=cks.__contains__)
+    assert csvs == [Path("a/train.csv"), Path("b/train.csv"), Path("c/train.csv")]
+    assert update == 9
