@@ -51,8 +51,8 @@ fi
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 
-# A candidate already evaluated in DIR (same checkpoint, threshold, suite and seeds) is reused,
-# so a selection cut short continues where it stopped.
+# A candidate already evaluated in DIR (same checkpoint file, not modified since; same
+# threshold, suite and seeds) is reused, so a selection cut short continues where it stopped.
 done_before() {
   python3 - "$1" "$2" "$3" "$SUITE" "$SEED" "$SEEDS" <<'PY' 2>/dev/null
 import json, sys
@@ -73,7 +73,7 @@ for c in "${CKPTS[@]}"; do
   for t in "${THR[@]}"; do
     d="$OUT/cand-$n-t$t"
     printf '%s\t%s\t%s\n' "$n" "$t" "$(realpath "$c")" >>"$OUT/candidates.tsv"
-    if done_before "$d" "$(realpath "$c")" "$t"; then
+    if [ ! "$c" -nt "$d/model.json" ] && done_before "$d" "$(realpath "$c")" "$t"; then
       say "candidate $n: $c, threshold $t (evaluated before in $d, reused)"
       continue
     fi
