@@ -1,7 +1,8 @@
 """Training curves as a PNG with nothing but numpy and zlib (matplotlib is not in the venv).
 
 `write_curves(csv_path, png_path)` (or a list of CSVs, parent runs first: `python plot.py OUT.png
-PARENT.csv FORK.csv`, or `python plot.py OUT.png --lineage CKPT` to find them from a checkpoint) draws one panel per metric group against agent-steps:
+PARENT.csv FORK.csv`, or `python plot.py OUT.png --lineage CKPT` to find them from a checkpoint)
+draws one panel per metric group against agent-steps:
 episode return; SR / CR / TR; NCR and link rate; policy / value loss. Each panel has a frame,
 the min and max of its y range and the x range written in a 3×5 pixel font, and a legend of
 coloured names.
@@ -163,13 +164,10 @@ def checkpoint_lineage(ckpt: str | Path, load=None, exists=None) -> tuple[list[P
             # A parent recorded before forks kept a copy (parent.pt) may have been rotated away
             # by its run; train.py writes every checkpoint into its run's directory, so that
             # run's latest.pt has the same run and the same ancestry.
-            csvs.insert(0, Path(path).parent / "train.csv")
             path = str(Path(path).parent / "latest.pt")
-            ck = load(path)
-        else:
-            ck = load(path)
-            update = ck["state"]["update"] if update is None else update
-            csvs.insert(0, run_dir_of(ck["args"]) / "train.csv")
+        ck = load(path)
+        update = ck["state"]["update"] if update is None else update
+        csvs.insert(0, run_dir_of(ck["args"]) / "train.csv")
         path = ck["state"].get("parent", "")
     return csvs, update
 
