@@ -34,7 +34,7 @@ enum Command {
 #[derive(Args)]
 struct EvalArgs {
     /// Built-in scenario name (circle, formation, obstacles, free, intersection, narrow,
-    /// sparse, pair-parallel, pair-opposite) or a path to a TOML scenario file.
+    /// sparse, crossing, pair-parallel, pair-opposite) or a path to a TOML scenario file.
     #[arg(long, conflicts_with = "suite", required_unless_present = "suite")]
     scenario: Option<String>,
     /// A named set of scenarios: `paper` = circle 4/8/16/32/50 and formation r 0.4/0.5/0.6;

@@ -17,6 +17,7 @@ pub const BUILTIN_NAMES: &[&str] = &[
     "intersection",
     "narrow",
     "sparse",
+    "crossing",
     "pair-parallel",
     "pair-opposite",
 ];
@@ -103,6 +104,7 @@ pub fn builtin(name: &str, o: &ScenarioOptions) -> Result<Scenario, ScenarioErro
             let shapes = sparse_obstacles(o.seed);
             random_map(name, shapes, o.agents.unwrap_or(4), radius, v_pref, o.seed)?
         }
+        "crossing" => crossing(o.agents.unwrap_or(16), radius, v_pref, o.seed)?,
         "pair-parallel" | "pair-opposite" => {
             if let Some(n) = o.agents
                 && n != 2
@@ -353,6 +355,62 @@ fn random_map(
     ))
 }
 
+/// `crossing` (a training map, not in the paper): N agents swap through the centre of a disc
+/// of radius [`circle_radius`], the crowd that `circle` and `formation` test but with random
+/// places, so that training on it does not train on either test layout. Starts are drawn
+/// uniformly in the disc (clearance 0.2 m between disks); each goal is its start's point
+/// reflection through the origin, rotated by an angle uniform in ±0.4 rad, also clear of the
+/// other goals; start-goal distance ≥ 3 m. Chosen here: the ±0.4 rad spreads the crossings over
+/// a central region about 2 m wide instead of one point.
+fn crossing(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenario, ScenarioError> {
+    let big_r = circle_radius(n, radius);
+    let mut d = Draw::new(seed, 4);
+    let clear = |p: [f64; 2], taken: &[[f64; 2]]| {
+        taken
+            .iter()
+            .all(|q| (v2(p) - v2(*q)).norm() > 2.0 * radius + 0.2)
+    };
+    let (mut starts, mut goals) = (Vec::new(), Vec::new());
+    let mut tries = 0;
+    while starts.len() < n {
+        tries += 1;
+        if tries > 100_000 {
+            return Err(ScenarioError::Invalid(format!(
+                "--agents = {n}: cannot place that many agents of radius {radius} in `crossing`"
+            )));
+        }
+        // sqrt of a uniform draw: uniform over the disc's area, not crowded at the centre.
+        let (rho, phi) = (big_r * d.unit().sqrt(), d.range(0.0, TAU));
+        let s = [rho * phi.cos(), rho * phi.sin()];
+        let psi = phi + std::f64::consts::PI + d.range(-0.4, 0.4);
+        let g = [rho * psi.cos(), rho * psi.sin()];
+        if (v2(s) - v2(g)).norm() >= 3.0 && clear(s, &starts) && clear(g, &goals) {
+            starts.push(s);
+            goals.push(g);
+        }
+    }
+    let agents = starts
+        .into_iter()
+        .zip(goals)
+        .map(|(s, g)| spec(s, g, radius, v_pref))
+        .collect();
+    Ok(scenario(
+        "crossing",
+        agents,
+        vec![],
+        with_common(
+            n,
+            radius,
+            v_pref,
+            vec![
+                ("disc_radius_m", format!("{big_r:.3}")),
+                ("goal_rotation_rad", "0.4".into()),
+                ("min_start_goal_m", "3".into()),
+            ],
+        ),
+    ))
+}
+
 /// Obstacles of the `sparse` map (Fig. 2c): 8 discs and boxes of 0.3-0.5 m half-size, drawn
 /// from the seed in [−4.5, 4.5]², at least 1.5 m apart so that robots can pass between them.
 fn sparse_obstacles(seed: u64) -> Vec<Shape> {
@@ -562,6 +620,25 @@ mod tests {
                 .to_string()
                 .contains("--agents = 15")
         );
+    }
+
+    #[test]
+    fn crossing_goals_are_rotated_reflections_inside_the_disc() {
+        for n in [2, 16, 32] {
+            let s = crossing(n, 0.5, 1.0, 5).unwrap();
+            s.validate().unwrap();
+            assert_eq!(s.agents.len(), n);
+            for a in &s.agents {
+                let (p, g) = (v2(a.start), v2(a.goal));
+                // same distance from the centre, on the far side within ±0.4 rad of the antipode
+                assert!((p.norm() - g.norm()).abs() < 1e-9 && p.norm() <= 7.0);
+                let cos = p.dot(&g) / (p.norm() * g.norm());
+                assert!(cos <= -(0.4f64.cos()) + 1e-9, "cos {cos}");
+                assert!((p - g).norm() >= 3.0);
+            }
+        }
+        assert_eq!(crossing(16, 0.5, 1.0, 5), crossing(16, 0.5, 1.0, 5));
+        assert_ne!(crossing(16, 0.5, 1.0, 5), crossing(16, 0.5, 1.0, 6));
     }
 
     #[test]

@@ -57,7 +57,7 @@ impl Mode {
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
     /// Built-in scenario name (circle, formation, obstacles, free, intersection, narrow,
-    /// sparse, pair-parallel, pair-opposite) or a path to a TOML scenario file.
+    /// sparse, crossing, pair-parallel, pair-opposite) or a path to a TOML scenario file.
     #[arg(long)]
     pub scenario: String,
     /// Number of agents (built-in scenarios only).
