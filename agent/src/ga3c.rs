@@ -15,6 +15,7 @@ use ort::session::Session;
 use ort::value::TensorRef;
 use std::f64::consts::PI;
 use std::path::Path;
+use std::sync::{Arc, Mutex};
 
 /// Others the network reads (its LSTM input is fixed at 19 rows).
 pub const ROWS: usize = 19;
@@ -86,9 +87,40 @@ pub fn network_input(obs: &Observation) -> [f32; INPUT_LEN] {
     x
 }
 
+/// The converted network: one ort session, loaded and checked once and then shared by every
+/// agent an evaluation worker builds (a 16-agent episode used to load 16 sessions).
+pub struct Ga3cNetwork {
+    session: Session,
+}
+
+impl Ga3cNetwork {
+    /// Loads the converted checkpoint and checks its contract.
+    pub fn load(model: &Path) -> Result<Self, PolicyError> {
+        let session =
+            onnx::load(model, &INPUTS, &OUTPUTS).map_err(|e| PolicyError::Model(e.to_string()))?;
+        Ok(Self { session })
+    }
+
+    /// The 11 action probabilities for the network input `x` ([`network_input`]).
+    pub fn probabilities(&mut self, x: &[f32; INPUT_LEN]) -> Result<[f32; 11], PolicyError> {
+        let run = |s: &mut Session| -> ort::Result<[f32; 11]> {
+            let out = s.run(
+                ort::inputs!["X" => TensorRef::from_array_view(([1usize, INPUT_LEN], &x[..]))?],
+            )?;
+            let (_, p) = out["Softmax"].try_extract_tensor::<f32>()?;
+            let mut probs = [0.0f32; 11];
+            probs.copy_from_slice(&p[..11]);
+            Ok(probs)
+        };
+        run(&mut self.session).map_err(|e| PolicyError::Model(format!("GA3C-CADRL inference: {e}")))
+    }
+}
+
+/// One agent driven by a (possibly shared) [`Ga3cNetwork`]; the network is stateless between
+/// calls, so sharing it changes no decision.
 pub struct Ga3cCadrl {
     agent_id: u32,
-    session: Session,
+    network: Arc<Mutex<Ga3cNetwork>>,
 }
 
 impl std::fmt::Debug for Ga3cCadrl {
@@ -100,26 +132,26 @@ impl std::fmt::Debug for Ga3cCadrl {
 }
 
 impl Ga3cCadrl {
-    /// Loads the converted checkpoint and checks its contract.
+    /// An agent with a network of its own (an agent process).
     pub fn load(agent_id: u32, model: &Path) -> Result<Self, PolicyError> {
-        let session =
-            onnx::load(model, &INPUTS, &OUTPUTS).map_err(|e| PolicyError::Model(e.to_string()))?;
-        Ok(Self { agent_id, session })
+        Ok(Self::new(
+            agent_id,
+            Arc::new(Mutex::new(Ga3cNetwork::load(model)?)),
+        ))
+    }
+
+    /// An agent on a network loaded once for many.
+    pub fn new(agent_id: u32, network: Arc<Mutex<Ga3cNetwork>>) -> Self {
+        Self { agent_id, network }
     }
 
     /// The 11 action probabilities for `obs`.
     pub fn probabilities(&mut self, obs: &Observation) -> Result<[f32; 11], PolicyError> {
         let x = network_input(obs);
-        let run = |s: &mut Session| -> ort::Result<[f32; 11]> {
-            let out = s.run(
-                ort::inputs!["X" => TensorRef::from_array_view(([1usize, INPUT_LEN], &x[..]))?],
-            )?;
-            let (_, p) = out["Softmax"].try_extract_tensor::<f32>()?;
-            let mut probs = [0.0f32; 11];
-            probs.copy_from_slice(&p[..11]);
-            Ok(probs)
-        };
-        run(&mut self.session).map_err(|e| PolicyError::Model(format!("GA3C-CADRL inference: {e}")))
+        self.network
+            .lock()
+            .map_err(|_| PolicyError::Model("GA3C-CADRL network lock poisoned".into()))?
+            .probabilities(&x)
     }
 }
 
@@ -240,19 +272,19 @@ mod against_tensorflow {
         let model = crate::models_dir()
             .join("ga3c_cadrl")
             .join("ga3c_cadrl.onnx");
-        let mut p = Ga3cCadrl::load(0, &model).expect("model loads (run scripts/setup_ort.sh)");
+        let mut net = Ga3cNetwork::load(&model).expect("model loads (run scripts/setup_ort.sh)");
         let rows = fixtures();
         assert_eq!(rows.len(), 24);
         for (x, p_tf) in rows {
-            let out = p.session.run(ort::inputs!["X" => TensorRef::from_array_view(([1usize, INPUT_LEN], &x[..])).unwrap()]).unwrap();
-            let (_, probs) = out["Softmax"].try_extract_tensor::<f32>().unwrap();
+            let x: [f32; INPUT_LEN] = x.try_into().expect("138 floats a row");
+            let probs = net.probabilities(&x).unwrap();
             let diff = probs
                 .iter()
                 .zip(&p_tf)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0f32, f32::max);
             assert!(diff < 1e-5, "max abs diff {diff}");
-            assert_eq!(argmax(probs), argmax(&p_tf));
+            assert_eq!(argmax(&probs), argmax(&p_tf));
         }
     }
 

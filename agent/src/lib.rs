@@ -153,8 +153,8 @@ pub fn make_policies(
     PolicyFactory::new(kind, model)?.make(agent_ids)
 }
 
-/// Builds agents of one policy kind from what it loaded once: the learned model (shared by
-/// every agent it builds, in this and later episodes) or the GA3C-CADRL network's path. An
+/// Builds agents of one policy kind from what it loaded once: the learned model or the
+/// GA3C-CADRL network (either shared by every agent it builds, in this and later episodes). An
 /// evaluation keeps one per worker thread, so that hundreds of episodes do not each load and
 /// check the model again; agents of one episode never share anything but the model, whose
 /// calls are stateless.
@@ -175,7 +175,9 @@ impl PolicyFactory {
             PolicyKind::GoStraight => Box::new(|id| Ok(Box::new(GoStraight::new(id)))),
             PolicyKind::Ga3cCadrl => {
                 let path = models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx");
-                Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::load(id, &path)?)))
+                let shared =
+                    std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(&path)?));
+                Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::new(id, shared.clone()))))
             }
             PolicyKind::Learned => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
