@@ -11,9 +11,9 @@
 #    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME);
 # 3. adds OUT/fig5.png (the learned heatmap), OUT/training.png (the checkpoint's lineage, from
 #    the `parent` that forks record) and OUT/selection.md (from --selection DIR, if given);
-# 4. writes the card again with '## Evaluation' = the --notes files in order (your reading of
-#    the numbers, deviations), then the two results.md, and checks that the ONNX files are
-#    byte for byte the evaluated ones.
+# 4. checks that the ONNX files are byte for byte the evaluated ones and writes the card again
+#    (export.py --card-only, no second export) with '## Evaluation' = the --notes files in order
+#    (your reading of the numbers, deviations), then the two results.md.
 # Minutes: the paper suite is about 2 min on this 2-core machine with nothing else running.
 set -euo pipefail
 say() { printf 'release_model.sh: %s\n' "$*" >&2; }
@@ -86,8 +86,8 @@ evaluation=("${NOTES[@]}")
 } >"$RUNS/evaluation.md"
 evaluation+=("$RUNS/evaluation.md")
 say "writing the card with the evaluation"
-scripts/train.sh --export --checkpoint "$CKPT" --out "$OUT" --name "$NAME" --link-threshold "$THR" \
-  --evaluation "${evaluation[@]}" >&2
 [ "$(sums)" = "$evaluated" ] ||
-  die "the second export changed the ONNX files: $OUT no longer holds the evaluated model"
+  die "the ONNX files in $OUT changed during the evaluation: it no longer holds the evaluated model"
+"$PY" models/train/export.py --out "$OUT" --card-only --evaluation "${evaluation[@]}" >&2 ||
+  die "writing the card failed"
 say "released $NAME from $CKPT: $OUT (evaluation in $RUNS)"

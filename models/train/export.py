@@ -199,6 +199,23 @@ def export(net: Net, out: Path, name: str, provenance: dict | None = None, evalu
     return info
 
 
+def rewrite_card(out: Path, evaluation: str) -> dict:
+    """Writes out/MODEL.md again from out/model.json plus `evaluation`, without exporting: the
+    release step adds the evaluation of exactly these files. Refuses when either graph is not
+    the one model.json describes (its sha256), so a card never reports on other weights."""
+    meta = out / "model.json"
+    if not meta.is_file():
+        raise ValueError(f"{meta}: no such file (export the checkpoint first)")
+    info = json.loads(meta.read_text())
+    for g, want in info["sha256"].items():
+        f = out / g
+        got = hashlib.sha256(f.read_bytes()).hexdigest() if f.is_file() else "missing"
+        if got != want:
+            raise ValueError(f"{f}: sha256 {got[:12]}, model.json says {want[:12]}: not the exported graph")
+    (out / "MODEL.md").write_text(model_card(info) + evaluation)
+    return info
+
+
 def model_card(i: dict) -> str:
     E = i["encoding_dim"]
     s = i["size"]
@@ -322,10 +339,22 @@ def main(argv=None):
     p.add_argument("--evaluation", nargs="*", default=[], metavar="MD",
                    help="Markdown files (e.g. murmur eval's results.md, a written summary) appended to MODEL.md "
                         "under '## Evaluation', in order")
-    p.add_argument("--link-threshold", type=float, default=LINK_THRESHOLD,
+    p.add_argument("--card-only", action="store_true",
+                   help="do not export: write OUT/MODEL.md again from OUT/model.json and --evaluation, after "
+                        "checking that both graphs are the ones model.json lists")
+    p.add_argument("--link-threshold", type=float, default=None,
                    help="deployment links slot k iff link_prob[k] > this (written to the metadata; default: "
                         "0.5, the mode of training's Bernoulli); choose it on seeds apart from the evaluation's")
     a = p.parse_args(argv)
+    if a.card_only:
+        given = [f for f, v in (("--checkpoint", a.checkpoint), ("--run", a.run), ("--run-dir", a.run_dir),
+                                ("--untrained", a.untrained), ("--name", a.name),
+                                ("--link-threshold", a.link_threshold)) if v is not None]
+        if given:
+            sys.exit(f"export: --card-only: {', '.join(given)} would change the export; the card "
+                     "takes everything from model.json")
+    if a.link_threshold is None:
+        a.link_threshold = LINK_THRESHOLD
     if err := threshold_error(a.link_threshold):  # before loading anything
         sys.exit(f"export: --link-threshold: {err}")
     evaluation = ""
@@ -337,8 +366,15 @@ def main(argv=None):
                 sys.exit(f"export: --evaluation {f}: no such file")
             parts.append(fp.read_text().rstrip() + "\n")
         evaluation = "\n## Evaluation\n\n" + "\n".join(parts)
-    torch.set_num_threads(1)
     out = Path(a.out)
+    if a.card_only:
+        try:
+            info = rewrite_card(out, evaluation)
+        except ValueError as e:
+            sys.exit(f"export: --card-only: {e}")
+        print(f"wrote {out / 'MODEL.md'} for {info['name']} (graphs unchanged)")
+        return
+    torch.set_num_threads(1)
     name = a.name or out.resolve().name
     if a.untrained:
         from network import SIZES

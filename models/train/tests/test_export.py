@@ -72,3 +72,22 @@ def test_link_threshold_outside_unit_interval_is_refused(tmp_path):
 
     with pytest.raises(ValueError, match="link_threshold = 1.0"):
         export.export(perturbed("small"), tmp_path / "bad", "test-bad", link_threshold=1.0)
+
+
+def test_card_only_rewrites_the_card_of_the_exported_graphs_and_refuses_others(tmp_path, capsys):
+    import pytest
+
+    out = tmp_path / "c"
+    export.export(perturbed("small"), out, "test-card", link_threshold=0.3)
+    graphs = {g: (out / g).read_bytes() for g in ("encoder.onnx", "actor.onnx")}
+    (tmp_path / "eval.md").write_text("| row | SR |\n|---|---|\n| circle | 0.97 |\n")
+    export.main(["--out", str(out), "--card-only", "--evaluation", str(tmp_path / "eval.md")])
+    card = (out / "MODEL.md").read_text()
+    assert "## Evaluation\n\n| row | SR |" in card and "`link_prob[k] > 0.3`" in card
+    assert {g: (out / g).read_bytes() for g in graphs} == graphs
+    # another graph in the directory: the card would describe weights it was not evaluated on
+    (out / "actor.onnx").write_bytes(graphs["actor.onnx"] + b"\0")
+    with pytest.raises(SystemExit, match="actor.onnx: sha256 .* not the exported graph"):
+        export.main(["--out", str(out), "--card-only"])
+    with pytest.raises(SystemExit, match="--card-only: --link-threshold"):
+        export.main(["--out", str(out), "--card-only", "--link-threshold", "0.5"])
