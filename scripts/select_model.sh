@@ -59,10 +59,9 @@ import json, sys
 d, ck, t, suite = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
 seed, seeds = int(sys.argv[5]), int(sys.argv[6])
 m = json.load(open(f"{d}/model.json"))
-r = json.load(open(f"{d}/eval/results.json"))
-cmd = r.get("command", "") + " "
-ok = (m.get("training", {}).get("checkpoint") == ck and m.get("link_threshold") == t and f"--suite {suite} " in cmd
-      and f"--seeds {seeds} " in cmd and f"--seed {seed} " in cmd)
+s = json.load(open(f"{d}/eval/results.json")).get("setup", {})
+ok = (m.get("training", {}).get("checkpoint") == ck and m.get("link_threshold") == t and s.get("suite") == suite
+      and s.get("seeds") == seeds and s.get("seed") == seed and s.get("policies") == ["learned"])
 sys.exit(0 if ok else 1)
 PY
 }

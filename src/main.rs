@@ -125,8 +125,18 @@ fn eval_command(a: EvalArgs) -> Result<()> {
     let params = report::params_lines(&rows);
     println!("{table}");
     println!("Parameters not given by the paper, as used:\n{params}");
+    // `setup` states what was evaluated in fields, so that scripts (select_model.sh reuses a
+    // finished candidate) need not parse `command`.
     let json = serde_json::json!({
         "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "setup": {
+            "suite": a.suite,
+            "scenario": a.scenario,
+            "policies": a.policies,
+            "seed": a.seed,
+            "seeds": a.seeds,
+            "model": a.model.as_ref().map(|m| m.display().to_string()),
+        },
         "wall_s": started.elapsed().as_secs_f64(),
         "rows": rows,
     });

@@ -145,6 +145,14 @@ fn eval_writes_results_table_and_plot_deterministically() {
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap())
                 .unwrap();
+        let setup = &json["setup"];
+        assert_eq!(setup["scenario"], "circle");
+        assert!(setup["suite"].is_null());
+        assert_eq!(setup["policies"], serde_json::json!(["orca"]));
+        assert_eq!(
+            (setup["seed"].as_u64(), setup["seeds"].as_u64()),
+            (Some(0), Some(2))
+        );
         (stdout, json["rows"].clone())
     };
     let (table, rows) = run();
