@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import runs  # noqa: E402
 from network import (  # noqa: E402
     FLAT_LEN, FLAT_MASK, FLAT_NEIGHBORS, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS, OBS_LEN, ActorGraph, EncoderGraph, Net, NetSize,
     param_count,
@@ -385,8 +386,7 @@ def main(argv=None):
         if a.checkpoint:
             ck_path = Path(a.checkpoint)
         else:
-            run_dir = Path(a.run_dir) if a.run_dir else Path.home() / ".cache" / "murmur" / "train" / (a.run or "small")
-            ck_path = run_dir / "latest.pt"
+            ck_path = runs.run_dir(a.run or "small", a.run_dir) / "latest.pt"
         if not ck_path.exists():
             sys.exit(f"export: no checkpoint at {ck_path}")
         net, ck = load_checkpoint(ck_path)

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+import runs  # beside this file, on sys.path whether plot.py is run or imported
+
 # 3×5 glyphs, rows top to bottom, 3 bits per row (MSB = left).
 _FONT = {
     "0": [7, 5, 5, 5, 7], "1": [2, 6, 2, 2, 7], "2": [7, 1, 7, 4, 7], "3": [7, 1, 7, 1, 7],
@@ -140,7 +142,7 @@ def lineage_rows(csv_paths: list[str], until: int | None = None) -> list[dict]:
 
 def run_dir_of(args: dict) -> Path:
     """Where train.py put the run whose checkpoint has these `args` (its --run-dir or the default)."""
-    return Path(args.get("run_dir") or Path.home() / ".cache" / "murmur" / "train" / args["run_name"]).expanduser()
+    return runs.run_dir(args["run_name"], args.get("run_dir"))
 
 
 def checkpoint_lineage(ckpt: str | Path, load=None, exists=None) -> tuple[list[Path], int]:

@@ -59,6 +59,7 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import murmur_sim  # noqa: E402
 from network import FLAT_LEN, MAX_NEIGHBORS, SIZES, Net, param_count  # noqa: E402
+import runs  # noqa: E402
 from plot import write_curves  # noqa: E402
 
 
@@ -192,7 +193,7 @@ CSV_FIELDS = [
 
 def main(argv=None):
     args, given = parse_args(argv)
-    run_dir = Path(args.run_dir or Path.home() / ".cache" / "murmur" / "train" / args.run_name).expanduser()
+    run_dir = runs.run_dir(args.run_name, args.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     if args.resume and args.init_from:
         sys.exit("--resume and --init-from exclude each other: --resume continues this run, --init-from starts a new one")
