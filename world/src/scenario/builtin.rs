@@ -355,16 +355,20 @@ fn random_map(
     ))
 }
 
-/// `crossing` (a training map, not in the paper): N agents swap through the centre of a disc
-/// of radius [`circle_radius`], the crowd that `circle` and `formation` test but with random
-/// places, so that training on it does not train on either test layout. Starts are drawn
-/// uniformly in the disc (clearance 0.2 m between disks); each goal is its start's point
-/// reflection through the origin, rotated by an angle uniform in ±0.4 rad, also clear of the
-/// other goals; start-goal distance ≥ 3 m. Chosen here: the ±0.4 rad spreads the crossings over
-/// a central region about 2 m wide instead of one point.
+/// `crossing` (a training map, not in the paper): N agents swap through the centre of a disc,
+/// the crowd that `circle` and `formation` test but with random places, so that training on it
+/// does not train on either test layout. The disc's radius is [`circle_radius`] times a scale
+/// drawn uniformly in [1, 2] from the seed: one agent count then meets crowds from circle
+/// density down to a quarter of it, where agents travel long stretches alone (a fine-tune on
+/// 16-agent crowds of one density forgot how to cross an empty circle). Starts are uniform
+/// in the disc (clearance 0.2 m between disks); each goal is its start's point reflection
+/// through the origin, rotated by an angle uniform in ±0.4 rad, also clear of the other goals;
+/// start-goal distance ≥ 3 m. Chosen here: the ±0.4 rad spreads the crossings over a central
+/// region about 2 m wide instead of one point.
 fn crossing(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenario, ScenarioError> {
-    let big_r = circle_radius(n, radius);
     let mut d = Draw::new(seed, 4);
+    let scale = d.range(1.0, 2.0);
+    let big_r = circle_radius(n, radius) * scale;
     let clear = |p: [f64; 2], taken: &[[f64; 2]]| {
         taken
             .iter()
@@ -404,6 +408,7 @@ fn crossing(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenario, S
             v_pref,
             vec![
                 ("disc_radius_m", format!("{big_r:.3}")),
+                ("disc_scale", format!("{scale:.3}")),
                 ("goal_rotation_rad", "0.4".into()),
                 ("min_start_goal_m", "3".into()),
             ],
@@ -628,16 +633,36 @@ mod tests {
             let s = crossing(n, 0.5, 1.0, 5).unwrap();
             s.validate().unwrap();
             assert_eq!(s.agents.len(), n);
+            let param = |k: &str| -> f64 {
+                s.params
+                    .iter()
+                    .find(|(key, _)| key == k)
+                    .unwrap()
+                    .1
+                    .parse()
+                    .unwrap()
+            };
+            let (disc, scale) = (param("disc_radius_m"), param("disc_scale"));
+            assert!((1.0..=2.0).contains(&scale) && (disc - 7.0 * scale).abs() < 5e-3);
             for a in &s.agents {
                 let (p, g) = (v2(a.start), v2(a.goal));
                 // same distance from the centre, on the far side within ±0.4 rad of the antipode
-                assert!((p.norm() - g.norm()).abs() < 1e-9 && p.norm() <= 7.0);
+                assert!((p.norm() - g.norm()).abs() < 1e-9 && p.norm() <= disc + 1e-3);
                 let cos = p.dot(&g) / (p.norm() * g.norm());
                 assert!(cos <= -(0.4f64.cos()) + 1e-9, "cos {cos}");
                 assert!((p - g).norm() >= 3.0);
             }
         }
         assert_eq!(crossing(16, 0.5, 1.0, 5), crossing(16, 0.5, 1.0, 5));
+        // the scale varies with the seed over its range
+        let scales: Vec<f64> = (0..20)
+            .map(|seed| {
+                let s = crossing(16, 0.5, 1.0, seed).unwrap();
+                let v = &s.params.iter().find(|(k, _)| k == "disc_scale").unwrap().1;
+                v.parse().unwrap()
+            })
+            .collect();
+        assert!(scales.iter().any(|&s| s < 1.3) && scales.iter().any(|&s| s > 1.7));
         assert_ne!(crossing(16, 0.5, 1.0, 5), crossing(16, 0.5, 1.0, 6));
     }
 
