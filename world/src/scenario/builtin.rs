@@ -298,18 +298,18 @@ pub fn obstacles(n: usize, radius: f64, v_pref: f64, seed: u64) -> Scenario {
     s
 }
 
-/// Draws N non-overlapping starts and goals (clearance 0.2 m between disks, 0.1 m from
-/// obstacles, start-goal distance ≥ 3 m) uniformly in the square [−5, 5]² m: the free-space
-/// and sparse training maps of Fig. 2 (their extent is our choice).
-fn random_map(
+/// Rejection sampling of N (start, goal) pairs from `draw`, the placement rule of the random
+/// maps: disks 0.2 m apart among starts and among goals, 0.1 m from obstacles, start-goal
+/// distance ≥ 3 m; an error naming `--agents` after 100 000 tries.
+fn place_pairs_apart(
     name: &str,
-    obstacles: Vec<Shape>,
     n: usize,
     radius: f64,
     v_pref: f64,
-    seed: u64,
-) -> Result<Scenario, ScenarioError> {
-    let mut d = Draw::new(seed, 2);
+    obstacles: &[Shape],
+    d: &mut Draw,
+    mut draw: impl FnMut(&mut Draw) -> ([f64; 2], [f64; 2]),
+) -> Result<Vec<AgentSpec>, ScenarioError> {
     let free = |p: [f64; 2], taken: &[[f64; 2]]| {
         obstacles
             .iter()
@@ -327,18 +327,35 @@ fn random_map(
                 "--agents = {n}: cannot place that many agents of radius {radius} in `{name}`"
             )));
         }
-        let s = [d.range(-5.0, 5.0), d.range(-5.0, 5.0)];
-        let g = [d.range(-5.0, 5.0), d.range(-5.0, 5.0)];
+        let (s, g) = draw(d);
         if (v2(s) - v2(g)).norm() >= 3.0 && free(s, &starts) && free(g, &goals) {
             starts.push(s);
             goals.push(g);
         }
     }
-    let agents = starts
+    Ok(starts
         .into_iter()
         .zip(goals)
         .map(|(s, g)| spec(s, g, radius, v_pref))
-        .collect();
+        .collect())
+}
+
+/// Draws N non-overlapping starts and goals (clearance 0.2 m between disks, 0.1 m from
+/// obstacles, start-goal distance ≥ 3 m) uniformly in the square [−5, 5]² m: the free-space
+/// and sparse training maps of Fig. 2 (their extent is our choice).
+fn random_map(
+    name: &str,
+    obstacles: Vec<Shape>,
+    n: usize,
+    radius: f64,
+    v_pref: f64,
+    seed: u64,
+) -> Result<Scenario, ScenarioError> {
+    let mut d = Draw::new(seed, 2);
+    let agents = place_pairs_apart(name, n, radius, v_pref, &obstacles, &mut d, |d| {
+        let s = [d.range(-5.0, 5.0), d.range(-5.0, 5.0)];
+        (s, [d.range(-5.0, 5.0), d.range(-5.0, 5.0)])
+    })?;
     Ok(scenario(
         name,
         agents,
@@ -369,35 +386,15 @@ fn crossing(n: usize, radius: f64, v_pref: f64, seed: u64) -> Result<Scenario, S
     let mut d = Draw::new(seed, 4);
     let scale = d.range(1.0, 2.0);
     let big_r = circle_radius(n, radius) * scale;
-    let clear = |p: [f64; 2], taken: &[[f64; 2]]| {
-        taken
-            .iter()
-            .all(|q| (v2(p) - v2(*q)).norm() > 2.0 * radius + 0.2)
-    };
-    let (mut starts, mut goals) = (Vec::new(), Vec::new());
-    let mut tries = 0;
-    while starts.len() < n {
-        tries += 1;
-        if tries > 100_000 {
-            return Err(ScenarioError::Invalid(format!(
-                "--agents = {n}: cannot place that many agents of radius {radius} in `crossing`"
-            )));
-        }
+    let agents = place_pairs_apart("crossing", n, radius, v_pref, &[], &mut d, |d| {
         // sqrt of a uniform draw: uniform over the disc's area, not crowded at the centre.
         let (rho, phi) = (big_r * d.unit().sqrt(), d.range(0.0, TAU));
-        let s = [rho * phi.cos(), rho * phi.sin()];
         let psi = phi + std::f64::consts::PI + d.range(-0.4, 0.4);
-        let g = [rho * psi.cos(), rho * psi.sin()];
-        if (v2(s) - v2(g)).norm() >= 3.0 && clear(s, &starts) && clear(g, &goals) {
-            starts.push(s);
-            goals.push(g);
-        }
-    }
-    let agents = starts
-        .into_iter()
-        .zip(goals)
-        .map(|(s, g)| spec(s, g, radius, v_pref))
-        .collect();
+        (
+            [rho * phi.cos(), rho * phi.sin()],
+            [rho * psi.cos(), rho * psi.sin()],
+        )
+    })?;
     Ok(scenario(
         "crossing",
         agents,
