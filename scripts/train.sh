@@ -3,6 +3,8 @@
 #
 #   scripts/train.sh [TRAIN.PY ARGS]           build, then python models/train/train.py ARGS (foreground)
 #   scripts/train.sh --background [ARGS]       same, detached: nohup nice -n 19, log in the run dir
+#   scripts/train.sh --imitate [IMITATE.PY ARGS]   build, then the DAgger warm start models/train/imitate.py
+#   scripts/train.sh --background --imitate [ARGS] the same, detached
 #   scripts/train.sh --export [EXPORT.PY ARGS] build, then python models/train/export.py ARGS
 #   scripts/train.sh --test                    build, then the pytest suite of models/train/tests
 #   scripts/train.sh --smoke                   --test, then a tiny training (3 curriculum stages),
@@ -27,8 +29,11 @@ die() { printf 'train.sh: ERROR: %s\n' "$*" >&2; exit 1; }
 
 MODE=train
 case "${1:-}" in
-  --smoke | --test | --export | --background) MODE=${1#--}; shift ;;
+  --smoke | --test | --export | --background | --imitate) MODE=${1#--}; shift ;;
 esac
+SCRIPT=train.py
+if [ "$MODE" = imitate ]; then MODE=train SCRIPT=imitate.py; fi
+if [ "$MODE" = background ] && [ "${1:-}" = --imitate ]; then SCRIPT=imitate.py; shift; fi
 
 # 1. Python env (+ our extra pins).
 scripts/setup_python.sh >&2 || die "scripts/setup_python.sh failed"
@@ -57,7 +62,7 @@ fi
 cd "$CALLER_PWD"
 TRAIN=$REPO/models/train
 case "$MODE" in
-  train) exec nice -n 10 "$PY" "$TRAIN/train.py" "$@" ;;
+  train) exec nice -n 10 "$PY" "$TRAIN/$SCRIPT" "$@" ;;
   export) exec nice -n 10 "$PY" "$TRAIN/export.py" "$@" ;;
   background)
     RUN=small
@@ -70,7 +75,7 @@ case "$MODE" in
     done
     RUN_DIR=${RUN_DIR:-$CACHE/train/$RUN}
     mkdir -p "$RUN_DIR"
-    nohup nice -n 19 "$PY" -u "$TRAIN/train.py" "$@" >>"$RUN_DIR/train.log" 2>&1 </dev/null &
+    nohup nice -n 19 "$PY" -u "$TRAIN/$SCRIPT" "$@" >>"$RUN_DIR/train.log" 2>&1 </dev/null &
     pid=$!
     echo "$pid" >"$RUN_DIR/train.pid"
     say "training in the background: pid $pid, log $RUN_DIR/train.log"
@@ -100,6 +105,16 @@ case "$MODE" in
       [ -s "$TMP/model/$f" ] || die "export wrote no $f"
     done
     [ -s "$TMP/run/train.png" ] || die "no training curve"
+    # DAgger warm start (teacher labels from Rust), its resume, its export, and a PPO fine-tune
+    # forked from it: the whole imitation -> RL path on a tiny config.
+    nice -n 10 "$PY" "$TRAIN/imitate.py" --smoke --run-dir "$TMP/dagger" || die "smoke imitation failed"
+    nice -n 10 "$PY" "$TRAIN/imitate.py" --smoke --run-dir "$TMP/dagger" --resume --max-iters 2 ||
+      die "smoke imitation resume failed"
+    grep -q '^6,' "$TMP/dagger/train.csv" || die "imitation resume did not continue to iteration 6"
+    nice -n 10 "$PY" "$TRAIN/export.py" --checkpoint "$TMP/dagger/latest.pt" --out "$TMP/dagger-model" \
+      --name smoke-dagger || die "export of the imitation checkpoint failed"
+    nice -n 10 "$PY" "$TRAIN/train.py" --smoke --run-name rl --run-dir "$TMP/rl" \
+      --init-from "$TMP/dagger/latest.pt" --start-stage 0 --max-updates 8 || die "PPO fork of the imitation failed"
     # The Rust side runs the exported model: in-process eval and a lockstep swarm (one ONNX
     # Runtime per agent process, messages over iceoryx2; the pair starts within sensing range,
     # so broadcast must ask). scripts/test.sh builds the binaries first and sets

@@ -55,7 +55,7 @@ struct EvalArgs {
     #[arg(long)]
     offset: Option<f64>,
     /// Policies to evaluate, comma separated (orca, orca-intent, go-straight, ga3c-cadrl,
-    /// learned), each optionally suffixed -selective, -broadcast or -none.
+    /// learned, teacher), each optionally suffixed -selective, -broadcast or -none.
     #[arg(
         long = "policy",
         alias = "policies",

@@ -46,6 +46,13 @@ const OUTPUTS: [Port; 1] = [Port {
     shape: &[-1, 11],
 }];
 
+/// The converted checkpoint shipped in `models/ga3c_cadrl/`.
+pub fn default_model() -> std::path::PathBuf {
+    crate::models_dir()
+        .join("ga3c_cadrl")
+        .join("ga3c_cadrl.onnx")
+}
+
 /// The network input for `obs` (pure, so it is tested apart from the runtime).
 pub fn network_input(obs: &Observation) -> [f32; INPUT_LEN] {
     let frame = EgoFrame::of(obs);
@@ -113,6 +120,44 @@ impl Ga3cNetwork {
             Ok(probs)
         };
         run(&mut self.session).map_err(|e| PolicyError::Model(format!("GA3C-CADRL inference: {e}")))
+    }
+
+    /// The action probabilities of many inputs in one network call: `xs` holds whole
+    /// [`network_input`] rows back to back. The graph treats rows independently, so each row's
+    /// answer equals [`Ga3cNetwork::probabilities`] of it (tested); one call instead of one
+    /// per agent is what makes labelling a training batch cheap.
+    pub fn probabilities_batch(&mut self, xs: &[f32]) -> Result<Vec<[f32; 11]>, PolicyError> {
+        if !xs.len().is_multiple_of(INPUT_LEN) {
+            return Err(PolicyError::Model(format!(
+                "GA3C-CADRL batch: {} floats is not a whole number of {INPUT_LEN}-float rows",
+                xs.len()
+            )));
+        }
+        let n = xs.len() / INPUT_LEN;
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        let run = |s: &mut Session| -> ort::Result<Vec<[f32; 11]>> {
+            let out =
+                s.run(ort::inputs!["X" => TensorRef::from_array_view(([n, INPUT_LEN], xs))?])?;
+            let (_, p) = out["Softmax"].try_extract_tensor::<f32>()?;
+            Ok(p.chunks_exact(11)
+                .map(|c| {
+                    let mut probs = [0.0f32; 11];
+                    probs.copy_from_slice(c);
+                    probs
+                })
+                .collect())
+        };
+        let probs = run(&mut self.session)
+            .map_err(|e| PolicyError::Model(format!("GA3C-CADRL inference: {e}")))?;
+        if probs.len() != n {
+            return Err(PolicyError::Model(format!(
+                "GA3C-CADRL batch: {} answers for {n} rows",
+                probs.len()
+            )));
+        }
+        Ok(probs)
     }
 }
 
@@ -286,6 +331,28 @@ mod against_tensorflow {
             assert!(diff < 1e-5, "max abs diff {diff}");
             assert_eq!(argmax(&probs), argmax(&p_tf));
         }
+    }
+
+    #[test]
+    fn one_batched_call_equals_one_call_per_row() {
+        let mut net = Ga3cNetwork::load(&default_model()).expect("model loads");
+        let rows = fixtures();
+        let flat: Vec<f32> = rows.iter().flat_map(|(x, _)| x.iter().copied()).collect();
+        let batch = net.probabilities_batch(&flat).unwrap();
+        assert_eq!(batch.len(), rows.len());
+        for ((x, _), b) in rows.iter().zip(&batch) {
+            let x: [f32; INPUT_LEN] = x.clone().try_into().expect("138 floats a row");
+            let one = net.probabilities(&x).unwrap();
+            let diff = one
+                .iter()
+                .zip(b)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(diff < 1e-6, "max abs diff {diff}");
+            assert_eq!(argmax(&one), argmax(b));
+        }
+        assert!(net.probabilities_batch(&flat[..INPUT_LEN + 1]).is_err());
+        assert!(net.probabilities_batch(&[]).unwrap().is_empty());
     }
 
     #[test]

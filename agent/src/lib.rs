@@ -30,6 +30,7 @@ pub mod orca_intent;
 pub mod policy;
 #[cfg(feature = "ipc")]
 pub mod process;
+pub mod teacher;
 
 use std::fmt;
 use std::str::FromStr;
@@ -56,16 +57,20 @@ pub enum PolicyKind {
     Ga3cCadrl,
     /// murmur's trained selective-communication policy ([`Learned`], two ONNX graphs).
     Learned,
+    /// The imitation teacher ([`teacher::Teacher`]): GA3C-CADRL in open space, ORCA near
+    /// obstacles, always one of the 27 actions.
+    Teacher,
 }
 
 impl PolicyKind {
     /// Every kind, in the order error messages list them.
-    pub const ALL: [PolicyKind; 5] = [
+    pub const ALL: [PolicyKind; 6] = [
         PolicyKind::Orca,
         PolicyKind::OrcaIntent,
         PolicyKind::GoStraight,
         PolicyKind::Ga3cCadrl,
         PolicyKind::Learned,
+        PolicyKind::Teacher,
     ];
 
     /// The command-line name; [`FromStr`] accepts exactly these.
@@ -76,6 +81,7 @@ impl PolicyKind {
             PolicyKind::GoStraight => "go-straight",
             PolicyKind::Ga3cCadrl => "ga3c-cadrl",
             PolicyKind::Learned => "learned",
+            PolicyKind::Teacher => "teacher",
         }
     }
 
@@ -174,10 +180,16 @@ impl PolicyFactory {
             PolicyKind::OrcaIntent => Box::new(|id| Ok(Box::new(OrcaIntent::new(id)))),
             PolicyKind::GoStraight => Box::new(|id| Ok(Box::new(GoStraight::new(id)))),
             PolicyKind::Ga3cCadrl => {
-                let path = models_dir().join("ga3c_cadrl").join("ga3c_cadrl.onnx");
-                let shared =
-                    std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(&path)?));
+                let shared = std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(
+                    &ga3c::default_model(),
+                )?));
                 Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::new(id, shared.clone()))))
+            }
+            PolicyKind::Teacher => {
+                let shared = std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(
+                    &ga3c::default_model(),
+                )?));
+                Box::new(move |id| Ok(Box::new(teacher::Teacher::new(id, shared.clone()))))
             }
             PolicyKind::Learned => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
@@ -226,7 +238,7 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "unknown policy \"ORCA\"; valid policies: orca, orca-intent, go-straight, ga3c-cadrl, learned"
+            "unknown policy \"ORCA\"; valid policies: orca, orca-intent, go-straight, ga3c-cadrl, learned, teacher"
         );
     }
 

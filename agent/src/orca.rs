@@ -192,6 +192,44 @@ pub fn boundary_segments(occupancy: &[u8; MAP_LEN], out: &mut Vec<GridSegment>) 
     }
 }
 
+/// Half-width (metres) of the band around the obstacle margin in which no segment end may lie:
+/// far above `f32` rounding at the positions of murmur's maps (1e-5 m at 100 m), far below
+/// anything that changes a trajectory.
+pub const VERTEX_BAND: f32 = 1e-3;
+
+/// The obstacle margin to hand `dodgy_2d`, moved off any segment end that lies at (within
+/// [`VERTEX_BAND`] of) exactly the margin from the robot.
+///
+/// Why: `dodgy_2d` 0.5.5 (`obstacles.rs`, `get_line_for_agent_to_edge`) decides "the agent
+/// collides with this edge" from the distance to the edge's *line* and the projection `edge_t`,
+/// and then, for an edge it believes clear, takes the tangent leg `sqrt(|v − p|² − m²)` at a
+/// convex end `v`. The two are different `f32` expressions: with the end at exactly `m` from the
+/// robot and `edge_t` rounding to 1.0 (so the end is the nearest point), the first says "clear"
+/// while `|v − p|² − m²` is a rounding-size negative, the tangent is NaN, and the linear program
+/// panics in `f32::clamp` ("min > max, or either was NaN"). `murmur eval --scenario narrow
+/// --policy orca --seed 1` met it: a crop-boundary corner 0.59999996 m from a robot with margin
+/// 0.6 m. Shrinking the margin by twice the band (repeated while another end falls into the new
+/// band; at most 8 times, i.e. 1.6 cm of the 10 cm clearance) takes every end clearly outside
+/// the margin, where both expressions agree.
+pub fn margin_clear_of_vertices(
+    position: Vec2,
+    vertices: impl Iterator<Item = Vec2> + Clone,
+    margin: f32,
+) -> f32 {
+    let mut m = margin;
+    for _ in 0..8 {
+        let near = |v: Vec2| {
+            let d = (v - position).length();
+            (d - m).abs() <= VERTEX_BAND
+        };
+        if !vertices.clone().any(near) {
+            break;
+        }
+        m -= 2.0 * VERTEX_BAND;
+    }
+    m
+}
+
 fn distance_to_origin(seg: [[f64; 2]; 2]) -> f64 {
     let [a, b] = seg;
     let d = [b[0] - a[0], b[1] - a[1]];
@@ -389,6 +427,15 @@ impl Orca {
             }));
         }
 
+        let margin = margin_clear_of_vertices(
+            me.position,
+            self.obstacles.iter().flat_map(|o| match o.as_ref() {
+                Obstacle::Open { vertices } | Obstacle::Closed { vertices } => {
+                    vertices.iter().copied()
+                }
+            }),
+            margin as f32,
+        );
         let v = me.compute_avoiding_velocity(
             &self.neighbours,
             &self.obstacles,
@@ -396,7 +443,7 @@ impl Orca {
             v_pref as f32,
             time_step,
             &AvoidanceOptions {
-                obstacle_margin: margin as f32,
+                obstacle_margin: margin,
                 // Doubled along with the halved relative velocity (module doc).
                 time_horizon: (2.0 * self.options.time_horizon) as f32,
                 obstacle_time_horizon: self.options.obstacle_time_horizon as f32,
@@ -803,6 +850,49 @@ mod tests {
         // Exactly touching (distance = r_i + r_j) is a collision too.
         bots[1].p = [1.0, 0.0];
         assert_eq!(p.velocity(&observe(&bots, 0, None)), Ok(None));
+    }
+
+    #[test]
+    fn a_segment_end_at_exactly_the_margin_does_not_panic_the_solver() {
+        // Recorded from `murmur eval --scenario narrow --policy orca --seed 1 --seeds 1`
+        // (exit 101 before the guard): the segment's second end is 0.59999996 m from the robot,
+        // the margin is 0.6 m.
+        let me = Agent {
+            position: Vec2::new(-0.842_158_8, 1.880_82),
+            velocity: Vec2::new(0.004_453_819_7, 0.029_784_344),
+            radius: 0.5,
+            avoidance_responsibility: 1.0,
+        };
+        let a = Vec2::new(-0.145_232_7, 2.484_387_9);
+        let b = Vec2::new(-0.248_756_62, 1.792_085_3);
+        let wall = [Cow::Owned(Obstacle::Open {
+            vertices: vec![a, b],
+        })];
+        let opts = |m: f32| AvoidanceOptions {
+            obstacle_margin: m,
+            time_horizon: 10.0,
+            obstacle_time_horizon: 1.0,
+        };
+        let pref = Vec2::new(0.939_559_7, -0.342_385_1);
+        let solve = |m: f32| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                me.compute_avoiding_velocity(&[], &wall, pref, 1.0, 0.2, &opts(m))
+            }))
+        };
+        // The unguarded input still panics inside dodgy_2d (if it ever stops, the guard can go).
+        assert!(
+            solve(0.6).is_err(),
+            "dodgy_2d no longer panics on the recorded input"
+        );
+        let m = margin_clear_of_vertices(me.position, [a, b].into_iter(), 0.6);
+        assert!((m - (0.6 - 2.0 * VERTEX_BAND)).abs() < 1e-7, "{m}");
+        let v = solve(m).expect("guarded margin solves");
+        assert!(v.is_finite());
+        // Far from every end the margin is left as it is.
+        assert_eq!(
+            margin_clear_of_vertices(Vec2::new(5.0, 5.0), [a, b].into_iter(), 0.6),
+            0.6
+        );
     }
 
     #[test]

@@ -87,13 +87,18 @@ class Attention(nn.Module):
         self.qkv = nn.Linear(d, 3 * d)
         self.out = nn.Linear(d, d)
 
-    def forward(self, x: torch.Tensor, key_valid: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, key_valid: torch.Tensor | None = None,
+                key_bias: torch.Tensor | None = None) -> torch.Tensor:
+        """`key_bias` [B, S] is added to every query's score of that key (training only: the
+        relaxed link gate of imitate.py adds log p_link, so a half-open link counts half)."""
         b, s = x.shape[0], x.shape[1]
         qkv = self.qkv(x).reshape(b, s, 3, self.h, self.dh).permute(2, 0, 3, 1, 4)
         q, k, v = qkv[0], qkv[1], qkv[2]  # [B, h, S, dh]
         att = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(self.dh))
         if key_valid is not None:
             att = att + (key_valid[:, None, None, :] - 1.0) * 1e9
+        if key_bias is not None:
+            att = att + key_bias[:, None, None, :]
         att = torch.softmax(att, dim=-1)
         y = torch.matmul(att, v).transpose(1, 2).reshape(b, s, self.h * self.dh)
         return self.out(y)
@@ -108,8 +113,8 @@ class Block(nn.Module):
         self.attn = Attention(d, heads)
         self.mlp = nn.Sequential(nn.Linear(d, mlp_ratio * d), nn.GELU(), nn.Linear(mlp_ratio * d, d))
 
-    def forward(self, x, key_valid=None):
-        x = x + self.attn(self.ln1(x), key_valid)
+    def forward(self, x, key_valid=None, key_bias=None):
+        x = x + self.attn(self.ln1(x), key_valid, key_bias)
         return x + self.mlp(self.ln2(x))
 
 
@@ -210,17 +215,20 @@ class Net(nn.Module):
         link_logits = self.link(link_in)
         return enc, message, link_logits, nbr, mask
 
-    def aggregate(self, nbr: torch.Tensor, msgs: torch.Tensor, msg_mask: torch.Tensor) -> torch.Tensor:
+    def aggregate(self, nbr: torch.Tensor, msgs: torch.Tensor, msg_mask: torch.Tensor,
+                  msg_bias: torch.Tensor | None = None) -> torch.Tensor:
         """e_comm from [s_obs_j, m_j] of the neighbours with msg_mask 1 (nbr raw [B,K,7],
-        msgs [B,K,32], msg_mask [B,K])."""
+        msgs [B,K,32], msg_mask [B,K]); `msg_bias` [B,K] is an optional additive attention
+        bias per message (the relaxed link gate of imitate.py)."""
         x = self.agg_in(torch.cat([nbr * self.obs_scale, msgs], dim=2))
         null = self.agg_null.expand(x.shape[0], -1, -1)
         x = torch.cat([null, x], dim=1)
         valid = torch.cat([torch.ones_like(msg_mask[:, :1]), msg_mask], dim=1)
-        return self.agg_ln(self.agg_block(x, valid))[:, 0]
+        bias = None if msg_bias is None else torch.cat([torch.zeros_like(msg_bias[:, :1]), msg_bias], dim=1)
+        return self.agg_ln(self.agg_block(x, valid, bias))[:, 0]
 
-    def actor_logits(self, enc, nbr, msgs, msg_mask):
-        return self.actor(torch.cat([enc, self.aggregate(nbr, msgs, msg_mask)], dim=1))
+    def actor_logits(self, enc, nbr, msgs, msg_mask, msg_bias=None):
+        return self.actor(torch.cat([enc, self.aggregate(nbr, msgs, msg_mask, msg_bias)], dim=1))
 
     def value(self, enc, nbr, msgs, all_mask):
         return self.critic(torch.cat([enc, self.aggregate(nbr, msgs, all_mask)], dim=1)).squeeze(1)

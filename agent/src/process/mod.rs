@@ -48,7 +48,7 @@ pub struct AgentArgs {
     /// Number of agents in the swarm (sizes the iceoryx2 limits).
     #[arg(long)]
     pub agents: usize,
-    /// Policy name (orca, orca-intent, go-straight, ga3c-cadrl, learned).
+    /// Policy name (orca, orca-intent, go-straight, ga3c-cadrl, learned, teacher).
     #[arg(long)]
     pub policy: String,
     /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the

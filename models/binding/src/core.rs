@@ -12,6 +12,7 @@
 //! [`World::observe_all`]; actions go through [`Decision::discrete`] and [`Decision::to_action`]
 //! exactly as an agent process would send them; rewards are [`murmur_world::reward::reward`].
 
+use murmur_agent::teacher::TeacherBatch;
 use murmur_agent::{Decision, FLAT_LEN, Features};
 use murmur_protocol::{AgentStatus, MAX_AGENTS, MAX_NEIGHBORS, NUM_ACTIONS, Observation};
 use murmur_world::reward::{RewardInput, RewardTerms, reward};
@@ -271,6 +272,16 @@ impl BatchCore {
 
     pub fn scenario_name(&self, env: usize) -> &str {
         &self.slots[env].scenario
+    }
+
+    /// The teacher's action (an index into the 27 actions) for every row's current
+    /// observation, in row order, with one GA3C-CADRL network call for the whole batch
+    /// ([`TeacherBatch::labels`]); rows whose episode is over get "stand still". This is the
+    /// label of DAgger: whatever action the student then takes, the state it visits is labelled
+    /// with what the teacher would have done there.
+    pub fn teacher_actions(&self, teacher: &mut TeacherBatch) -> Result<Vec<u8>, String> {
+        let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
+        teacher.labels(&all).map_err(|e| format!("teacher: {e}"))
     }
 
     /// Writes every row's current observation arrays.

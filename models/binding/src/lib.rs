@@ -27,6 +27,7 @@ mod python {
     use murmur_agent::features::{
         EGO_LEN, FLAT_EGO, FLAT_EGO_TOKEN, FLAT_MASK, FLAT_NEIGHBORS, FLAT_OCCUPANCY, OBS_LEN,
     };
+    use murmur_agent::teacher::{TeacherBatch, TeacherOptions};
     use murmur_agent::{FLAT_LEN, Features, OCC_SIGMA_CELLS};
     use murmur_protocol::{
         ACTIONS, AgentStatus, EgoState, MAP_CELLS, MAP_LEN, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS,
@@ -74,6 +75,8 @@ mod python {
     #[pyclass(module = "murmur_sim")]
     pub struct BatchEnv {
         core: BatchCore,
+        /// Loaded on the first `teacher_actions` call (it needs the ONNX Runtime library).
+        teacher: Option<TeacherBatch>,
     }
 
     #[pymethods]
@@ -99,7 +102,10 @@ mod python {
                 speed,
             })
             .map_err(err)?;
-            Ok(Self { core })
+            Ok(Self {
+                core,
+                teacher: None,
+            })
         }
 
         #[getter]
@@ -207,6 +213,40 @@ mod python {
             };
             d.set_item("final_features", final_features)?;
             Ok(d)
+        }
+
+        /// The imitation teacher's action for every row's current observation: i64
+        /// [n_rows], indices into `ACTIONS` (`murmur_agent::teacher`: GA3C-CADRL in open
+        /// space, ORCA within `switch_distance` metres of an obstacle; 4 = stand still for
+        /// finished rows). The first call loads the GA3C-CADRL network (`model`, default the
+        /// shipped `models/ga3c_cadrl/ga3c_cadrl.onnx`) and keeps it and `switch_distance`.
+        #[pyo3(signature = (switch_distance = None, model = None))]
+        fn teacher_actions<'py>(
+            &mut self,
+            py: Python<'py>,
+            switch_distance: Option<f64>,
+            model: Option<std::path::PathBuf>,
+        ) -> PyResult<Bound<'py, PyAny>> {
+            let teacher = match self.teacher.take() {
+                Some(t) => t,
+                None => {
+                    let mut options = TeacherOptions::default();
+                    if let Some(d) = switch_distance {
+                        if !d.is_finite() || d < 0.0 {
+                            return Err(err(format!(
+                                "switch_distance = {d}: must be a finite distance >= 0 (metres)"
+                            )));
+                        }
+                        options.switch_distance = d;
+                    }
+                    let path = model.unwrap_or_else(murmur_agent::ga3c::default_model);
+                    TeacherBatch::load(&path, options).map_err(|e| err(e.to_string()))?
+                }
+            };
+            let core = &self.core;
+            let teacher = self.teacher.insert(teacher);
+            let labels = py.detach(|| core.teacher_actions(teacher)).map_err(err)?;
+            Ok(array1(py, labels.into_iter().map(i64::from).collect()))
         }
 
         /// Episodes finished since the last call: a list of dicts with `env, scenario, seed,

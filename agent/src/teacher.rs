@@ -1,0 +1,268 @@
+//! The teacher the learned policy imitates before RL (DAgger warm start, models/train).
+//!
+//! No single hand-made or published policy solves every situation of murmur's world: the
+//! published GA3C-CADRL checkpoint ([`crate::ga3c`]) crosses dense open crowds (circle 32 / 50,
+//! formations) but does not see static obstacles, and ORCA ([`crate::orca`]) keeps off walls
+//! but deadlocks in symmetric crowds. The teacher therefore *switches per agent and tick*: when
+//! the occupancy crop shows an obstacle closer than [`TeacherOptions::switch_distance`] to the
+//! robot's edge it follows ORCA, otherwise GA3C-CADRL. Both see exactly the observation every
+//! other policy gets, so the teacher is as decentralised as the student.
+//!
+//! Its answer is always one of the paper's 27 discrete actions, the student's action space:
+//! GA3C-CADRL's 11 actions are members of that set already (speed 0 / ½ / 1 × v_pref, turns
+//! 0, ±π/12, ±π/6), and ORCA's continuous command is mapped to the nearest speed and the nearest
+//! turn ([`nearest_action`]). As a [`Policy`] (`--policy teacher`) it is evaluated like any other
+//! policy, which is how the teacher table of the model card is made; [`TeacherBatch`] labels
+//! many observations with one network call, which is what the training binding uses.
+
+use crate::ga3c::{self, Ga3cNetwork, INPUT_LEN};
+use crate::orca::{Orca, unicycle_command};
+use crate::policy::{Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
+use murmur_protocol::{
+    MAP_CELLS, MAP_LEN, MAP_RESOLUTION, NUM_ACTIONS, Observation, SPEED_FACTORS, TURN_ANGLES,
+};
+use std::sync::{Arc, Mutex};
+
+/// Index of "stand still, keep heading" in the action table.
+pub const STAND_STILL: u8 = 4;
+
+/// Default [`TeacherOptions::switch_distance`], metres from the robot's edge. ORCA's obstacle
+/// horizon is 1 s ([`crate::orca::OBSTACLE_TIME_HORIZON`]): at v_pref = 1 m/s a wall closer than
+/// about 1 m is one GA3C-CADRL could hit before it turns away, while farther walls do not yet
+/// constrain ORCA either, so there the crowd-savvy network may lead.
+pub const SWITCH_DISTANCE: f64 = 1.0;
+
+/// The teacher's one parameter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TeacherOptions {
+    /// Follow ORCA when an obstacle is closer than this (metres from the robot's edge).
+    pub switch_distance: f64,
+}
+
+impl Default for TeacherOptions {
+    fn default() -> Self {
+        Self {
+            switch_distance: SWITCH_DISTANCE,
+        }
+    }
+}
+
+/// The nearest of the 27 actions to a continuous command: nearest speed factor, then nearest
+/// turn (ties to the lower index, i.e. the slower speed and the more clockwise turn).
+pub fn nearest_action(speed: f64, turn: f64, v_pref: f64) -> u8 {
+    let factor = if v_pref > 0.0 { speed / v_pref } else { 0.0 };
+    let nearest = |table: &[f64], x: f64| {
+        let mut best = 0;
+        for (k, &v) in table.iter().enumerate() {
+            if (v - x).abs() < (table[best] - x).abs() {
+                best = k;
+            }
+        }
+        best
+    };
+    let s = nearest(&SPEED_FACTORS, factor);
+    let t = nearest(&TURN_ANGLES, turn);
+    let k = s * TURN_ANGLES.len() + t;
+    debug_assert!(k < NUM_ACTIONS);
+    k as u8
+}
+
+/// The 27-action index of GA3C-CADRL's action `k` (one of its 11).
+pub fn ga3c_action(k: usize) -> u8 {
+    let (factor, turn) = ga3c::ACTIONS[k.min(ga3c::ACTIONS.len() - 1)];
+    nearest_action(factor, turn, 1.0)
+}
+
+/// Distance (metres) from the robot's centre to the nearest occupied cell of the crop (to the
+/// cell's nearest point), or `None` when the crop is empty. The robot's centre is the corner
+/// shared by the four middle cells.
+pub fn nearest_obstacle(occupancy: &[u8; MAP_LEN]) -> Option<f64> {
+    let half = (MAP_CELLS / 2) as f64;
+    let mut best: Option<f64> = None;
+    for (i, &c) in occupancy.iter().enumerate() {
+        if c == 0 {
+            continue;
+        }
+        let (row, col) = ((i / MAP_CELLS) as f64, (i % MAP_CELLS) as f64);
+        // Gap between the centre (half, half) and the cell [col, col+1] x [row, row+1].
+        let gap = |lo: f64| (lo - half).max(half - (lo + 1.0)).max(0.0);
+        let d = gap(col).hypot(gap(row)) * MAP_RESOLUTION;
+        if best.is_none_or(|b| d < b) {
+            best = Some(d);
+        }
+    }
+    best
+}
+
+/// Whether the teacher hands `obs` to ORCA (an obstacle within the switch distance).
+pub fn near_obstacle(obs: &Observation, options: &TeacherOptions) -> bool {
+    nearest_obstacle(&obs.occupancy)
+        .is_some_and(|d| d - f64::from(obs.ego.radius) < options.switch_distance)
+}
+
+/// ORCA's command for `obs`, as one of the 27 actions (stand still when ORCA has none).
+fn orca_label(orca: &mut Orca, obs: &Observation) -> Result<u8, PolicyError> {
+    Ok(match orca.velocity(obs)? {
+        Some(v) => {
+            let (speed, turn) =
+                unicycle_command(v, f64::from(obs.ego.heading), f64::from(obs.ego.v_pref));
+            nearest_action(speed, turn, f64::from(obs.ego.v_pref))
+        }
+        None => STAND_STILL,
+    })
+}
+
+/// Labels many observations at once: one GA3C-CADRL network call for every observation that
+/// the switch gives to it, ORCA for the others.
+pub struct TeacherBatch {
+    network: Ga3cNetwork,
+    options: TeacherOptions,
+    /// One ORCA per agent id (ORCA refuses an observation of another agent).
+    orcas: Vec<Orca>,
+    inputs: Vec<f32>,
+}
+
+impl TeacherBatch {
+    /// Loads the GA3C-CADRL network of `model` (checked against its contract).
+    pub fn load(model: &std::path::Path, options: TeacherOptions) -> Result<Self, PolicyError> {
+        Ok(Self {
+            network: Ga3cNetwork::load(model)?,
+            options,
+            orcas: Vec::new(),
+            inputs: Vec::new(),
+        })
+    }
+
+    /// The teacher's action index for every observation, in order; [`STAND_STILL`] for agents
+    /// whose episode is over.
+    pub fn labels(&mut self, observations: &[&Observation]) -> Result<Vec<u8>, PolicyError> {
+        let mut labels = vec![STAND_STILL; observations.len()];
+        let mut to_network = Vec::new();
+        self.inputs.clear();
+        for (k, obs) in observations.iter().enumerate() {
+            if is_finished(obs) {
+                continue;
+            }
+            if near_obstacle(obs, &self.options) {
+                let id = obs.agent_id as usize;
+                while self.orcas.len() <= id {
+                    self.orcas.push(Orca::new(self.orcas.len() as u32));
+                }
+                labels[k] = orca_label(&mut self.orcas[id], obs)?;
+            } else {
+                to_network.push(k);
+                self.inputs.extend_from_slice(&ga3c::network_input(obs));
+            }
+        }
+        if !to_network.is_empty() {
+            let probs = self.network.probabilities_batch(&self.inputs)?;
+            for (&k, p) in to_network.iter().zip(&probs) {
+                labels[k] = ga3c_action(argmax(p));
+            }
+        }
+        Ok(labels)
+    }
+}
+
+/// The teacher as a policy of one agent (`--policy teacher`), on a shared network.
+pub struct Teacher {
+    agent_id: u32,
+    network: Arc<Mutex<Ga3cNetwork>>,
+    orca: Orca,
+    options: TeacherOptions,
+}
+
+impl Teacher {
+    pub fn new(agent_id: u32, network: Arc<Mutex<Ga3cNetwork>>) -> Self {
+        Self {
+            agent_id,
+            network,
+            orca: Orca::new(agent_id),
+            options: TeacherOptions::default(),
+        }
+    }
+
+    /// The teacher's action index for `obs`.
+    pub fn label(&mut self, obs: &Observation) -> Result<u8, PolicyError> {
+        check(self.agent_id, obs)?;
+        if is_finished(obs) {
+            return Ok(STAND_STILL);
+        }
+        if near_obstacle(obs, &self.options) {
+            return orca_label(&mut self.orca, obs);
+        }
+        let x: [f32; INPUT_LEN] = ga3c::network_input(obs);
+        let p = self
+            .network
+            .lock()
+            .map_err(|_| PolicyError::Model("GA3C-CADRL network lock poisoned".into()))?
+            .probabilities(&x)?;
+        Ok(ga3c_action(argmax(&p)))
+    }
+}
+
+impl Policy for Teacher {
+    fn name(&self) -> &str {
+        "teacher"
+    }
+
+    fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {
+        let k = self.label(obs)?;
+        if is_finished(obs) {
+            return Ok(Decision::stop(obs));
+        }
+        Decision::discrete(obs, k)
+            .ok_or_else(|| PolicyError::Model(format!("teacher chose action {k} of 27")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use murmur_protocol::ACTIONS;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn nearest_action_picks_speed_and_turn_separately() {
+        assert_eq!(nearest_action(0.0, 0.0, 1.0), STAND_STILL);
+        assert_eq!(nearest_action(1.0, 0.0, 1.0), 22);
+        assert_eq!(nearest_action(2.0, 0.0, 2.0), 22);
+        // 0.7 of v_pref is nearer 0.5 than 1.0; π/10 is nearer π/12 than π/8.
+        let k = nearest_action(0.7, PI / 10.0, 1.0) as usize;
+        assert_eq!(ACTIONS[k].speed_factor, 0.5);
+        assert_eq!(ACTIONS[k].turn, PI / 12.0);
+        // Beyond the largest turn: the largest turn; v_pref 0: stand still.
+        assert_eq!(
+            ACTIONS[nearest_action(1.0, -3.0, 1.0) as usize].turn,
+            -PI / 6.0
+        );
+        assert_eq!(nearest_action(1.0, 0.0, 0.0), STAND_STILL);
+    }
+
+    #[test]
+    fn every_ga3c_action_is_one_of_the_27_exactly() {
+        for (k, &(factor, turn)) in ga3c::ACTIONS.iter().enumerate() {
+            let a = ACTIONS[ga3c_action(k) as usize];
+            assert_eq!((a.speed_factor, a.turn), (factor, turn), "GA3C action {k}");
+        }
+    }
+
+    #[test]
+    fn nearest_obstacle_measures_from_the_centre_corner() {
+        let mut occ = [0u8; MAP_LEN];
+        assert_eq!(nearest_obstacle(&occ), None);
+        // The cell just right of the centre, one row up: touching the centre corner.
+        occ[14 * MAP_CELLS + 15] = 1;
+        assert_eq!(nearest_obstacle(&occ), Some(0.0));
+        let mut occ = [0u8; MAP_LEN];
+        // Five cells to the right of the centre on the centre row: 0.5 m away.
+        occ[15 * MAP_CELLS + 20] = 1;
+        let d = nearest_obstacle(&occ).unwrap();
+        assert!((d - 0.5).abs() < 1e-12, "{d}");
+        // Diagonal corner cell: gap (14, 14) cells.
+        let mut occ = [0u8; MAP_LEN];
+        occ[0] = 1;
+        let d = nearest_obstacle(&occ).unwrap();
+        assert!((d - 1.4 * 2f64.sqrt()).abs() < 1e-12, "{d}");
+    }
+}
