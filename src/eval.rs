@@ -9,9 +9,10 @@ use murmur_agent::{CommMode, MessageBoard, PolicyFactory, PolicyKind, exchange, 
 use murmur_world::metrics::CommByDistance;
 use murmur_world::scenario::{ScenarioOptions, resolve};
 use murmur_world::{EpisodeResult, Scenario, run_episode};
+use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// One table row's setup: a scenario with its options (the seed varies per episode).
 #[derive(Debug, Clone)]
@@ -106,11 +107,41 @@ impl PolicySpec {
 
 struct Job {
     row: usize,
-    seed_index: usize,
+    seed: u64,
     scenario: Scenario,
 }
 
-/// Runs every setup × policy × seed and returns one row per setup × policy.
+/// One row's setup: its first scenario (for names, parameters and the figure), its policy as
+/// parsed, and as the user wrote it.
+type RowMeta = (Scenario, PolicySpec, String);
+
+/// An episode that ran but did not finish: its error, or the message of the panic it raised.
+/// Reported on stderr and in results.json, and left out of its row's figures.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FailedEpisode {
+    pub scenario: String,
+    pub agents: usize,
+    pub policy: String,
+    pub seed: u64,
+    pub error: String,
+}
+
+/// What an evaluation produced: a row per setup × policy over the episodes that finished,
+/// the episodes that failed, and whether SIGINT/SIGTERM cut it short (then the episodes not yet
+/// started are missing from their rows, and `planned` says how many there were to be).
+#[derive(Debug)]
+pub struct Evaluation {
+    pub rows: Vec<Row>,
+    pub failed: Vec<FailedEpisode>,
+    pub interrupted: bool,
+    pub planned: usize,
+    pub finished: usize,
+}
+
+/// Runs every setup × policy × seed and returns one row per setup × policy. One episode that
+/// fails or panics costs only itself; `stop` (the SIGINT/SIGTERM flag) ends the evaluation
+/// after the episodes in flight, with what finished still returned.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     setups: &[Setup],
     policies: &[String],
@@ -119,119 +150,45 @@ pub fn evaluate(
     out: &Path,
     plots: bool,
     model: Option<&Path>,
-) -> Result<Vec<Row>> {
-    let kinds: Vec<PolicySpec> = policies
-        .iter()
-        .map(|p| PolicySpec::parse(p))
-        .collect::<Result<_, _>>()?;
-    if seeds == 0 {
-        return Err(BadInput("--seeds = 0: must be at least 1".into()).into());
-    }
-    // Model-backed policies load (and check) their model once here, so a missing runtime,
-    // model file or contract mismatch is one clear error before any episode runs.
-    for (spec, name) in kinds.iter().zip(policies) {
-        make_policies(spec.kind, &[0], model)
-            .map_err(|e| BadInput(format!("--policy = {name}: {e}")))?;
-    }
-    // Resolve every scenario first: bad input fails before any episode runs.
-    let mut jobs = Vec::new();
-    let mut rows_meta = Vec::new();
-    for setup in setups {
-        for (p, kind) in kinds.iter().enumerate() {
-            let row = rows_meta.len();
-            let mut first = None;
-            for s in 0..seeds {
-                let options = ScenarioOptions {
-                    seed: seed_base + s,
-                    ..setup.options.clone()
-                };
-                let scenario =
-                    resolve(&setup.scenario, &options).map_err(|e| BadInput(e.to_string()))?;
-                first.get_or_insert_with(|| scenario.clone());
-                jobs.push(Job {
-                    row,
-                    seed_index: s as usize,
-                    scenario,
-                });
-            }
-            rows_meta.push((first.context("no seeds")?, *kind, policies[p].clone()));
-        }
-    }
+    stop: &AtomicBool,
+) -> Result<Evaluation> {
+    let (jobs, rows_meta) = plan(setups, policies, seeds, seed_base, model)?;
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output directory {}", out.display()))?;
-
-    let bar = ProgressBar::new(jobs.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} episodes {msg}")
-            .map_err(|e| anyhow!("progress template: {e}"))?
-            .progress_chars("=> "),
-    );
-    let results: Vec<Mutex<Option<(EpisodeResult, CommByDistance)>>> =
-        jobs.iter().map(|_| Mutex::new(None)).collect();
-    let next = AtomicUsize::new(0);
-    let failure: Mutex<Option<anyhow::Error>> = Mutex::new(None);
-    let threads = std::thread::available_parallelism()
-        .map_or(1, |n| n.get())
-        .min(jobs.len());
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| {
-                // Each worker loads a model once per policy kind, not once per episode.
-                let mut factories: Vec<PolicyFactory> = Vec::new();
-                loop {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(job) = jobs.get(k) else { break };
-                    if failure.lock().map(|f| f.is_some()).unwrap_or(true) {
-                        break;
-                    }
-                    let spec = rows_meta[job.row].1;
-                    let run = factory(&mut factories, spec.kind, model)
-                        .and_then(|f| run_with(&job.scenario, spec.comm, f));
-                    match run {
-                        Ok(r) => {
-                            if let Ok(mut slot) = results[k].lock() {
-                                *slot = Some(r);
-                            }
-                        }
-                        Err(e) => {
-                            if let Ok(mut f) = failure.lock() {
-                                f.get_or_insert(e.context(format!(
-                                    "{} with {} agents, seed index {}",
-                                    job.scenario.name,
-                                    job.scenario.agents.len(),
-                                    job.seed_index
-                                )));
-                            }
-                        }
-                    }
-                    bar.inc(1);
-                }
-            });
-        }
-    });
-    bar.finish_and_clear();
-    if let Some(e) = failure
-        .into_inner()
-        .map_err(|_| anyhow!("worker panicked"))?
-    {
-        return Err(e);
-    }
-
-    let mut per_row: Vec<Vec<EpisodeResult>> = rows_meta.iter().map(|_| Vec::new()).collect();
+    let outcomes = run_jobs(&jobs, &rows_meta, model, stop)?;
+    let interrupted = outcomes.iter().any(Option::is_none);
+    // Per row: (job index, result) of every episode that finished.
+    let mut per_row: Vec<Vec<(usize, EpisodeResult)>> =
+        rows_meta.iter().map(|_| Vec::new()).collect();
     let mut comm_rows: Vec<CommByDistance> = rows_meta.iter().map(|_| Default::default()).collect();
-    for (job, slot) in jobs.iter().zip(results) {
-        let (r, c) = slot
-            .into_inner()
-            .map_err(|_| anyhow!("worker panicked"))?
-            .context("episode missing")?;
-        per_row[job.row].push(r);
-        comm_rows[job.row].merge(&c);
+    let mut failed = Vec::new();
+    for (k, (job, outcome)) in jobs.iter().zip(outcomes).enumerate() {
+        match outcome {
+            Some(Ok((r, c))) => {
+                per_row[job.row].push((k, r));
+                comm_rows[job.row].merge(&c);
+            }
+            Some(Err(error)) => failed.push(FailedEpisode {
+                scenario: job.scenario.name.clone(),
+                agents: job.scenario.agents.len(),
+                policy: rows_meta[job.row].2.clone(),
+                seed: job.seed,
+                error,
+            }),
+            None => {}
+        }
     }
+    let finished = per_row.iter().map(Vec::len).sum();
     let mut rows = Vec::new();
-    for (((scenario, spec, policy), episodes), comm) in
+    for (((scenario, spec, policy), done), comm) in
         rows_meta.into_iter().zip(per_row).zip(comm_rows)
     {
-        let mut row = Row::from_episodes(&scenario, &policy, seed_base, &episodes);
+        if done.is_empty() {
+            continue;
+        }
+        let (done_jobs, episodes): (Vec<usize>, Vec<EpisodeResult>) = done.into_iter().unzip();
+        let seeds_done: Vec<u64> = done_jobs.iter().map(|&k| jobs[k].seed).collect();
+        let mut row = Row::from_episodes(&scenario, &policy, seed_base, &episodes, &seeds_done);
         row.comm = spec.comm.name().to_string();
         if spec.comm != CommMode::None && spec.kind.communicates() {
             row.comm_by_distance = Some(comm);
@@ -243,14 +200,189 @@ pub fn evaluate(
                 scenario.name,
                 scenario.agents.len(),
                 policy,
-                seed_base,
+                seeds_done[0],
                 report::metrics_of(&episodes[..1]).sr
             );
-            plot::trajectory_png(&file, &scenario, &episodes[0].trajectory, &title)?;
+            // The first episode that finished, drawn on the scenario of its own seed.
+            let shown = &jobs[done_jobs[0]].scenario;
+            plot::trajectory_png(&file, shown, &episodes[0].trajectory, &title)?;
         }
         rows.push(row);
     }
-    Ok(rows)
+    Ok(Evaluation {
+        rows,
+        failed,
+        interrupted,
+        planned: jobs.len(),
+        finished,
+    })
+}
+
+/// Parses the policies, loads each model once (a missing runtime, file or contract is one
+/// clear error before any episode runs) and resolves every scenario (bad input fails first).
+fn plan(
+    setups: &[Setup],
+    policies: &[String],
+    seeds: u64,
+    seed_base: u64,
+    model: Option<&Path>,
+) -> Result<(Vec<Job>, Vec<RowMeta>)> {
+    let kinds: Vec<PolicySpec> = policies
+        .iter()
+        .map(|p| PolicySpec::parse(p))
+        .collect::<Result<_, _>>()?;
+    if seeds == 0 {
+        return Err(BadInput("--seeds = 0: must be at least 1".into()).into());
+    }
+    for (spec, name) in kinds.iter().zip(policies) {
+        make_policies(spec.kind, &[0], model)
+            .map_err(|e| BadInput(format!("--policy = {name}: {e}")))?;
+    }
+    let mut jobs = Vec::new();
+    let mut rows_meta = Vec::new();
+    for setup in setups {
+        for (p, kind) in kinds.iter().enumerate() {
+            let row = rows_meta.len();
+            let mut first = None;
+            for s in 0..seeds {
+                let seed = seed_base.checked_add(s).ok_or_else(|| {
+                    BadInput(format!(
+                        "--seed = {seed_base}: seed + --seeds overflows u64"
+                    ))
+                })?;
+                let options = ScenarioOptions {
+                    seed,
+                    ..setup.options.clone()
+                };
+                let scenario =
+                    resolve(&setup.scenario, &options).map_err(|e| BadInput(e.to_string()))?;
+                first.get_or_insert_with(|| scenario.clone());
+                jobs.push(Job {
+                    row,
+                    seed,
+                    scenario,
+                });
+            }
+            rows_meta.push((first.context("no seeds")?, *kind, policies[p].clone()));
+        }
+    }
+    Ok((jobs, rows_meta))
+}
+
+thread_local! {
+    /// Where the last panic of this thread happened (set by the hook of [`run_jobs`]).
+    static PANIC_AT: std::cell::RefCell<Option<String>> = const { std::cell::RefCell::new(None) };
+}
+
+/// What became of one job: `None` = never started (interrupted), else its result or why it
+/// failed.
+type JobOutcome = Option<Result<(EpisodeResult, CommByDistance), String>>;
+
+/// Runs the jobs on one worker per core. Each episode runs under `catch_unwind`: a panic
+/// (a policy bug, a solver's assertion) becomes that episode's failure, and the worker drops
+/// the policies it had loaded, since a panic may have left a shared model's lock poisoned.
+fn run_jobs(
+    jobs: &[Job],
+    rows_meta: &[RowMeta],
+    model: Option<&Path>,
+    stop: &AtomicBool,
+) -> Result<Vec<JobOutcome>> {
+    let bar = ProgressBar::new(jobs.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} episodes {msg}")
+            .map_err(|e| anyhow!("progress template: {e}"))?
+            .progress_chars("=> "),
+    );
+    let results: Vec<Mutex<JobOutcome>> = jobs.iter().map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(jobs.len());
+    // While the workers run, a panic only records where it happened (its episode's failure
+    // line says it, with the episode), instead of the default hook interleaving a backtrace
+    // with the other workers' output.
+    let previous_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|info| {
+        let at = info
+            .location()
+            .map(|l| format!("{}:{}:{}", l.file(), l.line(), l.column()));
+        PANIC_AT.with(|p| *p.borrow_mut() = at);
+    }));
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| {
+                let mut factories: Vec<PolicyFactory> = Vec::new();
+                while !stop.load(Ordering::Relaxed) {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(job) = jobs.get(k) else { break };
+                    let spec = rows_meta[job.row].1;
+                    let run = std::panic::catch_unwind(AssertUnwindSafe(|| {
+                        failpoint(job.seed);
+                        factory(&mut factories, spec.kind, model)
+                            .and_then(|f| run_with(&job.scenario, spec.comm, f))
+                    }));
+                    let outcome = match run {
+                        Ok(Ok(r)) => Ok(r),
+                        Ok(Err(e)) => Err(format!("{e:#}")),
+                        Err(panic) => {
+                            factories.clear();
+                            let at = PANIC_AT.with(|p| p.borrow_mut().take());
+                            Err(format!(
+                                "panicked at {}: {}",
+                                at.as_deref().unwrap_or("(unknown place)"),
+                                panic_message(panic.as_ref())
+                            ))
+                        }
+                    };
+                    if let Err(e) = &outcome {
+                        bar.suspend(|| {
+                            eprintln!(
+                                "episode failed: {} with {} agents, policy {}, seed {}: {e}",
+                                job.scenario.name,
+                                job.scenario.agents.len(),
+                                rows_meta[job.row].2,
+                                job.seed
+                            )
+                        });
+                    }
+                    if let Ok(mut slot) = results[k].lock() {
+                        *slot = Some(outcome);
+                    }
+                    bar.inc(1);
+                }
+            });
+        }
+    });
+    std::panic::set_hook(previous_hook);
+    bar.finish_and_clear();
+    results
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .map_err(|_| anyhow!("a result slot was poisoned"))
+        })
+        .collect()
+}
+
+/// Test hook: `MURMUR_EVAL_PANIC_SEED=S` makes every episode of seed `S` panic, so that the
+/// tests can check that one panicking episode costs only itself (no input is known to panic).
+fn failpoint(seed: u64) {
+    if let Some(s) = std::env::var_os("MURMUR_EVAL_PANIC_SEED")
+        && s.to_str().and_then(|s| s.parse::<u64>().ok()) == Some(seed)
+    {
+        panic!("MURMUR_EVAL_PANIC_SEED={seed}: failpoint");
+    }
+}
+
+/// The message of a caught panic (`panic!` with a literal or a formatted string).
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = panic.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = panic.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "(no message)".to_string()
+    }
 }
 
 /// One episode in this process, with the same exchange (plan, links, replies of the previous

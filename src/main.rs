@@ -7,6 +7,8 @@ use murmur::{BadInput, eval, report, run};
 use murmur_world::ScenarioOptions;
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 
 #[derive(Parser)]
 #[command(
@@ -106,7 +108,15 @@ fn eval_command(a: EvalArgs) -> Result<()> {
     };
     let out = a.out.unwrap_or_else(eval::default_out);
     let started = std::time::Instant::now();
-    let rows = eval::evaluate(
+    // SIGINT/SIGTERM: finish the episodes in flight, then write what finished (marked
+    // interrupted); a second signal exits at once.
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 130, Arc::clone(&stop))
+            .and_then(|_| signal_hook::flag::register(sig, Arc::clone(&stop)))
+            .with_context(|| format!("installing the handler of signal {sig}"))?;
+    }
+    let evaluation = eval::evaluate(
         &setups,
         &a.policies,
         a.seeds,
@@ -114,7 +124,9 @@ fn eval_command(a: EvalArgs) -> Result<()> {
         &out,
         !a.no_plot,
         a.model.as_deref(),
+        &stop,
     )?;
+    let rows = evaluation.rows;
     let mut table = report::markdown(&rows);
     let likelihood = report::comm_likelihood_markdown(&rows, "circle", 1000);
     if !likelihood.is_empty() {
@@ -138,6 +150,13 @@ fn eval_command(a: EvalArgs) -> Result<()> {
             "model": a.model.as_ref().map(|m| m.display().to_string()),
         },
         "wall_s": started.elapsed().as_secs_f64(),
+        "episodes": {
+            "planned": evaluation.planned,
+            "finished": evaluation.finished,
+            "failed": evaluation.failed.len(),
+        },
+        "interrupted": evaluation.interrupted,
+        "failed": evaluation.failed,
         "rows": rows,
     });
     if !a.no_plot {
@@ -172,6 +191,20 @@ fn eval_command(a: EvalArgs) -> Result<()> {
         md.display(),
         started.elapsed().as_secs_f64()
     );
+    if evaluation.interrupted || !evaluation.failed.is_empty() {
+        return Err(anyhow::anyhow!(
+            "{} of {} episodes finished, {} failed{} (see \"failed\" in {})",
+            evaluation.finished,
+            evaluation.planned,
+            evaluation.failed.len(),
+            if evaluation.interrupted {
+                ", interrupted by a signal"
+            } else {
+                ""
+            },
+            path.display()
+        ));
+    }
     Ok(())
 }
 

@@ -69,11 +69,14 @@ pub fn metrics_of(episodes: &[EpisodeResult]) -> Metrics {
 }
 
 impl Row {
+    /// The row of `episodes`, which ran at `seeds` (the same order); `seed` is the row's
+    /// first planned seed (a failed or unfinished episode leaves a gap in `seeds`).
     pub fn from_episodes(
         scenario: &Scenario,
         policy: &str,
         seed: u64,
         episodes: &[EpisodeResult],
+        seeds: &[u64],
     ) -> Self {
         let m = metrics_of(episodes);
         let radius = scenario.agents.first().map_or(0.0, |a| a.radius);
@@ -114,11 +117,11 @@ impl Row {
                 .collect(),
             episodes: episodes
                 .iter()
-                .enumerate()
-                .map(|(k, e)| {
+                .zip(seeds)
+                .map(|(e, &seed)| {
                     let one = metrics(std::slice::from_ref(&e.outcome));
                     EpisodeRow {
-                        seed: seed + k as u64,
+                        seed,
                         ticks: e.outcome.ticks,
                         sr: one.sr,
                         cr: one.cr,

@@ -261,3 +261,118 @@ fn fig5_heatmap_and_table_iv_are_written_for_talking_policies() {
         "orca does not talk"
     );
 }
+
+fn results(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("results.json")).expect("results.json written");
+    serde_json::from_str(&text).expect("results.json parses")
+}
+
+#[test]
+fn a_panicking_episode_costs_only_itself() {
+    let dir = scratch("panic-isolation");
+    let out = dir.join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .args(["eval", "--scenario", "circle", "--agents", "4"])
+        .args([
+            "--policy",
+            "orca,go-straight",
+            "--seeds",
+            "4",
+            "--no-plot",
+            "--out",
+        ])
+        .arg(&out)
+        .env("MURMUR_EVAL_PANIC_SEED", "2")
+        .output()
+        .expect("spawn murmur");
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains(
+            "episode failed: circle with 4 agents, policy orca, seed 2: panicked at src/eval.rs:"
+        ),
+        "{err}"
+    );
+    assert!(err.contains("6 of 8 episodes finished, 2 failed"), "{err}");
+    let r = results(&out);
+    assert_eq!(r["episodes"]["planned"], 8);
+    assert_eq!(r["episodes"]["finished"], 6);
+    assert_eq!(r["interrupted"], false);
+    let failed = r["failed"].as_array().expect("failed list");
+    assert_eq!(failed.len(), 2);
+    assert!(
+        failed
+            .iter()
+            .all(|f| f["seed"] == 2 && f["scenario"] == "circle")
+    );
+    for row in r["rows"].as_array().expect("rows") {
+        let seeds: Vec<u64> = row["episodes"]
+            .as_array()
+            .expect("episodes")
+            .iter()
+            .map(|e| e["seed"].as_u64().expect("seed"))
+            .collect();
+        assert_eq!(seeds, [0, 1, 3], "{}", row["policy"]);
+        assert_eq!(row["seeds"], 3);
+    }
+}
+
+#[test]
+fn an_interrupted_eval_writes_what_finished() {
+    let dir = scratch("interrupted");
+    let out = dir.join("out");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .args(["eval", "--scenario", "circle", "--agents", "16"])
+        .args(["--policy", "orca", "--seeds", "2000", "--no-plot", "--out"])
+        .arg(&out)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn murmur");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "eval did not stop after SIGINT"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert_eq!(status.code(), Some(1));
+    let r = results(&out);
+    assert_eq!(r["interrupted"], true);
+    let finished = r["episodes"]["finished"].as_u64().expect("finished");
+    assert!(finished > 0 && finished < 2000, "finished {finished}");
+    assert_eq!(r["rows"][0]["seeds"].as_u64(), Some(finished));
+}
+
+/// Seeds on which ORCA's solver (dodgy_2d) used to panic with "min > max, or either was NaN"
+/// (exit 101, no results): narrow 1, 3, 4, 6, 15 (orca) and 1, 6, 8, 10, 14, 15, 19
+/// (orca-intent); obstacles 2, 5, 19 (orca) and 0, 4, 6 (orca-intent), found among seeds 0..19.
+#[test]
+fn orca_runs_the_obstacle_seeds_that_used_to_panic() {
+    let dir = scratch("orca-seeds");
+    for (scenario, seeds) in [("narrow", "20"), ("obstacles", "20")] {
+        let out = dir.join(scenario);
+        let o = Command::new(env!("CARGO_BIN_EXE_murmur"))
+            .args([
+                "eval",
+                "--scenario",
+                scenario,
+                "--policy",
+                "orca,orca-intent",
+            ])
+            .args(["--seed", "0", "--seeds", seeds, "--no-plot", "--out"])
+            .arg(&out)
+            .output()
+            .expect("spawn murmur");
+        assert_eq!(o.status.code(), Some(0), "{scenario}: {}", stderr(&o));
+        let r = results(&out);
+        assert_eq!(r["episodes"]["failed"], 0, "{scenario}");
+        assert_eq!(r["episodes"]["finished"], 40, "{scenario}");
+    }
+}

@@ -78,15 +78,41 @@ impl Draw {
 pub fn builtin(name: &str, o: &ScenarioOptions) -> Result<Scenario, ScenarioError> {
     let radius = o.radius.unwrap_or(DEFAULT_RADIUS);
     let v_pref = o.speed.unwrap_or(DEFAULT_V_PREF);
-    for (flag, v) in [("--radius", radius), ("--speed", v_pref)] {
-        if !(v.is_finite() && v > 0.0) {
-            return Err(ScenarioError::Invalid(format!("{flag} = {v}: must be > 0")));
+    for (flag, v, max, unit) in [
+        ("--radius", radius, super::MAX_RADIUS_M, "m"),
+        ("--speed", v_pref, super::MAX_SPEED_MPS, "m/s"),
+    ] {
+        if !(super::within(v, 0.0, max) && v > 0.0) {
+            return Err(ScenarioError::Invalid(format!(
+                "{flag} = {}: must be > 0 and <= {max} {unit}",
+                super::num(v)
+            )));
         }
     }
-    if let Some(0) = o.agents {
-        return Err(ScenarioError::Invalid(
-            "--agents = 0: must be at least 1".into(),
-        ));
+    if let Some(x) = o.offset
+        && !super::within(x, -super::MAX_COORD_M, super::MAX_COORD_M)
+    {
+        return Err(ScenarioError::Invalid(format!(
+            "--offset = {}: must be finite and within ±{} m",
+            super::num(x),
+            super::MAX_COORD_M
+        )));
+    }
+    // Checked before any scenario allocates its agents (`--agents 10000000000` used to abort
+    // on a 640 GB allocation before validation saw the count).
+    match o.agents {
+        Some(0) => {
+            return Err(ScenarioError::Invalid(
+                "--agents = 0: must be at least 1".into(),
+            ));
+        }
+        Some(n) if n > murmur_protocol::MAX_AGENTS => {
+            return Err(ScenarioError::Invalid(format!(
+                "--agents = {n}: the protocol carries at most {} agents",
+                murmur_protocol::MAX_AGENTS
+            )));
+        }
+        _ => {}
     }
     if o.offset.is_some() && !name.starts_with("pair-") {
         return Err(ScenarioError::Invalid(format!(
@@ -686,8 +712,41 @@ mod tests {
         };
         assert_eq!(
             builtin("circle", &o).unwrap_err().to_string(),
-            "--radius = -0.5: must be > 0"
+            "--radius = -0.5: must be > 0 and <= 1.5 m"
         );
+        // Sizes are checked before anything is allocated, and in f32 as the wire carries them.
+        for (o, msg) in [
+            (
+                ScenarioOptions {
+                    agents: Some(usize::MAX),
+                    ..ScenarioOptions::default()
+                },
+                "--agents = 18446744073709551615: the protocol carries at most 128 agents",
+            ),
+            (
+                ScenarioOptions {
+                    speed: Some(1e308),
+                    ..ScenarioOptions::default()
+                },
+                "--speed = 1e308: must be > 0 and <= 100 m/s",
+            ),
+            (
+                ScenarioOptions {
+                    radius: Some(f64::NAN),
+                    ..ScenarioOptions::default()
+                },
+                "--radius = NaN: must be > 0 and <= 1.5 m",
+            ),
+            (
+                ScenarioOptions {
+                    offset: Some(1e39),
+                    ..ScenarioOptions::default()
+                },
+                "--offset = 1e39: must be finite and within ±250 m",
+            ),
+        ] {
+            assert_eq!(builtin("pair-parallel", &o).unwrap_err().to_string(), msg);
+        }
         let o = ScenarioOptions {
             offset: Some(1.0),
             ..ScenarioOptions::default()

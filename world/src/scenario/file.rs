@@ -178,7 +178,7 @@ radius = 1.0
         let e = err(&GOOD.replace("radius = 0.4", "radius = -0.4"));
         assert_eq!(
             e,
-            "scenario file t.toml: agents[0].radius = -0.4: must be > 0"
+            "scenario file t.toml: agents[0].radius = -0.4: must be > 0 and <= 1.5 m"
         );
         let e = err(&GOOD.replace("start = [6.0, 1.0]", "start = [0.2, 0.1]"));
         assert!(

@@ -13,6 +13,35 @@ use murmur_protocol::{MAX_AGENTS, MAX_TICKS};
 use serde::{Deserialize, Serialize};
 
 pub use builtin::{BUILTIN_NAMES, ScenarioOptions, builtin};
+
+/// Largest |coordinate| (metres) of any start, goal or obstacle point. The occupancy grid
+/// (0.1 m cells) spans the obstacles' bounding box, so ±250 m bounds it by 5 000 × 5 000 cells
+/// (25 MB), and `f32` observations still resolve 0.03 mm there. Without a bound a 1e5 m
+/// obstacle asked for a 1.1 TB grid, and a 1e308 m wall overflowed the grid size, invisible to
+/// sensing while it still collided.
+pub const MAX_COORD_M: f64 = 250.0;
+/// Largest robot radius, metres (a robot larger than its own 3 m crop cannot see its edge).
+pub const MAX_RADIUS_M: f64 = 1.5;
+/// Largest preferred speed, m/s: 100 m per tick of 0.1 s already crosses any map at once.
+pub const MAX_SPEED_MPS: f64 = 100.0;
+/// Largest episode limit, ticks (200 times the paper's 500; the trajectories of 128 agents
+/// over it take about 1.6 GB, past which memory, not the limit, would stop the run).
+pub const MAX_EPISODE_TICKS: u32 = 100_000;
+
+/// A number as an error message should show it: plain, or in exponent form when huge or tiny
+/// (`1e308` rather than 309 digits).
+pub fn num(x: f64) -> String {
+    if x != 0.0 && x.is_finite() && !(1e-4..1e9).contains(&x.abs()) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
+/// `x` is finite and within `lo..=hi`, also after the `f32` rounding of the wire protocol.
+pub fn within(x: f64, lo: f64, hi: f64) -> bool {
+    x.is_finite() && (x as f32).is_finite() && x >= lo && x <= hi
+}
 pub use file::{from_toml_file, from_toml_str};
 
 /// One robot's task.
@@ -76,23 +105,49 @@ impl Scenario {
                 "agents: {n} agents, but the protocol carries at most {MAX_AGENTS}"
             ));
         }
-        if self.max_ticks == 0 {
-            return bad("max_ticks = 0: must be > 0".into());
+        if self.max_ticks == 0 || self.max_ticks > MAX_EPISODE_TICKS {
+            return bad(format!(
+                "max_ticks = {}: must be in 1..={MAX_EPISODE_TICKS}",
+                self.max_ticks
+            ));
         }
         for (i, s) in self.obstacles.iter().enumerate() {
-            s.validate(&format!("obstacles[{i}]"))
-                .map_err(ScenarioError::Invalid)?;
+            let field = format!("obstacles[{i}]");
+            s.validate(&field).map_err(ScenarioError::Invalid)?;
+            let (lo, hi) = s.bounds();
+            if ![lo.x, lo.y, hi.x, hi.y]
+                .iter()
+                .all(|&c| within(c, -MAX_COORD_M, MAX_COORD_M))
+            {
+                return bad(format!(
+                    "{field}: spans [{}, {}] to [{}, {}]; every point must lie within ±{MAX_COORD_M} m",
+                    num(lo.x),
+                    num(lo.y),
+                    num(hi.x),
+                    num(hi.y)
+                ));
+            }
         }
         for (i, a) in self.agents.iter().enumerate() {
-            if !(a.radius.is_finite() && a.radius > 0.0) {
-                return bad(format!("agents[{i}].radius = {}: must be > 0", a.radius));
+            if !(within(a.radius, 0.0, MAX_RADIUS_M) && a.radius > 0.0) {
+                return bad(format!(
+                    "agents[{i}].radius = {}: must be > 0 and <= {MAX_RADIUS_M} m",
+                    num(a.radius)
+                ));
             }
-            if !(a.v_pref.is_finite() && a.v_pref > 0.0) {
-                return bad(format!("agents[{i}].v_pref = {}: must be > 0", a.v_pref));
+            if !(within(a.v_pref, 0.0, MAX_SPEED_MPS) && a.v_pref > 0.0) {
+                return bad(format!(
+                    "agents[{i}].v_pref = {}: must be > 0 and <= {MAX_SPEED_MPS} m/s",
+                    num(a.v_pref)
+                ));
             }
             for (field, p) in [("start", a.start), ("goal", a.goal)] {
-                if !p.iter().all(|x| x.is_finite()) {
-                    return bad(format!("agents[{i}].{field} = {p:?}: must be finite"));
+                if !p.iter().all(|&x| within(x, -MAX_COORD_M, MAX_COORD_M)) {
+                    return bad(format!(
+                        "agents[{i}].{field} = [{}, {}]: must be finite and within ±{MAX_COORD_M} m",
+                        num(p[0]),
+                        num(p[1])
+                    ));
                 }
                 for (k, s) in self.obstacles.iter().enumerate() {
                     let clearance = s.signed_distance(v2(p)) - a.radius;
@@ -205,10 +260,35 @@ mod tests {
     fn radius_speed_and_count_are_checked() {
         let mut s = Scenario::custom("t", vec![a([0.0, 0.0], [5.0, 0.0])], vec![]);
         s.agents[0].radius = 0.0;
-        assert_eq!(err(&s), "agents[0].radius = 0: must be > 0");
+        assert_eq!(err(&s), "agents[0].radius = 0: must be > 0 and <= 1.5 m");
         s.agents[0].radius = 0.5;
         s.agents[0].v_pref = -1.0;
-        assert_eq!(err(&s), "agents[0].v_pref = -1: must be > 0");
+        assert_eq!(err(&s), "agents[0].v_pref = -1: must be > 0 and <= 100 m/s");
+        // Finite in f64 but not in f32 (the wire's type): refused.
+        s.agents[0].v_pref = 1e39;
+        assert_eq!(
+            err(&s),
+            "agents[0].v_pref = 1e39: must be > 0 and <= 100 m/s"
+        );
+        s.agents[0].v_pref = 1.0;
+        s.agents[0].goal = [1e308, 0.0];
+        assert_eq!(
+            err(&s),
+            "agents[0].goal = [1e308, 0]: must be finite and within ±250 m"
+        );
+        s.agents[0].goal = [5.0, 0.0];
+        s.max_ticks = u32::MAX;
+        assert_eq!(err(&s), "max_ticks = 4294967295: must be in 1..=100000");
+        s.max_ticks = 500;
+        s.obstacles = vec![Shape::Rect {
+            center: [0.0, 10.0],
+            size: [1e5, 1.0],
+        }];
+        assert_eq!(
+            err(&s),
+            "obstacles[0]: spans [-50000, 9.5] to [50000, 10.5]; every point must lie within ±250 m"
+        );
+        s.obstacles.clear();
         let many = (0..MAX_AGENTS + 1)
             .map(|k| a([3.0 * k as f64, 0.0], [3.0 * k as f64, 5.0]))
             .collect();
