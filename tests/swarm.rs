@@ -216,6 +216,7 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "cycle_share_p99",
     "cpu",
     "wall_s",
+    "refused",
 ];
 
 /// (a) Lockstep ORCA over processes = the in-process runner, every tick, exactly.
@@ -253,7 +254,7 @@ fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
         .collect();
     want.sort();
     assert_eq!(keys, want, "summary.json keys");
-    for k in ["sent", "answered", "dropped", "timed_out"] {
+    for k in ["sent", "answered", "dropped", "timed_out", "gone"] {
         assert!(s["requests"][k].is_u64(), "requests.{k}");
     }
     for k in ["observations", "requests", "replies", "total", "broadcast"] {
@@ -615,4 +616,171 @@ fn h_bad_input_exits_2_naming_the_field_and_spawns_nothing() {
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o.stderr).contains("/nonexistent/run"));
+}
+
+/// (i) A peer killed in lockstep costs nothing: the world announces it gone, requests to it
+/// return at once as `gone` (they used to wait out the 2 s lockstep deadline every tick: this
+/// run took 259 s), and every request is counted exactly once.
+#[test]
+fn i_a_dead_peer_in_lockstep_costs_nothing() {
+    let run = run_id("i");
+    let out = out_dir(&run);
+    let started = Instant::now();
+    let o = murmur_run(
+        &run,
+        &out,
+        &[
+            "--scenario",
+            "circle",
+            "--agents",
+            "8",
+            "--policy",
+            "orca-intent",
+            "--comm",
+            "selective",
+            "--mode",
+            "lockstep",
+            "--kill-agent",
+            "3@100",
+        ],
+    );
+    let wall = started.elapsed();
+    assert_ok(&o, "murmur run --kill-agent 3@100 (lockstep)");
+    assert!(wall < Duration::from_secs(15), "took {wall:?}");
+    let s = summary(&out);
+    let r = &s["requests"];
+    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("requests.{k}"));
+    assert!(
+        n("gone") > 0,
+        "requests to the dead peer counted as gone: {r}"
+    );
+    assert_eq!(n("timed_out"), 0, "nothing waited out its deadline: {r}");
+    assert_eq!(
+        n("sent"),
+        n("answered") + n("dropped") + n("timed_out") + n("gone")
+    );
+    assert_eq!(s["faults"]["agents_crashed"], 1);
+    assert!(processes_of(&run).is_empty(), "processes of the run left");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Open descriptors of process `pid`.
+fn fd_count(pid: u32) -> usize {
+    std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |d| d.count())
+}
+
+/// (j) A rogue process of the same user floods agent 0's message service with garbage
+/// requests (wrong versions, its own id, ids outside the swarm, thousands of made-up
+/// requesters): the run finishes, the garbage is counted as refused, and agent 0's
+/// descriptors stay bounded (made-up ids once cost one event service each).
+#[test]
+fn j_garbage_requests_from_a_rogue_process_are_refused_and_cost_nothing() {
+    let run = run_id("j");
+    let out = out_dir(&run);
+    let mut world = Command::new(world_bin())
+        .args([
+            "--scenario",
+            "circle",
+            "--agents",
+            "4",
+            "--policy",
+            "orca-intent",
+            "--comm",
+            "selective",
+            "--mode",
+            "realtime",
+            "--run-id",
+            &run,
+        ])
+        .arg("--out")
+        .arg(&out)
+        .arg("--agent-bin")
+        .arg(agent_bin())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let cfg = mipc::config(4);
+    let rid = RunId::new(&run).unwrap();
+    let node = mipc::node("rogue", &cfg).unwrap();
+    let name = mipc::service_name(&rid.msg(0)).unwrap();
+    let until = Instant::now() + Duration::from_secs(20);
+    let service = loop {
+        if let Ok(s) = node
+            .service_builder(&name)
+            .request_response::<murmur_protocol::MsgRequest, murmur_protocol::MsgReply>()
+            .open()
+        {
+            break s;
+        }
+        assert!(
+            Instant::now() < until,
+            "agent 0's message service did not appear"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let client = service.client_builder().create().unwrap();
+    let wake = node
+        .service_builder(&name)
+        .event()
+        .open()
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let agent0 = processes_of(&run)
+        .into_iter()
+        .find(|&p| {
+            std::fs::read(format!("/proc/{p}/cmdline"))
+                .is_ok_and(|c| String::from_utf8_lossy(&c).contains("--id\u{0}0\u{0}"))
+        })
+        .expect("agent 0's process");
+    let fds_before = fd_count(agent0);
+    let mut sent = 0u32;
+    let mut max_fds = fds_before;
+    let flood_until = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < flood_until && sent < 20_000 {
+        let k = sent;
+        let request = murmur_protocol::MsgRequest {
+            version: if k.is_multiple_of(7) {
+                99
+            } else {
+                murmur_protocol::PROTOCOL_VERSION
+            },
+            requester: match k % 3 {
+                0 => 0,            // the server's own id
+                1 => 4 + k,        // made-up ids beyond the swarm
+                _ => u32::MAX - k, // huge ids
+            },
+            tick: k,
+        };
+        // Pending responses that nobody answers fill the client's buffer; drop them.
+        if let Ok(p) = client.send_copy(request) {
+            drop(p);
+        }
+        let _ = wake.notify();
+        sent += 1;
+        if sent.is_multiple_of(500) {
+            max_fds = max_fds.max(fd_count(agent0));
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    drop(client);
+    drop(wake);
+    drop(service);
+    drop(node);
+    let status = wait_for(&mut world, Duration::from_secs(120), "murmur-world");
+    assert!(status.success(), "the run finished: {status:?}");
+    let s = summary(&out);
+    let refused = s["refused"]["requests"].as_u64().expect("refused.requests");
+    assert!(
+        refused > 0,
+        "garbage requests counted as refused ({sent} sent)"
+    );
+    assert!(
+        max_fds <= fds_before + 16,
+        "agent 0's descriptors grew from {fds_before} to {max_fds} under {sent} garbage requests"
+    );
+    assert!(processes_of(&run).is_empty(), "processes of the run left");
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -117,20 +117,32 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
         (rate - 0.3).abs() < 0.06,
         "dropped {dropped} of {sent} = {rate}"
     );
-    // In lockstep a dropped request is answered by a marker and counted as timed out at once.
-    let timed_out = s["requests"]["timed_out"]
-        .as_f64()
-        .expect("requests.timed_out");
+    // In lockstep a dropped request is answered by a marker at once: the requesters count
+    // exactly what the servers dropped as `dropped`, and nothing waits out its deadline.
+    let r = &s["requests"];
+    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("requests.{k}"));
+    // The servers' own count (faults.replies_dropped) can only be lower: an agent that has
+    // arrived keeps serving but publishes no more actions, so its last drops are never
+    // reported (4 of 4352 in one run).
     assert!(
-        timed_out >= dropped,
-        "every dropped reply counts as timed out: {timed_out} < {dropped}"
+        n("dropped") as f64 >= dropped && n("dropped") as f64 <= 1.01 * dropped,
+        "requesters saw {} drops, the servers reported {dropped}",
+        n("dropped")
     );
-    // Besides the dropped ones almost nothing times out in lockstep (a request to a peer whose
-    // service is momentarily full counts too).
+    // Each request counted once (the world refuses actions whose counters do not add up).
+    assert_eq!(
+        n("sent"),
+        n("answered") + n("dropped") + n("timed_out") + n("gone"),
+        "{r}"
+    );
+    // A request to a peer whose service is momentarily full would count as gone.
     assert!(
-        timed_out - dropped <= sent * 0.001,
-        "{timed_out} timed out, {dropped} dropped"
+        n("timed_out") + n("gone") <= (sent * 0.001) as u64,
+        "{} timed out, {} gone",
+        n("timed_out"),
+        n("gone")
     );
+    assert_eq!(s["refused"]["actions"], serde_json::json!({}));
     assert!(f(&s, "ticks") > 0.0);
 }
 

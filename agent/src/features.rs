@@ -546,20 +546,20 @@ mod tests {
         );
         let mut nan = worked_example();
         nan.ego.goal[1] = f32::NAN;
+        // Non-finite values are refused by the observation's own validation, before any
+        // feature is computed.
         assert_eq!(
             Features::from_observation(&nan),
-            Err(FeatureError::EgoNotFinite { field: "goal" })
+            Err(FeatureError::Observation(ObservationError::NotFinite(
+                "ego.goal"
+            )))
         );
         let mut inf = worked_example();
         inf.neighbors[0].velocity[0] = f32::INFINITY;
-        assert_eq!(
+        assert!(matches!(
             Features::from_observation(&inf),
-            Err(FeatureError::NeighborNotFinite {
-                index: 0,
-                id: 9,
-                field: "velocity"
-            })
-        );
+            Err(FeatureError::Observation(ObservationError::NotFinite(_)))
+        ));
         // Garbage past neighbor_count is ignored.
         let mut tail = worked_example();
         tail.neighbors[5].position[0] = f32::NAN;

@@ -134,9 +134,30 @@ impl TeacherBatch {
     }
 
     /// The teacher's action index for every observation, in order; [`STAND_STILL`] for agents
-    /// whose episode is over.
+    /// whose episode is over. The argmax of [`TeacherBatch::targets`].
     pub fn labels(&mut self, observations: &[&Observation]) -> Result<Vec<u8>, PolicyError> {
-        let mut labels = vec![STAND_STILL; observations.len()];
+        Ok(self
+            .targets(observations)?
+            .iter()
+            .map(|t| argmax(t) as u8)
+            .collect())
+    }
+
+    /// The teacher's distribution over the 27 actions for every observation: GA3C-CADRL's
+    /// softmax moved onto the 27 (its 11 actions are among them; the other 16 get 0), or all
+    /// of the mass on ORCA's (or, for finished agents, on "stand still"). The soft targets of
+    /// distillation: they tell the student how much the teacher preferred each alternative,
+    /// which a single label does not.
+    pub fn targets(
+        &mut self,
+        observations: &[&Observation],
+    ) -> Result<Vec<[f32; NUM_ACTIONS]>, PolicyError> {
+        let one_hot = |k: u8| {
+            let mut t = [0.0f32; NUM_ACTIONS];
+            t[usize::from(k)] = 1.0;
+            t
+        };
+        let mut targets = vec![one_hot(STAND_STILL); observations.len()];
         let mut to_network = Vec::new();
         self.inputs.clear();
         for (k, obs) in observations.iter().enumerate() {
@@ -148,7 +169,7 @@ impl TeacherBatch {
                 while self.orcas.len() <= id {
                     self.orcas.push(Orca::new(self.orcas.len() as u32));
                 }
-                labels[k] = orca_label(&mut self.orcas[id], obs)?;
+                targets[k] = one_hot(orca_label(&mut self.orcas[id], obs)?);
             } else {
                 to_network.push(k);
                 self.inputs.extend_from_slice(&ga3c::network_input(obs));
@@ -157,10 +178,14 @@ impl TeacherBatch {
         if !to_network.is_empty() {
             let probs = self.network.probabilities_batch(&self.inputs)?;
             for (&k, p) in to_network.iter().zip(&probs) {
-                labels[k] = ga3c_action(argmax(p));
+                let mut t = [0.0f32; NUM_ACTIONS];
+                for (a, &pa) in p.iter().enumerate() {
+                    t[usize::from(ga3c_action(a))] += pa;
+                }
+                targets[k] = t;
             }
         }
-        Ok(labels)
+        Ok(targets)
     }
 }
 

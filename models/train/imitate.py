@@ -11,8 +11,11 @@ checkpoints (the same format as train.py, so `train.py --init-from` fine-tunes w
 
 Method (also in the model card):
   * Teacher: `murmur_agent::teacher` in Rust, labelled for every row of a batch with one
-    GA3C-CADRL network call per tick (`BatchEnv.teacher_actions`): GA3C-CADRL in open space, ORCA
-    within `switch_distance` of an obstacle, always one of the 27 actions.
+    GA3C-CADRL network call per tick (`BatchEnv.teacher_targets`): GA3C-CADRL in open space, ORCA
+    within `switch_distance` of an obstacle, always over the 27 actions. The student matches the
+    teacher's whole distribution (soft cross-entropy: GA3C-CADRL's softmax on its 11 actions,
+    one-hot for ORCA), not only its argmax: a first run on argmax labels alone plateaued at a
+    cross-entropy of 1.2-1.4 (accuracy about 0.5) after 80 iterations.
   * DAgger: at every tick every active agent executes the teacher's action with probability
     beta, else the student's argmax (its deployment action, with hard links p_link > 0.5).
     beta decays geometrically per iteration. EVERY visited state is labelled with the teacher's
@@ -78,19 +81,20 @@ class Args:
     max_ticks: int = 500
     switch_distance: float = 1.0  # teacher: ORCA within this distance of an obstacle (m)
     rollout: int = 32  # ticks per iteration
+    window: int = 8  # ticks per training minibatch (plus the tick before, for the messages)
     beta0: float = 1.0  # probability of executing the teacher's action, first iteration
-    beta_decay: float = 0.97  # per iteration
+    beta_decay: float = 0.98  # per iteration
     beta_min: float = 0.0
     buffer_iters: int = 40  # iterations kept in the aggregated data set
-    train_steps: int = 16  # optimiser steps per iteration, one (iteration, group) chunk each:
-    # every group's newest chunk, then random ones from the aggregate
-    lr: float = 5e-4
+    train_steps: int = 48  # optimiser steps per iteration, one window of one (iteration, group)
+    # chunk each: every group's newest chunk first, then random ones from the aggregate
+    lr: float = 7e-4
     link_cost: float = 0.02  # per unit of p_link, per valid link
     max_grad_norm: float = 1.0
     link_threshold: float = 0.5
     total_steps: float = 2e7  # agent-steps collected
     max_iters: int = 0  # 0 = until total_steps
-    window: int = 200  # episodes in the rolling metrics
+    episodes_window: int = 200  # episodes in the rolling metrics
     ckpt_minutes: float = 8.0
     ckpt_every: int = 50  # iterations
     keep_ckpts: int = 3
@@ -99,7 +103,7 @@ class Args:
 
 
 SMOKE = dict(groups="2:free+crossing;4:circle", rollout=8, max_iters=4, buffer_iters=3, train_steps=3,
-             max_ticks=12, ckpt_every=2, plot_every=2, window=20)
+             max_ticks=12, ckpt_every=2, plot_every=2, episodes_window=20, window=4)
 
 CSV_FIELDS = [
     "update", "agent_steps", "wall_s", "stage", "agents", "episodes", "ep_return", "sr", "cr", "tr", "ncr",
@@ -153,7 +157,7 @@ def main(argv=None):
     net = Net(SIZES[args.size])
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
     st = dict(update=0, global_step=0, stage=0, stage_step=0, wall=0.0, episodes=0, phase="dagger")
-    window = deque(maxlen=args.window)
+    window = deque(maxlen=args.episodes_window)
     if ck is not None:
         net.load_state_dict(ck["net"])
         opt.load_state_dict(ck["opt"])
@@ -225,6 +229,7 @@ def main(argv=None):
             PREV_OK = torch.zeros(T, N, dtype=torch.bool)
             ACTIVE = torch.zeros(T, N, dtype=torch.bool)
             LABEL = torch.zeros(T, N, dtype=torch.long)
+            TARGET = torch.zeros(T, N, 27)
             KMAX = 1
             o = obs[g]
             for t in range(T):
@@ -238,9 +243,11 @@ def main(argv=None):
                 k = max(1, int(o["nbr_count"].max()))
                 KMAX = max(KMAX, k)
                 t0 = time.time()
-                label = torch.from_numpy(env.teacher_actions(switch_distance=args.switch_distance))
+                target = torch.from_numpy(env.teacher_targets(switch_distance=args.switch_distance))
+                label = target.argmax(1)
                 prof["teacher"] += time.time() - t0
                 LABEL[t] = label
+                TARGET[t] = target
                 t0 = time.time()
                 with torch.no_grad():
                     enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
@@ -266,7 +273,7 @@ def main(argv=None):
                 finished += env.pop_episodes()
             obs[g] = o
             last_x[g] = X[T].clone()
-            chunk.append(dict(X=X, NB=NB, PREV_OK=PREV_OK, ACTIVE=ACTIVE, LABEL=LABEL, K=KMAX))
+            chunk.append(dict(X=X, NB=NB, PREV_OK=PREV_OK, ACTIVE=ACTIVE, TARGET=TARGET, K=KMAX))
         buffer.append(chunk)
 
         # ---- imitation update: one optimiser step per (iteration, group) chunk; first every
@@ -278,10 +285,12 @@ def main(argv=None):
                   for _ in range(max(0, args.train_steps - len(picks)))]
         for b, g in picks:
             c = buffer[b][g]
-            n_act = int(c["ACTIVE"].sum())
+            t0w = random.randrange(max(1, T - args.window + 1))
+            w = min(args.window, T)
+            n_act = int(c["ACTIVE"][t0w:t0w + w].sum())
             if n_act == 0:
                 continue
-            ce, cost = imitation_loss(net, c)
+            ce, cost = imitation_loss(net, c, t0w, w)
             opt.zero_grad()
             ((ce + args.link_cost * cost) / n_act).backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
@@ -340,11 +349,14 @@ def main(argv=None):
     print(f"done: {st['update']} iterations, {st['global_step']:,} agent-steps, {st['wall'] / 60:.1f} min")
 
 
-def imitation_loss(net: Net, c: dict):
-    """Summed cross-entropy to the teacher's labels over the chunk's active rows, and the summed
-    relaxed link cost (p_link over valid links). Messages of tick t come from each neighbour's
-    observation at t-1, recomputed in this forward pass (as train.py's PPO update)."""
-    X, NB, PREV_OK, ACTIVE, LABEL, k = c["X"], c["NB"], c["PREV_OK"], c["ACTIVE"], c["LABEL"], c["K"]
+def imitation_loss(net: Net, c: dict, t0: int, w: int):
+    """Summed soft cross-entropy to the teacher's distribution over the active rows of ticks
+    t0..t0+w of a chunk, and the summed relaxed link cost (p_link over valid links). Messages of
+    tick t come from each neighbour's observation at t-1, recomputed in this forward pass (as
+    train.py's PPO update), so the window encodes w + 1 ticks."""
+    X = c["X"][t0:t0 + w + 1]
+    NB, PREV_OK, ACTIVE, TARGET = (c[key][t0:t0 + w] for key in ("NB", "PREV_OK", "ACTIVE", "TARGET"))
+    k = c["K"]
     T, N = ACTIVE.shape
     enc, msg, link_logits, nbr, mask = net.encode(X.reshape(-1, FLAT_LEN), k, skip_empty=True)
     E = enc.shape[1]
@@ -361,7 +373,7 @@ def imitation_loss(net: Net, c: dict):
     bias = torch.where(base, log_p.clamp(min=-30.0), torch.zeros_like(log_p))
     logits = net.actor_logits(enc, nbr, m_nb, base.float(), bias)
     act = ACTIVE.reshape(-1)
-    ce = F.cross_entropy(logits[act], LABEL.reshape(-1)[act], reduction="sum")
+    ce = -(TARGET.reshape(T * N, -1)[act] * F.log_softmax(logits[act], dim=-1)).sum()
     cost = (log_p.exp() * (base & act[:, None])).sum()
     return ce, cost
 

@@ -25,6 +25,8 @@
 //!    `world/actions`). Agents whose episode is over publish nothing but keep serving.
 //!    Lockstep: the world waits for every active live agent's action; realtime: until the cycle
 //!    deadline. A missing action means the agent keeps still this tick (a deadline miss).
+//!    When agents crash or are killed, the world publishes `Control{PeersGone}` with the
+//!    whole set before the next tick's observations, and agents stop asking them.
 //! 3. **End.** The world publishes `Control{Shutdown}` and notifies `control`; agents exit.
 //!    An agent also exits by itself within 2 s when the world's node is dead (checked
 //!    whenever no observation came for 250 ms) or its parent process changed.
@@ -38,8 +40,9 @@ pub mod wire;
 pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
 pub use names::{RunId, RunIdError};
 pub use wire::{
-    Action, AgentStatus, Control, ControlKind, EgoState, MsgReply, MsgRequest, Neighbor,
-    Observation, ObservationError, READY_TICK, REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE,
+    Action, ActionError, AgentStatus, Control, ControlKind, EgoState, MAX_MESSAGE_ABS,
+    MAX_OBSERVED_TICK, MsgReply, MsgRequest, Neighbor, Observation, ObservationError, READY_TICK,
+    REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
 };
 
 /// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here
@@ -52,7 +55,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 }
 
 /// Bumped on every change of a wire type's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Most neighbours one observation carries (nearest first).
 pub const MAX_NEIGHBORS: usize = 32;

@@ -1,7 +1,7 @@
 //! Fixed-size payloads (DESIGN §3). Plain `#[repr(C)]` data: no pointers, no padding surprises
 //! (sizes are asserted at compile time), so the same bytes can live in shared memory.
 
-use crate::{MAP_LEN, MAX_NEIGHBORS, MSG_DIM, PROTOCOL_VERSION};
+use crate::{MAP_LEN, MAX_AGENTS, MAX_NEIGHBORS, MSG_DIM, PROTOCOL_VERSION};
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
 
@@ -125,7 +125,20 @@ pub enum ObservationError {
     NeighborCount(u32),
     #[error("status = {0} is not a known agent status")]
     Status(u32),
+    #[error("neighbors[{index}].id = {id}: not another agent of a swarm of at most {MAX_AGENTS}")]
+    NeighborId { index: usize, id: u32 },
+    #[error("{0} is not finite")]
+    NotFinite(&'static str),
+    #[error("tick = {0} is beyond {MAX_OBSERVED_TICK}")]
+    Tick(u32),
+    #[error("agent_id = {found} on the observation service of agent {expected}")]
+    AgentId { found: u32, expected: u32 },
 }
+
+/// Largest tick an observation may carry: no episode runs that long (the world's own limit is
+/// far lower), and a rogue sample with a huge tick would otherwise make an agent, which only
+/// acts on ticks newer than its last, ignore every later observation.
+pub const MAX_OBSERVED_TICK: u32 = 10_000_000;
 
 impl Observation {
     /// Checks what a receiver must not take on trust: the version and the counts.
@@ -140,6 +153,46 @@ impl Observation {
             return Err(ObservationError::NeighborCount(self.neighbor_count));
         }
         AgentStatus::from_u32(self.status).ok_or(ObservationError::Status(self.status))?;
+        if self.tick > MAX_OBSERVED_TICK {
+            return Err(ObservationError::Tick(self.tick));
+        }
+        let e = &self.ego;
+        let finite = |xs: &[f32]| xs.iter().all(|x| x.is_finite());
+        for (name, ok) in [
+            ("ego.position", finite(&e.position)),
+            ("ego.velocity", finite(&e.velocity)),
+            ("ego.goal", finite(&e.goal)),
+            (
+                "ego.heading/radius/v_pref",
+                finite(&[e.heading, e.radius, e.v_pref, e.initial_goal_distance]),
+            ),
+        ] {
+            if !ok {
+                return Err(ObservationError::NotFinite(name));
+            }
+        }
+        for (index, n) in self.neighbors().iter().enumerate() {
+            if n.id as usize >= MAX_AGENTS || n.id == self.agent_id {
+                return Err(ObservationError::NeighborId { index, id: n.id });
+            }
+            if !(finite(&n.position) && finite(&n.velocity) && n.radius.is_finite()) {
+                return Err(ObservationError::NotFinite(
+                    "a neighbour's position/velocity/radius",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// [`Observation::validate`], and addressed to agent `agent`.
+    pub fn validate_for(&self, agent: u32) -> Result<(), ObservationError> {
+        self.validate()?;
+        if self.agent_id != agent {
+            return Err(ObservationError::AgentId {
+                found: self.agent_id,
+                expected: agent,
+            });
+        }
         Ok(())
     }
 
@@ -174,9 +227,27 @@ pub struct Action {
     pub comm_us: u32,
     /// Neighbours this agent could have asked this tick (what broadcast would send).
     pub neighbors_observed: u16,
+    /// Requests the policy made this tick: `requests_answered + requests_dropped +
+    /// requests_timed_out + requests_gone`, each request counted in exactly one of them.
     pub requests_sent: u16,
+    /// A reply came back in time (with a message, or [`REPLY_EMPTY`] on a first tick).
     pub requests_answered: u16,
+    /// Lockstep only: the peer answered with the [`REPLY_DROPPED`] marker (fault injection).
+    pub requests_dropped: u16,
+    /// Nothing came back before the comm deadline (in realtime this includes dropped ones:
+    /// the requester cannot tell them apart).
     pub requests_timed_out: u16,
+    /// Not sent: the world said the peer is gone (crashed or killed), or its service refused
+    /// the request.
+    pub requests_gone: u16,
+    /// Of the timed-out requests, those whose reply came but failed [`MsgReply::check`].
+    pub replies_invalid: u16,
+    /// Requests this agent's server refused since its previous action (wrong version,
+    /// requester id out of range or its own).
+    pub requests_refused: u16,
+    /// Observations this agent refused since its previous action
+    /// ([`Observation::validate`]): dropped, never decided on.
+    pub observations_refused: u32,
     /// Requests this agent's server answered / deliberately dropped (fault injection) since
     /// its previous action.
     pub replies_served: u16,
@@ -184,6 +255,83 @@ pub struct Action {
     /// Round trip of each answered request this tick, microseconds (first
     /// `requests_answered` entries), so the world can build the swarm's latency histogram.
     pub rtt_us: [u32; MAX_NEIGHBORS],
+}
+
+/// Why an action from an agent process was refused (counted and dropped by the world).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ActionError {
+    #[error("protocol version {0}")]
+    Version(u32),
+    #[error("agent_id {found} on the action service of agent {expected}")]
+    AgentId { found: u32, expected: u32 },
+    #[error("speed {speed} or turn {turn} is not finite")]
+    Command { speed: f32, turn: f32 },
+    #[error(
+        "requests do not add up: sent {sent} != answered {answered} + dropped {dropped} + timed out {timed_out} + gone {gone}"
+    )]
+    Counters {
+        sent: u16,
+        answered: u16,
+        dropped: u16,
+        timed_out: u16,
+        gone: u16,
+    },
+    #[error("replies_invalid {0} exceeds requests_timed_out {1}")]
+    Invalid(u16, u16),
+}
+
+impl ActionError {
+    /// A short name per cause, for the counters of summary.json.
+    pub fn cause(&self) -> &'static str {
+        match self {
+            ActionError::Version(_) => "version",
+            ActionError::AgentId { .. } => "agent_id",
+            ActionError::Command { .. } => "command",
+            ActionError::Counters { .. } => "counters",
+            ActionError::Invalid(..) => "replies_invalid",
+        }
+    }
+}
+
+impl Action {
+    /// Checks an action received on agent `agent`'s action service before the world uses it.
+    pub fn check(&self, agent: u32) -> Result<(), ActionError> {
+        if self.version != PROTOCOL_VERSION {
+            return Err(ActionError::Version(self.version));
+        }
+        if self.agent_id != agent {
+            return Err(ActionError::AgentId {
+                found: self.agent_id,
+                expected: agent,
+            });
+        }
+        if !(self.speed.is_finite() && self.turn.is_finite()) {
+            return Err(ActionError::Command {
+                speed: self.speed,
+                turn: self.turn,
+            });
+        }
+        let parts = u32::from(self.requests_answered)
+            + u32::from(self.requests_dropped)
+            + u32::from(self.requests_timed_out)
+            + u32::from(self.requests_gone);
+        if parts != u32::from(self.requests_sent) {
+            return Err(ActionError::Counters {
+                sent: self.requests_sent,
+                answered: self.requests_answered,
+                dropped: self.requests_dropped,
+                timed_out: self.requests_timed_out,
+                gone: self.requests_gone,
+            });
+        }
+        if self.replies_invalid > self.requests_timed_out {
+            return Err(ActionError::Invalid(
+                self.replies_invalid,
+                self.requests_timed_out,
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The `tick` of the Action an agent publishes once its ports are up: "ready".
@@ -204,7 +352,12 @@ impl Action {
             neighbors_observed: 0,
             requests_sent: 0,
             requests_answered: 0,
+            requests_dropped: 0,
             requests_timed_out: 0,
+            requests_gone: 0,
+            replies_invalid: 0,
+            requests_refused: 0,
+            observations_refused: 0,
             replies_served: 0,
             replies_dropped: 0,
             rtt_us: [0; MAX_NEIGHBORS],
@@ -250,6 +403,77 @@ impl Default for MsgReply {
     }
 }
 
+/// Largest |value| a message float may have. The learned policy's messages are tanh outputs in
+/// [−1, 1] and orca-intent's are velocities of a few m/s; anything beyond is garbage, and a
+/// NaN would reach the network (whose argmax then silently picks action 0).
+pub const MAX_MESSAGE_ABS: f32 = 1e4;
+
+/// Why a received reply was refused (counted and dropped, never acted on).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ReplyError {
+    #[error("protocol version {0}")]
+    Version(u32),
+    #[error("sender {found} answered a request to {asked}")]
+    Sender { found: u32, asked: u32 },
+    #[error("valid = {0} is not 0, 1 or 2")]
+    Valid(u32),
+    #[error("message of tick {tick} answers a request of tick {request}")]
+    Tick { tick: u32, request: u32 },
+    #[error("message[{index}] = {value} is not finite within ±{MAX_MESSAGE_ABS}")]
+    Message { index: usize, value: f32 },
+}
+
+impl ReplyError {
+    /// A short name per cause, for the counters of summary.json.
+    pub fn cause(&self) -> &'static str {
+        match self {
+            ReplyError::Version(_) => "version",
+            ReplyError::Sender { .. } => "sender",
+            ReplyError::Valid(_) => "valid",
+            ReplyError::Tick { .. } => "tick",
+            ReplyError::Message { .. } => "message",
+        }
+    }
+}
+
+impl MsgReply {
+    /// Checks a reply from `asked` to a request of `request_tick` before anything is taken
+    /// from it; on success, its `valid` value ([`REPLY_MESSAGE`], [`REPLY_EMPTY`] or
+    /// [`REPLY_DROPPED`]). A message must be of an earlier tick (DESIGN §2) and finite.
+    pub fn check(&self, asked: u32, request_tick: u32) -> Result<u32, ReplyError> {
+        if self.version != PROTOCOL_VERSION {
+            return Err(ReplyError::Version(self.version));
+        }
+        if self.sender != asked {
+            return Err(ReplyError::Sender {
+                found: self.sender,
+                asked,
+            });
+        }
+        match self.valid {
+            REPLY_EMPTY | REPLY_DROPPED => Ok(self.valid),
+            REPLY_MESSAGE => {
+                if self.tick >= request_tick {
+                    return Err(ReplyError::Tick {
+                        tick: self.tick,
+                        request: request_tick,
+                    });
+                }
+                if let Some((index, &value)) = self
+                    .message
+                    .iter()
+                    .enumerate()
+                    .find(|(_, v)| !(v.is_finite() && v.abs() <= MAX_MESSAGE_ABS))
+                {
+                    return Err(ReplyError::Message { index, value });
+                }
+                Ok(REPLY_MESSAGE)
+            }
+            other => Err(ReplyError::Valid(other)),
+        }
+    }
+}
+
 /// `MsgReply::valid`: the reply carries a message.
 pub const REPLY_MESSAGE: u32 = 1;
 /// `MsgReply::valid`: the sender has no message of an earlier tick yet (first tick).
@@ -265,6 +489,9 @@ pub const REPLY_DROPPED: u32 = 2;
 pub enum ControlKind {
     /// The episode is over (or the world is stopping): exit.
     Shutdown = 1,
+    /// The agents in [`Control::gone`] are gone (crashed or killed): requests to them would
+    /// only wait out the deadline. Published whenever that set grows, always the whole set.
+    PeersGone = 2,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -275,6 +502,24 @@ pub struct Control {
     /// [`ControlKind`] as `u32`.
     pub kind: u32,
     pub tick: u32,
+    /// Bit `i % 32` of word `i / 32` set: agent `i` is gone (with [`ControlKind::PeersGone`]).
+    pub gone: [u32; MAX_AGENTS / 32],
+}
+
+impl Control {
+    /// Whether agent `i` is marked gone.
+    pub fn is_gone(&self, i: u32) -> bool {
+        let (w, b) = ((i / 32) as usize, i % 32);
+        self.gone.get(w).is_some_and(|word| word & (1 << b) != 0)
+    }
+
+    /// Marks agent `i` gone (ids beyond [`MAX_AGENTS`] are ignored).
+    pub fn set_gone(&mut self, i: u32) {
+        let (w, b) = ((i / 32) as usize, i % 32);
+        if let Some(word) = self.gone.get_mut(w) {
+            *word |= 1 << b;
+        }
+    }
 }
 
 // Layout is part of the protocol: a change here must be a deliberate version bump.
@@ -284,10 +529,10 @@ const _: () =
     assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 44 + 4 * MAX_NEIGHBORS);
+const _: () = assert!(std::mem::size_of::<Action>() == 56 + 4 * MAX_NEIGHBORS);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
-const _: () = assert!(std::mem::size_of::<Control>() == 12);
+const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);
 
 #[cfg(test)]
 mod tests {
@@ -311,6 +556,116 @@ mod tests {
                 found: PROTOCOL_VERSION + 1
             })
         );
+    }
+
+    #[test]
+    fn replies_are_checked_field_by_field() {
+        let good = MsgReply {
+            sender: 3,
+            tick: 9,
+            valid: REPLY_MESSAGE,
+            ..MsgReply::default()
+        };
+        assert_eq!(good.check(3, 10), Ok(REPLY_MESSAGE));
+        let empty = MsgReply {
+            valid: REPLY_EMPTY,
+            tick: 0,
+            ..good
+        };
+        assert_eq!(empty.check(3, 0), Ok(REPLY_EMPTY));
+        let bad = |r: MsgReply| r.check(3, 10).unwrap_err();
+        assert_eq!(bad(MsgReply { version: 9, ..good }), ReplyError::Version(9));
+        assert_eq!(
+            bad(MsgReply { sender: 4, ..good }),
+            ReplyError::Sender { found: 4, asked: 3 }
+        );
+        assert_eq!(bad(MsgReply { valid: 7, ..good }), ReplyError::Valid(7));
+        assert_eq!(
+            bad(MsgReply { tick: 10, ..good }),
+            ReplyError::Tick {
+                tick: 10,
+                request: 10
+            }
+        );
+        let mut m = good;
+        m.message[5] = f32::NAN;
+        assert!(matches!(bad(m), ReplyError::Message { index: 5, .. }));
+        m.message[5] = 1e30;
+        assert_eq!(bad(m).cause(), "message");
+    }
+
+    #[test]
+    fn actions_are_checked_and_their_counters_must_add_up() {
+        let mut a = Action::new(5, 2, 22, 1.0, 0.0);
+        a.requests_sent = 4;
+        a.requests_answered = 1;
+        a.requests_dropped = 1;
+        a.requests_timed_out = 1;
+        a.requests_gone = 1;
+        assert_eq!(a.check(2), Ok(()));
+        assert_eq!(
+            a.check(3),
+            Err(ActionError::AgentId {
+                found: 2,
+                expected: 3
+            })
+        );
+        let mut b = a;
+        b.requests_answered = 2;
+        assert_eq!(b.check(2).unwrap_err().cause(), "counters");
+        let mut b = a;
+        b.speed = f32::NAN;
+        assert_eq!(b.check(2).unwrap_err().cause(), "command");
+        let mut b = a;
+        b.version = 1;
+        assert_eq!(b.check(2), Err(ActionError::Version(1)));
+        let mut b = a;
+        b.replies_invalid = 2;
+        assert_eq!(b.check(2), Err(ActionError::Invalid(2, 1)));
+    }
+
+    #[test]
+    fn observations_with_bad_ids_floats_or_ticks_are_refused() {
+        let mut o = Observation {
+            agent_id: 1,
+            neighbor_count: 1,
+            ..Observation::default()
+        };
+        o.neighbors[0].id = 2;
+        assert_eq!(o.validate(), Ok(()));
+        o.neighbors[0].id = 1;
+        assert_eq!(
+            o.validate(),
+            Err(ObservationError::NeighborId { index: 0, id: 1 })
+        );
+        o.neighbors[0].id = 500;
+        assert!(matches!(
+            o.validate(),
+            Err(ObservationError::NeighborId { .. })
+        ));
+        o.neighbors[0].id = 2;
+        o.neighbors[0].velocity[1] = f32::INFINITY;
+        assert!(matches!(o.validate(), Err(ObservationError::NotFinite(_))));
+        o.neighbors[0].velocity[1] = 0.0;
+        o.ego.goal[0] = f32::NAN;
+        assert_eq!(o.validate(), Err(ObservationError::NotFinite("ego.goal")));
+        o.ego.goal[0] = 0.0;
+        o.tick = u32::MAX - 1;
+        assert_eq!(o.validate(), Err(ObservationError::Tick(u32::MAX - 1)));
+    }
+
+    #[test]
+    fn gone_bits_round_trip() {
+        let mut c = Control::default();
+        for i in [0, 31, 32, 127] {
+            assert!(!c.is_gone(i));
+            c.set_gone(i);
+            assert!(c.is_gone(i));
+        }
+        assert!(!c.is_gone(1) && !c.is_gone(126));
+        c.set_gone(500);
+        assert!(!c.is_gone(500));
+        assert_eq!(c.gone, [1 | 1 << 31, 1, 0, 1 << 31]);
     }
 
     #[test]

@@ -253,6 +253,10 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         .attach_notification(&control_event)
         .map_err(|e| ipc("attaching control", &e))?;
     let mut last_tick: Option<u32> = None;
+    // Peers the world said are gone (Control{PeersGone}): never asked again.
+    let mut gone = vec![false; s.agents];
+    // Refused observations since the last action, and in all (for the log).
+    let (mut refused_obs, mut refused_total): (u32, u64) = (0, 0);
     let result = loop {
         let mut check_liveness = false;
         ws.wait_and_process_once_with_timeout(
@@ -267,19 +271,32 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         .map_err(|e| ipc("waiting for observations", &e))?;
         let _ = obs_event.try_wait(|_| {});
         let _ = control_event.try_wait(|_| {});
-        if let Some(c) = control_sub
+        let mut shutdown = None;
+        while let Some(c) = control_sub
             .receive()
             .map_err(|e| ipc("receiving control", &e))?
         {
             if c.version != PROTOCOL_VERSION {
-                break Err(anyhow!(
+                shutdown = Some(Err(anyhow!(
                     "control: protocol version {} from the world, this agent speaks {PROTOCOL_VERSION}",
                     c.version
-                ));
+                )));
+                break;
             }
             if c.kind == ControlKind::Shutdown as u32 {
-                break Ok("shutdown");
+                shutdown = Some(Ok("shutdown"));
+                break;
             }
+            if c.kind == ControlKind::PeersGone as u32 {
+                for (j, g) in gone.iter_mut().enumerate() {
+                    *g = c.is_gone(j as u32);
+                }
+                // Their ports are of no more use; dropping them frees the descriptors.
+                peers.retain(|&j, _| !c.is_gone(j));
+            }
+        }
+        if let Some(r) = shutdown {
+            break r;
         }
         // Newest observation only: an older one would be a tick the world has moved past.
         let mut newest: Option<Observation> = None;
@@ -296,8 +313,19 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
             }
             continue;
         };
-        obs.validate()
-            .map_err(|e| anyhow!("observation for agent {}: {e}", s.id))?;
+        // Refused, counted and dropped: a bad sample (another process on the same service)
+        // must neither end this agent nor be decided on.
+        if let Err(e) = obs.validate_for(s.id) {
+            refused_obs += 1;
+            refused_total += 1;
+            if refused_total.is_power_of_two() {
+                eprintln!(
+                    "murmur-agent {}: refused an observation ({e}); {refused_total} so far",
+                    s.id
+                );
+            }
+            continue;
+        }
         if last_tick.is_some_and(|t| obs.tick <= t) || obs.status() != Some(AgentStatus::Active) {
             continue;
         }
@@ -312,6 +340,7 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
                 &node,
                 &s,
                 &mut peers,
+                &gone,
                 &replies_ws,
                 &replies,
                 links,
@@ -328,18 +357,25 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
             g.post(0, obs.tick, m);
         }
         let mut action = done.decision.to_action(&obs);
-        // Answered: a reply came back in time (with a message or, on the first tick, without).
+        // Every request in exactly one of answered / dropped / gone / timed out.
         action.requests_answered = fetched.answered;
-        action.requests_timed_out = done.requested.saturating_sub(fetched.answered);
+        action.requests_dropped = fetched.dropped;
+        action.requests_gone = fetched.gone;
+        action.replies_invalid = fetched.invalid;
+        action.requests_timed_out = done
+            .requested
+            .saturating_sub(fetched.answered + fetched.dropped + fetched.gone);
         for (slot, rtt) in action.rtt_us.iter_mut().zip(&rtts) {
             *slot = *rtt;
         }
         let total = started.elapsed();
         action.comm_us = micros(waited);
         action.decision_us = micros(total.saturating_sub(waited));
-        let (served, dropped) = stats.take();
+        let (served, dropped, refused) = stats.take();
         action.replies_served = served;
         action.replies_dropped = dropped;
+        action.requests_refused = refused;
+        action.observations_refused = std::mem::take(&mut refused_obs);
         action_pub
             .send_copy(action)
             .map_err(|e| ipc("publishing action", &e))?;
@@ -352,10 +388,17 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
     result
 }
 
-/// Replies that came back (with or without a message) this tick.
+/// What became of this tick's requests (the rest timed out).
 #[derive(Debug, Default)]
 struct Fetched {
+    /// A reply came back in time (with a message or, on the first tick, without).
     answered: u16,
+    /// The lockstep "dropped" marker came back.
+    dropped: u16,
+    /// Not sent: the peer is gone, or its service refused the request.
+    gone: u16,
+    /// A reply came but failed [`MsgReply::check`] (counted as timed out too).
+    invalid: u16,
 }
 
 /// Opens a service the world owns, waiting for it to appear (an agent started by hand may come
@@ -395,6 +438,7 @@ fn fetch(
     node: &Node<Svc>,
     s: &Settings,
     peers: &mut HashMap<u32, Peer>,
+    gone: &[bool],
     ws: &WaitSet<Svc>,
     wake: &iceoryx2::port::listener::Listener<Svc>,
     links: &[u32],
@@ -405,6 +449,11 @@ fn fetch(
     let deadline = Instant::now() + s.deadline;
     let mut pending = Vec::with_capacity(links.len());
     for &j in links.iter().take(MAX_NEIGHBORS) {
+        if gone.get(j as usize).copied().unwrap_or(true) {
+            // Gone, or an id outside the swarm: answered at once, as "gone".
+            outcome.gone += 1;
+            continue;
+        }
         let peer = match peers.entry(j) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
             std::collections::hash_map::Entry::Vacant(e) => e.insert(open_peer(node, s, j)?),
@@ -420,8 +469,8 @@ fn fetch(
                 let _ = peer.wake.notify();
                 pending.push(Some((j, p, sent)));
             }
-            // A peer whose service is full or gone counts as not answering.
-            Err(_) => pending.push(None),
+            // A peer whose service is full or gone counts as gone.
+            Err(_) => outcome.gone += 1,
         }
     }
     let mut got = Vec::new();
@@ -430,16 +479,22 @@ fn fetch(
             if let Some((j, p, sent)) = slot
                 && let Ok(Some(r)) = p.receive()
             {
-                if r.version == PROTOCOL_VERSION && r.sender == *j && r.valid != REPLY_DROPPED {
-                    rtts.push(micros(sent.elapsed()));
-                    outcome.answered += 1;
-                    if r.valid == REPLY_MESSAGE {
-                        got.push(Reply {
-                            sender: r.sender,
-                            tick: r.tick,
-                            message: r.message,
-                        });
+                // Checked before anything is taken from it: a garbage reply counts as no
+                // reply (timed out) and as invalid, and never reaches the policy.
+                match r.check(*j, tick) {
+                    Ok(REPLY_DROPPED) => outcome.dropped += 1,
+                    Ok(valid) => {
+                        rtts.push(micros(sent.elapsed()));
+                        outcome.answered += 1;
+                        if valid == REPLY_MESSAGE {
+                            got.push(Reply {
+                                sender: r.sender,
+                                tick: r.tick,
+                                message: r.message,
+                            });
+                        }
                     }
+                    Err(_) => outcome.invalid += 1,
                 }
                 *slot = None;
             }

@@ -17,23 +17,29 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Replies served and deliberately dropped since the decision loop last looked.
+/// Replies served, deliberately dropped, and requests refused since the decision loop last
+/// looked.
 #[derive(Debug, Default)]
 pub struct ServerStats {
     served: AtomicU32,
     dropped: AtomicU32,
+    refused: AtomicU32,
 }
 
 impl ServerStats {
-    /// Takes (and resets) the counters.
-    pub fn take(&self) -> (u16, u16) {
-        let s = self.served.swap(0, Ordering::Relaxed);
-        let d = self.dropped.swap(0, Ordering::Relaxed);
-        (
-            u16::try_from(s).unwrap_or(u16::MAX),
-            u16::try_from(d).unwrap_or(u16::MAX),
-        )
+    /// Takes (and resets) the counters: (served, dropped, refused).
+    pub fn take(&self) -> (u16, u16, u16) {
+        let take = |c: &AtomicU32| u16::try_from(c.swap(0, Ordering::Relaxed)).unwrap_or(u16::MAX);
+        (take(&self.served), take(&self.dropped), take(&self.refused))
     }
+}
+
+/// Whether a request may be answered: our protocol version, and a requester that is another
+/// agent of this swarm. Anything else (a rogue or stale process of the same user) is refused
+/// before it costs anything: in particular before a notifier is opened for its requester id,
+/// which once let 7 000 made-up ids take 19 995 of 20 000 file descriptors.
+pub fn acceptable(req: &MsgRequest, server: u32, agents: usize) -> bool {
+    req.version == PROTOCOL_VERSION && req.requester != server && (req.requester as usize) < agents
 }
 
 pub struct ServerConfig {
@@ -124,6 +130,10 @@ fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<(), String>>) -> Result<(
             .receive()
             .map_err(|e| IpcError::new("receiving request", e))?
         {
+            if !acceptable(&req, c.id, c.agents) {
+                c.stats.refused.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
             let drop_it = dropped(c.seed, c.id, req.requester, req.tick, c.drop_replies);
             if drop_it {
                 c.stats.dropped.fetch_add(1, Ordering::Relaxed);
@@ -196,6 +206,20 @@ fn open_wake(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn requests_from_outside_the_swarm_are_refused() {
+        let req = |version, requester| MsgRequest {
+            version,
+            requester,
+            tick: 3,
+        };
+        assert!(acceptable(&req(PROTOCOL_VERSION, 1), 0, 4));
+        assert!(!acceptable(&req(PROTOCOL_VERSION, 0), 0, 4), "self");
+        assert!(!acceptable(&req(PROTOCOL_VERSION, 4), 0, 4), "out of range");
+        assert!(!acceptable(&req(PROTOCOL_VERSION, u32::MAX), 0, 4));
+        assert!(!acceptable(&req(PROTOCOL_VERSION + 1, 1), 0, 4), "version");
+    }
 
     #[test]
     fn drop_rate_is_close_to_p_and_reproducible() {

@@ -284,6 +284,14 @@ impl BatchCore {
         teacher.labels(&all).map_err(|e| format!("teacher: {e}"))
     }
 
+    /// The teacher's distribution over the 27 actions for every row, flat `[n_rows * 27]`
+    /// ([`TeacherBatch::targets`]; its argmax is [`BatchCore::teacher_actions`]).
+    pub fn teacher_targets(&self, teacher: &mut TeacherBatch) -> Result<Vec<f32>, String> {
+        let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
+        let t = teacher.targets(&all).map_err(|e| format!("teacher: {e}"))?;
+        Ok(t.into_iter().flatten().collect())
+    }
+
     /// Writes every row's current observation arrays.
     pub fn write_obs(&mut self, out: ObsOut<'_>) -> Result<(), String> {
         let n = self.n_rows();

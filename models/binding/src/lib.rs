@@ -67,6 +67,29 @@ mod python {
         Ok(())
     }
 
+    /// The batch's teacher, loaded (and its options checked) on first use.
+    fn load_teacher(
+        slot: &mut Option<TeacherBatch>,
+        switch_distance: Option<f64>,
+        model: Option<std::path::PathBuf>,
+    ) -> PyResult<&mut TeacherBatch> {
+        if let Some(t) = slot {
+            return Ok(t);
+        }
+        let mut options = TeacherOptions::default();
+        if let Some(d) = switch_distance {
+            if !d.is_finite() || d < 0.0 {
+                return Err(err(format!(
+                    "switch_distance = {d}: must be a finite distance >= 0 (metres)"
+                )));
+            }
+            options.switch_distance = d;
+        }
+        let path = model.unwrap_or_else(murmur_agent::ga3c::default_model);
+        let t = TeacherBatch::load(&path, options).map_err(|e| err(e.to_string()))?;
+        Ok(slot.insert(t))
+    }
+
     /// A batch of `n_envs` environments with `agents` robots each.
     ///
     /// Row `r = env * agents + agent`. Environment `e` runs `scenarios[e % len(scenarios)]`;
@@ -218,8 +241,9 @@ mod python {
         /// The imitation teacher's action for every row's current observation: i64
         /// [n_rows], indices into `ACTIONS` (`murmur_agent::teacher`: GA3C-CADRL in open
         /// space, ORCA within `switch_distance` metres of an obstacle; 4 = stand still for
-        /// finished rows). The first call loads the GA3C-CADRL network (`model`, default the
-        /// shipped `models/ga3c_cadrl/ga3c_cadrl.onnx`) and keeps it and `switch_distance`.
+        /// finished rows). The first teacher call loads the GA3C-CADRL network (`model`,
+        /// default the shipped `models/ga3c_cadrl/ga3c_cadrl.onnx`) and keeps it and
+        /// `switch_distance`.
         #[pyo3(signature = (switch_distance = None, model = None))]
         fn teacher_actions<'py>(
             &mut self,
@@ -227,26 +251,26 @@ mod python {
             switch_distance: Option<f64>,
             model: Option<std::path::PathBuf>,
         ) -> PyResult<Bound<'py, PyAny>> {
-            let teacher = match self.teacher.take() {
-                Some(t) => t,
-                None => {
-                    let mut options = TeacherOptions::default();
-                    if let Some(d) = switch_distance {
-                        if !d.is_finite() || d < 0.0 {
-                            return Err(err(format!(
-                                "switch_distance = {d}: must be a finite distance >= 0 (metres)"
-                            )));
-                        }
-                        options.switch_distance = d;
-                    }
-                    let path = model.unwrap_or_else(murmur_agent::ga3c::default_model);
-                    TeacherBatch::load(&path, options).map_err(|e| err(e.to_string()))?
-                }
-            };
             let core = &self.core;
-            let teacher = self.teacher.insert(teacher);
+            let teacher = load_teacher(&mut self.teacher, switch_distance, model)?;
             let labels = py.detach(|| core.teacher_actions(teacher)).map_err(err)?;
             Ok(array1(py, labels.into_iter().map(i64::from).collect()))
+        }
+
+        /// The teacher's distribution over the 27 actions for every row: f32 [n_rows, 27]
+        /// (GA3C-CADRL's softmax on its 11 actions, or one-hot on ORCA's or "stand still");
+        /// its argmax is `teacher_actions`. Same arguments as `teacher_actions`.
+        #[pyo3(signature = (switch_distance = None, model = None))]
+        fn teacher_targets<'py>(
+            &mut self,
+            py: Python<'py>,
+            switch_distance: Option<f64>,
+            model: Option<std::path::PathBuf>,
+        ) -> PyResult<Bound<'py, PyAny>> {
+            let core = &self.core;
+            let teacher = load_teacher(&mut self.teacher, switch_distance, model)?;
+            let t = py.detach(|| core.teacher_targets(teacher)).map_err(err)?;
+            array2(py, t, NUM_ACTIONS)
         }
 
         /// Episodes finished since the last call: a list of dicts with `env, scenario, seed,

@@ -142,3 +142,24 @@ def test_hand_made_observation_equals_rust_reference(tmp_path, features_bin):
     np.testing.assert_allclose(flat[:4], [3.0, 1.0, 0.0, 0.5], atol=1e-6)
     np.testing.assert_allclose(flat[11:18], [0.0, -2.0, -1.0, 0.0, 0.4, 1.1, 0.9], atol=1e-6)
     assert flat[267] == 1.0 and flat[235:237].tolist() == [1.0, 1.0]
+
+
+def test_teacher_targets_are_distributions_whose_argmax_is_the_label():
+    # Crowds (GA3C-CADRL's softmax) and obstacle maps (ORCA, one-hot) in one batch.
+    env = murmur_sim.BatchEnv(["crossing", "narrow"], n_envs=2, agents=6, seed=11, max_ticks=40)
+    env.reset()
+    saw_soft = saw_hard = False
+    for _ in range(30):
+        t = env.teacher_targets()
+        a = env.teacher_actions()
+        assert t.shape == (env.n_rows, 27) and t.dtype == np.float32
+        assert np.allclose(t.sum(1), 1.0, atol=1e-5) and (t >= 0).all()
+        assert (t.argmax(1) == a).all()
+        saw_soft |= bool((t.max(1) < 0.999).any())
+        saw_hard |= bool((t.max(1) == 1.0).any())
+        env.step(a, np.zeros(env.n_rows, dtype=np.int64))
+    assert saw_soft and saw_hard
+    # The teacher's options are checked and named.
+    fresh = murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, seed=0)
+    with pytest.raises(ValueError, match="switch_distance = -1"):
+        fresh.teacher_targets(switch_distance=-1.0)

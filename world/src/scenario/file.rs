@@ -192,3 +192,185 @@ radius = 1.0
         );
     }
 }
+
+/// Generated scenario files: a fuzz of the parser and of validation that runs in CI time.
+#[cfg(test)]
+mod generated {
+    use super::*;
+    use crate::sim::{Command, World};
+    use rand_chacha::ChaCha8Rng;
+    use rand_chacha::rand_core::{RngCore, SeedableRng};
+
+    struct Gen(ChaCha8Rng);
+
+    impl Gen {
+        fn below(&mut self, n: u32) -> u32 {
+            self.0.next_u32() % n
+        }
+
+        /// A number as TOML text: mostly plausible, often extreme or not a number at all.
+        fn number(&mut self) -> String {
+            let plausible = (self.0.next_u32() as f64 / u32::MAX as f64) * 20.0 - 10.0;
+            match self.below(60) {
+                0 => "nan".into(),
+                1 => "inf".into(),
+                2 => "-inf".into(),
+                3 => "1e308".into(),
+                4 => "1e39".into(),
+                5 => "-0.0".into(),
+                6 => "0".into(),
+                7 => "1e-300".into(),
+                8 => format!("{}", 240.0 + plausible),
+                9 => "\"x\"".into(),
+                10 => "18446744073709551615".into(),
+                _ => format!("{plausible:.3}"),
+            }
+        }
+
+        fn pair(&mut self) -> String {
+            match self.below(40) {
+                0 => "[]".into(),
+                1 => format!("[{}]", self.number()),
+                2 => format!("[{}, {}, {}]", self.number(), self.number(), self.number()),
+                3 => self.number(),
+                _ => format!("[{}, {}]", self.number(), self.number()),
+            }
+        }
+
+        fn scenario(&mut self) -> String {
+            let mut t = String::new();
+            if self.below(3) == 0 {
+                let v = match self.below(5) {
+                    0 => "0".to_string(),
+                    1 => "4294967295".to_string(),
+                    2 => "-3".to_string(),
+                    3 => "100001".to_string(),
+                    _ => format!("{}", 1 + self.below(600)),
+                };
+                t += &format!("max_ticks = {v}\n");
+            }
+            if self.below(4) == 0 {
+                t += "name = \"g\"\n";
+            }
+            if self.below(3) == 0 {
+                t += &format!("[defaults]\nradius = {}\n", self.number());
+                if self.below(2) == 0 {
+                    t += &format!("v_pref = {}\n", self.number());
+                }
+            }
+            for _ in 0..self.below(5) {
+                t += "[[agents]]\n";
+                if self.below(40) != 0 {
+                    t += &format!("start = {}\n", self.pair());
+                }
+                if self.below(40) != 0 {
+                    t += &format!("goal = {}\n", self.pair());
+                }
+                for key in ["radius", "v_pref", "heading"] {
+                    if self.below(8) == 0 {
+                        t += &format!("{key} = {}\n", self.number());
+                    }
+                }
+                if self.below(60) == 0 {
+                    t += "gaol = [1.0, 2.0]\n";
+                }
+            }
+            for _ in 0..self.below(3) {
+                t += "[[obstacles]]\n";
+                match self.below(5) {
+                    0 => {
+                        t += &format!(
+                            "kind = \"rect\"\ncenter = {}\nsize = {}\n",
+                            self.pair(),
+                            self.pair()
+                        )
+                    }
+                    1 => {
+                        t += &format!(
+                            "kind = \"circle\"\ncenter = {}\nradius = {}\n",
+                            self.pair(),
+                            self.number()
+                        )
+                    }
+                    2 => {
+                        t += "kind = \"polygon\"\nvertices = [";
+                        for _ in 0..self.below(6) {
+                            t += &format!("{}, ", self.pair());
+                        }
+                        t += "]\n";
+                    }
+                    3 => t += "kind = \"blob\"\n",
+                    _ => t += &format!("center = {}\n", self.pair()),
+                }
+            }
+            t
+        }
+    }
+
+    /// What an error message must contain so a user can find what to fix: a field path, a
+    /// value, or the TOML parser's own location.
+    fn names_something(m: &str) -> bool {
+        [
+            "agents",
+            "obstacles",
+            "max_ticks",
+            "radius",
+            "v_pref",
+            "=",
+            "field",
+            "line",
+            "TOML",
+        ]
+        .iter()
+        .any(|k| m.contains(k))
+    }
+
+    #[test]
+    fn ten_thousand_generated_files_never_panic_and_every_rejection_names_a_field() {
+        let mut g = Gen(ChaCha8Rng::seed_from_u64(2026));
+        let (mut accepted, mut rejected) = (0, 0);
+        for case in 0..10_000 {
+            let text = g.scenario();
+            let run = std::panic::catch_unwind(|| {
+                match from_toml_str(&text, "g.toml", "g") {
+                    Ok(s) => {
+                        // Whatever validation lets through must simulate.
+                        let mut w = World::new(&s);
+                        let n = s.agents.len();
+                        for _ in 0..3 {
+                            w.step(&vec![
+                                Some(Command {
+                                    speed: 1.0,
+                                    turn: 0.1
+                                });
+                                n
+                            ]);
+                        }
+                        let mut obs = Vec::new();
+                        w.observe_all(&mut obs);
+                        assert!(obs.iter().all(|o| o.validate().is_ok()));
+                        Ok(())
+                    }
+                    Err(e) => Err(e.to_string()),
+                }
+            });
+            match run {
+                Ok(Ok(())) => accepted += 1,
+                Ok(Err(m)) => {
+                    assert!(
+                        m.starts_with("scenario file g.toml"),
+                        "case {case}: {m}\n{text}"
+                    );
+                    assert!(names_something(&m), "case {case}: {m}\n{text}");
+                    rejected += 1;
+                }
+                Err(_) => panic!("case {case} panicked:\n{text}"),
+            }
+        }
+        // Both sides exercised (the generator is seeded, so these are fixed).
+        assert!(
+            accepted > 200 && rejected > 5_000,
+            "{accepted} accepted, {rejected} rejected"
+        );
+    }
+}

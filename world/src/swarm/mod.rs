@@ -211,11 +211,33 @@ impl Ports {
             version: PROTOCOL_VERSION,
             kind: ControlKind::Shutdown as u32,
             tick,
+            ..Control::default()
         };
         if let Err(e) = self.control.send_copy(c) {
             eprintln!("murmur-world: publishing Control{{Shutdown}}: {e:?}");
         }
         let _ = self.control_wake.notify();
+    }
+
+    /// Publishes `Control{PeersGone}` with every agent whose process is not live, so that the
+    /// others stop asking them (a dead peer used to cost the whole lockstep deadline, 2 s, on
+    /// every request of every tick). Sent before the tick's observations: an agent reads its
+    /// control samples before its observation.
+    fn announce_gone(&self, live: &[bool], tick: u32) -> Result<()> {
+        let mut c = Control {
+            version: PROTOCOL_VERSION,
+            kind: ControlKind::PeersGone as u32,
+            tick,
+            ..Control::default()
+        };
+        for (i, _) in live.iter().enumerate().filter(|(_, l)| !**l) {
+            c.set_gone(i as u32);
+        }
+        self.control
+            .send_copy(c)
+            .map_err(|e| anyhow!("iceoryx2: publishing Control{{PeersGone}}: {e:?}"))?;
+        let _ = self.control_wake.notify();
+        Ok(())
     }
 
     /// The node of the one publisher on agent `i`'s action service.
@@ -473,7 +495,8 @@ impl Exchange<'_> {
                 let Some(sample) = sample else { break };
                 let a: Action = *sample;
                 drop(sample);
-                if a.version != PROTOCOL_VERSION {
+                if a.tick == READY_TICK && a.version != PROTOCOL_VERSION {
+                    // The handshake: an agent built from other sources cannot take part.
                     bail!(
                         "agent {i}: protocol version mismatch: the world speaks version \
                          {PROTOCOL_VERSION}, the agent sent version {} (rebuild both from the \
@@ -481,11 +504,15 @@ impl Exchange<'_> {
                         a.version
                     );
                 }
-                if a.agent_id as usize != i {
-                    bail!(
-                        "agent {i}'s action service carried an action of agent {} (mis-wired agent)",
-                        a.agent_id
-                    );
+                // After it, a bad action is counted by cause and dropped: one garbage sample
+                // (another process on the service) must not end the run.
+                if let Err(e) = a.check(i as u32) {
+                    let n = self.stats.invalid_actions.entry(e.cause()).or_insert(0);
+                    *n += 1;
+                    if *n == 1 {
+                        eprintln!("murmur-world: refused an action on agent {i}'s service: {e}");
+                    }
+                    continue;
                 }
                 if a.tick == READY_TICK {
                     f(self, i, Received::Ready)?;
@@ -654,6 +681,7 @@ impl Exchange<'_> {
         let mut frames = vec![Frame::of(&world)];
         let mut commands: Vec<Option<Command>> = vec![None; n];
         let mut cycle_start = Instant::now();
+        let mut announced_gone = 0;
         while !world.is_done() {
             let t = world.tick;
             for k in self.cfg.kills.clone() {
@@ -670,6 +698,11 @@ impl Exchange<'_> {
             }
             for i in self.poll_agents(kids, true) {
                 world.mark_crashed(i);
+            }
+            let gone = self.live.iter().filter(|l| !**l).count();
+            if gone != announced_gone {
+                self.ports.announce_gone(&self.live, t)?;
+                announced_gone = gone;
             }
             self.publish(&world)?;
             let mut expected: Vec<bool> = (0..n)

@@ -27,8 +27,17 @@ pub struct Stats {
     pub busy_us: Histogram<u64>,
     pub requests_sent: u64,
     pub requests_answered: u64,
+    pub requests_dropped: u64,
     pub requests_timed_out: u64,
+    pub requests_gone: u64,
     pub replies_dropped: u64,
+    /// Refused by the agents: replies that failed their check, requests from outside the
+    /// swarm, observations that failed validation.
+    pub replies_invalid: u64,
+    pub requests_refused: u64,
+    pub observations_refused: u64,
+    /// Actions the world refused, by cause ([`murmur_protocol::ActionError::cause`]).
+    pub invalid_actions: std::collections::BTreeMap<&'static str, u64>,
     pub neighbors_observed: u64,
     pub observations_published: u64,
     pub deadline_misses: u64,
@@ -45,8 +54,14 @@ impl Default for Stats {
             busy_us: histogram(),
             requests_sent: 0,
             requests_answered: 0,
+            requests_dropped: 0,
             requests_timed_out: 0,
+            requests_gone: 0,
             replies_dropped: 0,
+            replies_invalid: 0,
+            requests_refused: 0,
+            observations_refused: 0,
+            invalid_actions: Default::default(),
             neighbors_observed: 0,
             observations_published: 0,
             deadline_misses: 0,
@@ -66,8 +81,13 @@ impl Stats {
             .saturating_record(u64::from(a.decision_us) + u64::from(a.comm_us));
         self.requests_sent += u64::from(a.requests_sent);
         self.requests_answered += u64::from(a.requests_answered);
+        self.requests_dropped += u64::from(a.requests_dropped);
         self.requests_timed_out += u64::from(a.requests_timed_out);
+        self.requests_gone += u64::from(a.requests_gone);
         self.replies_dropped += u64::from(a.replies_dropped);
+        self.replies_invalid += u64::from(a.replies_invalid);
+        self.requests_refused += u64::from(a.requests_refused);
+        self.observations_refused += u64::from(a.observations_refused);
         self.neighbors_observed += u64::from(a.neighbors_observed);
         let n = usize::from(a.requests_answered).min(MAX_NEIGHBORS);
         for &rtt in &a.rtt_us[..n] {
@@ -148,11 +168,22 @@ pub fn summary(
         "tg_agent": m.tg_agent,
         "path_ratio": m.path_ratio,
         "ncr": m.ncr,
+        // sent = answered + dropped + timed_out + gone (each request once; the world refuses
+        // actions whose counters do not add up). `dropped` is what requesters saw: lockstep
+        // markers; in realtime a dropped request times out (faults.replies_dropped counts
+        // what the servers dropped).
         "requests": {
             "sent": stats.requests_sent,
             "answered": stats.requests_answered,
-            "dropped": stats.replies_dropped,
+            "dropped": stats.requests_dropped,
             "timed_out": stats.requests_timed_out,
+            "gone": stats.requests_gone,
+        },
+        "refused": {
+            "replies_invalid": stats.replies_invalid,
+            "requests": stats.requests_refused,
+            "observations": stats.observations_refused,
+            "actions": &stats.invalid_actions,
         },
         "latency_us": {
             "p50": pct(&stats.rtt_us, 0.5),
