@@ -41,7 +41,17 @@ pub fn run(args: RunArgs) -> Result<()> {
         use std::os::unix::process::ExitStatusExt;
         let code = status
             .code()
-            .or_else(|| status.signal().map(|s| 128 + s))
+            .or_else(|| {
+                status.signal().map(|s| {
+                    // A killed world says nothing itself: say it here.
+                    eprintln!(
+                        "error: murmur-world was killed by signal {s}{} before it finished \
+                         (nothing was written); its agents exit by themselves within 2 s",
+                        if s == 9 { " (SIGKILL)" } else { "" }
+                    );
+                    128 + s
+                })
+            })
             .unwrap_or(1);
         return Err(ChildExit(u8::try_from(code).unwrap_or(1)).into());
     }

@@ -46,6 +46,32 @@ pub fn config(agents: usize) -> Config {
     cfg
 }
 
+/// Raises this process's soft limit of open files to its hard limit and returns (soft, hard)
+/// after the change. Every agent of a swarm costs the world and each of its peers a few
+/// descriptors (shared-memory segments, event sockets), so the usual soft limit of 1024 is
+/// reached near 128 agents, where it surfaced as "creating event ...: InternalFailure".
+pub fn raise_fd_limit() -> std::io::Result<(u64, u64)> {
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit/setrlimit only read and write the struct passed.
+    if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    if lim.rlim_cur < lim.rlim_max {
+        let raised = libc::rlimit {
+            rlim_cur: lim.rlim_max,
+            rlim_max: lim.rlim_max,
+        };
+        if unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &raised) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        lim = raised;
+    }
+    Ok((lim.rlim_cur as u64, lim.rlim_max as u64))
+}
+
 /// Keeps iceoryx2's console logger to errors unless `IOX2_LOG_LEVEL` says otherwise.
 pub fn quiet_logs() {
     set_log_level_from_env_or(LogLevel::Error);

@@ -137,6 +137,7 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
     // contract, fails here, naming what was expected, before the world counts this agent ready.
     let mut policy = make_policy(s.kind, s.id, s.model.as_deref())?;
     quiet_logs();
+    murmur_protocol::ipc::raise_fd_limit().context("raising the open-file limit")?;
     let cfg = config(s.agents);
     let node = node(&format!("agent-{}", s.id), &cfg)?;
     let ipc = |what: &str, e: &dyn std::fmt::Debug| IpcError::new(what.to_string(), e);

@@ -29,6 +29,10 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    if let Err(e) = murmur_protocol::ipc::raise_fd_limit() {
+        eprintln!("error: raising the open-file limit: {e}");
+        return ExitCode::from(1);
+    }
     let stop = match swarm::supervise::stop_flag() {
         Ok(s) => s,
         Err(e) => {
