@@ -28,6 +28,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// Most ticks an observation may run ahead of the agent's last one (100 s of a 0.1 s cycle).
+const MAX_TICK_JUMP: u32 = 1000;
+
 /// How long the decision loop waits for an observation before checking the world is alive.
 const LIVENESS_CHECK: Duration = Duration::from_millis(250);
 
@@ -137,7 +140,11 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
     // contract, fails here, naming what was expected, before the world counts this agent ready.
     let mut policy = make_policy(s.kind, s.id, s.model.as_deref())?;
     quiet_logs();
-    murmur_protocol::ipc::raise_fd_limit().context("raising the open-file limit")?;
+    murmur_protocol::ipc::ensure_fd_limit(
+        murmur_protocol::ipc::fds_needed_by_agent(s.agents),
+        &format!("an agent of a {}-agent swarm", s.agents),
+    )
+    .map_err(anyhow::Error::msg)?;
     let cfg = config(s.agents);
     let node = node(&format!("agent-{}", s.id), &cfg)?;
     let ipc = |what: &str, e: &dyn std::fmt::Debug| IpcError::new(what.to_string(), e);
@@ -316,7 +323,18 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         };
         // Refused, counted and dropped: a bad sample (another process on the same service)
         // must neither end this agent nor be decided on.
-        if let Err(e) = obs.validate_for(s.id) {
+        let jump = obs.tick.saturating_sub(last_tick.unwrap_or(0));
+        let checked = obs.validate_for(s.id).and_then(|()| {
+            // Near the current tick: the world advances one tick at a time, and even a
+            // stalled agent cannot miss this many, so a sample far ahead is garbage (kept, it
+            // would make every later real observation look old).
+            if jump > MAX_TICK_JUMP {
+                Err(murmur_protocol::ObservationError::Tick(obs.tick))
+            } else {
+                Ok(())
+            }
+        });
+        if let Err(e) = checked {
             refused_obs += 1;
             refused_total += 1;
             if refused_total.is_power_of_two() {

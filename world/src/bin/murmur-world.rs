@@ -29,9 +29,22 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if let Err(e) = murmur_protocol::ipc::raise_fd_limit() {
-        eprintln!("error: raising the open-file limit: {e}");
-        return ExitCode::from(1);
+    // Before anything is spawned: a swarm that cannot fit is bad input (exit 2), not a
+    // failure deep inside iceoryx2 ("creating event ...: InternalFailure").
+    for (needed, who) in [
+        (
+            murmur_protocol::ipc::fds_needed_by_world(cfg.agents),
+            format!("a world of {} agents", cfg.agents),
+        ),
+        (
+            murmur_protocol::ipc::fds_needed_by_agent(cfg.agents),
+            format!("each agent of {}", cfg.agents),
+        ),
+    ] {
+        if let Err(e) = murmur_protocol::ipc::ensure_fd_limit(needed, &who) {
+            eprintln!("error: {e}");
+            return ExitCode::from(2);
+        }
     }
     let stop = match swarm::supervise::stop_flag() {
         Ok(s) => s,
