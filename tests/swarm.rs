@@ -773,6 +773,10 @@ fn j_garbage_requests_from_a_rogue_process_are_refused_and_cost_nothing() {
     assert!(status.success(), "the run finished: {status:?}");
     let s = summary(&out);
     let refused = s["refused"]["requests"].as_u64().expect("refused.requests");
+    eprintln!(
+        "rogue: {sent} garbage requests sent, {refused} refused by the servers; agent 0 fds {fds_before} -> max {max_fds}; requests {}",
+        s["requests"]
+    );
     assert!(
         refused > 0,
         "garbage requests counted as refused ({sent} sent)"

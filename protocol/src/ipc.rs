@@ -72,17 +72,18 @@ pub fn raise_fd_limit() -> std::io::Result<(u64, u64)> {
     Ok((lim.rlim_cur as u64, lim.rlim_max as u64))
 }
 
-/// Open descriptors a world process of `agents` agents needs, with margin. Measured with
-/// broadcast orca-intent swarms in realtime: 262 at 16 agents, 982 at 64 (about 15 per agent:
-/// each agent's observation, action and event services).
+/// Open descriptors a world process of `agents` agents needs. Measured with broadcast
+/// orca-intent swarms in realtime (debug build): 262 at 16 agents, 982 at 64, i.e. 15 per
+/// agent (its observation, action and event services); kept tight, so that a machine with the
+/// common limit of 1024 still runs the 64 agents it can.
 pub fn fds_needed_by_world(agents: usize) -> u64 {
-    64 + 20 * agents as u64
+    32 + 15 * agents as u64
 }
 
-/// Open descriptors an agent process in a swarm of `agents` needs, with margin. Measured: 467
+/// Open descriptors an agent process in a swarm of `agents` needs, measured the same way: 467
 /// at 16 agents, 735 at 64 (about 380 of its own, 6 per peer it talks to).
 pub fn fds_needed_by_agent(agents: usize) -> u64 {
-    512 + 8 * agents as u64
+    384 + 6 * agents as u64
 }
 
 /// Raises the open-file limit ([`raise_fd_limit`]) and checks that `needed` descriptors fit,
@@ -91,7 +92,7 @@ pub fn ensure_fd_limit(needed: u64, who: &str) -> Result<(), String> {
     let (soft, hard) = raise_fd_limit().map_err(|e| format!("raising the open-file limit: {e}"))?;
     if soft < needed {
         return Err(format!(
-            "open-file limit {soft} (hard limit {hard}) is below the about {needed} descriptors {who} \
+            "open-file limit {soft} (hard limit {hard}) is below the {needed} descriptors {who} \
              needs; raise it (ulimit -n) or run fewer agents"
         ));
     }
