@@ -5,9 +5,11 @@
 #                            [--name NAME] [--selection DIR] [--notes MD]... [--seeds 10] [--runs DIR]
 #
 # 1. exports CKPT to OUT (encoder.onnx, actor.onnx, model.json, torch_fixture.json, MODEL.md)
-#    with link threshold T (choose it with scripts/select_model.sh, never on the seeds below);
+#    with link threshold T (choose it with scripts/select_model.sh, never on the seeds below),
+#    and copies CKPT to OUT/checkpoint.pt (weights, optimiser, counters, arguments: a fresh clone
+#    resumes from it, e.g. imitate.py --init-from OUT/checkpoint.pt);
 # 2. evaluates exactly those files: `murmur eval --suite paper` (learned, learned-broadcast,
-#    learned-none, orca) and `--suite fig5` (learned, learned-broadcast), seeds 0..SEEDS-1,
+#    learned-none, orca, ga3c-cadrl) and `--suite fig5` (learned, learned-broadcast), seeds 0..SEEDS-1,
 #    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME);
 # 3. adds OUT/fig5.png (the learned heatmap), OUT/training.png (the checkpoint's lineage, from
 #    the `parent` that forks record) and OUT/selection.md (from --selection DIR, if given);
@@ -57,12 +59,13 @@ say "building murmur (release)"
 cargo build --release --quiet --bin murmur || die "cargo build failed"
 say "exporting $CKPT to $OUT (link threshold $THR)"
 scripts/train.sh --export --checkpoint "$CKPT" --out "$OUT" --name "$NAME" --link-threshold "$THR" >&2
+cp "$CKPT" "$OUT/checkpoint.pt"
 sums() { (cd "$OUT" && sha256sum encoder.onnx actor.onnx); }
 evaluated=$(sums)
 
 mkdir -p "$RUNS"
 say "paper suite, $SEEDS seeds -> $RUNS/paper"
-target/release/murmur eval --suite paper --policy learned,learned-broadcast,learned-none,orca \
+target/release/murmur eval --suite paper --policy learned,learned-broadcast,learned-none,orca,ga3c-cadrl \
   --seeds "$SEEDS" --model "$OUT" --out "$RUNS/paper" >"$RUNS/paper.log" 2>&1 ||
   die "paper evaluation failed (see $RUNS/paper.log)"
 say "fig5 suite, $SEEDS seeds -> $RUNS/fig5"
@@ -76,7 +79,7 @@ cp "$RUNS/fig5/fig5-learned.png" "$OUT/fig5.png"
 
 evaluation=("${NOTES[@]}")
 {
-  echo "Paper suite, seeds 0..$((SEEDS - 1)) (\`murmur eval --suite paper --policy learned,learned-broadcast,learned-none,orca --seeds $SEEDS\`):"
+  echo "Paper suite, seeds 0..$((SEEDS - 1)) (\`murmur eval --suite paper --policy learned,learned-broadcast,learned-none,orca,ga3c-cadrl --seeds $SEEDS\`):"
   echo
   cat "$RUNS/paper/results.md"
   echo

@@ -19,7 +19,8 @@ use crate::ga3c::{self, Ga3cNetwork, INPUT_LEN};
 use crate::orca::{Orca, unicycle_command};
 use crate::policy::{Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
 use murmur_protocol::{
-    MAP_CELLS, MAP_LEN, MAP_RESOLUTION, NUM_ACTIONS, Observation, SPEED_FACTORS, TURN_ANGLES,
+    ACTIONS, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, NUM_ACTIONS, Observation, SPEED_FACTORS,
+    TURN_ANGLES,
 };
 use std::sync::{Arc, Mutex};
 
@@ -98,6 +99,30 @@ pub fn nearest_obstacle(occupancy: &[u8; MAP_LEN]) -> Option<f64> {
 pub fn near_obstacle(obs: &Observation, options: &TeacherOptions) -> bool {
     nearest_obstacle(&obs.occupancy)
         .is_some_and(|d| d - f64::from(obs.ego.radius) < options.switch_distance)
+}
+
+/// The world-frame velocity an agent with `heading` and `v_pref` will have after action `k`
+/// (its intent: the unicycle turns first, then moves).
+pub fn action_velocity(k: u8, heading: f32, v_pref: f32) -> [f32; 2] {
+    let a = ACTIONS[usize::from(k).min(NUM_ACTIONS - 1)];
+    let h = f64::from(heading) + a.turn;
+    let s = a.speed_factor * f64::from(v_pref);
+    [(s * h.cos()) as f32, (s * h.sin()) as f32]
+}
+
+/// `obs` with each neighbour's observed velocity replaced by the velocity it intended at the
+/// previous tick, where `intent(id)` knows it: what a *privileged* teacher sees. The student
+/// cannot observe intents; it can only ask for them (messages), which gives its messages and
+/// links something to learn.
+pub fn with_intents(obs: &Observation, intent: impl Fn(u32) -> Option<[f32; 2]>) -> Observation {
+    let mut o = *obs;
+    let n = o.neighbors().len();
+    for nb in &mut o.neighbors[..n] {
+        if let Some(v) = intent(nb.id) {
+            nb.velocity = v;
+        }
+    }
+    o
 }
 
 /// ORCA's command for `obs`, as one of the 27 actions (stand still when ORCA has none).
@@ -244,7 +269,6 @@ impl Policy for Teacher {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use murmur_protocol::ACTIONS;
     use std::f64::consts::PI;
 
     #[test]
@@ -270,6 +294,25 @@ mod tests {
             let a = ACTIONS[ga3c_action(k) as usize];
             assert_eq!((a.speed_factor, a.turn), (factor, turn), "GA3C action {k}");
         }
+    }
+
+    #[test]
+    fn intents_replace_only_the_known_neighbours_velocities() {
+        let mut o = Observation {
+            neighbor_count: 2,
+            ..Observation::default()
+        };
+        o.neighbors[0].id = 1;
+        o.neighbors[0].velocity = [0.5, 0.0];
+        o.neighbors[1].id = 2;
+        o.neighbors[1].velocity = [0.0, 0.5];
+        // Agent 1 intended full speed straight on, heading +y; agent 2's intent is unknown.
+        let v = action_velocity(22, std::f32::consts::FRAC_PI_2, 1.0);
+        assert!(v[0].abs() < 1e-6 && (v[1] - 1.0).abs() < 1e-6, "{v:?}");
+        let p = with_intents(&o, |id| (id == 1).then_some(v));
+        assert_eq!(p.neighbors[0].velocity, v);
+        assert_eq!(p.neighbors[1].velocity, [0.0, 0.5]);
+        assert_eq!(action_velocity(STAND_STILL, 1.0, 1.0), [0.0, 0.0]);
     }
 
     #[test]

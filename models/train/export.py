@@ -217,6 +217,44 @@ def rewrite_card(out: Path, evaluation: str) -> dict:
     return info
 
 
+def training_section(tr: dict) -> str:
+    """The card's account of how the weights were trained: DAgger (imitate.py) or PPO (train.py),
+    read from the checkpoint's own arguments."""
+    args = tr.get("args", {})
+    if "groups" in args:
+        groups = "; ".join(f"{g.split(':')[0]} agents on {' / '.join(g.split(':')[1].split('+'))}"
+                           for g in args["groups"].split(";") if ":" in g)
+        return f"""## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C
+A deviation from the paper, which trained GA3C from scratch on a GPU: PPO from scratch on this
+2-core machine reached circles of 16 agents at most (the previous model), so this one imitates a
+teacher run in murmur's own world (`murmur_agent::teacher`: the published GA3C-CADRL checkpoint in
+open space, ORCA within {args.get('switch_distance', 1.0)} m of an obstacle, always over the 27 actions; the
+table that chose it is `models/train/teachers.md`). DAgger: every tick each agent executes the
+teacher's action with probability beta (from {args.get('beta0', 1.0)}, times {args.get('beta_decay', 0.98)} per iteration), else
+its own argmax; every visited state is labelled with the teacher's distribution (soft
+cross-entropy; GA3C-CADRL is uncertain, mean entropy about 1 nat in crowds), and the last
+{args.get('buffer_iters')} iterations form the aggregated data set. Messages of the previous tick are
+recomputed in each minibatch as in PPO, so the imitation loss trains what to say; links are a
+relaxed gate (log p_link added to the aggregator's attention score) with a cost of
+{args.get('link_cost')} per unit of p_link, and the teacher needs nothing the student cannot see, so
+the links closed (NCR 0): communication is not learned yet. Environments of several agent counts
+in every iteration: {groups}; circles only at counts the evaluation never uses, all at seeds far
+from 0..9 and 100..104. Hyper-parameters: `args` in `checkpoint.pt`."""
+    curriculum = " → ".join(args.get("stage_agents", "2,4,8").split(","))
+    maps = " / ".join(args.get("scenarios", "free,intersection,narrow,sparse").split(","))
+    return f"""## Training (models/train/train.py)
+PPO with parameter sharing over all agents (why not GA3C: synchronous batched rollouts from the
+vectorised Rust simulator on one CPU process, stable clipped updates with the factored action;
+GA3C's asynchronous GPU queues buy nothing on 2 CPU cores). Factored action: 27-way move + one
+Bernoulli link per valid neighbour, log-probabilities summed. Messages of the previous tick,
+recomputed inside each minibatch (minibatch = whole environments × whole rollout) so gradients
+reach the message head through the neighbours' actions. Critic: encoding + aggregator over all
+neighbours' previous-tick messages (same weights). Reward eq. (6) from `murmur_world::reward`
+with n_c = links requested. Collision/arrival terminal, time-out bootstrapped. Curriculum {curriculum}
+agents on {maps}. Hyper-parameters: `args` in the checkpoint and
+the run directory's `args.json`."""
+
+
 def model_card(i: dict) -> str:
     E = i["encoding_dim"]
     s = i["size"]
@@ -230,8 +268,6 @@ def model_card(i: dict) -> str:
     else:
         train_line = "untrained weights (export smoke test)."
     diffs = ", ".join(f"{k} {v:.1e}" for k, v in i["check_max_abs_diff"].items())
-    maps = " / ".join(tr.get("args", {}).get("scenarios", "free,intersection,narrow,sparse").split(","))
-    curriculum = " → ".join(tr.get("args", {}).get("stage_agents", "2,4,8").split(","))
     return f"""# {i['name']} — learned selective communication (paper §IV), ONNX
 
 Contract `{i['contract']}`; exported {i['exported_utc']} UTC by `models/train/export.py`.
@@ -254,6 +290,7 @@ width E = 4 + 2·d = **{E}**. Input scaling is inside the graphs: feed the raw f
 | `selection.md` | which checkpoint and link threshold, chosen how (`scripts/select_model.sh`; release step) |
 | `fig5.png` | NCR heatmap of `murmur eval --suite fig5` (release step) |
 | `training.png` | training curves of the run lineage (`models/train/plot.py`; release step) |
+| `checkpoint.pt` | the training checkpoint behind these graphs: weights, optimiser, counters, arguments; resume or fork from it on a fresh clone (release step) |
 
 Files marked "release step" are added beside the export by `scripts/release_model.sh`; a bare
 export has the first four.
@@ -315,17 +352,7 @@ logits    = actor(enc, nbr_features[1,K,7], messages[1,K,32], msg_mask[1,K])
 action    = ACTIONS[argmax(logits)]
 ```
 
-## Training (models/train/train.py)
-PPO with parameter sharing over all agents (why not GA3C: synchronous batched rollouts from the
-vectorised Rust simulator on one CPU process, stable clipped updates with the factored action;
-GA3C's asynchronous GPU queues buy nothing on 2 CPU cores). Factored action: 27-way move + one
-Bernoulli link per valid neighbour, log-probabilities summed. Messages of the previous tick,
-recomputed inside each minibatch (minibatch = whole environments × whole rollout) so gradients
-reach the message head through the neighbours' actions. Critic: encoding + aggregator over all
-neighbours' previous-tick messages (same weights). Reward eq. (6) from `murmur_world::reward`
-with n_c = links requested. Collision/arrival terminal, time-out bootstrapped. Curriculum {curriculum}
-agents on {maps}. Hyper-parameters: `args` in the checkpoint and
-the run directory's `args.json`.
+{training_section(tr)}
 """
 
 

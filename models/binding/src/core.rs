@@ -114,6 +114,9 @@ struct Slot {
     returns: Vec<f64>,
     requests: u64,
     broadcast: u64,
+    /// The privileged teacher's intended velocities: (world tick, one per agent), the newest
+    /// and the one before (a second teacher call in one tick must still find tick t − 1's).
+    intents: [Option<(u32, Vec<[f32; 2]>)>; 2],
 }
 
 /// The batch of environments.
@@ -228,6 +231,7 @@ impl BatchCore {
                         obs,
                         requests: 0,
                         broadcast: 0,
+                        intents: [None, None],
                     });
                 }
                 Err(e) => last_err = e,
@@ -286,9 +290,58 @@ impl BatchCore {
 
     /// The teacher's distribution over the 27 actions for every row, flat `[n_rows * 27]`
     /// ([`TeacherBatch::targets`]; its argmax is [`BatchCore::teacher_actions`]).
-    pub fn teacher_targets(&self, teacher: &mut TeacherBatch) -> Result<Vec<f32>, String> {
-        let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
-        let t = teacher.targets(&all).map_err(|e| format!("teacher: {e}"))?;
+    ///
+    /// With `intents`, the teacher is privileged: each neighbour's observed velocity is
+    /// replaced by the velocity the teacher chose for that neighbour at the previous tick of
+    /// the same episode ([`murmur_agent::teacher::with_intents`]; none at an episode's first
+    /// tick). What the student can learn of it is exactly what the neighbour could have put in
+    /// its message of the previous tick (DESIGN §2: replies carry the previous tick's message).
+    pub fn teacher_targets(
+        &mut self,
+        teacher: &mut TeacherBatch,
+        intents: bool,
+    ) -> Result<Vec<f32>, String> {
+        use murmur_agent::teacher::{action_velocity, with_intents};
+        if !intents {
+            let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
+            let t = teacher.targets(&all).map_err(|e| format!("teacher: {e}"))?;
+            return Ok(t.into_iter().flatten().collect());
+        }
+        let mut seen: Vec<Observation> = Vec::with_capacity(self.n_rows());
+        for slot in &self.slots {
+            let tick = slot.world.tick;
+            let prev = slot
+                .intents
+                .iter()
+                .flatten()
+                .find(|(t, _)| tick > 0 && *t + 1 == tick)
+                .map(|(_, v)| v);
+            for o in &slot.obs {
+                seen.push(match prev {
+                    Some(v) => with_intents(o, |id| v.get(id as usize).copied()),
+                    None => *o,
+                });
+            }
+        }
+        let refs: Vec<&Observation> = seen.iter().collect();
+        let t = teacher.targets(&refs).map_err(|e| format!("teacher: {e}"))?;
+        let a = self.cfg.agents;
+        for (e, slot) in self.slots.iter_mut().enumerate() {
+            let tick = slot.world.tick;
+            let new: Vec<[f32; 2]> = slot
+                .obs
+                .iter()
+                .enumerate()
+                .map(|(i, o)| {
+                    let k = murmur_agent::policy::argmax(&t[e * a + i]) as u8;
+                    action_velocity(k, o.ego.heading, o.ego.v_pref)
+                })
+                .collect();
+            if slot.intents[0].as_ref().is_some_and(|(t0, _)| *t0 != tick) {
+                slot.intents[1] = slot.intents[0].take();
+            }
+            slot.intents[0] = Some((tick, new));
+        }
         Ok(t.into_iter().flatten().collect())
     }
 

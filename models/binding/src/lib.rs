@@ -259,17 +259,23 @@ mod python {
 
         /// The teacher's distribution over the 27 actions for every row: f32 [n_rows, 27]
         /// (GA3C-CADRL's softmax on its 11 actions, or one-hot on ORCA's or "stand still");
-        /// its argmax is `teacher_actions`. Same arguments as `teacher_actions`.
-        #[pyo3(signature = (switch_distance = None, model = None))]
+        /// without `intents` its argmax is `teacher_actions`. With `intents=True` the teacher
+        /// is privileged: it sees each neighbour moving with the velocity the teacher chose for
+        /// it at the previous tick (call it every tick for that). Other arguments as
+        /// `teacher_actions`.
+        #[pyo3(signature = (switch_distance = None, model = None, intents = false))]
         fn teacher_targets<'py>(
             &mut self,
             py: Python<'py>,
             switch_distance: Option<f64>,
             model: Option<std::path::PathBuf>,
+            intents: bool,
         ) -> PyResult<Bound<'py, PyAny>> {
-            let core = &self.core;
+            let core = &mut self.core;
             let teacher = load_teacher(&mut self.teacher, switch_distance, model)?;
-            let t = py.detach(|| core.teacher_targets(teacher)).map_err(err)?;
+            let t = py
+                .detach(|| core.teacher_targets(teacher, intents))
+                .map_err(err)?;
             array2(py, t, NUM_ACTIONS)
         }
 
