@@ -80,6 +80,8 @@ class Args:
                    "40:circle;50:crossing")
     max_ticks: int = 500
     switch_distance: float = 1.0  # teacher: ORCA within this distance of an obstacle (m)
+    teacher_intents: bool = False  # privileged teacher: neighbours move as the teacher chose for them at t-1
+    # (measured: its labels differ from the plain teacher's on 0.1-0.7 % of rows, KL 0.001-0.006)
     rollout: int = 32  # ticks per iteration
     window: int = 8  # ticks per training minibatch (plus the tick before, for the messages)
     beta0: float = 1.0  # probability of executing the teacher's action, first iteration
@@ -243,7 +245,8 @@ def main(argv=None):
                 k = max(1, int(o["nbr_count"].max()))
                 KMAX = max(KMAX, k)
                 t0 = time.time()
-                target = torch.from_numpy(env.teacher_targets(switch_distance=args.switch_distance))
+                target = torch.from_numpy(env.teacher_targets(switch_distance=args.switch_distance,
+                                                              intents=args.teacher_intents))
                 label = target.argmax(1)
                 prof["teacher"] += time.time() - t0
                 LABEL[t] = label
