@@ -324,7 +324,9 @@ impl BatchCore {
             }
         }
         let refs: Vec<&Observation> = seen.iter().collect();
-        let t = teacher.targets(&refs).map_err(|e| format!("teacher: {e}"))?;
+        let t = teacher
+            .targets(&refs)
+            .map_err(|e| format!("teacher: {e}"))?;
         let a = self.cfg.agents;
         for (e, slot) in self.slots.iter_mut().enumerate() {
             let tick = slot.world.tick;
