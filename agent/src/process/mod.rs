@@ -324,16 +324,15 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         // Refused, counted and dropped: a bad sample (another process on the same service)
         // must neither end this agent nor be decided on.
         let jump = obs.tick.saturating_sub(last_tick.unwrap_or(0));
-        let checked = obs.validate_for(s.id).and_then(|()| {
-            // Near the current tick: the world advances one tick at a time, and even a
-            // stalled agent cannot miss this many, so a sample far ahead is garbage (kept, it
-            // would make every later real observation look old).
-            if jump > MAX_TICK_JUMP {
-                Err(murmur_protocol::ObservationError::Tick(obs.tick))
-            } else {
-                Ok(())
-            }
-        });
+        // Near the current tick too: the world advances one tick at a time, and even a
+        // stalled agent cannot miss this many, so a sample far ahead is garbage (kept, it would
+        // make every later real observation look old).
+        let near = if jump > MAX_TICK_JUMP {
+            Err(murmur_protocol::ObservationError::Tick(obs.tick))
+        } else {
+            Ok(())
+        };
+        let checked = obs.validate_for(s.id).and(near);
         if let Err(e) = checked {
             refused_obs += 1;
             refused_total += 1;

@@ -360,6 +360,44 @@ fn clear_stale(node: &Node<Svc>, run: &RunId) -> Result<()> {
     }
 }
 
+/// Removes the services of this run that a process died while creating. iceoryx2 marks a
+/// service's static config file finished by making it read-only; one a process died while
+/// writing stays writable, iceoryx2 neither lists nor removes it (`force_remove_service` reads
+/// it as absent), and every later `open_or_create` of that service fails with
+/// `HangsInCreation`. Measured: a world SIGKILLed 0.3 s into spawning 32 agents left three
+/// agents' message services so, and every later run with that id failed at start. Called after
+/// [`clear_stale`] found nothing of this run alive and before anything of this run exists, so a
+/// writable config of this run's names is a remnant. Returns how many were removed.
+fn remove_half_made(cfg: &Config, run: &RunId) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = std::path::PathBuf::from(cfg.global.root_path().to_string())
+        .join(cfg.global.service.directory.to_string());
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return 0;
+    };
+    let needle = format!("service_name = \"murmur/{}/", run.as_str());
+    let suffix = format!("{}", cfg.global.service.static_config_storage_suffix);
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let path = e.path();
+        let name = e.file_name().to_string_lossy().into_owned();
+        let unfinished = e
+            .metadata()
+            .is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o200 != 0);
+        if !unfinished || !name.ends_with(suffix.trim_start_matches('.')) {
+            continue;
+        }
+        let ours = std::fs::read_to_string(&path).is_ok_and(|t| t.contains(&needle));
+        if ours && std::fs::remove_file(&path).is_ok() {
+            eprintln!(
+                "murmur-world: removed the half-made service config {name} of an earlier run"
+            );
+            removed += 1;
+        }
+    }
+    removed
+}
+
 /// The last lines of an agent's log, for error messages.
 fn log_tail(path: &std::path::Path) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
@@ -382,6 +420,7 @@ pub fn run(cfg: &RunConfig, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     let icfg = mipc::config(cfg.agents);
     let node = mipc::node("murmur-world", &icfg).map_err(|e| anyhow!("{e}"))?;
     clear_stale(&node, &cfg.run_id)?;
+    remove_half_made(node.config(), &cfg.run_id);
     let ports = Ports::create(&node, &cfg.run_id, cfg.agents)?;
     let mut kids: Vec<AgentChild> = Vec::new();
     let mut ex = Exchange {
@@ -815,5 +854,57 @@ impl Exchange<'_> {
             Ok(())
         })?;
         Ok((world, frames))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn only_unfinished_configs_of_this_run_are_removed() {
+        let cfg = mipc::config(2);
+        let dir = std::path::PathBuf::from(cfg.global.root_path().to_string())
+            .join(cfg.global.service.directory.to_string());
+        std::fs::create_dir_all(&dir).unwrap();
+        let tag = format!("halfmade-{}", std::process::id());
+        let run = RunId::new(&tag).unwrap();
+        let other = format!("{tag}x");
+        let write = |file: &str, service: &str, mode: u32| {
+            let p = dir.join(file);
+            std::fs::write(&p, format!("service_name = \"{service}\"\n")).unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+            p
+        };
+        let half = write(
+            &format!("iox2_{tag}-a.service"),
+            &format!("murmur/{tag}/agent/0/msg"),
+            0o600,
+        );
+        let done = write(
+            &format!("iox2_{tag}-b.service"),
+            &format!("murmur/{tag}/agent/1/msg"),
+            0o400,
+        );
+        let theirs = write(
+            &format!("iox2_{tag}-c.service"),
+            &format!("murmur/{other}/agent/0/msg"),
+            0o600,
+        );
+        assert_eq!(remove_half_made(&cfg, &run), 1);
+        assert!(
+            !half.exists(),
+            "the unfinished config of this run is removed"
+        );
+        assert!(
+            done.exists(),
+            "a finished one is left to iceoryx2's own cleanup"
+        );
+        assert!(theirs.exists(), "another run's is not touched");
+        for p in [done, theirs] {
+            let _ = std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600));
+            let _ = std::fs::remove_file(p);
+        }
     }
 }
