@@ -84,6 +84,17 @@ fn processes_of(run: &str) -> Vec<u32> {
     pids
 }
 
+/// `open()` until it succeeds, failing the test with `what` once `until` has passed.
+fn retry_until<T, E>(until: Instant, what: &str, mut open: impl FnMut() -> Result<T, E>) -> T {
+    loop {
+        if let Ok(v) = open() {
+            return v;
+        }
+        assert!(Instant::now() < until, "{what} did not appear");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 fn wait_for(child: &mut Child, limit: Duration, what: &str) -> ExitStatus {
     let until = Instant::now() + limit;
     loop {
@@ -490,20 +501,11 @@ fn g_second_publisher_on_an_action_service_is_refused() {
     let name = mipc::service_name(&rid.action(0)).unwrap();
     // The world creates the services first; agents open them.
     let until = Instant::now() + Duration::from_secs(10);
-    let service = loop {
-        if let Ok(s) = node
-            .service_builder(&name)
+    let service = retry_until(until, "the world's services", || {
+        node.service_builder(&name)
             .publish_subscribe::<Action>()
             .open()
-        {
-            break s;
-        }
-        assert!(
-            Instant::now() < until,
-            "the world's services did not appear"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    });
     // ... and the control event last: once it exists, all of them do.
     let control = mipc::service_name(&rid.control()).unwrap();
     while node.service_builder(&control).event().open().is_err() {
@@ -705,20 +707,11 @@ fn j_garbage_requests_from_a_rogue_process_are_refused_and_cost_nothing() {
     let node = mipc::node("rogue", &cfg).unwrap();
     let name = mipc::service_name(&rid.msg(0)).unwrap();
     let until = Instant::now() + Duration::from_secs(20);
-    let service = loop {
-        if let Ok(s) = node
-            .service_builder(&name)
+    let service = retry_until(until, "agent 0's message service", || {
+        node.service_builder(&name)
             .request_response::<murmur_protocol::MsgRequest, murmur_protocol::MsgReply>()
             .open()
-        {
-            break s;
-        }
-        assert!(
-            Instant::now() < until,
-            "agent 0's message service did not appear"
-        );
-        std::thread::sleep(Duration::from_millis(10));
-    };
+    });
     let client = service.client_builder().create().unwrap();
     let wake = node
         .service_builder(&name)

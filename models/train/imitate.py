@@ -43,7 +43,6 @@ import dataclasses
 import json
 import math
 import random
-import signal
 import sys
 import time
 from collections import deque
@@ -201,15 +200,7 @@ def main(argv=None):
                      np_rng=np.random.get_state(), py_rng=random.getstate())
         return save_checkpoint(run_dir, state, args.keep_ckpts)
 
-    stopping: list[str] = []
-
-    def on_signal(signum, _frame):
-        if stopping:
-            raise KeyboardInterrupt
-        stopping.append(signal.Signals(signum).name)
-        print(f"{stopping[0]}: stopping after this iteration", flush=True)
-
-    handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    stopping, restore_signals = runs.stop_on_signals("iteration")
     buffer: deque = deque(maxlen=args.buffer_iters)  # one list of per-group chunks per iteration
     T = args.rollout
     t_start = time.time() - st["wall"]
@@ -344,8 +335,7 @@ def main(argv=None):
             print(f"checkpoint {checkpoint()}", flush=True)
             last_ckpt, last_ckpt_update = time.time(), st["update"]
 
-    for sig, h in handlers.items():
-        signal.signal(sig, h)
+    restore_signals()
     if iters and last_ckpt_update != st["update"]:
         print(f"checkpoint {checkpoint()}")
     csv_file.close()

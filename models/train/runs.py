@@ -5,7 +5,9 @@ run without importing the trainer."""
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
+from typing import Callable
 
 TRAIN_ROOT = Path.home() / ".cache" / "murmur" / "train"
 
@@ -13,3 +15,25 @@ TRAIN_ROOT = Path.home() / ".cache" / "murmur" / "train"
 def run_dir(run_name: str, explicit: str | Path | None = "") -> Path:
     """The run directory: `explicit` (a --run-dir) if given, else TRAIN_ROOT/run_name."""
     return Path(explicit or TRAIN_ROOT / run_name).expanduser()
+
+
+def stop_on_signals(step: str) -> tuple[list[str], Callable[[], None]]:
+    """SIGTERM / Ctrl-C ask a training loop to stop after the `step` in flight (it checkpoints
+    and exits 0; a second signal aborts at once), so a stopped session loses nothing of a
+    background run. Returns the list the loop checks (non-empty once asked) and a function that
+    puts the previous handlers back."""
+    stopping: list[str] = []
+
+    def on_signal(signum, _frame):
+        if stopping:
+            raise KeyboardInterrupt
+        stopping.append(signal.Signals(signum).name)
+        print(f"{stopping[0]}: stopping after this {step}", flush=True)
+
+    handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+
+    def restore():
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+
+    return stopping, restore

@@ -45,7 +45,6 @@ import math
 import os
 import random
 import shutil
-import signal
 import sys
 import time
 from collections import deque
@@ -287,15 +286,7 @@ def main(argv=None):
 
     # SIGTERM / Ctrl-C: finish the update in flight, write the checkpoint, exit 0 (a second
     # signal aborts at once). A stopped session loses nothing of a background run.
-    stopping: list[str] = []
-
-    def on_signal(signum, _frame):
-        if stopping:
-            raise KeyboardInterrupt
-        stopping.append(signal.Signals(signum).name)
-        print(f"{stopping[0]}: stopping after this update", flush=True)
-
-    handlers = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    stopping, restore_signals = runs.stop_on_signals("update")
     while True:
         # ---- curriculum ----------------------------------------------------------------------
         if stopping:
@@ -511,8 +502,7 @@ def main(argv=None):
             last_ckpt, last_ckpt_update = time.time(), st["update"]
             print(f"checkpoint {path}", flush=True)
 
-    for sig, h in handlers.items():
-        signal.signal(sig, h)
+    restore_signals()
     if updates_this_run:
         write_curves(str(csv_path), str(run_dir / "train.png"), f"{args.run_name} ({args.size})")
         if last_ckpt_update != st["update"]:
