@@ -114,7 +114,9 @@ case "$MODE" in
     nice -n 10 "$PY" "$TRAIN/export.py" --checkpoint "$TMP/dagger/latest.pt" --out "$TMP/dagger-model" \
       --name smoke-dagger || die "export of the imitation checkpoint failed"
     nice -n 10 "$PY" "$TRAIN/train.py" --smoke --run-name rl --run-dir "$TMP/rl" \
-      --init-from "$TMP/dagger/latest.pt" --start-stage 0 --max-updates 8 || die "PPO fork of the imitation failed"
+      --init-from "$TMP/dagger/latest.pt" --groups "2:free+crossing;4:circle" --kl-coef 0.1 \
+      --critic-warmup 1 --max-updates 9 || die "PPO fork of the imitation (mixed groups, KL, critic warm-up) failed"
+    grep -q '^9,' "$TMP/rl/train.csv" || die "the PPO fork did not reach update 9"
     # The Rust side runs the exported model: in-process eval and a lockstep swarm (one ONNX
     # Runtime per agent process, messages over iceoryx2; the pair starts within sensing range,
     # so broadcast must ask). scripts/test.sh builds the binaries first and sets

@@ -128,20 +128,6 @@ def parse_args(argv=None) -> tuple[Args, dict]:
     return dataclasses.replace(args, **given), given
 
 
-def parse_groups(spec: str) -> list[tuple[int, list[str]]]:
-    """`"4:free+narrow;16:crossing"` -> [(4, ["free", "narrow"]), (16, ["crossing"])]; exits
-    naming the bad part."""
-    out = []
-    for part in filter(None, (p.strip() for p in spec.split(";"))):
-        agents, _, scen = part.partition(":")
-        if not agents.isdigit() or not scen:
-            sys.exit(f"--groups: {part!r} is not AGENTS:scenario+scenario")
-        out.append((int(agents), scen.split("+")))
-    if not out:
-        sys.exit("--groups: empty")
-    return out
-
-
 def main(argv=None):
     args, given = parse_args(argv)
     run_dir = runs.run_dir(args.run_name, args.run_dir)
@@ -152,7 +138,7 @@ def main(argv=None):
         saved = {k: v for k, v in ck["args"].items() if k in {f.name for f in dataclasses.fields(Args)}}
         args = dataclasses.replace(args, **{**saved, **given, "resume": True})
     torch.set_num_threads(args.threads)
-    groups = parse_groups(args.groups)
+    groups = runs.parse_groups(args.groups)
 
     # ---- network, optimiser, state ------------------------------------------------------------
     net = Net(SIZES[args.size])

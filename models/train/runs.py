@@ -6,6 +6,7 @@ run without importing the trainer."""
 from __future__ import annotations
 
 import signal
+import sys
 from pathlib import Path
 from typing import Callable
 
@@ -37,3 +38,17 @@ def stop_on_signals(step: str) -> tuple[list[str], Callable[[], None]]:
             signal.signal(sig, h)
 
     return stopping, restore
+
+
+def parse_groups(spec: str) -> list[tuple[int, list[str]]]:
+    """`"4:free+narrow;16:crossing"` -> [(4, ["free", "narrow"]), (16, ["crossing"])]: one
+    BatchEnv per group, one environment per scenario. Exits naming the bad part."""
+    out = []
+    for part in filter(None, (p.strip() for p in spec.split(";"))):
+        agents, _, scen = part.partition(":")
+        if not agents.isdigit() or int(agents) < 1 or not scen:
+            sys.exit(f"--groups: {part!r} is not AGENTS:scenario+scenario")
+        out.append((int(agents), scen.split("+")))
+    if not out:
+        sys.exit("--groups: empty")
+    return out

@@ -30,6 +30,11 @@ Design choices (also in models/<name>/MODEL.md):
   * Reward: eq. (6) computed in Rust, with the number of links the agent requested that tick as
     n_c. Collisions and arrivals end the agent's episode (terminal); a time-out is a truncation,
     bootstrapped with the agent's value at its last state.
+  * Fine-tuning a warm start (imitate.py's student): `--groups` steps several agent counts side
+    by side every update instead of the curriculum (a stage of one count forgot the others),
+    `--kl-coef` holds the move distribution near the warm start's, decaying over `--kl-steps`
+    agent-steps, and `--critic-warmup N` first trains only the critic's layers (the student's
+    value head is untrained; its advantages would otherwise wreck the policy at once).
   * Curriculum: 2 → 4 → 8 agents over free / intersection / narrow / sparse (env e runs
     scenarios[e % 4]); a stage ends after its agent-step budget, or earlier when the rolling
     success rate reaches `promote_sr`.
@@ -106,6 +111,11 @@ class Args:
     plot_every: int = 10
     max_updates: int = 0  # stop after this many updates in total (0 = until total_steps)
     smoke: bool = False
+    # mixed crowds and the warm start (a fine-tune of imitate.py's student)
+    groups: str = ""  # "AGENTS:scen+scen;...": one BatchEnv per group, all stepped every update (no curriculum)
+    kl_coef: float = 0.0  # weight of KL(warm start || policy) on the move, decaying linearly to 0 ...
+    kl_steps: float = 2e6  # ... over this many agent-steps from the start of this run
+    critic_warmup: int = 0  # updates at the start of this run that train only the critic
 
 
 SMOKE = dict(
@@ -186,8 +196,168 @@ def save_checkpoint(run_dir: Path, state: dict, keep: int) -> Path:
 CSV_FIELDS = [
     "update", "agent_steps", "wall_s", "stage", "agents", "episodes", "ep_return", "sr", "cr", "tr",
     "ncr", "path_ratio", "pg_loss", "v_loss", "entropy", "link_entropy", "link_rate", "approx_kl",
-    "clipfrac", "explained_var", "sps", "lr",
+    "clipfrac", "explained_var", "sps", "lr", "ref_kl", "kl_coef",
 ]
+
+
+# ---------------------------------------------------------------------------------------------
+# Rollout, GAE and the PPO loss, for one group (one BatchEnv) at a time
+# ---------------------------------------------------------------------------------------------
+def new_group(env, T: int) -> dict:
+    """A BatchEnv and what its rollouts carry over: the observation, the features of the tick
+    before the next rollout (X[0]) and the previous tick's messages."""
+    obs = env.reset()
+    X = torch.zeros(T + 1, env.n_rows, FLAT_LEN)
+    X[0] = torch.from_numpy(obs["features"])
+    return dict(env=env, obs=obs, X=X, prev_msg=torch.zeros(env.n_rows, 32))
+
+
+def rollout(net: Net, g: dict, T: int) -> dict:
+    """T ticks of group g with the stochastic policy (moves and links sampled)."""
+    env, obs, N = g["env"], g["obs"], g["env"].n_rows
+    X = g["X"]
+    R = dict(NB=torch.full((T, N, MAX_NEIGHBORS), -1, dtype=torch.long), PREV_OK=torch.zeros(T, N, dtype=torch.bool),
+             ACTIVE=torch.zeros(T, N, dtype=torch.bool), ACT=torch.zeros(T, N, dtype=torch.long),
+             LINKS=torch.zeros(T, N, MAX_NEIGHBORS, dtype=torch.bool), LOGP=torch.zeros(T, N), VAL=torch.zeros(T, N),
+             REW=torch.zeros(T, N), DONE=torch.zeros(T, N, dtype=torch.bool), TRUNC=torch.zeros(T, N, dtype=torch.bool),
+             KMAX=torch.zeros(T, dtype=torch.long))
+    finished, links_sent, links_possible = [], 0, 0
+    prev_msg = g["prev_msg"]
+    for t in range(T):
+        flat = torch.from_numpy(obs["features"])
+        X[t + 1] = flat
+        nb = torch.from_numpy(obs["nbr_rows"])
+        R["NB"][t] = nb
+        R["PREV_OK"][t] = torch.from_numpy(obs["tick"] > 0)
+        active = torch.from_numpy(obs["status"] == 0)
+        R["ACTIVE"][t] = active
+        k = max(1, int(obs["nbr_count"].max()))
+        R["KMAX"][t] = k
+        with torch.no_grad():
+            enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
+            lp = F.log_softmax(link_logits, dim=-1)  # [N, k, 2]
+            valid = (mask > 0) & active[:, None]
+            links = (torch.rand(N, k) < lp[..., 1].exp()) & valid
+            nbk = nb[:, :k]
+            base = (nbk >= 0) & R["PREV_OK"][t][:, None]
+            m_nb = prev_msg[nbk.clamp(min=0)]
+            logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
+            dist = torch.distributions.Categorical(logits=logits)
+            a = dist.sample()
+            link_lp = torch.where(links, lp[..., 1], lp[..., 0]) * valid
+            R["LOGP"][t] = dist.log_prob(a) + link_lp.sum(1)
+            R["VAL"][t] = net.value(enc, nbr, m_nb, base.float())
+        prev_msg = msg
+        R["ACT"][t] = a
+        R["LINKS"][t, :, :k] = links
+        n_links = links.sum(1)
+        links_sent += int(n_links.sum())
+        links_possible += int(valid.sum())
+        obs = env.step(a.numpy().astype(np.int64), n_links.numpy().astype(np.int64))
+        R["REW"][t] = torch.from_numpy(obs["reward"])
+        R["DONE"][t] = torch.from_numpy(obs["done"])
+        R["TRUNC"][t] = torch.from_numpy(obs["done"] & (obs["outcome"] == 3))
+        finished += env.pop_episodes()
+    # bootstrap value of the observation after the last tick
+    flat = torch.from_numpy(obs["features"])
+    nb = torch.from_numpy(obs["nbr_rows"])
+    k = max(1, int(obs["nbr_count"].max()))
+    with torch.no_grad():
+        enc, _, _, nbr, _ = net.encode(flat, k, skip_empty=True)
+        base = (nb[:, :k] >= 0) & torch.from_numpy(obs["tick"] > 0)[:, None]
+        R["next_value"] = net.value(enc, nbr, prev_msg[nb[:, :k].clamp(min=0)], base.float())
+    g["obs"], g["prev_msg"] = obs, prev_msg
+    R.update(X=X, n_envs=env.n_envs, agents=env.agents, finished=finished, links_sent=links_sent,
+             links_possible=links_possible)
+    return R
+
+
+def gae(R: dict, gamma: float, lam: float):
+    """Advantages and returns per row; inactive ticks carry no signal, a time-out bootstraps
+    with the row's own value."""
+    T, N = R["REW"].shape
+    adv = torch.zeros(T, N)
+    last = torch.zeros(N)
+    for t in reversed(range(T)):
+        nv = R["next_value"] if t == T - 1 else R["VAL"][t + 1]
+        nv = torch.where(R["TRUNC"][t], R["VAL"][t], nv)
+        cont = (~R["DONE"][t]).float()
+        boot = torch.where(R["TRUNC"][t], torch.ones(N), cont)
+        delta = R["REW"][t] + gamma * nv * boot - R["VAL"][t]
+        last = delta + gamma * lam * cont * last
+        last = last * R["ACTIVE"][t]
+        adv[t] = last
+    return adv, adv + R["VAL"]
+
+
+def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, ref_net, kl_coef: float, warmup: bool) -> dict:
+    """The PPO loss on the rows of environments `envs` of one group over the whole rollout
+    (messages of tick t-1 recomputed inside, so gradients reach the senders' message head),
+    plus `kl_coef` * KL(warm start || policy) on the move; with `warmup` only the critic learns."""
+    X, T = R["X"], R["REW"].shape[0]
+    N, A = R["REW"].shape[1], R["agents"]
+    rows = torch.arange(N).reshape(R["n_envs"], A)[envs].reshape(-1)
+    n = rows.numel()
+    lut = torch.full((N,), -1, dtype=torch.long)
+    lut[rows] = torch.arange(n)
+    k = int(R["KMAX"].max())
+    enc, msg, link_logits, nbr, mask = net.encode(X[:, rows].reshape(-1, FLAT_LEN), k, skip_empty=True)
+    E = enc.shape[1]
+    enc = enc.reshape(T + 1, n, E)[1:].reshape(T * n, E)
+    prev = msg.reshape(T + 1, n, 32)[:-1]  # messages of tick t-1 for ticks 0..T-1
+    link_logits = link_logits.reshape(T + 1, n, k, 2)[1:].reshape(T * n, k, 2)
+    nbr = nbr.reshape(T + 1, n, k, 7)[1:].reshape(T * n, k, 7)
+    mask = mask.reshape(T + 1, n, k)[1:].reshape(T * n, k)
+    nbk = R["NB"][:, rows, :k]  # [T, n, k] rows of the group
+    local = torch.where(nbk >= 0, lut[nbk.clamp(min=0)], torch.zeros_like(nbk))
+    tix = torch.arange(T)[:, None, None].expand_as(local)
+    m_nb = prev[tix, local].reshape(T * n, k, 32)
+    base = ((nbk >= 0) & R["PREV_OK"][:, rows, None]).reshape(T * n, k)
+    links = R["LINKS"][:, rows, :k].reshape(T * n, k)
+    act = R["ACTIVE"][:, rows].reshape(-1)
+    logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
+    if warmup:
+        # Only the critic's own layers learn: the encoder and the aggregator are the policy's too.
+        e_comm = net.aggregate(nbr, m_nb, base.float()).detach()
+        values = net.critic(torch.cat([enc.detach(), e_comm], dim=1)).squeeze(1)
+    else:
+        values = net.value(enc, nbr, m_nb, base.float())
+    dist = torch.distributions.Categorical(logits=logits)
+    lp = F.log_softmax(link_logits, dim=-1)
+    valid = (mask > 0) & act[:, None]
+    link_lp = (torch.where(links, lp[..., 1], lp[..., 0]) * valid).sum(1)
+    newlogp = dist.log_prob(R["ACT"][:, rows].reshape(-1)) + link_lp
+    link_ent = (-(lp.exp() * lp).sum(-1) * valid).sum(1)
+    oldlogp = R["LOGP"][:, rows].reshape(-1)
+    b_adv = R["adv"][:, rows].reshape(-1)
+    b_ret = R["ret"][:, rows].reshape(-1)
+    n_act = act.sum().clamp(min=1)
+    am = act.float()
+    mean = (b_adv * am).sum() / n_act
+    std = (((b_adv - mean) ** 2 * am).sum() / n_act).sqrt()
+    nadv = (b_adv - mean) / (std + 1e-8)
+    logratio = newlogp - oldlogp
+    ratio = logratio.exp()
+    pg = torch.max(-nadv * ratio, -nadv * ratio.clamp(1 - args.clip, 1 + args.clip))
+    pg_loss = (pg * am).sum() / n_act
+    v_loss = 0.5 * (((values - b_ret) ** 2) * am).sum() / n_act
+    ent = (dist.entropy() * am).sum() / n_act
+    lent = (link_ent * am).sum() / n_act
+    ref_kl = torch.zeros(())
+    if ref_net is not None and kl_coef > 0:
+        with torch.no_grad():
+            r_enc, _, _, r_nbr, _ = ref_net.encode(X[1:, rows].reshape(-1, FLAT_LEN), k, skip_empty=True)
+            r_logits = ref_net.actor_logits(r_enc, r_nbr, m_nb.detach(), (links & base).float())
+        ref_lp = F.log_softmax(r_logits, dim=-1)
+        ref_kl = (((ref_lp.exp() * (ref_lp - F.log_softmax(logits, dim=-1))).sum(-1)) * am).sum() / n_act
+    policy = 0.0 if warmup else 1.0
+    loss = (policy * (pg_loss - args.ent_coef * ent - args.link_ent_coef * lent + kl_coef * ref_kl)
+            + args.vf_coef * v_loss)
+    with torch.no_grad():
+        kl = ((((ratio - 1) - logratio) * am).sum() / n_act).item()
+        cf = ((((ratio - 1).abs() > args.clip).float() * am).sum() / n_act).item()
+    return dict(loss=loss, pg=pg_loss.item(), v=v_loss.item(), ent=ent.item(), lent=lent.item(), kl=kl, cf=cf,
+                ref_kl=ref_kl.item())
 
 
 def main(argv=None):
@@ -211,6 +381,7 @@ def main(argv=None):
     except RuntimeError:  # already set (main() called twice in one process, e.g. by tests)
         pass
 
+    fixed_groups = runs.parse_groups(args.groups) if args.groups else []
     stage_agents = [int(x) for x in args.stage_agents.split(",")]
     stage_envs = [int(x) for x in args.stage_envs.split(",")]
     stage_budget = floats(args.stage_steps)
@@ -226,6 +397,8 @@ def main(argv=None):
     if ck is not None:
         net.load_state_dict(ck["net"])
         opt.load_state_dict(ck["opt"])
+        for group in opt.param_groups:  # the learning rate of this run, not the parent's
+            group["lr"] = args.lr
         st = ck["state"]
         window.extend(ck["window"])
         if args.resume:
@@ -282,13 +455,22 @@ def main(argv=None):
     t_start = time.time() - st["wall"]
     last_ckpt, last_ckpt_update = time.time(), st["update"]
     updates_this_run = 0
-    env = None
+    groups: list[dict] = []  # one per BatchEnv: the curriculum's stage, or every --groups entry
+    # During the critic warm-up only the critic's layers step (a fresh optimiser: the shared
+    # one's moments would move the policy even with zero gradients).
+    critic_opt = torch.optim.Adam(net.critic.parameters(), lr=args.lr, eps=1e-5)
+    # The warm start the KL term holds the policy near (a frozen copy of the weights it began from).
+    ref_net = None
+    if args.kl_coef > 0:
+        ref_net = Net(SIZES[args.size])
+        ref_net.load_state_dict(net.state_dict())
+        ref_net.requires_grad_(False)
 
     # SIGTERM / Ctrl-C: finish the update in flight, write the checkpoint, exit 0 (a second
     # signal aborts at once). A stopped session loses nothing of a background run.
     stopping, restore_signals = runs.stop_on_signals("update")
     while True:
-        # ---- curriculum ----------------------------------------------------------------------
+        # ---- curriculum (or the fixed groups) ------------------------------------------------
         if stopping:
             break
         if args.max_updates and st["update"] >= args.max_updates:
@@ -296,160 +478,66 @@ def main(argv=None):
         if st["global_step"] >= args.total_steps:
             break
         s = st["stage"]
-        if env is None or env.agents != stage_agents[s]:
-            env = make_env(s)
-            obs = env.reset()
-            N, A, n_envs = env.n_rows, env.agents, env.n_envs
-            X = torch.zeros(T + 1, N, FLAT_LEN)  # X[0]: observation of the tick before the rollout
-            prev_msg = torch.zeros(N, 32)
-            print(f"stage {s}: {A} agents x {n_envs} envs ({N} rows), scenarios {env.env_scenarios[:len(scenarios)]}")
+        if fixed_groups and not groups:
+            base = (args.seed * 1_000_003 + st["update"] * 10_007) % (2**40)
+            groups = [new_group(murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=10_000_000 + base + 100_000 * k,
+                                                    max_ticks=args.max_ticks), T)
+                      for k, (a, scen) in enumerate(fixed_groups)]
+            print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
+        elif not fixed_groups and (not groups or groups[0]["env"].agents != stage_agents[s]):
+            groups = [new_group(make_env(s), T)]
+            env = groups[0]["env"]
+            print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
+                  f"scenarios {env.env_scenarios[:len(scenarios)]}")
         if args.anneal_lr:
             opt.param_groups[0]["lr"] = args.lr * max(0.05, 1.0 - st["global_step"] / args.total_steps)
+        kl_coef = args.kl_coef * max(0.0, 1.0 - (st["global_step"] - st.setdefault("kl_from", st["global_step"]))
+                                     / max(1.0, args.kl_steps))
 
-        # ---- rollout -------------------------------------------------------------------------
-        NB = torch.full((T, N, MAX_NEIGHBORS), -1, dtype=torch.long)
-        PREV_OK = torch.zeros(T, N, dtype=torch.bool)
-        ACTIVE = torch.zeros(T, N, dtype=torch.bool)
-        ACT = torch.zeros(T, N, dtype=torch.long)
-        LINKS = torch.zeros(T, N, MAX_NEIGHBORS, dtype=torch.bool)
-        LOGP = torch.zeros(T, N)
-        VAL = torch.zeros(T, N)
-        REW = torch.zeros(T, N)
-        DONE = torch.zeros(T, N, dtype=torch.bool)
-        TRUNC = torch.zeros(T, N, dtype=torch.bool)
-        KMAX = torch.zeros(T, dtype=torch.long)
-        finished = []
-        links_sent = links_possible = 0
+        # ---- rollout and GAE, group by group -------------------------------------------------
         t_roll = time.time()
-        for t in range(T):
-            flat = torch.from_numpy(obs["features"])
-            X[t + 1] = flat
-            nb = torch.from_numpy(obs["nbr_rows"])
-            NB[t] = nb
-            PREV_OK[t] = torch.from_numpy(obs["tick"] > 0)
-            active = torch.from_numpy(obs["status"] == 0)
-            ACTIVE[t] = active
-            k = max(1, int(obs["nbr_count"].max()))
-            KMAX[t] = k
-            with torch.no_grad():
-                enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
-                lp = F.log_softmax(link_logits, dim=-1)  # [N, k, 2]
-                valid = (mask > 0) & active[:, None]
-                links = (torch.rand(N, k) < lp[..., 1].exp()) & valid
-                nbk = nb[:, :k]
-                base = (nbk >= 0) & PREV_OK[t][:, None]
-                m_nb = prev_msg[nbk.clamp(min=0)]
-                logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
-                dist = torch.distributions.Categorical(logits=logits)
-                a = dist.sample()
-                link_lp = torch.where(links, lp[..., 1], lp[..., 0]) * valid
-                LOGP[t] = dist.log_prob(a) + link_lp.sum(1)
-                VAL[t] = net.value(enc, nbr, m_nb, base.float())
-            prev_msg = msg
-            ACT[t] = a
-            LINKS[t, :, :k] = links
-            n_links = links.sum(1)
-            links_sent += int(n_links.sum())
-            links_possible += int(valid.sum())
-            obs = env.step(a.numpy().astype(np.int64), n_links.numpy().astype(np.int64))
-            REW[t] = torch.from_numpy(obs["reward"])
-            DONE[t] = torch.from_numpy(obs["done"])
-            TRUNC[t] = torch.from_numpy(obs["done"] & (obs["outcome"] == 3))
-            finished += env.pop_episodes()
-        # bootstrap value of the observation after the last tick
-        flat = torch.from_numpy(obs["features"])
-        nb = torch.from_numpy(obs["nbr_rows"])
-        k = max(1, int(obs["nbr_count"].max()))
-        with torch.no_grad():
-            enc, _, _, nbr, _ = net.encode(flat, k, skip_empty=True)
-            base = (nb[:, :k] >= 0) & torch.from_numpy(obs["tick"] > 0)[:, None]
-            next_value = net.value(enc, nbr, prev_msg[nb[:, :k].clamp(min=0)], base.float())
+        rolls = [rollout(net, g, T) for g in groups]
+        for r in rolls:
+            r["adv"], r["ret"] = gae(r, args.gamma, args.gae_lambda)
         t_roll = time.time() - t_roll
+        finished = [e for r in rolls for e in r["finished"]]
+        links_sent = sum(r["links_sent"] for r in rolls)
+        links_possible = sum(r["links_possible"] for r in rolls)
 
-        # ---- GAE (per row; inactive ticks carry no signal) ------------------------------------
-        adv = torch.zeros(T, N)
-        last = torch.zeros(N)
-        for t in reversed(range(T)):
-            nv = next_value if t == T - 1 else VAL[t + 1]
-            nv = torch.where(TRUNC[t], VAL[t], nv)  # time-out: bootstrap with its own value
-            cont = (~DONE[t]).float()
-            boot = torch.where(TRUNC[t], torch.ones(N), cont)
-            delta = REW[t] + args.gamma * nv * boot - VAL[t]
-            last = delta + args.gamma * args.gae_lambda * cont * last
-            last = last * ACTIVE[t]
-            adv[t] = last
-        RET = adv + VAL
-
-        # ---- PPO update (minibatches = whole environments over the whole rollout) ------------
+        # ---- PPO update (minibatches = whole environments of one group over the whole rollout)
         t_upd = time.time()
-        stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[])
-        rows_of = torch.arange(N).reshape(n_envs, A)
-        mb_envs = max(1, n_envs // args.minibatches)
+        stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[], ref_kl=[])
+        warmup = st["update"] - st.setdefault("ppo_from", st["update"]) < args.critic_warmup
         stop = False
         for epoch in range(args.epochs):
-            perm = torch.randperm(n_envs)
-            for start in range(0, n_envs, mb_envs):
-                envs = perm[start:start + mb_envs]
-                rows = rows_of[envs].reshape(-1)
-                R = rows.numel()
-                lut = torch.full((N,), -1, dtype=torch.long)
-                lut[rows] = torch.arange(R)
-                k = int(KMAX.max())
-                enc, msg, link_logits, nbr, mask = net.encode(X[:, rows].reshape(-1, FLAT_LEN), k, skip_empty=True)
-                E = enc.shape[1]
-                enc = enc.reshape(T + 1, R, E)[1:].reshape(T * R, E)
-                prev = msg.reshape(T + 1, R, 32)[:-1]  # messages of tick t-1 for ticks 0..T-1
-                link_logits = link_logits.reshape(T + 1, R, k, 2)[1:].reshape(T * R, k, 2)
-                nbr = nbr.reshape(T + 1, R, k, 7)[1:].reshape(T * R, k, 7)
-                mask = mask.reshape(T + 1, R, k)[1:].reshape(T * R, k)
-                nbk = NB[:, rows, :k]  # [T, R, k] global rows
-                local = torch.where(nbk >= 0, lut[nbk.clamp(min=0)], torch.zeros_like(nbk))
-                tix = torch.arange(T)[:, None, None].expand_as(local)
-                m_nb = prev[tix, local].reshape(T * R, k, 32)
-                base = ((nbk >= 0) & PREV_OK[:, rows, None]).reshape(T * R, k)
-                links = LINKS[:, rows, :k].reshape(T * R, k)
-                act = ACTIVE[:, rows].reshape(-1)
-                logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
-                values = net.value(enc, nbr, m_nb, base.float())
-                dist = torch.distributions.Categorical(logits=logits)
-                lp = F.log_softmax(link_logits, dim=-1)
-                valid = (mask > 0) & act[:, None]
-                link_lp = (torch.where(links, lp[..., 1], lp[..., 0]) * valid).sum(1)
-                newlogp = dist.log_prob(ACT[:, rows].reshape(-1)) + link_lp
-                link_ent = (-(lp.exp() * lp).sum(-1) * valid).sum(1)
-                oldlogp = LOGP[:, rows].reshape(-1)
-                b_adv = adv[:, rows].reshape(-1)
-                b_ret = RET[:, rows].reshape(-1)
-                n_act = act.sum().clamp(min=1)
-                am = act.float()
-                mean = (b_adv * am).sum() / n_act
-                std = (((b_adv - mean) ** 2 * am).sum() / n_act).sqrt()
-                nadv = (b_adv - mean) / (std + 1e-8)
-                logratio = newlogp - oldlogp
-                ratio = logratio.exp()
-                pg = torch.max(-nadv * ratio, -nadv * ratio.clamp(1 - args.clip, 1 + args.clip))
-                pg_loss = (pg * am).sum() / n_act
-                v_loss = 0.5 * (((values - b_ret) ** 2) * am).sum() / n_act
-                ent = (dist.entropy() * am).sum() / n_act
-                lent = (link_ent * am).sum() / n_act
-                loss = pg_loss + args.vf_coef * v_loss - args.ent_coef * ent - args.link_ent_coef * lent
-                opt.zero_grad()
-                loss.backward()
+            batches = []
+            for gi, r in enumerate(rolls):
+                n_envs = r["n_envs"]
+                mb_envs = max(1, n_envs // args.minibatches)
+                perm = torch.randperm(n_envs)
+                batches += [(gi, perm[i:i + mb_envs]) for i in range(0, n_envs, mb_envs)]
+            random.shuffle(batches)
+            for gi, envs in batches:
+                out = ppo_loss(net, rolls[gi], envs, args, ref_net, kl_coef, warmup)
+                step_opt = critic_opt if warmup else opt
+                step_opt.zero_grad()
+                out["loss"].backward()
                 torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
-                opt.step()
-                with torch.no_grad():
-                    kl = ((((ratio - 1) - logratio) * am).sum() / n_act).item()
-                    cf = ((((ratio - 1).abs() > args.clip).float() * am).sum() / n_act).item()
-                for key, v in zip(("pg", "v", "ent", "lent", "kl", "cf"),
-                                  (pg_loss.item(), v_loss.item(), ent.item(), lent.item(), kl, cf)):
-                    stats[key].append(v)
-                if args.target_kl and kl > args.target_kl:
+                step_opt.step()
+                for key in stats:
+                    stats[key].append(out[key])
+                if args.target_kl and out["kl"] > args.target_kl and not warmup:
                     stop = True
                     break
             if stop:
                 break
         t_upd = time.time() - t_upd
-        X[0] = X[T]  # the last observation becomes the "previous tick" of the next rollout
+        for g, r in zip(groups, rolls):
+            g["X"][0] = r["X"][T]  # the last observation becomes the "previous tick" of the next rollout
+        A = max(g["env"].agents for g in groups)
+        ACTIVE = torch.cat([r["ACTIVE"].reshape(-1) for r in rolls])
+        RET = torch.cat([r["ret"].reshape(-1) for r in rolls])
+        VAL = torch.cat([r["VAL"].reshape(-1) for r in rolls])
 
         # ---- bookkeeping, logging ------------------------------------------------------------
         steps = int(ACTIVE.sum())
@@ -476,7 +564,7 @@ def main(argv=None):
                    pg_loss=np.mean(stats["pg"]), v_loss=np.mean(stats["v"]), entropy=np.mean(stats["ent"]),
                    link_entropy=np.mean(stats["lent"]), link_rate=links_sent / max(1, links_possible),
                    approx_kl=np.mean(stats["kl"]), clipfrac=np.mean(stats["cf"]), explained_var=ev, sps=sps,
-                   lr=opt.param_groups[0]["lr"])
+                   lr=opt.param_groups[0]["lr"], ref_kl=np.mean(stats["ref_kl"]), kl_coef=kl_coef)
         writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
         csv_file.flush()
         print(f"upd {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:7.1f} min | stage {s} ({A} ag) "
@@ -486,7 +574,7 @@ def main(argv=None):
 
         # ---- curriculum: advance the stage --------------------------------------------------
         budget = stage_budget[s]
-        last_stage = s == len(stage_agents) - 1
+        last_stage = bool(fixed_groups) or s == len(stage_agents) - 1
         full = len(window) >= min(args.window, 50)
         if not last_stage and ((budget and st["stage_step"] >= budget) or
                                (full and sr >= args.promote_sr and st["stage_step"] >= args.promote_min_frac * budget)):
