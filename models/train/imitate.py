@@ -37,7 +37,6 @@ Method (also in the model card):
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -114,18 +113,8 @@ CSV_FIELDS = [
 
 
 def parse_args(argv=None) -> tuple[Args, dict]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
-        else:
-            p.add_argument(flag, type={"int": int, "float": float}.get(f.type, str), default=None)
-    given = {k: v for k, v in vars(p.parse_args(argv)).items() if v is not None}
-    args = Args()
-    if given.get("smoke"):
-        args = dataclasses.replace(args, **SMOKE)
-    return dataclasses.replace(args, **given), given
+    """The arguments, and the flags actually given (a resume overrides the checkpoint's with those)."""
+    return runs.parse_dataclass_args(Args, argv, SMOKE, __doc__.split("\n")[0])
 
 
 def main(argv=None):

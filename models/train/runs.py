@@ -5,6 +5,8 @@ run without importing the trainer."""
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import signal
 import sys
 from pathlib import Path
@@ -52,3 +54,21 @@ def parse_groups(spec: str) -> list[tuple[int, list[str]]]:
     if not out:
         sys.exit("--groups: empty")
     return out
+
+
+def parse_dataclass_args(cls, argv, smoke: dict, description: str):
+    """Every field of the dataclass `cls` as a `--flag` (bools as --x / --no-x). Returns the
+    arguments (defaults, then `smoke` if --smoke was given, then the flags given) and the flags
+    actually given (a resume overrides the checkpoint's values with exactly those)."""
+    p = argparse.ArgumentParser(description=description)
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
+        else:
+            p.add_argument(flag, type={"int": int, "float": float, "str": str}.get(f.type, str), default=None)
+    given = {k: v for k, v in vars(p.parse_args(argv)).items() if v is not None}
+    args = cls()
+    if given.get("smoke"):
+        args = dataclasses.replace(args, **smoke)
+    return dataclasses.replace(args, **given), given

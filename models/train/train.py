@@ -42,7 +42,6 @@ Design choices (also in models/<name>/MODEL.md):
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
 import json
@@ -126,20 +125,7 @@ SMOKE = dict(
 
 def parse_args(argv=None) -> tuple[Args, dict]:
     """The arguments, and the flags actually given (a resume overrides the checkpoint's with those)."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    for f in dataclasses.fields(Args):
-        flag = "--" + f.name.replace("_", "-")
-        if f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
-        else:
-            typ = {"int": int, "float": float, "str": str}.get(f.type, str)
-            p.add_argument(flag, type=typ, default=None)
-    ns = p.parse_args(argv)
-    given = {k: v for k, v in vars(ns).items() if v is not None}
-    args = Args()
-    if given.get("smoke"):
-        args = dataclasses.replace(args, **SMOKE)
-    return dataclasses.replace(args, **given), given
+    return runs.parse_dataclass_args(Args, argv, SMOKE, __doc__.split("\n")[0])
 
 
 def resumed_args(saved: dict, given: dict) -> Args:
