@@ -40,7 +40,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import math
 import random
 import sys
 import time
@@ -276,12 +275,8 @@ def main(argv=None):
         st["episodes"] += len(finished)
         st["wall"] = time.time() - t_start
         window.extend(finished)
-        agents_n = sum(e["agents"] for e in window) or 1
-        ratio_of = lambda key: sum(e[key] for e in window) / agents_n  # noqa: E731
-        sr, cr, tr = ratio_of("arrived"), ratio_of("collided"), ratio_of("timed_out")
-        bc = sum(e["broadcast"] for e in window)
-        ncr = sum(e["requests"] for e in window) / bc if bc else float("nan")
-        prs = [e["path_ratio"] for e in window if e["arrived"] and math.isfinite(e["path_ratio"])]
+        wm = runs.window_metrics(window)
+        sr, cr, tr, ncr = wm["sr"], wm["cr"], wm["tr"], wm["ncr"]
         by_a = {}
         for e in window:
             s = by_a.setdefault(e["agents"], [0, 0])
@@ -291,8 +286,8 @@ def main(argv=None):
         t_all = sum(prof.values()) + t_train
         row = dict(update=st["update"], agent_steps=st["global_step"], wall_s=round(st["wall"], 1), stage=0,
                    agents=max(a for a, _ in groups), episodes=st["episodes"],
-                   ep_return=float(np.mean([e["mean_return"] for e in window])) if window else float("nan"),
-                   sr=sr, cr=cr, tr=tr, ncr=ncr, path_ratio=float(np.mean(prs)) if prs else float("nan"),
+                   ep_return=wm["ep_return"],
+                   sr=sr, cr=cr, tr=tr, ncr=ncr, path_ratio=wm["path_ratio"],
                    beta=beta, ce_loss=float(np.mean(losses)), accuracy=hits / max(1, labelled),
                    link_rate=links_on / max(1, links_valid), p_link=p_sum / max(1, links_valid),
                    sps=steps / max(t_all, 1e-9), t_sim=prof["sim"], t_teacher=prof["teacher"],

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import signal
 import sys
 from pathlib import Path
@@ -72,3 +73,17 @@ def parse_dataclass_args(cls, argv, smoke: dict, description: str):
     if given.get("smoke"):
         args = dataclasses.replace(args, **smoke)
     return dataclasses.replace(args, **given), given
+
+
+def window_metrics(window) -> dict:
+    """The rolling figures of a training log over the finished episodes in `window` (the
+    binding's episode dicts): SR / CR / TR as shares of agents, NCR, the mean path ratio of
+    arrived agents' episodes and the mean episode return (NaN where undefined)."""
+    agents_n = sum(e["agents"] for e in window) or 1
+    sr, cr, tr = (sum(e[k] for e in window) / agents_n for k in ("arrived", "collided", "timed_out"))
+    bc = sum(e["broadcast"] for e in window)
+    prs = [e["path_ratio"] for e in window if e["arrived"] and math.isfinite(e["path_ratio"])]
+    returns = [e["mean_return"] for e in window]
+    return dict(sr=sr, cr=cr, tr=tr, ncr=sum(e["requests"] for e in window) / bc if bc else float("nan"),
+                path_ratio=sum(prs) / len(prs) if prs else float("nan"),
+                ep_return=sum(returns) / len(returns) if returns else float("nan"))

@@ -45,7 +45,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import math
 import os
 import random
 import shutil
@@ -534,19 +533,15 @@ def main(argv=None):
         st["wall"] = time.time() - t_start
         updates_this_run += 1
         window.extend(finished)
-        agents_n = sum(e["agents"] for e in window) or 1
-        ratio_of = lambda key: sum(e[key] for e in window) / agents_n  # noqa: E731
-        sr, cr, tr = ratio_of("arrived"), ratio_of("collided"), ratio_of("timed_out")
-        bc = sum(e["broadcast"] for e in window)
-        ncr = sum(e["requests"] for e in window) / bc if bc else float("nan")
-        prs = [e["path_ratio"] for e in window if e["arrived"] and math.isfinite(e["path_ratio"])]
-        ret = float(np.mean([e["mean_return"] for e in window])) if window else float("nan")
+        wm = runs.window_metrics(window)
+        sr, cr, tr, ncr = wm["sr"], wm["cr"], wm["tr"], wm["ncr"]
+        ret = wm["ep_return"]
         y, yhat = RET[ACTIVE], VAL[ACTIVE]
         ev = float(1 - (y - yhat).var() / y.var()) if y.numel() > 1 and y.var() > 0 else float("nan")
         sps = steps / (t_roll + t_upd)
         row = dict(update=st["update"], agent_steps=st["global_step"], wall_s=round(st["wall"], 1), stage=s, agents=A,
                    episodes=st["episodes"], ep_return=ret, sr=sr, cr=cr, tr=tr, ncr=ncr,
-                   path_ratio=float(np.mean(prs)) if prs else float("nan"),
+                   path_ratio=wm["path_ratio"],
                    pg_loss=np.mean(stats["pg"]), v_loss=np.mean(stats["v"]), entropy=np.mean(stats["ent"]),
                    link_entropy=np.mean(stats["lent"]), link_rate=links_sent / max(1, links_possible),
                    approx_kl=np.mean(stats["kl"]), clipfrac=np.mean(stats["cf"]), explained_var=ev, sps=sps,
