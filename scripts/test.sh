@@ -1,6 +1,14 @@
 #!/usr/bin/env bash
 # The test command (README, CI): formatting, lints as errors, then every test.
+#   scripts/test.sh           everything CI runs (Rust, then the Python training smoke test)
+#   scripts/test.sh --quick   Rust only: fmt, clippy, build, cargo test (no Python env needed)
 set -euo pipefail
+QUICK=0
+case "${1:-}" in
+  --quick) QUICK=1 ;;
+  "") ;;
+  *) echo "usage: scripts/test.sh [--quick]" >&2; exit 2 ;;
+esac
 cd "$(dirname "$0")/.."
 export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 echo "== ONNX Runtime library (from PyPI's onnxruntime wheel, cached outside the repo)"
@@ -14,6 +22,10 @@ echo "== cargo build --bins (the swarm tests spawn murmur-world and murmur-agent
 cargo build --bins --locked
 echo "== cargo test"
 cargo test --all-targets --locked
+if [ "$QUICK" = 1 ]; then
+  echo "== Rust tests passed (--quick: the training smoke test was skipped)"
+  exit 0
+fi
 echo "== training smoke test (Python env and binding cached under ~/.cache/murmur)"
 MURMUR_SMOKE_REQUIRE_RUST=1 MURMUR_BIN_DIR="${CARGO_TARGET_DIR:-$(pwd)/target}/debug" scripts/train.sh --smoke
 echo "== all tests passed"

@@ -4,11 +4,12 @@
 //! the very in-process runner the command uses and compare it with the swarm, tick for tick.
 
 pub mod eval;
+pub mod eval_cli;
 pub mod plot;
 pub mod report;
 pub mod run;
 
-/// Input the user can fix: reported with exit code 2 (DESIGN §6), naming field and value.
-#[derive(Debug, thiserror::Error)]
-#[error("{0}")]
-pub struct BadInput(pub String);
+/// Input the user can fix: reported with exit code 2 (DESIGN §6), naming field and value. One
+/// type for the whole workspace, so a refusal deep in the world's flag checks and one of the
+/// CLI's own exit alike.
+pub use murmur_world::BadInput;

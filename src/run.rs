@@ -28,7 +28,7 @@ pub struct ReplayArgs {
 /// `murmur-world` runs the swarm with the same, fully resolved flags, receiving our SIGINT and
 /// SIGTERM; its exit code becomes ours. On success the trajectory is drawn.
 pub fn run(args: RunArgs) -> Result<()> {
-    let cfg = RunConfig::parse_and_validate(args).map_err(|e| BadInput(e.0))?;
+    let cfg = RunConfig::parse_and_validate(args)?;
     let world = sibling_executable("murmur-world").map_err(anyhow::Error::msg)?;
     anyhow::ensure!(
         world.is_file(),
@@ -62,8 +62,8 @@ pub fn run(args: RunArgs) -> Result<()> {
         rec.scenario.name,
         rec.scenario.agents.len(),
         cfg.policy,
-        cfg.comm.as_str(),
-        cfg.mode.as_str(),
+        cfg.comm,
+        cfg.mode,
         cfg.seed
     );
     plot::trajectory_png(&png, &rec.scenario, &rec.trajectory(), &title)?;

@@ -7,63 +7,20 @@
 //! identically, which is what makes lockstep runs reproduce in-process runs exactly.
 
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply};
-use murmur_protocol::{MSG_DIM, Observation};
-use std::fmt;
-use std::str::FromStr;
+use murmur_protocol::{CommMode, MSG_DIM, Observation};
 
-/// Whom an agent asks: the policy's choice, every neighbour, or nobody.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum CommMode {
-    Selective,
-    Broadcast,
-    None,
-}
-
-impl CommMode {
-    pub const ALL: [CommMode; 3] = [CommMode::Selective, CommMode::Broadcast, CommMode::None];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            CommMode::Selective => "selective",
-            CommMode::Broadcast => "broadcast",
-            CommMode::None => "none",
-        }
-    }
-
-    /// The peers to ask this tick, in the observation's (nearest-first) order.
-    pub fn links(self, plan: &CommPlan, obs: &Observation) -> Vec<u32> {
-        match self {
-            CommMode::None => Vec::new(),
-            CommMode::Broadcast => obs.neighbors().iter().map(|n| n.id).collect(),
-            // Only observed neighbours can be asked: a policy's stale or invented id is dropped.
-            CommMode::Selective => obs
-                .neighbors()
-                .iter()
-                .map(|n| n.id)
-                .filter(|id| plan.links.contains(id))
-                .collect(),
-        }
-    }
-}
-
-impl fmt::Display for CommMode {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// An unknown `--comm` value.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown comm mode \"{0}\"; valid modes: selective, broadcast, none")]
-pub struct UnknownCommMode(pub String);
-
-impl FromStr for CommMode {
-    type Err = UnknownCommMode;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        CommMode::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| UnknownCommMode(s.to_string()))
+/// The peers to ask this tick, in the observation's (nearest-first) order.
+pub fn links(mode: CommMode, plan: &CommPlan, obs: &Observation) -> Vec<u32> {
+    match mode {
+        CommMode::None => Vec::new(),
+        CommMode::Broadcast => obs.neighbors().iter().map(|n| n.id).collect(),
+        // Only observed neighbours can be asked: a policy's stale or invented id is dropped.
+        CommMode::Selective => obs
+            .neighbors()
+            .iter()
+            .map(|n| n.id)
+            .filter(|id| plan.links.contains(id))
+            .collect(),
     }
 }
 
@@ -86,7 +43,7 @@ pub fn exchange(
     fetch: impl FnOnce(&[u32]) -> Vec<Reply>,
 ) -> Result<Exchanged, PolicyError> {
     let plan = policy.plan(obs)?;
-    let links = mode.links(&plan, obs);
+    let links = links(mode, &plan, obs);
     let mut replies = if links.is_empty() {
         Vec::new()
     } else {
@@ -176,14 +133,9 @@ mod tests {
             message: None,
             links: vec![9, 4, 77],
         };
-        assert_eq!(CommMode::Selective.links(&plan, &o), vec![4, 9]);
-        assert_eq!(CommMode::Broadcast.links(&plan, &o), vec![4, 2, 9]);
-        assert!(CommMode::None.links(&plan, &o).is_empty());
-        assert_eq!("broadcast".parse::<CommMode>(), Ok(CommMode::Broadcast));
-        assert_eq!(
-            "loud".parse::<CommMode>().unwrap_err().to_string(),
-            "unknown comm mode \"loud\"; valid modes: selective, broadcast, none"
-        );
+        assert_eq!(links(CommMode::Selective, &plan, &o), vec![4, 9]);
+        assert_eq!(links(CommMode::Broadcast, &plan, &o), vec![4, 2, 9]);
+        assert!(links(CommMode::None, &plan, &o).is_empty());
     }
 
     #[test]

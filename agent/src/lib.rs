@@ -32,96 +32,14 @@ pub mod policy;
 pub mod process;
 pub mod teacher;
 
-use std::fmt;
-use std::str::FromStr;
-
-pub use comm::{CommMode, Exchanged, MessageBoard, UnknownCommMode, exchange};
+pub use comm::{Exchanged, MessageBoard, exchange, links};
 pub use features::{FLAT_LEN, FeatureError, Features, OCC_SIGMA_CELLS};
 pub use learned::{Learned, LearnedModel};
 pub use orca::{Orca, OrcaOptions};
 pub use orca_intent::OrcaIntent;
 pub use policy::{CommPlan, Decision, GoStraight, Policy, PolicyError, Reply};
 
-pub use murmur_protocol::wrap_angle;
-
-/// The policies an agent can be started with, by the names the command line uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum PolicyKind {
-    /// Reciprocal velocity obstacles ([`Orca`]): the paper's non-learned baseline.
-    Orca,
-    /// ORCA planning against the intents its chosen peers communicate ([`OrcaIntent`]).
-    OrcaIntent,
-    /// Heads for the goal ignoring everyone ([`GoStraight`]): a sanity baseline.
-    GoStraight,
-    /// GA3C-CADRL from its published checkpoint ([`ga3c::Ga3cCadrl`], ONNX).
-    Ga3cCadrl,
-    /// murmur's trained selective-communication policy ([`Learned`], two ONNX graphs).
-    Learned,
-    /// The imitation teacher ([`teacher::Teacher`]): GA3C-CADRL in open space, ORCA near
-    /// obstacles, always one of the 27 actions.
-    Teacher,
-}
-
-impl PolicyKind {
-    /// Every kind, in the order error messages list them.
-    pub const ALL: [PolicyKind; 6] = [
-        PolicyKind::Orca,
-        PolicyKind::OrcaIntent,
-        PolicyKind::GoStraight,
-        PolicyKind::Ga3cCadrl,
-        PolicyKind::Learned,
-        PolicyKind::Teacher,
-    ];
-
-    /// The command-line name; [`FromStr`] accepts exactly these.
-    pub fn name(self) -> &'static str {
-        match self {
-            PolicyKind::Orca => "orca",
-            PolicyKind::OrcaIntent => "orca-intent",
-            PolicyKind::GoStraight => "go-straight",
-            PolicyKind::Ga3cCadrl => "ga3c-cadrl",
-            PolicyKind::Learned => "learned",
-            PolicyKind::Teacher => "teacher",
-        }
-    }
-
-    /// Whether the policy makes messages and chooses links (the others never ask anyone, so
-    /// their communication statistics are empty by construction).
-    pub fn communicates(self) -> bool {
-        matches!(self, PolicyKind::OrcaIntent | PolicyKind::Learned)
-    }
-}
-
-impl fmt::Display for PolicyKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// A policy name that is not one of [`PolicyKind::ALL`]; the message lists the valid ones so a
-/// user can fix the flag without reading the source.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown policy {value:?}; valid policies: {}", valid_policy_names())]
-pub struct UnknownPolicy {
-    pub value: String,
-}
-
-fn valid_policy_names() -> String {
-    PolicyKind::ALL.map(PolicyKind::name).join(", ")
-}
-
-impl FromStr for PolicyKind {
-    type Err = UnknownPolicy;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        PolicyKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| UnknownPolicy {
-                value: s.to_owned(),
-            })
-    }
-}
+pub use murmur_protocol::{CommMode, PolicyKind, TickMode, UnknownName, wrap_angle};
 
 /// Where shipped models are found: `$MURMUR_MODELS`, else the repository's `models/`.
 pub fn models_dir() -> std::path::PathBuf {
@@ -216,31 +134,6 @@ impl PolicyFactory {
 mod tests {
     use super::*;
     use murmur_protocol::Observation;
-
-    #[test]
-    fn policy_kinds_parse_by_name_and_round_trip() {
-        for k in PolicyKind::ALL {
-            assert_eq!(k.name().parse::<PolicyKind>(), Ok(k));
-            assert_eq!(k.to_string(), k.name());
-        }
-        assert_eq!("orca".parse(), Ok(PolicyKind::Orca));
-        assert_eq!("go-straight".parse(), Ok(PolicyKind::GoStraight));
-    }
-
-    #[test]
-    fn unknown_policy_names_the_value_and_the_valid_names() {
-        let err = "ORCA".parse::<PolicyKind>().unwrap_err();
-        assert_eq!(
-            err,
-            UnknownPolicy {
-                value: "ORCA".into()
-            }
-        );
-        assert_eq!(
-            err.to_string(),
-            "unknown policy \"ORCA\"; valid policies: orca, orca-intent, go-straight, ga3c-cadrl, learned, teacher"
-        );
-    }
 
     #[test]
     fn make_policy_builds_the_named_policy_for_its_agent() {

@@ -14,7 +14,9 @@
 //!    listener and the `control` publisher (+ event), then spawns the agents (or waits for
 //!    agents started by hand). Each agent opens its services, creates its message server
 //!    (`msg`, with its event listener) and its `replies` listener, and publishes one [`Action`]
-//!    with `tick = READY_TICK` (notifying `world/actions`). The world refuses a
+//!    with `tick = READY_TICK` (notifying `world/actions`); an agent whose policy cannot
+//!    load says why in that sample's `refusal` and exits, and the world ends the run as bad
+//!    input (exit 2) before the first tick. The world refuses a
 //!    [`PROTOCOL_VERSION`] mismatch on that first sample, and an agent refuses one on its
 //!    first observation.
 //! 2. **Tick t.** The world publishes `Observation(t)` to every live agent and notifies its
@@ -32,17 +34,21 @@
 //!    whenever no observation came for 250 ms) or its parent process changed.
 
 pub mod actions;
+pub mod agent_cli;
+pub mod argv;
 #[cfg(feature = "ipc")]
 pub mod ipc;
+pub mod kinds;
 pub mod names;
 pub mod wire;
 
 pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
+pub use kinds::{CommMode, PolicyKind, TickMode, UnknownName};
 pub use names::{RunId, RunIdError};
 pub use wire::{
     Action, ActionError, AgentStatus, Control, ControlKind, EgoState, MAX_MESSAGE_ABS,
     MAX_OBSERVED_TICK, MsgReply, MsgRequest, Neighbor, Observation, ObservationError, READY_TICK,
-    REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
+    REFUSAL_LEN, REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
 };
 
 /// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here
@@ -55,7 +61,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 }
 
 /// Bumped on every change of a wire type's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Most neighbours one observation carries (nearest first).
 pub const MAX_NEIGHBORS: usize = 32;

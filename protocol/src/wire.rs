@@ -255,7 +255,16 @@ pub struct Action {
     /// Round trip of each answered request this tick, microseconds (first
     /// `requests_answered` entries), so the world can build the swarm's latency histogram.
     pub rtt_us: [u32; MAX_NEIGHBORS],
+    /// Only in the ready sample (`tick == READY_TICK`): empty (all zero) when the agent can
+    /// run; else why it cannot, as UTF-8 padded with zeros (its policy did not load: a missing
+    /// model file, a broken one, no ONNX Runtime). The agent, not the world, loads the model,
+    /// so this is how the world learns of it and ends the run as bad input before the first
+    /// tick. See [`Action::ready_refused`] and [`Action::refusal`].
+    pub refusal: [u8; REFUSAL_LEN],
 }
+
+/// Bytes of [`Action::refusal`]: room for a reason naming a long model path.
+pub const REFUSAL_LEN: usize = 256;
 
 /// Why an action from an agent process was refused (counted and dropped by the world).
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -361,7 +370,31 @@ impl Action {
             replies_served: 0,
             replies_dropped: 0,
             rtt_us: [0; MAX_NEIGHBORS],
+            refusal: [0; REFUSAL_LEN],
         }
+    }
+
+    /// The ready sample of an agent that cannot run, saying why (cut at a character boundary
+    /// to fit [`REFUSAL_LEN`]; an empty reason still reads as a refusal).
+    pub fn ready_refused(agent_id: u32, why: &str) -> Self {
+        let mut a = Action::new(READY_TICK, agent_id, -1, 0.0, 0.0);
+        let why = if why.is_empty() { "refused" } else { why };
+        let mut end = why.len().min(REFUSAL_LEN);
+        while !why.is_char_boundary(end) {
+            end -= 1;
+        }
+        a.refusal[..end].copy_from_slice(&why.as_bytes()[..end]);
+        a
+    }
+
+    /// Why the agent cannot run, if this ready sample says so.
+    pub fn refusal(&self) -> Option<String> {
+        let end = self
+            .refusal
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(REFUSAL_LEN);
+        (end > 0).then(|| String::from_utf8_lossy(&self.refusal[..end]).into_owned())
     }
 }
 
@@ -529,7 +562,7 @@ const _: () =
     assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 56 + 4 * MAX_NEIGHBORS);
+const _: () = assert!(std::mem::size_of::<Action>() == 56 + 4 * MAX_NEIGHBORS + REFUSAL_LEN);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
 const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);
@@ -537,6 +570,28 @@ const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ready_refusal_carries_its_reason_and_fits() {
+        assert_eq!(Action::new(READY_TICK, 3, -1, 0.0, 0.0).refusal(), None);
+        let a = Action::ready_refused(3, "--model = /m: no encoder.onnx");
+        assert_eq!(a.tick, READY_TICK);
+        assert_eq!(a.check(3), Ok(()));
+        assert_eq!(
+            a.refusal().as_deref(),
+            Some("--model = /m: no encoder.onnx")
+        );
+        // Cut at a character boundary: 255 ASCII bytes and a 2-byte character do not fit.
+        let long = format!("{}é", "x".repeat(REFUSAL_LEN - 1));
+        assert_eq!(
+            Action::ready_refused(0, &long).refusal(),
+            Some("x".repeat(REFUSAL_LEN - 1))
+        );
+        assert_eq!(
+            Action::ready_refused(0, "").refusal().as_deref(),
+            Some("refused")
+        );
+    }
 
     #[test]
     fn default_observation_is_valid() {

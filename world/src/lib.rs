@@ -19,6 +19,12 @@ pub mod sim;
 #[cfg(feature = "ipc")]
 pub mod swarm;
 
+/// Input the user can fix: exit code 2 at every binary (DESIGN §6). The message names the
+/// flag or field and its value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct BadInput(pub String);
+
 pub use episode::{EpisodeResult, Trajectory, run_episode};
 pub use geometry::{Shape, Vec2};
 pub use metrics::{AgentOutcome, EpisodeOutcome, Metrics, metrics};

@@ -1,7 +1,7 @@
 //! `murmur-agent`: one robot as its own OS process (see `murmur_agent::process`).
 
 use clap::Parser;
-use murmur_agent::process::{AgentArgs, run};
+use murmur_agent::process::{AgentArgs, PolicyDidNotLoad, run};
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
@@ -15,7 +15,9 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             eprintln!("murmur-agent {}: error: {e:#}", args.id);
-            ExitCode::from(1)
+            // A policy that does not load is bad input (the world says so too, from the
+            // ready sample); anything else is a failure.
+            ExitCode::from(if e.is::<PolicyDidNotLoad>() { 2 } else { 1 })
         }
     }
 }

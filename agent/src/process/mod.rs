@@ -10,17 +10,18 @@
 
 mod server;
 
-use crate::comm::MessageBoard;
-use crate::comm::{CommMode, exchange};
-use crate::policy::Reply;
-use crate::{PolicyKind, make_policy};
+use crate::comm::{MessageBoard, exchange};
+use crate::make_policy;
+use crate::policy::{PolicyError, Reply};
 use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
 use murmur_protocol::ipc::{IpcError, config, node, node_alive, quiet_logs, service_name, waitset};
 use murmur_protocol::{
-    Action, AgentStatus, Control, ControlKind, MAX_NEIGHBORS, MsgReply, MsgRequest, Observation,
-    PROTOCOL_VERSION, READY_TICK, REPLY_DROPPED, REPLY_MESSAGE, RunId,
+    Action, AgentStatus, CommMode, Control, ControlKind, MAX_NEIGHBORS, MsgReply, MsgRequest,
+    Observation, PROTOCOL_VERSION, PolicyKind, READY_TICK, REPLY_DROPPED, REPLY_MESSAGE, RunId,
+    TickMode,
 };
 use server::ServerStats;
 use std::collections::HashMap;
@@ -34,54 +35,16 @@ const MAX_TICK_JUMP: u32 = 1000;
 /// How long the decision loop waits for an observation before checking the world is alive.
 const LIVENESS_CHECK: Duration = Duration::from_millis(250);
 
-/// Command line of `murmur-agent` (the world passes these when it spawns an agent).
-#[derive(Debug, Clone, clap::Parser)]
-#[command(
-    name = "murmur-agent",
-    version,
-    about = "One murmur robot as its own process"
-)]
-pub struct AgentArgs {
-    /// Run id of the swarm (all service names are scoped by it).
-    #[arg(long)]
-    pub run_id: String,
-    /// This agent's id (0-based).
-    #[arg(long)]
-    pub id: u32,
-    /// Number of agents in the swarm (sizes the iceoryx2 limits).
-    #[arg(long)]
-    pub agents: usize,
-    /// Policy name (orca, orca-intent, go-straight, ga3c-cadrl, learned, teacher).
-    #[arg(long)]
-    pub policy: String,
-    /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the
-    /// shipped model under models/. Other policies ignore it.
-    #[arg(long)]
-    pub model: Option<std::path::PathBuf>,
-    /// Whom to ask for messages: selective (the policy's choice), broadcast, none.
-    #[arg(long, default_value = "selective")]
-    pub comm: String,
-    /// How long to wait for replies each tick, milliseconds.
-    #[arg(long, default_value_t = 20)]
-    pub comm_deadline_ms: u64,
-    /// Fault injection: ignore this fraction of incoming requests (seeded, deterministic).
-    #[arg(long, default_value_t = 0.0)]
-    pub drop_replies: f64,
-    /// Fault injection: delay every batch of replies by this many milliseconds.
-    #[arg(long, default_value_t = 0)]
-    pub reply_delay_ms: u64,
-    /// Seed of the fault injection.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// The world's tick mode. In lockstep every request is answered (a dropped one with a
-    /// "dropped" marker) and the comm deadline is at least [`LOCKSTEP_DEADLINE`], so results do
-    /// not depend on machine load; in realtime a dropped request is simply never answered.
-    #[arg(long, default_value = "realtime", value_parser = ["lockstep", "realtime"])]
-    pub mode: String,
-}
+pub use murmur_protocol::agent_cli::AgentArgs;
 
 /// Lower bound of the comm deadline in lockstep: only a stalled or dead peer reaches it.
 pub const LOCKSTEP_DEADLINE: Duration = Duration::from_secs(2);
+
+/// The agent's policy did not load (its model, or the ONNX Runtime): bad input, exit 2. The
+/// agent has said so to the world in its ready sample before returning this.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct PolicyDidNotLoad(pub PolicyError);
 
 /// The validated settings of one agent.
 struct Settings {
@@ -91,6 +54,7 @@ struct Settings {
     kind: PolicyKind,
     model: Option<std::path::PathBuf>,
     comm: CommMode,
+    mode: TickMode,
     deadline: Duration,
 }
 
@@ -109,22 +73,24 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
     if !(0.0..=1.0).contains(&a.drop_replies) {
         bail!("--drop-replies = {}: must be in [0, 1]", a.drop_replies);
     }
+    let deadline = Duration::from_millis(a.comm_deadline_ms);
     Ok(Settings {
         run,
         id: a.id,
         agents: a.agents,
-        kind: a.policy.parse().map_err(|e| anyhow!("--policy: {e}"))?,
+        kind: a.policy,
         model: a.model.clone(),
-        comm: a.comm.parse().map_err(|e| anyhow!("--comm: {e}"))?,
-        deadline: if a.mode == "lockstep" {
-            Duration::from_millis(a.comm_deadline_ms).max(LOCKSTEP_DEADLINE)
-        } else {
-            Duration::from_millis(a.comm_deadline_ms)
+        comm: a.comm,
+        mode: a.mode,
+        deadline: match a.mode {
+            TickMode::Lockstep => deadline.max(LOCKSTEP_DEADLINE),
+            TickMode::Realtime => deadline,
         },
     })
 }
 
 type Svc = ipc::Service;
+type Listener = iceoryx2::port::listener::Listener<Svc>;
 
 /// A peer's message service as seen by a requester: the client and the event that wakes the
 /// peer's server.
@@ -133,12 +99,129 @@ struct Peer {
     wake: iceoryx2::port::notifier::Notifier<Svc>,
 }
 
+/// The ports an agent shares with the world: its observations and the control channel in, its
+/// actions out, and the event its peers' replies wake it on.
+struct WorldPorts {
+    obs_svc: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Observation, ()>,
+    obs: iceoryx2::port::subscriber::Subscriber<Svc, Observation, ()>,
+    obs_event: Listener,
+    action: iceoryx2::port::publisher::Publisher<Svc, Action, ()>,
+    world_wake: iceoryx2::port::notifier::Notifier<Svc>,
+    control: iceoryx2::port::subscriber::Subscriber<Svc, Control, ()>,
+    control_event: Listener,
+    replies: Listener,
+}
+
+fn ipc(what: &str, e: &dyn std::fmt::Debug) -> IpcError {
+    IpcError::new(what.to_string(), e)
+}
+
+impl WorldPorts {
+    /// Opens them, waiting at most `wait` for the world's services to appear.
+    fn open(node: &Node<Svc>, s: &Settings, wait: Duration) -> Result<WorldPorts> {
+        let obs_name = service_name(&s.run.obs(s.id))?;
+        let obs_svc = open_world_service(wait, "observation service", || {
+            node.service_builder(&obs_name)
+                .publish_subscribe::<Observation>()
+                .open()
+        })?;
+        let obs = obs_svc
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("observation subscriber", &e))?;
+        let obs_event = open_world_service(wait, "observation event", || {
+            node.service_builder(&obs_name).event().open()
+        })?
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("observation listener", &e))?;
+        let action_name = service_name(&s.run.action(s.id))?;
+        let action = open_world_service(wait, "action service", || {
+            node.service_builder(&action_name)
+                .publish_subscribe::<Action>()
+                .open()
+        })?
+        .publisher_builder()
+        .create()
+        .map_err(|e| {
+            ipc(
+                "action publisher (is another process publishing for this agent?)",
+                &e,
+            )
+        })?;
+        let ready_name = service_name(&s.run.actions_ready())?;
+        let world_wake = open_world_service(wait, "world/actions event", || {
+            node.service_builder(&ready_name).event().open()
+        })?
+        .notifier_builder()
+        .create()
+        .map_err(|e| ipc("world/actions notifier", &e))?;
+        let control_name = service_name(&s.run.control())?;
+        let control = open_world_service(wait, "control service", || {
+            node.service_builder(&control_name)
+                .publish_subscribe::<Control>()
+                .open()
+        })?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc("control subscriber", &e))?;
+        let control_event = open_world_service(wait, "control event", || {
+            node.service_builder(&control_name).event().open()
+        })?
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("control listener", &e))?;
+        // Replies wake us here; created before any request goes out.
+        let replies = node
+            .service_builder(&service_name(&s.run.replies(s.id))?)
+            .event()
+            .open_or_create()
+            .map_err(|e| ipc("opening replies event", &e))?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc("replies listener", &e))?;
+        Ok(WorldPorts {
+            obs_svc,
+            obs,
+            obs_event,
+            action,
+            world_wake,
+            control,
+            control_event,
+            replies,
+        })
+    }
+
+    /// The world is whoever publishes our observations.
+    fn world_node(&self) -> Result<UniqueNodeId> {
+        let mut world = None;
+        self.obs_svc.dynamic_config().list_publishers(|p| {
+            world = Some(p.node_id);
+            CallbackProgression::Stop
+        });
+        world.context(
+            "no world publishes this agent's observations (is the world running with this run id?)",
+        )
+    }
+
+    fn publish(&self, a: Action) -> Result<()> {
+        self.action
+            .send_copy(a)
+            .map_err(|e| ipc("publishing action", &e))?;
+        self.world_wake
+            .notify()
+            .map_err(|e| ipc("notifying world", &e))?;
+        Ok(())
+    }
+}
+
 /// Runs the agent until the world says stop or is gone; returns why it stopped.
 pub fn run(args: &AgentArgs) -> Result<&'static str> {
     let s = validate(args)?;
     // Loaded before anything is announced: a missing runtime or model, or one that breaks the
-    // contract, fails here, naming what was expected, before the world counts this agent ready.
-    let mut policy = make_policy(s.kind, s.id, s.model.as_deref())?;
+    // contract, is refused in the ready sample, naming what was expected, and the world ends
+    // the run before its first tick.
+    let policy = make_policy(s.kind, s.id, s.model.as_deref());
     quiet_logs();
     murmur_protocol::ipc::ensure_fd_limit(
         murmur_protocol::ipc::fds_needed_by_agent(s.agents),
@@ -147,81 +230,19 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
     .map_err(anyhow::Error::msg)?;
     let cfg = config(s.agents);
     let node = node(&format!("agent-{}", s.id), &cfg)?;
-    let ipc = |what: &str, e: &dyn std::fmt::Debug| IpcError::new(what.to_string(), e);
-
-    // Observation in, action out.
-    let obs_name = service_name(&s.run.obs(s.id))?;
-    let obs_svc = open_world_service("observation service", || {
-        node.service_builder(&obs_name)
-            .publish_subscribe::<Observation>()
-            .open()
-    })?;
-    let obs_sub = obs_svc
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc("observation subscriber", &e))?;
-    let obs_event = open_world_service("observation event", || {
-        node.service_builder(&obs_name).event().open()
-    })?
-    .listener_builder()
-    .create()
-    .map_err(|e| ipc("observation listener", &e))?;
-    let action_name = service_name(&s.run.action(s.id))?;
-    let action_pub = open_world_service("action service", || {
-        node.service_builder(&action_name)
-            .publish_subscribe::<Action>()
-            .open()
-    })?
-    .publisher_builder()
-    .create()
-    .map_err(|e| {
-        ipc(
-            "action publisher (is another process publishing for this agent?)",
-            &e,
-        )
-    })?;
-    let ready_name = service_name(&s.run.actions_ready())?;
-    let world_wake = open_world_service("world/actions event", || {
-        node.service_builder(&ready_name).event().open()
-    })?
-    .notifier_builder()
-    .create()
-    .map_err(|e| ipc("world/actions notifier", &e))?;
-    let control_name = service_name(&s.run.control())?;
-    let control_sub = open_world_service("control service", || {
-        node.service_builder(&control_name)
-            .publish_subscribe::<Control>()
-            .open()
-    })?
-    .subscriber_builder()
-    .create()
-    .map_err(|e| ipc("control subscriber", &e))?;
-    let control_event = open_world_service("control event", || {
-        node.service_builder(&control_name).event().open()
-    })?
-    .listener_builder()
-    .create()
-    .map_err(|e| ipc("control listener", &e))?;
-    // Replies wake us here; create it before any request goes out.
-    let replies = node
-        .service_builder(&service_name(&s.run.replies(s.id))?)
-        .event()
-        .open_or_create()
-        .map_err(|e| ipc("opening replies event", &e))?
-        .listener_builder()
-        .create()
-        .map_err(|e| ipc("replies listener", &e))?;
-
-    // The world is whoever publishes our observations.
-    let mut world = None;
-    obs_svc.dynamic_config().list_publishers(|p| {
-        world = Some(p.node_id);
-        CallbackProgression::Stop
-    });
-    let world = world.context(
-        "no world publishes this agent's observations (is the world running with this run id?)",
-    )?;
-    let parent = unsafe { libc::getppid() };
+    let policy = match policy {
+        Ok(p) => p,
+        Err(e) => {
+            // Tell the world if there is one (a spawned agent's world always is); an agent
+            // started by hand before its world just says it here.
+            if let Ok(ports) = WorldPorts::open(&node, &s, REFUSAL_WAIT) {
+                ports.publish(Action::ready_refused(s.id, &e.to_string()))?;
+            }
+            return Err(PolicyDidNotLoad(e).into());
+        }
+    };
+    let ports = WorldPorts::open(&node, &s, WORLD_WAIT)?;
+    let world = ports.world_node()?;
 
     // The message server runs beside the decision loop, answering at any time.
     let slots = Arc::new(Mutex::new(MessageBoard::new(1)));
@@ -232,135 +253,190 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         id: s.id,
         agents: s.agents,
         drop_replies: args.drop_replies,
-        lockstep: args.mode == "lockstep",
+        lockstep: s.mode == TickMode::Lockstep,
         reply_delay: Duration::from_millis(args.reply_delay_ms),
         seed: args.seed,
         slots: slots.clone(),
         stats: stats.clone(),
         stop: stop.clone(),
     })?;
+    ports.publish(Action::new(READY_TICK, s.id, -1, 0.0, 0.0))?;
+    let mut agent = Agent {
+        gone: vec![false; s.agents],
+        s,
+        policy,
+        peers: HashMap::new(),
+        last_tick: None,
+        refused_obs: 0,
+        refused_total: 0,
+        slots,
+        stats,
+    };
+    let parent = unsafe { libc::getppid() };
+    let alive = || node_alive(&cfg, world) && unsafe { libc::getppid() } == parent;
+    let result = agent.run_ticks(&node, &ports, alive);
+    stop.store(true, Ordering::Relaxed);
+    let _ = server.join();
+    result
+}
 
-    let ready = Action::new(READY_TICK, s.id, -1, 0.0, 0.0);
-    action_pub
-        .send_copy(ready)
-        .map_err(|e| ipc("publishing ready", &e))?;
-    world_wake
-        .notify()
-        .map_err(|e| ipc("notifying world", &e))?;
+/// The decision side of one agent between ticks.
+struct Agent {
+    s: Settings,
+    policy: Box<dyn crate::Policy + Send>,
+    peers: HashMap<u32, Peer>,
+    /// Peers the world said are gone (Control{PeersGone}): never asked again.
+    gone: Vec<bool>,
+    last_tick: Option<u32>,
+    /// Refused observations since the last action, and in all (for the log).
+    refused_obs: u32,
+    refused_total: u64,
+    /// This agent's messages, served by the server thread.
+    slots: Arc<Mutex<MessageBoard>>,
+    stats: Arc<ServerStats>,
+}
 
-    let mut peers: HashMap<u32, Peer> = HashMap::new();
-    let replies_ws = waitset()?;
-    let _replies_guard = replies_ws
-        .attach_notification(&replies)
-        .map_err(|e| ipc("attaching replies", &e))?;
-    let ws = waitset()?;
-    let obs_guard = ws
-        .attach_deadline(&obs_event, LIVENESS_CHECK)
-        .map_err(|e| ipc("attaching observations", &e))?;
-    let _control_guard = ws
-        .attach_notification(&control_event)
-        .map_err(|e| ipc("attaching control", &e))?;
-    let mut last_tick: Option<u32> = None;
-    // Peers the world said are gone (Control{PeersGone}): never asked again.
-    let mut gone = vec![false; s.agents];
-    // Refused observations since the last action, and in all (for the log).
-    let (mut refused_obs, mut refused_total): (u32, u64) = (0, 0);
-    let result = loop {
-        let mut check_liveness = false;
-        ws.wait_and_process_once_with_timeout(
-            |id| {
-                if id.has_missed_deadline(&obs_guard) {
-                    check_liveness = true;
+impl Agent {
+    /// The decision loop: blocks on observations and control, decides, acts; checks that the
+    /// world is `alive` whenever no observation came for [`LIVENESS_CHECK`].
+    fn run_ticks(
+        &mut self,
+        node: &Node<Svc>,
+        ports: &WorldPorts,
+        alive: impl Fn() -> bool,
+    ) -> Result<&'static str> {
+        let replies_ws = waitset()?;
+        let _replies_guard = replies_ws
+            .attach_notification(&ports.replies)
+            .map_err(|e| ipc("attaching replies", &e))?;
+        let ws = waitset()?;
+        let obs_guard = ws
+            .attach_deadline(&ports.obs_event, LIVENESS_CHECK)
+            .map_err(|e| ipc("attaching observations", &e))?;
+        let _control_guard = ws
+            .attach_notification(&ports.control_event)
+            .map_err(|e| ipc("attaching control", &e))?;
+        loop {
+            let mut check_liveness = false;
+            ws.wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_missed_deadline(&obs_guard) {
+                        check_liveness = true;
+                    }
+                    CallbackProgression::Continue
+                },
+                LIVENESS_CHECK,
+            )
+            .map_err(|e| ipc("waiting for observations", &e))?;
+            let _ = ports.obs_event.try_wait(|_| {});
+            let _ = ports.control_event.try_wait(|_| {});
+            if let Some(end) = self.read_control(ports)? {
+                return end;
+            }
+            match self.next_observation(ports)? {
+                Some(obs) => {
+                    let action = self.decide(node, &replies_ws, &ports.replies, &obs)?;
+                    ports.publish(action)?;
                 }
-                CallbackProgression::Continue
-            },
-            LIVENESS_CHECK,
-        )
-        .map_err(|e| ipc("waiting for observations", &e))?;
-        let _ = obs_event.try_wait(|_| {});
-        let _ = control_event.try_wait(|_| {});
-        let mut shutdown = None;
-        while let Some(c) = control_sub
+                None if check_liveness && !alive() => return Ok("world gone"),
+                None => {}
+            }
+        }
+    }
+
+    /// Applies the world's control samples; `Some` when the agent must stop (and how).
+    fn read_control(&mut self, ports: &WorldPorts) -> Result<Option<Result<&'static str>>> {
+        while let Some(c) = ports
+            .control
             .receive()
             .map_err(|e| ipc("receiving control", &e))?
         {
             if c.version != PROTOCOL_VERSION {
-                shutdown = Some(Err(anyhow!(
+                return Ok(Some(Err(anyhow!(
                     "control: protocol version {} from the world, this agent speaks {PROTOCOL_VERSION}",
                     c.version
-                )));
-                break;
+                ))));
             }
             if c.kind == ControlKind::Shutdown as u32 {
-                shutdown = Some(Ok("shutdown"));
-                break;
+                return Ok(Some(Ok("shutdown")));
             }
             if c.kind == ControlKind::PeersGone as u32 {
-                for (j, g) in gone.iter_mut().enumerate() {
+                for (j, g) in self.gone.iter_mut().enumerate() {
                     *g = c.is_gone(j as u32);
                 }
                 // Their ports are of no more use; dropping them frees the descriptors.
-                peers.retain(|&j, _| !c.is_gone(j));
+                self.peers.retain(|&j, _| !c.is_gone(j));
             }
         }
-        if let Some(r) = shutdown {
-            break r;
-        }
-        // Newest observation only: an older one would be a tick the world has moved past.
+        Ok(None)
+    }
+
+    /// The newest observation, if it is one to decide on: valid, for this agent, of a later
+    /// tick than the last, and for an active robot. Refused ones are counted and dropped: a
+    /// bad sample (another process on the same service) must neither end this agent nor be
+    /// decided on.
+    fn next_observation(&mut self, ports: &WorldPorts) -> Result<Option<Observation>> {
+        // Newest only: an older one would be a tick the world has moved past.
         let mut newest: Option<Observation> = None;
-        while let Some(sample) = obs_sub
+        while let Some(sample) = ports
+            .obs
             .receive()
             .map_err(|e| ipc("receiving observation", &e))?
         {
             newest = Some(*sample);
         }
-        let Some(obs) = newest else {
-            if check_liveness && (!node_alive(&cfg, world) || unsafe { libc::getppid() } != parent)
-            {
-                break Ok("world gone");
-            }
-            continue;
-        };
-        // Refused, counted and dropped: a bad sample (another process on the same service)
-        // must neither end this agent nor be decided on.
-        let jump = obs.tick.saturating_sub(last_tick.unwrap_or(0));
+        let Some(obs) = newest else { return Ok(None) };
         // Near the current tick too: the world advances one tick at a time, and even a
         // stalled agent cannot miss this many, so a sample far ahead is garbage (kept, it would
         // make every later real observation look old).
+        let jump = obs.tick.saturating_sub(self.last_tick.unwrap_or(0));
         let near = if jump > MAX_TICK_JUMP {
             Err(murmur_protocol::ObservationError::Tick(obs.tick))
         } else {
             Ok(())
         };
-        let checked = obs.validate_for(s.id).and(near);
-        if let Err(e) = checked {
-            refused_obs += 1;
-            refused_total += 1;
-            if refused_total.is_power_of_two() {
+        if let Err(e) = obs.validate_for(self.s.id).and(near) {
+            self.refused_obs += 1;
+            self.refused_total += 1;
+            if self.refused_total.is_power_of_two() {
                 eprintln!(
-                    "murmur-agent {}: refused an observation ({e}); {refused_total} so far",
-                    s.id
+                    "murmur-agent {}: refused an observation ({e}); {} so far",
+                    self.s.id, self.refused_total
                 );
             }
-            continue;
+            return Ok(None);
         }
-        if last_tick.is_some_and(|t| obs.tick <= t) || obs.status() != Some(AgentStatus::Active) {
-            continue;
+        if self.last_tick.is_some_and(|t| obs.tick <= t)
+            || obs.status() != Some(AgentStatus::Active)
+        {
+            return Ok(None);
         }
-        last_tick = Some(obs.tick);
+        self.last_tick = Some(obs.tick);
+        Ok(Some(obs))
+    }
+
+    /// One tick: plan, fetch the chosen peers' messages, act; the action with every counter.
+    fn decide(
+        &mut self,
+        node: &Node<Svc>,
+        replies_ws: &WaitSet<Svc>,
+        replies: &Listener,
+        obs: &Observation,
+    ) -> Result<Action> {
         let started = Instant::now();
         let mut waited = Duration::ZERO;
         let mut rtts: Vec<u32> = Vec::new();
         let mut fetched = Fetched::default();
-        let done = exchange(policy.as_mut(), &obs, s.comm, |links| {
+        let (s, peers, gone) = (&self.s, &mut self.peers, &self.gone);
+        let done = exchange(self.policy.as_mut(), obs, s.comm, |links| {
             let t = Instant::now();
             let got = fetch(
-                &node,
-                &s,
-                &mut peers,
-                &gone,
-                &replies_ws,
-                &replies,
+                node,
+                s,
+                peers,
+                gone,
+                replies_ws,
+                replies,
                 links,
                 obs.tick,
                 &mut rtts,
@@ -370,11 +446,11 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
             got.unwrap_or_default()
         })?;
         if let Some(m) = done.message
-            && let Ok(mut g) = slots.lock()
+            && let Ok(mut g) = self.slots.lock()
         {
             g.post(0, obs.tick, m);
         }
-        let mut action = done.decision.to_action(&obs);
+        let mut action = done.decision.to_action(obs);
         // Every request in exactly one of answered / dropped / gone / timed out.
         action.requests_answered = fetched.answered;
         action.requests_dropped = fetched.dropped;
@@ -389,21 +465,13 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         let total = started.elapsed();
         action.comm_us = micros(waited);
         action.decision_us = micros(total.saturating_sub(waited));
-        let (served, dropped, refused) = stats.take();
+        let (served, dropped, refused) = self.stats.take();
         action.replies_served = served;
         action.replies_dropped = dropped;
         action.requests_refused = refused;
-        action.observations_refused = std::mem::take(&mut refused_obs);
-        action_pub
-            .send_copy(action)
-            .map_err(|e| ipc("publishing action", &e))?;
-        world_wake
-            .notify()
-            .map_err(|e| ipc("notifying world", &e))?;
-    };
-    stop.store(true, Ordering::Relaxed);
-    let _ = server.join();
-    result
+        action.observations_refused = std::mem::take(&mut self.refused_obs);
+        Ok(action)
+    }
 }
 
 /// What became of this tick's requests (the rest timed out).
@@ -422,10 +490,11 @@ struct Fetched {
 /// Opens a service the world owns, waiting for it to appear (an agent started by hand may come
 /// up before the world). Creating it here instead would give it our limits, not the world's.
 fn open_world_service<T, E: std::fmt::Debug>(
+    wait: Duration,
     what: &str,
     mut open: impl FnMut() -> Result<T, E>,
 ) -> Result<T> {
-    let deadline = Instant::now() + WORLD_WAIT;
+    let deadline = Instant::now() + wait;
     loop {
         match open() {
             Ok(v) => return Ok(v),
@@ -443,6 +512,8 @@ fn open_world_service<T, E: std::fmt::Debug>(
 
 /// How long an agent waits for the world's services to exist.
 const WORLD_WAIT: Duration = Duration::from_secs(20);
+/// ... and, when its policy did not load, to tell the world so before it exits.
+const REFUSAL_WAIT: Duration = Duration::from_secs(2);
 
 fn micros(d: Duration) -> u32 {
     u32::try_from(d.as_micros()).unwrap_or(u32::MAX)

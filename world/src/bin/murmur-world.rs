@@ -59,8 +59,8 @@ fn main() -> ExitCode {
         cfg.scenario.name,
         cfg.agents,
         cfg.policy,
-        cfg.comm.as_str(),
-        cfg.mode.as_str(),
+        cfg.comm,
+        cfg.mode,
         cfg.seed,
         cfg.out.display()
     );
@@ -80,7 +80,8 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(1)
+            // An agent that refused its policy (its model) is bad input, like a bad flag.
+            ExitCode::from(if e.is::<swarm::BadInput>() { 2 } else { 1 })
         }
     }
 }

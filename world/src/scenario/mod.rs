@@ -5,6 +5,8 @@
 //! which is validated once, with messages that name the offending field and value, before any
 //! episode (or process) starts.
 
+#[cfg(feature = "cli")]
+mod args;
 pub mod builtin;
 pub mod file;
 
@@ -12,6 +14,8 @@ use crate::geometry::{Shape, v2};
 use murmur_protocol::{MAX_AGENTS, MAX_TICKS};
 use serde::{Deserialize, Serialize};
 
+#[cfg(feature = "cli")]
+pub use args::ScenarioArgs;
 pub use builtin::{BUILTIN_NAMES, ScenarioOptions, builtin};
 
 /// Largest |coordinate| (metres) of any start, goal or obstacle point. The occupancy grid

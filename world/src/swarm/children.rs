@@ -29,7 +29,7 @@ impl AgentChild {
     /// Starts `bin args…` with stdout and stderr to `log`, in its own process group (a
     /// terminal's Ctrl-C reaches the world, which shuts the agents down in order), and with
     /// SIGTERM as its parent-death signal (so agents do not outlive a killed world).
-    pub fn spawn(id: usize, bin: &Path, args: &[String], log: &Path) -> Result<Self> {
+    pub fn spawn(id: usize, bin: &Path, args: &[std::ffi::OsString], log: &Path) -> Result<Self> {
         let out = File::create(log).with_context(|| format!("creating {}", log.display()))?;
         let err = out.try_clone().context("duplicating the log file handle")?;
         let parent = unsafe { libc::getpid() };

@@ -2,55 +2,14 @@
 //! validation. Everything a user can get wrong is checked here, before any service is created
 //! or any process spawned (DESIGN §7); a refusal names the flag or field and the value.
 
-use crate::scenario::{Scenario, ScenarioOptions, resolve};
-use murmur_protocol::{MAX_TICKS, RunId};
+pub use crate::BadInput;
+use crate::scenario::{Scenario, ScenarioArgs, ScenarioOptions, resolve};
+use murmur_protocol::agent_cli::AgentArgs;
+use murmur_protocol::argv::Argv;
+use murmur_protocol::{CommMode, MAX_TICKS, PolicyKind, RunId, TickMode};
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::time::Duration;
-
-/// Input the user can fix: exit code 2 (DESIGN §6). The message names the field and value.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0}")]
-pub struct BadInput(pub String);
-
-/// Which peers an agent asks for messages (passed through to every agent).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Comm {
-    /// The learned link head chooses (the paper's method).
-    Selective,
-    /// Ask every observed neighbour.
-    Broadcast,
-    /// Ask nobody.
-    None,
-}
-
-impl Comm {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Comm::Selective => "selective",
-            Comm::Broadcast => "broadcast",
-            Comm::None => "none",
-        }
-    }
-}
-
-/// How the world paces ticks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Mode {
-    /// Wait for every active agent's action: deterministic, independent of machine speed.
-    Lockstep,
-    /// One tick per `--dt-ms` of wall clock; an action not in by then is a deadline miss.
-    Realtime,
-}
-
-impl Mode {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Mode::Lockstep => "lockstep",
-            Mode::Realtime => "realtime",
-        }
-    }
-}
 
 /// The flags of a swarm run, as typed. [`RunConfig::parse_and_validate`] turns them into a
 /// checked [`RunConfig`].
@@ -60,30 +19,23 @@ pub struct RunArgs {
     /// sparse, crossing, pair-parallel, pair-opposite) or a path to a TOML scenario file.
     #[arg(long)]
     pub scenario: String,
-    /// Number of agents (built-in scenarios only).
-    #[arg(long)]
-    pub agents: Option<usize>,
-    /// Robot radius in metres (built-in scenarios only).
-    #[arg(long)]
-    pub radius: Option<f64>,
-    /// Preferred speed in m/s (built-in scenarios only).
-    #[arg(long)]
-    pub speed: Option<f64>,
-    /// Lateral offset x in metres (pair-parallel, pair-opposite).
-    #[arg(long)]
-    pub offset: Option<f64>,
-    /// Policy every agent runs (as murmur-agent names them, e.g. orca, go-straight, learned).
-    #[arg(long, default_value = "orca")]
+    #[command(flatten)]
+    pub scenario_args: ScenarioArgs,
+    /// Policy every agent runs: orca, orca-intent, go-straight, ga3c-cadrl, learned, teacher.
+    /// (Text here, parsed in [`RunConfig::parse_and_validate`], so that a bad name is
+    /// refused as `--policy = NAME: ...` like every other flag.)
+    #[arg(long, default_value_t = PolicyKind::default().to_string())]
     pub policy: String,
-    /// Model directory of `--policy learned` (default: the shipped model in models/).
+    /// Model directory of `--policy learned` (default: the shipped model in models/). The
+    /// agents load it; one that cannot ends the run before its first tick (exit 2).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Communication variant every agent uses.
-    #[arg(long, value_enum, default_value_t = Comm::Selective)]
-    pub comm: Comm,
+    /// Whom every agent asks for messages: selective, broadcast, none.
+    #[arg(long, default_value_t)]
+    pub comm: CommMode,
     /// Tick pacing: lockstep (deterministic) or realtime (wall clock, deadlines).
-    #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
-    pub mode: Mode,
+    #[arg(long, default_value_t)]
+    pub mode: TickMode,
     /// Seed of the scenario noise and of every agent.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -130,16 +82,17 @@ pub struct Kill {
 /// A checked swarm run: everything [`crate::swarm::run`] needs.
 #[derive(Debug, Clone)]
 pub struct RunConfig {
-    /// `--scenario` as given (name or file path), kept to forward it.
+    /// `--scenario` as given (name or file path), and the overrides, kept to forward them.
     pub scenario_arg: String,
+    pub scenario_args: ScenarioArgs,
     pub options: ScenarioOptions,
     pub scenario: Scenario,
     pub agents: usize,
-    pub policy: String,
+    pub policy: PolicyKind,
     /// `--model`, made absolute (agents may be started from elsewhere).
-    pub model: Option<String>,
-    pub comm: Comm,
-    pub mode: Mode,
+    pub model: Option<PathBuf>,
+    pub comm: CommMode,
+    pub mode: TickMode,
     pub seed: u64,
     pub out: PathBuf,
     pub run_id: RunId,
@@ -206,114 +159,31 @@ fn parse_kill(s: &str, agents: usize) -> Result<Kill, BadInput> {
 }
 
 impl RunConfig {
-    /// Checks every flag and resolves the scenario; creates nothing and spawns nothing.
+    /// Checks every flag and resolves the scenario; creates nothing and spawns nothing, and
+    /// loads no model (the agents do, and refuse in their ready sample if it fails).
     pub fn parse_and_validate(a: RunArgs) -> Result<RunConfig, BadInput> {
-        let options = ScenarioOptions {
-            agents: a.agents,
-            radius: a.radius,
-            speed: a.speed,
-            offset: a.offset,
-            seed: a.seed,
-        };
+        let options = a.scenario_args.options(a.seed);
         let scenario = resolve(&a.scenario, &options)
             .map_err(|e| BadInput(format!("--scenario = {}: {e}", a.scenario)))?;
         let agents = scenario.agents.len();
-        let kind = a
+        let policy: PolicyKind = a
             .policy
-            .parse::<murmur_agent::PolicyKind>()
+            .parse()
             .map_err(|e| BadInput(format!("--policy = {}: {e}", a.policy)))?;
-        // Model-backed policies load and check their model here: a bad model file fails
-        // before any agent is spawned (DESIGN §7).
-        let model = match &a.model {
-            None => None,
-            Some(p) => {
-                let abs = std::path::absolute(p)
-                    .map_err(|e| BadInput(format!("--model = {}: {e}", p.display())))?;
-                Some(abs.to_str().map(str::to_string).ok_or_else(|| {
-                    BadInput(format!("--model = {}: not valid UTF-8", p.display()))
-                })?)
-            }
-        };
-        murmur_agent::make_policy(kind, 0, model.as_deref().map(std::path::Path::new))
-            .map_err(|e| BadInput(format!("--policy = {}: {e}", a.policy)))?;
-        if a.dt_ms == 0 || a.dt_ms > MAX_MS {
-            return Err(BadInput(format!(
-                "--dt-ms = {}: must be in 1..={MAX_MS}",
-                a.dt_ms
-            )));
-        }
-        if a.comm_deadline_ms > MAX_MS {
-            return Err(BadInput(format!(
-                "--comm-deadline-ms = {}: must be in 0..={MAX_MS}",
-                a.comm_deadline_ms
-            )));
-        }
-        if a.mode == Mode::Realtime && a.comm_deadline_ms >= a.dt_ms {
-            return Err(BadInput(format!(
-                "--comm-deadline-ms = {}: must be shorter than the realtime cycle --dt-ms = {}",
-                a.comm_deadline_ms, a.dt_ms
-            )));
-        }
-        if let Some(p) = a.drop_replies
-            && !(p.is_finite() && (0.0..=1.0).contains(&p))
-        {
-            return Err(BadInput(format!(
-                "--drop-replies = {p}: must be a probability in [0, 1]"
-            )));
-        }
-        if let Some(d) = a.reply_delay_ms
-            && d > MAX_MS
-        {
-            return Err(BadInput(format!(
-                "--reply-delay-ms = {d}: must be in 0..={MAX_MS}"
-            )));
-        }
-        if !(a.ready_timeout_s.is_finite() && a.ready_timeout_s > 0.0 && a.ready_timeout_s <= 600.0)
-        {
-            return Err(BadInput(format!(
-                "--ready-timeout-s = {}: must be in (0, 600]",
-                a.ready_timeout_s
-            )));
-        }
-        let mut kills = Vec::new();
-        for s in &a.kill_agent {
-            let k = parse_kill(s, agents)?;
-            if kills.iter().any(|o: &Kill| o.agent == k.agent) {
-                return Err(BadInput(format!(
-                    "--kill-agent = {s}: agent {} is already killed by an earlier --kill-agent",
-                    k.agent
-                )));
-            }
-            kills.push(k);
-        }
-        if a.no_spawn && !kills.is_empty() {
-            return Err(BadInput(
-                "--kill-agent: not possible with --no-spawn (the world kills only agents it spawned)"
-                    .into(),
-            ));
-        }
-        if a.no_spawn && a.agent_bin.is_some() {
-            return Err(BadInput(
-                "--agent-bin: not used with --no-spawn (nothing is spawned)".into(),
-            ));
-        }
+        let model = a
+            .model
+            .as_deref()
+            .map(|p| {
+                std::path::absolute(p)
+                    .map_err(|e| BadInput(format!("--model = {}: {e}", p.display())))
+            })
+            .transpose()?;
+        check_timing(&a)?;
+        check_faults(&a)?;
+        let kills = parse_kills(&a.kill_agent, agents, a.no_spawn)?;
         let run_id = RunId::new(a.run_id.as_deref().unwrap_or(&default_run_id()))
             .map_err(|e| BadInput(format!("--run-id: {e}")))?;
-        let agent_bin = if a.no_spawn {
-            None
-        } else {
-            let p = match a.agent_bin {
-                Some(p) => p,
-                None => sibling_executable("murmur-agent").map_err(BadInput)?,
-            };
-            if !is_executable(&p) {
-                return Err(BadInput(format!(
-                    "--agent-bin = {}: no such executable (build it: cargo build -p murmur-agent)",
-                    p.display()
-                )));
-            }
-            Some(p)
-        };
+        let agent_bin = agent_bin(a.no_spawn, a.agent_bin)?;
         let out = a
             .out
             .unwrap_or_else(|| PathBuf::from("runs").join(run_id.as_str()));
@@ -325,10 +195,11 @@ impl RunConfig {
         }
         Ok(RunConfig {
             scenario_arg: a.scenario,
+            scenario_args: a.scenario_args,
             options,
             scenario,
             agents,
-            policy: a.policy,
+            policy,
             model,
             comm: a.comm,
             mode: a.mode,
@@ -348,94 +219,136 @@ impl RunConfig {
     /// The flags that reproduce this configuration exactly (defaults resolved: run id, output
     /// directory, agent executable), e.g. to hand it from `murmur run` to `murmur-world`.
     pub fn to_args(&self) -> Vec<OsString> {
-        let mut v: Vec<OsString> = Vec::new();
-        let mut flag = |k: &str, val: OsString| {
-            v.push(k.into());
-            v.push(val);
-        };
-        flag("--scenario", self.scenario_arg.clone().into());
-        let o = &self.options;
-        if let Some(n) = o.agents {
-            flag("--agents", n.to_string().into());
-        }
-        if let Some(r) = o.radius {
-            flag("--radius", r.to_string().into());
-        }
-        if let Some(s) = o.speed {
-            flag("--speed", s.to_string().into());
-        }
-        if let Some(x) = o.offset {
-            flag("--offset", x.to_string().into());
-        }
-        flag("--policy", self.policy.clone().into());
-        if let Some(m) = &self.model {
-            flag("--model", m.into());
-        }
-        flag("--comm", self.comm.as_str().into());
-        flag("--mode", self.mode.as_str().into());
-        flag("--seed", self.seed.to_string().into());
-        flag("--out", self.out.clone().into());
-        flag("--run-id", self.run_id.as_str().into());
-        flag("--dt-ms", self.dt.as_millis().to_string().into());
-        flag(
-            "--comm-deadline-ms",
-            self.comm_deadline_ms.to_string().into(),
-        );
-        match &self.agent_bin {
-            Some(p) => flag("--agent-bin", p.clone().into()),
-            None => v.push("--no-spawn".into()),
-        }
-        let mut flag = |k: &str, val: OsString| {
-            v.push(k.into());
-            v.push(val);
-        };
-        if let Some(p) = self.drop_replies {
-            flag("--drop-replies", p.to_string().into());
-        }
-        if let Some(d) = self.reply_delay_ms {
-            flag("--reply-delay-ms", d.to_string().into());
-        }
-        for k in &self.kills {
-            flag("--kill-agent", format!("{}@{}", k.agent, k.tick).into());
-        }
-        flag(
-            "--ready-timeout-s",
-            self.ready_timeout.as_secs_f64().to_string().into(),
-        );
-        v
+        let argv = Argv::new().flag("--scenario", &self.scenario_arg);
+        self.scenario_args
+            .to_argv(argv)
+            .flag("--policy", self.policy)
+            .opt_path("--model", self.model.as_deref())
+            .flag("--comm", self.comm)
+            .flag("--mode", self.mode)
+            .flag("--seed", self.seed)
+            .path("--out", &self.out)
+            .flag("--run-id", &self.run_id)
+            .flag("--dt-ms", self.dt.as_millis())
+            .flag("--comm-deadline-ms", self.comm_deadline_ms)
+            .opt_path("--agent-bin", self.agent_bin.as_deref())
+            .switch("--no-spawn", self.agent_bin.is_none())
+            .opt("--drop-replies", self.drop_replies)
+            .opt("--reply-delay-ms", self.reply_delay_ms)
+            .each(
+                "--kill-agent",
+                self.kills.iter().map(|k| format!("{}@{}", k.agent, k.tick)),
+            )
+            .flag("--ready-timeout-s", self.ready_timeout.as_secs_f64())
+            .into_vec()
     }
 
-    /// The command line of agent `i` (the murmur-agent contract).
-    pub fn agent_args(&self, i: usize) -> Vec<String> {
-        let mut v = vec![
-            "--run-id".to_string(),
-            self.run_id.as_str().to_string(),
-            "--id".into(),
-            i.to_string(),
-            "--agents".into(),
-            self.agents.to_string(),
-            "--policy".into(),
-            self.policy.clone(),
-            "--comm".into(),
-            self.comm.as_str().into(),
-            "--comm-deadline-ms".into(),
-            self.comm_deadline_ms.to_string(),
-            "--seed".into(),
-            self.seed.to_string(),
-            "--mode".into(),
-            self.mode.as_str().into(),
-        ];
-        if let Some(m) = &self.model {
-            v.extend(["--model".into(), m.clone()]);
+    /// The flags of agent `i` (the murmur-agent contract).
+    pub fn agent_args(&self, i: usize) -> AgentArgs {
+        AgentArgs {
+            run_id: self.run_id.as_str().to_string(),
+            id: i as u32,
+            agents: self.agents,
+            policy: self.policy,
+            model: self.model.clone(),
+            comm: self.comm,
+            comm_deadline_ms: self.comm_deadline_ms,
+            drop_replies: self.drop_replies.unwrap_or(0.0),
+            reply_delay_ms: self.reply_delay_ms.unwrap_or(0),
+            seed: self.seed,
+            mode: self.mode,
         }
-        if let Some(p) = self.drop_replies {
-            v.extend(["--drop-replies".into(), p.to_string()]);
-        }
-        if let Some(d) = self.reply_delay_ms {
-            v.extend(["--reply-delay-ms".into(), d.to_string()]);
-        }
-        v
     }
+}
+
+fn check_timing(a: &RunArgs) -> Result<(), BadInput> {
+    if a.dt_ms == 0 || a.dt_ms > MAX_MS {
+        return Err(BadInput(format!(
+            "--dt-ms = {}: must be in 1..={MAX_MS}",
+            a.dt_ms
+        )));
+    }
+    if a.comm_deadline_ms > MAX_MS {
+        return Err(BadInput(format!(
+            "--comm-deadline-ms = {}: must be in 0..={MAX_MS}",
+            a.comm_deadline_ms
+        )));
+    }
+    if a.mode == TickMode::Realtime && a.comm_deadline_ms >= a.dt_ms {
+        return Err(BadInput(format!(
+            "--comm-deadline-ms = {}: must be shorter than the realtime cycle --dt-ms = {}",
+            a.comm_deadline_ms, a.dt_ms
+        )));
+    }
+    if !(a.ready_timeout_s.is_finite() && a.ready_timeout_s > 0.0 && a.ready_timeout_s <= 600.0) {
+        return Err(BadInput(format!(
+            "--ready-timeout-s = {}: must be in (0, 600]",
+            a.ready_timeout_s
+        )));
+    }
+    Ok(())
+}
+
+fn check_faults(a: &RunArgs) -> Result<(), BadInput> {
+    if let Some(p) = a.drop_replies
+        && !(p.is_finite() && (0.0..=1.0).contains(&p))
+    {
+        return Err(BadInput(format!(
+            "--drop-replies = {p}: must be a probability in [0, 1]"
+        )));
+    }
+    if let Some(d) = a.reply_delay_ms
+        && d > MAX_MS
+    {
+        return Err(BadInput(format!(
+            "--reply-delay-ms = {d}: must be in 0..={MAX_MS}"
+        )));
+    }
+    Ok(())
+}
+
+fn parse_kills(specs: &[String], agents: usize, no_spawn: bool) -> Result<Vec<Kill>, BadInput> {
+    let mut kills = Vec::new();
+    for s in specs {
+        let k = parse_kill(s, agents)?;
+        if kills.iter().any(|o: &Kill| o.agent == k.agent) {
+            return Err(BadInput(format!(
+                "--kill-agent = {s}: agent {} is already killed by an earlier --kill-agent",
+                k.agent
+            )));
+        }
+        kills.push(k);
+    }
+    if no_spawn && !kills.is_empty() {
+        return Err(BadInput(
+            "--kill-agent: not possible with --no-spawn (the world kills only agents it spawned)"
+                .into(),
+        ));
+    }
+    Ok(kills)
+}
+
+/// The agent executable to spawn, or `None` with `--no-spawn`.
+fn agent_bin(no_spawn: bool, given: Option<PathBuf>) -> Result<Option<PathBuf>, BadInput> {
+    if no_spawn {
+        if given.is_some() {
+            return Err(BadInput(
+                "--agent-bin: not used with --no-spawn (nothing is spawned)".into(),
+            ));
+        }
+        return Ok(None);
+    }
+    let p = match given {
+        Some(p) => p,
+        None => sibling_executable("murmur-agent").map_err(BadInput)?,
+    };
+    if !is_executable(&p) {
+        return Err(BadInput(format!(
+            "--agent-bin = {}: no such executable (build it: cargo build -p murmur-agent)",
+            p.display()
+        )));
+    }
+    Ok(Some(p))
 }
 
 #[cfg(test)]
@@ -472,7 +385,7 @@ mod tests {
     fn defaults_validate() {
         let c = check(&[]).unwrap();
         assert_eq!(c.agents, 4);
-        assert_eq!(c.mode, Mode::Lockstep);
+        assert_eq!(c.mode, TickMode::Lockstep);
         assert!(c.run_id.as_str().starts_with("murmur-"));
         assert!(c.agent_bin.is_none());
     }
@@ -482,12 +395,42 @@ mod tests {
         assert!(err(&["--drop-replies", "1.5"]).starts_with("--drop-replies = 1.5"));
         assert!(err(&["--dt-ms", "0"]).starts_with("--dt-ms = 0"));
         assert!(err(&["--run-id", "a/b"]).contains("a/b"));
-        assert!(err(&["--policy", "nope"]).starts_with("--policy = nope"));
         assert!(err(&["--ready-timeout-s", "0"]).starts_with("--ready-timeout-s = 0"));
         assert!(
             err(&["--mode", "realtime", "--comm-deadline-ms", "100"])
                 .starts_with("--comm-deadline-ms = 100")
         );
+    }
+
+    #[test]
+    fn a_bad_name_is_refused_by_the_parser_with_the_valid_ones() {
+        assert!(err(&["--policy", "nope"]).starts_with("--policy = nope: unknown policy"));
+        for (flag, what) in [("--comm", "comm mode"), ("--mode", "tick mode")] {
+            let argv = ["t", "--scenario", "circle", flag, "nope"];
+            let e = Cli::try_parse_from(argv).err().unwrap().to_string();
+            assert!(
+                e.contains(&format!("unknown {what} \"nope\"; valid: ")),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn agent_args_carry_the_run_and_its_faults() {
+        let c = check(&[
+            "--policy",
+            "learned",
+            "--drop-replies",
+            "0.25",
+            "--mode",
+            "realtime",
+        ])
+        .unwrap();
+        let a = c.agent_args(2);
+        assert_eq!((a.id, a.agents, a.policy), (2, 4, PolicyKind::Learned));
+        assert_eq!((a.drop_replies, a.reply_delay_ms), (0.25, 0));
+        assert_eq!(a.mode, TickMode::Realtime);
+        assert_eq!(a.run_id, c.run_id.as_str());
     }
 
     #[test]

@@ -22,7 +22,7 @@ pub mod recording;
 pub mod stats;
 pub mod supervise;
 
-pub use config::{BadInput, Comm, Kill, Mode, RunArgs, RunConfig};
+pub use config::{BadInput, Kill, RunArgs, RunConfig};
 pub use recording::{Frame, Recording};
 
 use crate::episode::outcome;
@@ -39,7 +39,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use murmur_protocol::{
     Action, AgentStatus, Control, ControlKind, DT, Observation, PROTOCOL_VERSION, READY_TICK,
-    RunId, ipc as mipc,
+    RunId, TickMode, ipc as mipc,
 };
 use serde_json::Value;
 use stats::{Cpu, Stats};
@@ -497,6 +497,9 @@ struct Exchange<'a> {
 }
 
 /// One received action, already checked.
+// Passed by value to a callback and dropped there, never stored: boxing would only add an
+// allocation per action.
+#[allow(clippy::large_enum_variant)]
 enum Received {
     Ready,
     Action(Action),
@@ -554,6 +557,14 @@ impl Exchange<'_> {
                     continue;
                 }
                 if a.tick == READY_TICK {
+                    if let Some(why) = a.refusal() {
+                        // Its policy did not load: the user's to fix, before any tick.
+                        return Err(BadInput(format!(
+                            "agent {i} cannot run --policy {}: {why}",
+                            self.cfg.policy
+                        ))
+                        .into());
+                    }
                     f(self, i, Received::Ready)?;
                 } else {
                     f(self, i, Received::Action(a))?;
@@ -611,7 +622,12 @@ impl Exchange<'_> {
         };
         for i in 0..self.cfg.agents {
             let log = self.cfg.out.join(format!("agent-{i}.log"));
-            kids.push(AgentChild::spawn(i, bin, &self.cfg.agent_args(i), &log)?);
+            kids.push(AgentChild::spawn(
+                i,
+                bin,
+                &self.cfg.agent_args(i).to_argv(),
+                &log,
+            )?);
         }
         Ok(())
     }
@@ -787,14 +803,14 @@ impl Exchange<'_> {
                 self.check_stop()?;
                 let now = Instant::now();
                 let timeout = match self.cfg.mode {
-                    Mode::Realtime => {
+                    TickMode::Realtime => {
                         if now >= cycle_end {
                             self.stats.deadline_misses += waiting.len() as u64;
                             break;
                         }
                         cycle_end - now
                     }
-                    Mode::Lockstep => {
+                    TickMode::Lockstep => {
                         let stalled_at = last_progress + self.cfg.ready_timeout;
                         if now >= stalled_at {
                             // Nothing hangs (DESIGN §7): an agent that stopped answering is
@@ -822,7 +838,7 @@ impl Exchange<'_> {
             }
             world.step(&commands);
             frames.push(Frame::of(&world));
-            if self.cfg.mode == Mode::Realtime {
+            if self.cfg.mode == TickMode::Realtime {
                 // The next cycle starts dt after this one (or now, after an overrun); until
                 // then, late actions are counted and discarded.
                 let next = cycle_end.max(Instant::now());

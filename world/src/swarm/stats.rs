@@ -155,9 +155,9 @@ pub fn summary(
     json!({
         "scenario": cfg.scenario.name,
         "agents": cfg.agents,
-        "policy": cfg.policy,
-        "comm": cfg.comm.as_str(),
-        "mode": cfg.mode.as_str(),
+        "policy": cfg.policy.name(),
+        "comm": cfg.comm.name(),
+        "mode": cfg.mode.name(),
         "seed": cfg.seed,
         "ticks": outcome.ticks,
         "sr": m.sr,

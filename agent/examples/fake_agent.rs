@@ -1,11 +1,13 @@
 //! A minimal agent process for testing the world on its own: it takes murmur-agent's command
-//! line (`--run-id R --id I --agents N --policy P`, the other flags are accepted and ignored),
-//! decides with `murmur_agent::make_policy` and never communicates. It exits on
+//! line (`AgentArgs`; it uses only run id, id, agent count and policy), decides with
+//! `murmur_agent::make_policy` and never communicates. It exits on
 //! `Control{Shutdown}`, or when the world's node is gone or its parent changed.
 //!
 //! `murmur-world --agent-bin target/debug/examples/fake-agent ...`
 
+use clap::Parser;
 use iceoryx2::prelude::*;
+use murmur_protocol::agent_cli::AgentArgs;
 use murmur_protocol::{
     Action, Control, ControlKind, Observation, PROTOCOL_VERSION, READY_TICK, RunId, ipc as mipc,
 };
@@ -15,17 +17,10 @@ type R<T> = Result<T, Box<dyn std::error::Error>>;
 
 fn main() -> R<()> {
     mipc::quiet_logs();
-    let args: Vec<String> = std::env::args().collect();
-    let get = |flag: &str| -> Option<String> {
-        args.iter()
-            .position(|a| a == flag)
-            .and_then(|k| args.get(k + 1).cloned())
-    };
-    let run = RunId::new(&get("--run-id").ok_or("--run-id missing")?)?;
-    let id: u32 = get("--id").ok_or("--id missing")?.parse()?;
-    let n: usize = get("--agents").ok_or("--agents missing")?.parse()?;
-    let kind: murmur_agent::PolicyKind = get("--policy").unwrap_or("orca".into()).parse()?;
-    let mut policy = murmur_agent::make_policy(kind, id, None)?;
+    let args = AgentArgs::parse();
+    let run = RunId::new(&args.run_id)?;
+    let (id, n) = (args.id, args.agents);
+    let mut policy = murmur_agent::make_policy(args.policy, id, None)?;
     let parent = unsafe { libc::getppid() };
 
     let cfg = mipc::config(n);

@@ -1,0 +1,110 @@
+//! The command line of `murmur-agent`: part of the contract between the world and its agents,
+//! so it lives here, once. The world fills in an [`AgentArgs`] and spawns
+//! `murmur-agent` with [`AgentArgs::to_argv`]; the agent parses the same struct with clap.
+
+use crate::argv::Argv;
+use crate::{CommMode, PolicyKind, TickMode};
+use std::ffi::OsString;
+use std::path::PathBuf;
+
+/// The flags of one agent process (the world passes these when it spawns an agent; a user
+/// starting agents by hand for `--no-spawn` passes the same).
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "cli", derive(clap::Parser))]
+#[cfg_attr(
+    feature = "cli",
+    command(
+        name = "murmur-agent",
+        version,
+        about = "One murmur robot as its own process"
+    )
+)]
+pub struct AgentArgs {
+    /// Run id of the swarm (all service names are scoped by it).
+    #[cfg_attr(feature = "cli", arg(long))]
+    pub run_id: String,
+    /// This agent's id (0-based).
+    #[cfg_attr(feature = "cli", arg(long))]
+    pub id: u32,
+    /// Number of agents in the swarm (sizes the iceoryx2 limits).
+    #[cfg_attr(feature = "cli", arg(long))]
+    pub agents: usize,
+    /// Policy: orca, orca-intent, go-straight, ga3c-cadrl, learned, teacher.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t))]
+    pub policy: PolicyKind,
+    /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the
+    /// shipped model under models/. Other policies ignore it. The agent loads it and, if it
+    /// cannot, says why in its ready sample (the world then ends the run as bad input).
+    #[cfg_attr(feature = "cli", arg(long))]
+    pub model: Option<PathBuf>,
+    /// Whom to ask for messages: selective (the policy's choice), broadcast, none.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t))]
+    pub comm: CommMode,
+    /// How long to wait for replies each tick, milliseconds.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = 20))]
+    pub comm_deadline_ms: u64,
+    /// Fault injection: ignore this fraction of incoming requests (seeded, deterministic).
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0.0))]
+    pub drop_replies: f64,
+    /// Fault injection: delay every batch of replies by this many milliseconds.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
+    pub reply_delay_ms: u64,
+    /// Seed of the fault injection.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
+    pub seed: u64,
+    /// The world's tick mode: lockstep or realtime. In lockstep every request is answered (a
+    /// dropped one with a "dropped" marker) and the comm deadline is at least 2 s, so results
+    /// do not depend on machine load; in realtime a dropped request is simply never answered.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t))]
+    pub mode: TickMode,
+}
+
+impl AgentArgs {
+    /// The flags that make `murmur-agent` parse exactly this (every field, defaults included,
+    /// so the child never depends on its own defaults).
+    pub fn to_argv(&self) -> Vec<OsString> {
+        Argv::new()
+            .flag("--run-id", &self.run_id)
+            .flag("--id", self.id)
+            .flag("--agents", self.agents)
+            .flag("--policy", self.policy)
+            .opt_path("--model", self.model.as_deref())
+            .flag("--comm", self.comm)
+            .flag("--comm-deadline-ms", self.comm_deadline_ms)
+            .flag("--drop-replies", self.drop_replies)
+            .flag("--reply-delay-ms", self.reply_delay_ms)
+            .flag("--seed", self.seed)
+            .flag("--mode", self.mode)
+            .into_vec()
+    }
+}
+
+#[cfg(all(test, feature = "cli"))]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[test]
+    fn to_argv_parses_back_to_the_same_args() {
+        let a = AgentArgs {
+            run_id: "r-1".into(),
+            id: 3,
+            agents: 8,
+            policy: PolicyKind::Learned,
+            model: Some("/models/a b".into()),
+            comm: CommMode::Broadcast,
+            comm_deadline_ms: 15,
+            drop_replies: 0.25,
+            reply_delay_ms: 4,
+            seed: 9,
+            mode: TickMode::Realtime,
+        };
+        let mut argv = vec![OsString::from("murmur-agent")];
+        argv.extend(a.to_argv());
+        assert_eq!(AgentArgs::try_parse_from(argv).unwrap(), a);
+        let b = AgentArgs { model: None, ..a };
+        let mut argv = vec![OsString::from("murmur-agent")];
+        argv.extend(b.to_argv());
+        assert_eq!(AgentArgs::try_parse_from(argv).unwrap(), b);
+    }
+}

@@ -1,0 +1,175 @@
+//! The names every process of a swarm must agree on: which policy an agent runs, whom it asks
+//! for messages, and how the world paces ticks.
+//!
+//! They live in the protocol, not in the agent or the world, because both sides parse them from
+//! the command line and pass them to each other (`murmur-world` spawns `murmur-agent --policy
+//! P --comm C --mode M`): one definition means one spelling, one list of valid values and one
+//! default each, whichever process reads the flag first. Loading a policy (its model files) is
+//! the agent's business; the world only forwards the name.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// A name that is not one of a kind's valid values; the message lists those, so a user can fix
+/// the flag without reading the source.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} {value:?}; valid: {valid}")]
+pub struct UnknownName {
+    /// Which kind of name ("policy", "comm mode", "tick mode").
+    pub what: &'static str,
+    pub value: String,
+    /// The valid names, comma separated.
+    pub valid: String,
+}
+
+/// Implements `name`, `ALL`, `Display` and `FromStr` from one table of (variant, name), so a
+/// kind's spelling exists exactly once.
+macro_rules! named_kind {
+    ($ty:ident, $what:literal, [$($variant:ident => $name:literal),+ $(,)?]) => {
+        impl $ty {
+            /// Every value, in the order error messages list them.
+            pub const ALL: [$ty; [$($name),+].len()] = [$($ty::$variant),+];
+
+            /// The command-line name; [`FromStr`] accepts exactly these.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($ty::$variant => $name),+
+                }
+            }
+        }
+
+        impl fmt::Display for $ty {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+
+        impl FromStr for $ty {
+            type Err = UnknownName;
+
+            fn from_str(s: &str) -> Result<Self, Self::Err> {
+                $ty::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| UnknownName {
+                    what: $what,
+                    value: s.to_owned(),
+                    valid: $ty::ALL.map($ty::name).join(", "),
+                })
+            }
+        }
+    };
+}
+
+/// The policies an agent can be started with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum PolicyKind {
+    /// Reciprocal velocity obstacles: the paper's non-learned baseline.
+    #[default]
+    Orca,
+    /// ORCA planning against the intents its chosen peers communicate.
+    OrcaIntent,
+    /// Heads for the goal ignoring everyone: a sanity baseline.
+    GoStraight,
+    /// GA3C-CADRL from its published checkpoint (ONNX).
+    Ga3cCadrl,
+    /// murmur's trained selective-communication policy (two ONNX graphs).
+    Learned,
+    /// The imitation teacher: GA3C-CADRL in open space, ORCA near obstacles, always one of
+    /// the 27 actions.
+    Teacher,
+}
+
+named_kind!(PolicyKind, "policy", [
+    Orca => "orca",
+    OrcaIntent => "orca-intent",
+    GoStraight => "go-straight",
+    Ga3cCadrl => "ga3c-cadrl",
+    Learned => "learned",
+    Teacher => "teacher",
+]);
+
+impl PolicyKind {
+    /// Whether the policy makes messages and chooses links (the others never ask anyone, so
+    /// their communication statistics are empty by construction).
+    pub fn communicates(self) -> bool {
+        matches!(self, PolicyKind::OrcaIntent | PolicyKind::Learned)
+    }
+}
+
+/// Whom an agent asks for messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum CommMode {
+    /// The policy's link head chooses (the paper's method).
+    #[default]
+    Selective,
+    /// Every observed neighbour.
+    Broadcast,
+    /// Nobody.
+    None,
+}
+
+named_kind!(CommMode, "comm mode", [
+    Selective => "selective",
+    Broadcast => "broadcast",
+    None => "none",
+]);
+
+/// How the world paces ticks; agents follow it (it decides what a dropped reply looks like
+/// and how long a request may take).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum TickMode {
+    /// The world waits for every active agent's action: deterministic, independent of machine
+    /// speed (and equal to the in-process runner).
+    #[default]
+    Lockstep,
+    /// One tick per planning cycle of wall clock; an action not in by then is a deadline miss.
+    Realtime,
+}
+
+named_kind!(TickMode, "tick mode", [
+    Lockstep => "lockstep",
+    Realtime => "realtime",
+]);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_name_parses_back_to_its_value() {
+        for k in PolicyKind::ALL {
+            assert_eq!(k.name().parse::<PolicyKind>(), Ok(k));
+        }
+        for m in CommMode::ALL {
+            assert_eq!(m.to_string().parse::<CommMode>(), Ok(m));
+        }
+        for m in TickMode::ALL {
+            assert_eq!(m.to_string().parse::<TickMode>(), Ok(m));
+        }
+    }
+
+    #[test]
+    fn unknown_names_list_the_valid_ones() {
+        let e = "orcaa".parse::<PolicyKind>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown policy \"orcaa\"; valid: orca, orca-intent, go-straight, ga3c-cadrl, \
+             learned, teacher"
+        );
+        let e = "sometimes".parse::<CommMode>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown comm mode \"sometimes\"; valid: selective, broadcast, none"
+        );
+        let e = "fast".parse::<TickMode>().unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown tick mode \"fast\"; valid: lockstep, realtime"
+        );
+    }
+
+    #[test]
+    fn one_default_each() {
+        assert_eq!(PolicyKind::default(), PolicyKind::Orca);
+        assert_eq!(CommMode::default(), CommMode::Selective);
+        assert_eq!(TickMode::default(), TickMode::Lockstep);
+    }
+}

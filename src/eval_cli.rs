@@ -1,0 +1,198 @@
+//! `murmur eval`: its flags, and the command from flags to results.json, results.md and the
+//! figures. The episodes themselves run in [`crate::eval`]; this module is the edge where
+//! input is checked, signals are taken and files are written.
+
+use crate::{BadInput, eval, report};
+use anyhow::{Context, Result};
+use clap::Args;
+use murmur_world::scenario::ScenarioArgs;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// Built-in scenario name (circle, formation, obstacles, free, intersection, narrow,
+    /// sparse, crossing, pair-parallel, pair-opposite) or a path to a TOML scenario file.
+    #[arg(long, conflicts_with = "suite", required_unless_present = "suite")]
+    pub scenario: Option<String>,
+    /// A named set of scenarios: `paper` = circle 4/8/16/32/50 and formation r 0.4/0.5/0.6;
+    /// `fig5` = pair-parallel and pair-opposite at x 2/3 m and v 1/0.2 m/s, with an NCR heatmap
+    /// per policy (fig5-<policy>.png).
+    #[arg(long)]
+    pub suite: Option<String>,
+    #[command(flatten)]
+    pub scenario_args: ScenarioArgs,
+    /// Policies to evaluate, comma separated (orca, orca-intent, go-straight, ga3c-cadrl,
+    /// learned, teacher), each optionally suffixed -selective, -broadcast or -none.
+    #[arg(
+        long = "policy",
+        alias = "policies",
+        value_delimiter = ',',
+        default_value = "orca"
+    )]
+    pub policies: Vec<String>,
+    /// Episodes per row, with consecutive seeds.
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output directory for results.json, results.md and trajectory PNGs
+    /// (default: runs/eval-<unix time>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Skip the trajectory figures.
+    #[arg(long)]
+    pub no_plot: bool,
+    /// Model directory of the `learned` policies (default: the shipped model in models/).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+/// `murmur eval`: exit 1 (after writing what finished) when interrupted or when an episode
+/// failed, 2 on bad input.
+pub fn eval(a: EvalArgs) -> Result<()> {
+    let setups = setups(&a)?;
+    let out = a.out.clone().unwrap_or_else(eval::default_out);
+    let started = std::time::Instant::now();
+    let stop = stop_on_signals()?;
+    let evaluation = eval::evaluate(
+        &setups,
+        &a.policies,
+        a.seeds,
+        a.seed,
+        &out,
+        !a.no_plot,
+        a.model.as_deref(),
+        &stop,
+    )?;
+    let rows = &evaluation.rows;
+    let table = tables(rows);
+    let params = report::params_lines(rows);
+    println!("{table}");
+    println!("Parameters not given by the paper, as used:\n{params}");
+    if !a.no_plot {
+        fig5_heatmaps(rows, &out)?;
+    }
+    let path = out.join("results.json");
+    let json = results_json(&a, &evaluation, started.elapsed().as_secs_f64());
+    std::fs::write(&path, serde_json::to_string_pretty(&json)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    let md = out.join("results.md");
+    std::fs::write(&md, format!("{table}\n{params}"))
+        .with_context(|| format!("writing {}", md.display()))?;
+    eprintln!(
+        "wrote {} and {} ({:.1} s)",
+        path.display(),
+        md.display(),
+        started.elapsed().as_secs_f64()
+    );
+    if evaluation.interrupted || !evaluation.failed.is_empty() {
+        return Err(anyhow::anyhow!(
+            "{} of {} episodes finished, {} failed{} (see \"failed\" in {})",
+            evaluation.finished,
+            evaluation.planned,
+            evaluation.failed.len(),
+            if evaluation.interrupted {
+                ", interrupted by a signal"
+            } else {
+                ""
+            },
+            path.display()
+        ));
+    }
+    Ok(())
+}
+
+/// The scenarios to evaluate: a suite, or one scenario with the flags' overrides.
+fn setups(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
+    match (&a.suite, &a.scenario) {
+        (Some(s), _) => {
+            if a.scenario_args.agents.is_some() || a.scenario_args.radius.is_some() {
+                return Err(BadInput(
+                    "--agents/--radius: not allowed with --suite (the suite fixes them)".into(),
+                )
+                .into());
+            }
+            Ok(eval::suite(s)?)
+        }
+        (None, Some(name)) => Ok(vec![eval::Setup {
+            scenario: name.clone(),
+            options: a.scenario_args.options(0),
+        }]),
+        (None, None) => Err(BadInput("--scenario or --suite is required".into()).into()),
+    }
+}
+
+/// SIGINT/SIGTERM: finish the episodes in flight, then write what finished (marked
+/// interrupted); a second signal exits at once.
+fn stop_on_signals() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register_conditional_shutdown(sig, 130, Arc::clone(&stop))
+            .and_then(|_| signal_hook::flag::register(sig, Arc::clone(&stop)))
+            .with_context(|| format!("installing the handler of signal {sig}"))?;
+    }
+    Ok(stop)
+}
+
+/// The metrics table, and Table IV when there are circle rows.
+fn tables(rows: &[report::Row]) -> String {
+    let mut table = report::markdown(rows);
+    let likelihood = report::comm_likelihood_markdown(rows, "circle", 1000);
+    if !likelihood.is_empty() {
+        table += &format!(
+            "\nCommunication likelihood by inter-agent distance (Table IV; circle rows pooled):\n\n{likelihood}"
+        );
+    }
+    table
+}
+
+/// results.json. `setup` states what was evaluated in fields, so that scripts
+/// (select_model.sh reuses a finished candidate) need not parse `command`.
+fn results_json(a: &EvalArgs, e: &eval::Evaluation, wall_s: f64) -> serde_json::Value {
+    serde_json::json!({
+        "command": std::env::args().collect::<Vec<_>>().join(" "),
+        "setup": {
+            "suite": a.suite,
+            "scenario": a.scenario,
+            "policies": a.policies,
+            "seed": a.seed,
+            "seeds": a.seeds,
+            "model": a.model.as_ref().map(|m| m.display().to_string()),
+        },
+        "wall_s": wall_s,
+        "episodes": {
+            "planned": e.planned,
+            "finished": e.finished,
+            "failed": e.failed.len(),
+        },
+        "interrupted": e.interrupted,
+        "failed": e.failed,
+        "rows": e.rows,
+    })
+}
+
+/// One Fig. 5 NCR heatmap per policy that has pair rows at more than one cell.
+fn fig5_heatmaps(rows: &[report::Row], out: &Path) -> Result<()> {
+    let mut policies: Vec<&str> = Vec::new();
+    for r in rows {
+        if !policies.contains(&r.policy.as_str()) {
+            policies.push(&r.policy);
+        }
+    }
+    for p in policies {
+        let cells = crate::plot::ncr_cells(rows, p);
+        if cells.len() > 1 {
+            let png = out.join(format!("fig5-{p}.png"));
+            crate::plot::ncr_heatmap_png(
+                &png,
+                &cells,
+                &format!("NCR of {p}: two agents, offset x, speed v"),
+            )?;
+            eprintln!("wrote {}", png.display());
+        }
+    }
+    Ok(())
+}
