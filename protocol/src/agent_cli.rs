@@ -3,7 +3,7 @@
 //! `murmur-agent` with [`AgentArgs::to_argv`]; the agent parses the same struct with clap.
 
 use crate::argv::Argv;
-use crate::{CommMode, PolicyKind, TickMode};
+use crate::{CommMode, PolicyKind, SchedPolicy, TickMode};
 use std::ffi::OsString;
 use std::path::PathBuf;
 
@@ -57,6 +57,15 @@ pub struct AgentArgs {
     /// do not depend on machine load; in realtime a dropped request is simply never answered.
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub mode: TickMode,
+    /// Thread scheduling: realtime (the message server, and the wait for replies, in
+    /// SCHED_FIFO where allowed, else the server at nice -10) or default (no change).
+    #[cfg_attr(feature = "cli", arg(long, default_value_t))]
+    pub sched: SchedPolicy,
+    /// Before blocking for replies, poll for them this many microseconds (for machines with
+    /// a core per process; 0 = block at once, the default: spinning on shared cores only
+    /// steals the time the peers need to answer).
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
+    pub spin_us: u64,
 }
 
 impl AgentArgs {
@@ -75,6 +84,8 @@ impl AgentArgs {
             .flag("--reply-delay-ms", self.reply_delay_ms)
             .flag("--seed", self.seed)
             .flag("--mode", self.mode)
+            .flag("--sched", self.sched)
+            .flag("--spin-us", self.spin_us)
             .into_vec()
     }
 }
@@ -98,6 +109,8 @@ mod tests {
             reply_delay_ms: 4,
             seed: 9,
             mode: TickMode::Realtime,
+            sched: SchedPolicy::Default,
+            spin_us: 50,
         };
         let mut argv = vec![OsString::from("murmur-agent")];
         argv.extend(a.to_argv());

@@ -129,6 +129,46 @@ named_kind!(TickMode, "tick mode", [
     Realtime => "realtime",
 ]);
 
+/// How an agent schedules its threads (`--sched`): its message server and its wait for
+/// replies in a real-time class where the system allows it, or every thread in the default
+/// class (the baseline).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum SchedPolicy {
+    #[default]
+    Realtime,
+    Default,
+}
+
+named_kind!(SchedPolicy, "scheduling policy", [
+    Realtime => "realtime",
+    Default => "default",
+]);
+
+/// The scheduling class a thread actually got (carried as a code in the ready sample, so the
+/// world can say in summary.json what the run ran under).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SchedClass {
+    /// The default class (asked for, or nothing better was allowed).
+    Normal = 0,
+    /// The default class at a lower nice value.
+    Nice = 1,
+    /// SCHED_FIFO.
+    Fifo = 2,
+}
+
+named_kind!(SchedClass, "scheduling class", [
+    Normal => "normal",
+    Nice => "nice",
+    Fifo => "fifo",
+]);
+
+impl SchedClass {
+    /// The class of a wire code; `None` for a code no agent sends.
+    pub fn from_code(c: u16) -> Option<SchedClass> {
+        SchedClass::ALL.into_iter().find(|k| *k as u16 == c)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -144,6 +184,10 @@ mod tests {
         for m in TickMode::ALL {
             assert_eq!(m.to_string().parse::<TickMode>(), Ok(m));
         }
+        for c in SchedClass::ALL {
+            assert_eq!(SchedClass::from_code(c as u16), Some(c));
+        }
+        assert_eq!(SchedClass::from_code(3), None);
     }
 
     #[test]

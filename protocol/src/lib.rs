@@ -43,7 +43,7 @@ pub mod names;
 pub mod wire;
 
 pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
-pub use kinds::{CommMode, PolicyKind, TickMode, UnknownName};
+pub use kinds::{CommMode, PolicyKind, SchedClass, SchedPolicy, TickMode, UnknownName};
 pub use names::{RunId, RunIdError};
 pub use wire::{
     Action, ActionError, AgentStatus, Control, ControlKind, EgoState, MAX_MESSAGE_ABS,

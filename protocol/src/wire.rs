@@ -261,6 +261,10 @@ pub struct Action {
     /// so this is how the world learns of it and ends the run as bad input before the first
     /// tick. See [`Action::ready_refused`] and [`Action::refusal`].
     pub refusal: [u8; REFUSAL_LEN],
+    /// Only in the ready sample: the [`crate::SchedClass`] code its message server thread got,
+    /// and the one its decision thread gets while it waits for replies.
+    pub server_sched: u16,
+    pub requester_sched: u16,
 }
 
 /// Bytes of [`Action::refusal`]: room for a reason naming a long model path.
@@ -371,6 +375,8 @@ impl Action {
             replies_dropped: 0,
             rtt_us: [0; MAX_NEIGHBORS],
             refusal: [0; REFUSAL_LEN],
+            server_sched: 0,
+            requester_sched: 0,
         }
     }
 
@@ -562,7 +568,7 @@ const _: () =
     assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 56 + 4 * MAX_NEIGHBORS + REFUSAL_LEN);
+const _: () = assert!(std::mem::size_of::<Action>() == 56 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
 const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);

@@ -8,6 +8,7 @@
 //! that the world's node is alive and that its parent has not changed, and exits otherwise,
 //! so a SIGKILLed world leaves no agents behind.
 
+mod sched;
 mod server;
 
 use crate::comm::{MessageBoard, exchange};
@@ -21,7 +22,7 @@ use murmur_protocol::ipc::{IpcError, config, node, node_alive, quiet_logs, servi
 use murmur_protocol::{
     Action, AgentStatus, CommMode, Control, ControlKind, MAX_NEIGHBORS, MsgReply, MsgRequest,
     Observation, PROTOCOL_VERSION, PolicyKind, READY_TICK, REPLY_DROPPED, REPLY_MESSAGE, RunId,
-    TickMode,
+    SchedClass, SchedPolicy, TickMode,
 };
 use server::ServerStats;
 use std::collections::HashMap;
@@ -36,6 +37,13 @@ const MAX_TICK_JUMP: u32 = 1000;
 const LIVENESS_CHECK: Duration = Duration::from_millis(250);
 
 pub use murmur_protocol::agent_cli::AgentArgs;
+
+/// Longest reply poll before blocking, microseconds: beyond a few ms spinning is a busy loop.
+const MAX_SPIN_US: u64 = 5_000;
+
+/// Ticks a peer's ports stay open without a request to it (5 s of 0.1 s ticks): ports cost
+/// file descriptors and shared memory, and neighbours change.
+const IDLE_TICKS: u32 = 50;
 
 /// Lower bound of the comm deadline in lockstep: only a stalled or dead peer reaches it.
 pub const LOCKSTEP_DEADLINE: Duration = Duration::from_secs(2);
@@ -56,6 +64,9 @@ struct Settings {
     comm: CommMode,
     mode: TickMode,
     deadline: Duration,
+    sched: SchedPolicy,
+    /// How long to poll for replies before blocking (0 = block at once).
+    spin: Duration,
 }
 
 fn validate(a: &AgentArgs) -> Result<Settings> {
@@ -73,6 +84,9 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
     if !(0.0..=1.0).contains(&a.drop_replies) {
         bail!("--drop-replies = {}: must be in [0, 1]", a.drop_replies);
     }
+    if a.spin_us > MAX_SPIN_US {
+        bail!("--spin-us = {}: must be in 0..={MAX_SPIN_US}", a.spin_us);
+    }
     let deadline = Duration::from_millis(a.comm_deadline_ms);
     Ok(Settings {
         run,
@@ -86,6 +100,8 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
             TickMode::Lockstep => deadline.max(LOCKSTEP_DEADLINE),
             TickMode::Realtime => deadline,
         },
+        sched: a.sched,
+        spin: Duration::from_micros(a.spin_us),
     })
 }
 
@@ -97,6 +113,8 @@ type Listener = iceoryx2::port::listener::Listener<Svc>;
 struct Peer {
     client: Client<Svc, MsgRequest, (), MsgReply, ()>,
     wake: iceoryx2::port::notifier::Notifier<Svc>,
+    /// The tick of the latest request to it (ports idle for [`IDLE_TICKS`] are closed).
+    last_used: u32,
 }
 
 /// The ports an agent shares with the world: its observations and the control channel in, its
@@ -248,7 +266,7 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
     let slots = Arc::new(Mutex::new(MessageBoard::new(1)));
     let stats = Arc::new(ServerStats::default());
     let stop = Arc::new(AtomicBool::new(false));
-    let server = server::spawn(server::ServerConfig {
+    let (server, server_sched) = server::spawn(server::ServerConfig {
         run: s.run.clone(),
         id: s.id,
         agents: s.agents,
@@ -259,8 +277,16 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         slots: slots.clone(),
         stats: stats.clone(),
         stop: stop.clone(),
+        sched: s.sched,
     })?;
-    ports.publish(Action::new(READY_TICK, s.id, -1, 0.0, 0.0))?;
+    let mut ready = Action::new(READY_TICK, s.id, -1, 0.0, 0.0);
+    ready.server_sched = server_sched as u16;
+    ready.requester_sched = if sched::Boost::new(s.sched).raised() {
+        SchedClass::Fifo as u16
+    } else {
+        SchedClass::Normal as u16
+    };
+    ports.publish(ready)?;
     let mut agent = Agent {
         gone: vec![false; s.agents],
         s,
@@ -470,6 +496,9 @@ impl Agent {
         action.replies_dropped = dropped;
         action.requests_refused = refused;
         action.observations_refused = std::mem::take(&mut self.refused_obs);
+        // Between ticks, off the request path: close the ports of peers not asked lately.
+        self.peers
+            .retain(|_, p| obs.tick.saturating_sub(p.last_used) <= IDLE_TICKS);
         Ok(action)
     }
 }
@@ -536,6 +565,9 @@ fn fetch(
     outcome: &mut Fetched,
 ) -> Result<Vec<Reply>> {
     let deadline = Instant::now() + s.deadline;
+    // Sending, the wait and reading the replies run in a real-time class where allowed (see
+    // `sched`): the reply must not wait behind other agents' inference to be read.
+    let _boost = sched::Boost::new(s.sched);
     let mut pending = Vec::with_capacity(links.len());
     for &j in links.iter().take(MAX_NEIGHBORS) {
         if gone.get(j as usize).copied().unwrap_or(true) {
@@ -547,6 +579,7 @@ fn fetch(
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
             std::collections::hash_map::Entry::Vacant(e) => e.insert(open_peer(node, s, j)?),
         };
+        peer.last_used = tick;
         let sent = Instant::now();
         let request = MsgRequest {
             version: PROTOCOL_VERSION,
@@ -563,6 +596,7 @@ fn fetch(
         }
     }
     let mut got = Vec::new();
+    let spin_until = Instant::now() + s.spin;
     loop {
         for slot in pending.iter_mut() {
             if let Some((j, p, sent)) = slot
@@ -592,6 +626,10 @@ fn fetch(
         if pending.iter().all(Option::is_none) || now >= deadline {
             break;
         }
+        if now < spin_until {
+            std::hint::spin_loop();
+            continue;
+        }
         ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, deadline - now)
             .map_err(|e| IpcError::new("waiting for replies", e))?;
         let _ = wake.try_wait(|_| {});
@@ -617,5 +655,9 @@ fn open_peer(node: &Node<Svc>, s: &Settings, j: u32) -> Result<Peer> {
         .notifier_builder()
         .create()
         .map_err(|e| IpcError::new(format!("notifier for agent {j}"), e))?;
-    Ok(Peer { client, wake })
+    Ok(Peer {
+        client,
+        wake,
+        last_used: 0,
+    })
 }

@@ -3,6 +3,7 @@
 //! waits for the agent's own inference. Fault injection (dropped and delayed replies) lives
 //! here, on the server side, as a real lost or late reply would.
 
+use super::sched::{SchedClass, SchedPolicy, raise_server_thread};
 use crate::comm::MessageBoard;
 use anyhow::{Result, anyhow};
 use iceoryx2::port::notifier::Notifier;
@@ -55,6 +56,8 @@ pub struct ServerConfig {
     pub slots: Arc<Mutex<MessageBoard>>,
     pub stats: Arc<ServerStats>,
     pub stop: Arc<AtomicBool>,
+    /// How to schedule the server thread (see [`super::sched`]).
+    pub sched: SchedPolicy,
 }
 
 /// Whether the request of `requester` at `tick` to `server` is dropped: a pure function of the
@@ -72,9 +75,10 @@ pub fn dropped(seed: u64, server: u32, requester: u32, tick: u32, p: f64) -> boo
     ((z >> 11) as f64 / (1u64 << 53) as f64) < p
 }
 
-/// Starts the server thread; returns once its ports are up (or with why they are not).
-pub fn spawn(c: ServerConfig) -> Result<JoinHandle<()>> {
-    let (ready_tx, ready_rx) = mpsc::channel::<Result<(), String>>();
+/// Starts the server thread; returns once its ports are up (or with why they are not), with
+/// the scheduling class the thread got.
+pub fn spawn(c: ServerConfig) -> Result<(JoinHandle<()>, SchedClass)> {
+    let (ready_tx, ready_rx) = mpsc::channel::<Result<SchedClass, String>>();
     let handle = std::thread::Builder::new()
         .name(format!("msg-server-{}", c.id))
         .spawn(move || {
@@ -85,13 +89,15 @@ pub fn spawn(c: ServerConfig) -> Result<JoinHandle<()>> {
             }
         })?;
     match ready_rx.recv_timeout(Duration::from_secs(10)) {
-        Ok(Ok(())) => Ok(handle),
+        Ok(Ok(class)) => Ok((handle, class)),
         Ok(Err(e)) => Err(anyhow!("message server: {e}")),
         Err(_) => Err(anyhow!("message server did not start within 10 s")),
     }
 }
 
-fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<(), String>>) -> Result<()> {
+fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<SchedClass, String>>) -> Result<()> {
+    // First, so that even opening the ports runs in the class the requests will be served in.
+    let class = raise_server_thread(c.sched);
     let cfg = config(c.agents);
     let node = node(&format!("agent-{}-server", c.id), &cfg)?;
     let name = service_name(&c.run.msg(c.id))?;
@@ -116,7 +122,7 @@ fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<(), String>>) -> Result<(
         .attach_notification(&requests)
         .map_err(|e| IpcError::new("attaching requests", e))?;
     let mut wake_requester: HashMap<u32, Notifier<ipc::Service>> = HashMap::new();
-    let _ = ready.send(Ok(()));
+    let _ = ready.send(Ok(class));
     while !c.stop.load(Ordering::Relaxed) {
         // The timeout only bounds how late the stop flag is seen.
         ws.wait_and_process_once_with_timeout(

@@ -6,7 +6,7 @@ pub use crate::BadInput;
 use crate::scenario::{Scenario, ScenarioArgs, ScenarioOptions, resolve};
 use murmur_protocol::agent_cli::AgentArgs;
 use murmur_protocol::argv::Argv;
-use murmur_protocol::{CommMode, MAX_TICKS, PolicyKind, RunId, TickMode};
+use murmur_protocol::{CommMode, MAX_TICKS, PolicyKind, RunId, SchedPolicy, TickMode};
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -36,6 +36,15 @@ pub struct RunArgs {
     /// Tick pacing: lockstep (deterministic) or realtime (wall clock, deadlines).
     #[arg(long, default_value_t)]
     pub mode: TickMode,
+    /// Agents' thread scheduling: realtime (message servers, and each agent's wait for
+    /// replies, in SCHED_FIFO where allowed, else the servers at nice -10; summary.json says
+    /// what they got) or default (no change, the baseline).
+    #[arg(long, default_value_t)]
+    pub sched: SchedPolicy,
+    /// Agents poll for replies this many microseconds before blocking (0 = never; only for
+    /// machines with a core per process).
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
     /// Seed of the scenario noise and of every agent.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -93,6 +102,8 @@ pub struct RunConfig {
     pub model: Option<PathBuf>,
     pub comm: CommMode,
     pub mode: TickMode,
+    pub sched: SchedPolicy,
+    pub spin_us: u64,
     pub seed: u64,
     pub out: PathBuf,
     pub run_id: RunId,
@@ -203,6 +214,8 @@ impl RunConfig {
             model,
             comm: a.comm,
             mode: a.mode,
+            sched: a.sched,
+            spin_us: a.spin_us,
             seed: a.seed,
             out,
             run_id,
@@ -226,6 +239,8 @@ impl RunConfig {
             .opt_path("--model", self.model.as_deref())
             .flag("--comm", self.comm)
             .flag("--mode", self.mode)
+            .flag("--sched", self.sched)
+            .flag("--spin-us", self.spin_us)
             .flag("--seed", self.seed)
             .path("--out", &self.out)
             .flag("--run-id", &self.run_id)
@@ -257,6 +272,8 @@ impl RunConfig {
             reply_delay_ms: self.reply_delay_ms.unwrap_or(0),
             seed: self.seed,
             mode: self.mode,
+            sched: self.sched,
+            spin_us: self.spin_us,
         }
     }
 }
@@ -278,6 +295,12 @@ fn check_timing(a: &RunArgs) -> Result<(), BadInput> {
         return Err(BadInput(format!(
             "--comm-deadline-ms = {}: must be shorter than the realtime cycle --dt-ms = {}",
             a.comm_deadline_ms, a.dt_ms
+        )));
+    }
+    if a.spin_us > 5_000 {
+        return Err(BadInput(format!(
+            "--spin-us = {}: must be in 0..=5000 (beyond that it is a busy loop)",
+            a.spin_us
         )));
     }
     if !(a.ready_timeout_s.is_finite() && a.ready_timeout_s > 0.0 && a.ready_timeout_s <= 600.0) {

@@ -501,7 +501,7 @@ struct Exchange<'a> {
 // allocation per action.
 #[allow(clippy::large_enum_variant)]
 enum Received {
-    Ready,
+    Ready(Action),
     Action(Action),
 }
 
@@ -565,7 +565,7 @@ impl Exchange<'_> {
                         ))
                         .into());
                     }
-                    f(self, i, Received::Ready)?;
+                    f(self, i, Received::Ready(a))?;
                 } else {
                     f(self, i, Received::Action(a))?;
                 }
@@ -640,8 +640,9 @@ impl Exchange<'_> {
         loop {
             self.drain(|ex, i, r| {
                 match r {
-                    Received::Ready => {
+                    Received::Ready(a) => {
                         ready[i] = true;
+                        ex.stats.add_ready(&a);
                         if ex.cfg.agent_bin.is_none() {
                             ex.nodes[i] = ex.ports.action_publisher_node(i);
                         }
@@ -770,7 +771,7 @@ impl Exchange<'_> {
                 let mut progress = false;
                 self.drain(|ex, i, r| {
                     match r {
-                        Received::Ready => {}
+                        Received::Ready(_) => {}
                         Received::Action(a) => {
                             if a.tick == t && expected[i] && commands[i].is_none() {
                                 ex.stats.add_action(&a);

@@ -3,7 +3,7 @@
 use super::config::RunConfig;
 use crate::metrics::{EpisodeOutcome, metrics};
 use hdrhistogram::Histogram;
-use murmur_protocol::{Action, MAX_NEIGHBORS, MsgReply, MsgRequest, Observation};
+use murmur_protocol::{Action, MAX_NEIGHBORS, MsgReply, MsgRequest, Observation, SchedClass};
 use serde_json::{Value, json};
 
 const OBS_BYTES: u64 = std::mem::size_of::<Observation>() as u64;
@@ -43,6 +43,10 @@ pub struct Stats {
     pub deadline_misses: u64,
     pub late_actions: u64,
     pub agents_killed: u64,
+    /// Agents by the scheduling class their message server got, and their decision thread
+    /// while waiting for replies (from the ready samples).
+    pub server_sched: std::collections::BTreeMap<&'static str, u64>,
+    pub requester_sched: std::collections::BTreeMap<&'static str, u64>,
 }
 
 impl Default for Stats {
@@ -67,11 +71,23 @@ impl Default for Stats {
             deadline_misses: 0,
             late_actions: 0,
             agents_killed: 0,
+            server_sched: Default::default(),
+            requester_sched: Default::default(),
         }
     }
 }
 
 impl Stats {
+    /// Counts the scheduling classes an agent reports in its ready sample.
+    pub fn add_ready(&mut self, a: &Action) {
+        let name = |c| SchedClass::from_code(c).map_or("unknown", SchedClass::name);
+        *self.server_sched.entry(name(a.server_sched)).or_insert(0) += 1;
+        *self
+            .requester_sched
+            .entry(name(a.requester_sched))
+            .or_insert(0) += 1;
+    }
+
     /// Counts an action's per-tick counters. Late actions are counted too: their requests
     /// were really sent, only their command is discarded.
     pub fn add_action(&mut self, a: &Action) {
@@ -178,6 +194,12 @@ pub fn summary(
             "dropped": stats.requests_dropped,
             "timed_out": stats.requests_timed_out,
             "gone": stats.requests_gone,
+        },
+        // What the run's threads were scheduled with (`--sched`; the classes agents got).
+        "sched": {
+            "requested": cfg.sched.name(),
+            "server": &stats.server_sched,
+            "requester": &stats.requester_sched,
         },
         "refused": {
             "replies_invalid": stats.replies_invalid,
