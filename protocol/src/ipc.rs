@@ -80,10 +80,13 @@ pub fn fds_needed_by_world(agents: usize) -> u64 {
     32 + 15 * agents as u64
 }
 
-/// Open descriptors an agent process in a swarm of `agents` needs, measured the same way: 467
-/// at 16 agents, 735 at 64 (about 380 of its own, 6 per peer it talks to).
+/// Open descriptors an agent process in a swarm of `agents` needs, measured the same way
+/// (release build, the peak over the whole episode): 1466 at 64 agents, reached once it has
+/// talked to every peer: about 400 of its own and 17 per peer (its client to the peer's
+/// message service, the peer's client to its own server, and the peer's wake-up event, which
+/// the server opens at start so that no first reply waits for it).
 pub fn fds_needed_by_agent(agents: usize) -> u64 {
-    384 + 6 * agents as u64
+    400 + 17 * agents as u64
 }
 
 /// Raises the open-file limit ([`raise_fd_limit`]) and checks that `needed` descriptors fit,

@@ -121,7 +121,16 @@ fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<SchedClass, String>>) -> 
     let _guard = ws
         .attach_notification(&requests)
         .map_err(|e| IpcError::new("attaching requests", e))?;
+    // Every possible requester's wake-up, opened before the first request: opened on a first
+    // request instead, it delayed that reply by the open, and with 50 agents about 2 % of all
+    // requests were first ones, enough to set the p99. A requester that cannot be opened now
+    // (its process not up yet and the event not creatable) is opened on its first request.
     let mut wake_requester: HashMap<u32, Notifier<ipc::Service>> = HashMap::new();
+    for r in (0..c.agents as u32).filter(|&r| r != c.id) {
+        if let Ok(n) = open_wake(&node, &c.run, r) {
+            wake_requester.insert(r, n);
+        }
+    }
     let _ = ready.send(Ok(class));
     while !c.stop.load(Ordering::Relaxed) {
         // The timeout only bounds how late the stop flag is seen.
