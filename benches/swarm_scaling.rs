@@ -11,7 +11,8 @@
 //! two comm modes alternate for each N so that machine load falls on both alike.
 
 use anyhow::{Context, Result, bail};
-use serde_json::Value;
+use murmur_world::Scores;
+use murmur_world::swarm::stats::{AgentCpu, BytesPerTick, Latency, MeanMax, Requests, Summary};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -33,42 +34,35 @@ struct Run {
     wall_s: f64,
 }
 
-fn num(v: &Value, path: &[&str]) -> Result<f64> {
-    let mut x = v;
-    for k in path {
-        x = &x[*k];
-    }
-    x.as_f64()
-        .with_context(|| format!("summary.json: `{}` missing or not a number", path.join(".")))
+/// A figure the report cannot do without: `null` in summary.json is an error here.
+fn need<T>(v: Option<T>, key: &str) -> Result<T> {
+    v.with_context(|| format!("summary.json: `{key}` is null"))
 }
 
-fn parse_run(agents: usize, comm: &str, s: &Value) -> Result<Run> {
-    let lat = |k: &str| num(s, &["latency_us", k]);
+fn parse_run(agents: usize, comm: &str, s: &Summary) -> Result<Run> {
+    let l = &s.latency_us;
+    let cpu = need(s.cpu, "cpu")?.per_agent_share;
+    let b = &s.bytes_per_tick;
     Ok(Run {
         agents,
         comm: comm.to_string(),
-        ticks: num(s, &["ticks"])? as u64,
-        sr: num(s, &["sr"])?,
-        ncr: num(s, &["ncr"]).unwrap_or(0.0),
+        ticks: u64::from(s.ticks),
+        sr: s.scores.sr,
+        ncr: s.scores.ncr.unwrap_or(0.0),
         rtt: [
-            lat("p50")?,
-            lat("p90")?,
-            lat("p99")?,
-            lat("p999")?,
-            lat("max")?,
+            need(l.p50, "latency_us.p50")? as f64,
+            need(l.p90, "latency_us.p90")? as f64,
+            need(l.p99, "latency_us.p99")? as f64,
+            need(l.p999, "latency_us.p999")? as f64,
+            need(l.max, "latency_us.max")? as f64,
         ],
-        requests: num(s, &["requests", "sent"])? as u64,
-        timed_out: num(s, &["requests", "timed_out"])? as u64,
-        deadline_misses: num(s, &["deadline_misses"])? as u64,
-        cpu_share_mean: num(s, &["cpu", "per_agent_share", "mean"])?,
-        cpu_share_max: num(s, &["cpu", "per_agent_share", "max"])?,
-        bytes: [
-            num(s, &["bytes_per_tick", "observations"])?,
-            num(s, &["bytes_per_tick", "requests"])?,
-            num(s, &["bytes_per_tick", "replies"])?,
-            num(s, &["bytes_per_tick", "total"])?,
-        ],
-        wall_s: num(s, &["wall_s"])?,
+        requests: s.requests.sent,
+        timed_out: s.requests.timed_out,
+        deadline_misses: s.deadline_misses,
+        cpu_share_mean: need(cpu.mean, "cpu.per_agent_share.mean")?,
+        cpu_share_max: need(cpu.max, "cpu.per_agent_share.max")?,
+        bytes: [b.observations, b.requests, b.replies, b.total],
+        wall_s: s.wall_s,
     })
 }
 
@@ -114,7 +108,9 @@ fn run_one(world: &Path, agents: usize, comm: &str, seed: u64, out: &Path) -> Re
     let path = dir.join("summary.json");
     let text =
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    parse_run(agents, comm, &serde_json::from_str(&text)?)
+    let summary: Summary =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    parse_run(agents, comm, &summary)
 }
 
 fn main() -> Result<()> {
@@ -228,22 +224,58 @@ fn main() -> Result<()> {
 
 /// The report path (summary parsing, PNG) on a canned summary: what `cargo test` runs.
 fn smoke() -> Result<()> {
-    let summary = serde_json::json!({
-        "ticks": 100, "sr": 1.0, "ncr": 0.25, "wall_s": 10.0, "deadline_misses": 0,
-        "latency_us": {"p50": 500, "p90": 800, "p99": 2000, "p999": 5000, "max": 9000},
-        "requests": {"sent": 40, "timed_out": 1},
-        "cpu": {"per_agent_share": {"mean": 0.004, "max": 0.005}},
-        "bytes_per_tick": {"observations": 6912.0, "requests": 10.0, "replies": 200.0, "total": 7122.0},
-    });
+    let summary = Summary {
+        ticks: 100,
+        scores: Scores {
+            sr: 1.0,
+            ncr: Some(0.25),
+            ..Scores::default()
+        },
+        wall_s: 10.0,
+        latency_us: Latency {
+            p50: Some(500),
+            p90: Some(800),
+            p99: Some(2000),
+            p999: Some(5000),
+            max: Some(9000),
+        },
+        requests: Requests {
+            sent: 40,
+            timed_out: 1,
+            ..Requests::default()
+        },
+        cpu: Some(AgentCpu {
+            per_agent_share: MeanMax {
+                mean: Some(0.004),
+                max: Some(0.005),
+            },
+            ..AgentCpu::default()
+        }),
+        bytes_per_tick: BytesPerTick {
+            observations: 6912.0,
+            requests: 10.0,
+            replies: 200.0,
+            total: 7122.0,
+            broadcast: 0.0,
+        },
+        ..Summary::default()
+    };
     let mut runs = Vec::new();
     for n in [4, 8] {
         for comm in ["selective", "broadcast"] {
             runs.push(parse_run(n, comm, &summary)?);
         }
     }
-    if parse_run(4, "selective", &serde_json::json!({"ticks": 1})).is_ok() {
+    let no_latency = Summary {
+        latency_us: Latency::default(),
+        ..summary.clone()
+    };
+    if parse_run(4, "selective", &no_latency).is_ok() {
         bail!("a summary without latency must be refused");
     }
+    // What the world writes is what the report reads.
+    let text = serde_json::to_string(&summary)?;
+    parse_run(4, "selective", &serde_json::from_str(&text)?)?;
     let path = std::env::temp_dir().join(format!("murmur-scaling-{}.png", std::process::id()));
     png(&runs, &path)?;
     let size = std::fs::metadata(&path)?.len();

@@ -201,7 +201,7 @@ pub fn evaluate(
                 scenario.agents.len(),
                 policy,
                 seeds_done[0],
-                report::metrics_of(&episodes[..1]).sr
+                report::metrics_of(&episodes[..1]).scores.sr
             );
             // The first episode that finished, drawn on the scenario of its own seed.
             let shown = &jobs[done_jobs[0]].scenario;

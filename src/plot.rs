@@ -171,7 +171,7 @@ pub fn ncr_cells(rows: &[crate::report::Row], policy: &str) -> Vec<NcrCell> {
                 scenario: r.scenario.clone(),
                 offset_m: num("offset_m")?,
                 speed: num("v_pref")?,
-                ncr: r.ncr?,
+                ncr: r.scores.ncr?,
             })
         })
         .collect()

@@ -2,12 +2,12 @@
 
 use murmur_protocol::DT;
 use murmur_world::metrics::CommByDistance;
-use murmur_world::{EpisodeResult, Metrics, Scenario, metrics};
-use serde::Serialize;
+use murmur_world::{EpisodeResult, Metrics, Scenario, Scores, metrics};
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// Message counters (all zero for in-process policies that do not talk).
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Requests {
     pub sent: u64,
     pub answered: u64,
@@ -16,7 +16,7 @@ pub struct Requests {
 }
 
 /// Per-seed figures kept next to the aggregate, so a surprising mean can be traced.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRow {
     pub seed: u64,
     pub ticks: u32,
@@ -26,8 +26,8 @@ pub struct EpisodeRow {
     pub tg_total: Option<f64>,
 }
 
-/// One scenario × agent count × policy, over all its seeds.
-#[derive(Debug, Clone, Serialize)]
+/// One scenario × agent count × policy, over all its seeds: a row of `results.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
     pub scenario: String,
     pub agents: usize,
@@ -38,16 +38,12 @@ pub struct Row {
     /// First seed; the row covers `seeds` consecutive seeds.
     pub seed: u64,
     pub seeds: usize,
+    /// Mean episode length.
     pub ticks: f64,
-    pub sr: f64,
-    pub cr: f64,
-    pub tr: f64,
-    pub crashed: f64,
-    pub tg_total: Option<f64>,
+    #[serde(flatten)]
+    pub scores: Scores,
+    /// Episodes in which `tg_total` is defined (of `seeds`).
     pub tg_total_episodes: usize,
-    pub tg_agent: Option<f64>,
-    pub path_ratio: Option<f64>,
-    pub ncr: Option<f64>,
     pub requests: Requests,
     /// Request round trips: none in-process (messages are not transported here).
     pub latency_us: Option<BTreeMap<String, f64>>,
@@ -56,7 +52,7 @@ pub struct Row {
     pub bytes_per_tick: Option<f64>,
     pub faults: BTreeMap<String, u64>,
     /// Table IV data: requests per observed neighbour by distance (rows whose agents talk).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub comm_by_distance: Option<CommByDistance>,
     /// Every parameter the paper does not give, as used.
     pub params: BTreeMap<String, String>,
@@ -90,15 +86,8 @@ impl Row {
             seed,
             seeds: episodes.len(),
             ticks: m.ticks,
-            sr: m.sr,
-            cr: m.cr,
-            tr: m.tr,
-            crashed: m.crashed,
-            tg_total: m.tg_total,
+            scores: m.scores,
             tg_total_episodes: m.tg_total_episodes,
-            tg_agent: m.tg_agent,
-            path_ratio: m.path_ratio,
-            ncr: m.ncr,
             requests: Requests {
                 sent: episodes.iter().map(|e| e.outcome.requests_sent).sum(),
                 ..Requests::default()
@@ -119,7 +108,7 @@ impl Row {
                 .iter()
                 .zip(seeds)
                 .map(|(e, &seed)| {
-                    let one = metrics(std::slice::from_ref(&e.outcome));
+                    let one = metrics(std::slice::from_ref(&e.outcome)).scores;
                     EpisodeRow {
                         seed,
                         ticks: e.outcome.ticks,
@@ -153,7 +142,8 @@ pub fn markdown(rows: &[Row]) -> String {
          |---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
-        let tg_total = match r.tg_total {
+        let m = &r.scores;
+        let tg_total = match m.tg_total {
             Some(t) if r.tg_total_episodes < r.seeds => {
                 format!("{t:.1} ({}/{})", r.tg_total_episodes, r.seeds)
             }
@@ -170,13 +160,13 @@ pub fn markdown(rows: &[Row]) -> String {
             r.agents,
             r.radius,
             r.policy,
-            r.sr,
-            r.cr,
-            r.tr,
+            m.sr,
+            m.cr,
+            m.tr,
             tg_total,
-            opt(r.tg_agent, 1),
-            opt(r.path_ratio, 2),
-            opt(r.ncr, 2),
+            opt(m.tg_agent, 1),
+            opt(m.path_ratio, 2),
+            opt(m.ncr, 2),
         );
     }
     s

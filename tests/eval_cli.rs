@@ -2,6 +2,7 @@
 
 mod common;
 
+use murmur::report::Row;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -161,14 +162,13 @@ fn eval_writes_results_table_and_plot_deterministically() {
         table.contains("circle_radius_m=7.000"),
         "parameters are printed: {table}"
     );
-    let row = &rows[0];
     for key in common::DESIGN_KEYS {
-        assert!(row.get(key).is_some(), "results.json lacks `{key}`");
+        assert!(rows[0].get(key).is_some(), "results.json lacks `{key}`");
     }
-    assert_eq!(row["agents"], 4);
-    assert_eq!(row["seeds"], 2);
+    let row = &typed_rows(&rows)[0];
+    assert_eq!((row.agents, row.seeds), (4, 2));
     // ORCA swaps a 4-agent circle without trouble (paper Table II: SR 1.00).
-    assert_eq!(row["sr"], 1.0);
+    assert_eq!(row.scores.sr, 1.0);
     let png = dir.join("circle-n4-r0.5-orca.png");
     assert!(
         std::fs::metadata(&png)
@@ -234,37 +234,27 @@ fn fig5_heatmap_and_table_iv_are_written_for_talking_policies() {
         md.contains("| Inter-agent distance (m) | orca-intent |\n"),
         "only the talking, asking row gets a column:\n{md}"
     );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
-    let rows = json["rows"].as_array().unwrap();
-    let c = &rows[0]["comm_by_distance"];
-    let observed: u64 = c["observed"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
-    let requested: u64 = c["requested"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_u64().unwrap())
-        .sum();
-    assert_eq!(requested, rows[0]["requests"]["sent"].as_u64().unwrap());
+    let rows = typed_rows(&results(&out)["rows"]);
+    let c = rows[0]
+        .comm_by_distance
+        .as_ref()
+        .expect("orca-intent records Table IV");
+    let observed: u64 = c.observed.iter().sum();
+    let requested: u64 = c.requested.iter().sum();
+    assert_eq!(requested, rows[0].requests.sent);
     assert!(observed >= requested && observed > 0);
-    assert!(
-        rows[1].get("comm_by_distance").is_none(),
-        "-none asks nobody"
-    );
-    assert!(
-        rows[2].get("comm_by_distance").is_none(),
-        "orca does not talk"
-    );
+    assert!(rows[1].comm_by_distance.is_none(), "-none asks nobody");
+    assert!(rows[2].comm_by_distance.is_none(), "orca does not talk");
 }
 
 fn results(dir: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(dir.join("results.json")).expect("results.json written");
     serde_json::from_str(&text).expect("results.json parses")
+}
+
+/// results.json's `rows`, as `murmur eval` built them.
+fn typed_rows(rows: &serde_json::Value) -> Vec<Row> {
+    serde_json::from_value(rows.clone()).expect("results.json rows parse as report::Row")
 }
 
 #[test]
@@ -305,15 +295,10 @@ fn a_panicking_episode_costs_only_itself() {
             .iter()
             .all(|f| f["seed"] == 2 && f["scenario"] == "circle")
     );
-    for row in r["rows"].as_array().expect("rows") {
-        let seeds: Vec<u64> = row["episodes"]
-            .as_array()
-            .expect("episodes")
-            .iter()
-            .map(|e| e["seed"].as_u64().expect("seed"))
-            .collect();
-        assert_eq!(seeds, [0, 1, 3], "{}", row["policy"]);
-        assert_eq!(row["seeds"], 3);
+    for row in typed_rows(&r["rows"]) {
+        let seeds: Vec<u64> = row.episodes.iter().map(|e| e.seed).collect();
+        assert_eq!(seeds, [0, 1, 3], "{}", row.policy);
+        assert_eq!(row.seeds, 3);
     }
 }
 
@@ -347,7 +332,7 @@ fn an_interrupted_eval_writes_what_finished() {
     assert_eq!(r["interrupted"], true);
     let finished = r["episodes"]["finished"].as_u64().expect("finished");
     assert!(finished > 0 && finished < 2000, "finished {finished}");
-    assert_eq!(r["rows"][0]["seeds"].as_u64(), Some(finished));
+    assert_eq!(typed_rows(&r["rows"])[0].seeds as u64, finished);
 }
 
 /// Seeds on which ORCA's solver (dodgy_2d) used to panic with "min > max, or either was NaN"

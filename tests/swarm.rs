@@ -11,6 +11,7 @@ use murmur_agent::{PolicyKind, make_policy};
 use murmur_protocol::{Action, AgentStatus, RunId, ipc as mipc};
 use murmur_world::scenario::{ScenarioOptions, resolve};
 use murmur_world::swarm::recording::{self, Recording};
+use murmur_world::swarm::stats::Summary;
 use murmur_world::{EpisodeOutcome, metrics, run_episode};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -163,9 +164,16 @@ fn assert_ok(o: &Output, what: &str) {
     );
 }
 
-fn summary(out: &Path) -> Value {
+/// summary.json as JSON, for what the contract says of the file itself (its keys, their types).
+fn summary_json(out: &Path) -> Value {
     let s = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
     serde_json::from_str(&s).expect("summary.json is JSON")
+}
+
+/// summary.json as the world wrote it.
+fn summary(out: &Path) -> Summary {
+    let s = std::fs::read_to_string(out.join("summary.json")).expect("summary.json written");
+    serde_json::from_str(&s).expect("summary.json parses as a Summary")
 }
 
 /// The same episode in this process: ORCA per agent, exactly as the in-process runner does it.
@@ -192,7 +200,7 @@ fn in_process(n: usize, seed: u64) -> (murmur_world::Scenario, murmur_world::Epi
 }
 
 /// Every tick's positions of the recording equal the in-process runner's, bit for bit.
-fn assert_same_as_in_process(rec: &Recording, n: usize, seed: u64, s: &Value) {
+fn assert_same_as_in_process(rec: &Recording, n: usize, seed: u64, s: &Summary) {
     let (scenario, expected) = in_process(n, seed);
     assert_eq!(rec.scenario, scenario, "the swarm ran another scenario");
     let got = rec.trajectory();
@@ -211,12 +219,12 @@ fn assert_same_as_in_process(rec: &Recording, n: usize, seed: u64, s: &Value) {
         assert_eq!(rec.frames[t].tick as usize, t);
     }
     assert_eq!(got.final_status, expected.trajectory.final_status);
-    let m = metrics(std::slice::from_ref::<EpisodeOutcome>(&expected.outcome));
-    assert_eq!(s["sr"].as_f64(), Some(m.sr));
-    assert_eq!(s["cr"].as_f64(), Some(m.cr));
-    assert_eq!(s["tg_total"].as_f64(), m.tg_total);
-    assert_eq!(s["tg_agent"].as_f64(), m.tg_agent);
-    assert_eq!(s["ticks"].as_u64(), Some(u64::from(expected.outcome.ticks)));
+    let m = metrics(std::slice::from_ref::<EpisodeOutcome>(&expected.outcome)).scores;
+    assert_eq!(s.scores.sr, m.sr);
+    assert_eq!(s.scores.cr, m.cr);
+    assert_eq!(s.scores.tg_total, m.tg_total);
+    assert_eq!(s.scores.tg_agent, m.tg_agent);
+    assert_eq!(s.ticks, expected.outcome.ticks);
 }
 
 /// Keys summary.json has beyond the DESIGN §6 contract.
@@ -255,7 +263,7 @@ fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
     );
     assert_ok(&o, "murmur run");
     assert!(text(&o.stdout).contains("| circle | 8 | orca | none | lockstep |"));
-    let s = summary(&out);
+    let s = summary_json(&out);
     let mut keys: Vec<&str> = s.as_object().unwrap().keys().map(String::as_str).collect();
     keys.sort();
     let mut want: Vec<&str> = common::DESIGN_KEYS
@@ -271,8 +279,9 @@ fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
     for k in ["observations", "requests", "replies", "total", "broadcast"] {
         assert!(s["bytes_per_tick"][k].is_f64(), "bytes_per_tick.{k}");
     }
-    assert_eq!(s["deadline_misses"], 0);
-    assert_eq!(s["faults"]["agents_crashed"], 0);
+    let s = summary(&out);
+    assert_eq!(s.deadline_misses, 0);
+    assert_eq!(s.faults.agents_crashed, 0);
     let rec = recording::read(&out.join("recording.bin")).unwrap();
     assert_same_as_in_process(&rec, 8, 3, &s);
     assert!(out.join("trajectory.png").is_file(), "trajectory.png drawn");
@@ -318,10 +327,10 @@ fn d_killed_agent_is_crashed_others_finish_and_the_run_id_is_reusable() {
     let o = murmur_run(&run, &out, &with_kill);
     assert_ok(&o, "murmur run --kill-agent 3@20");
     let s = summary(&out);
-    assert_eq!(s["faults"]["agents_killed"], 1);
-    assert_eq!(s["faults"]["agents_crashed"], 1);
-    assert_eq!(s["crashed"].as_f64(), Some(1.0 / 6.0));
-    assert_eq!(s["cr"].as_f64(), Some(0.0), "a crash is not a collision");
+    assert_eq!(s.faults.agents_killed, 1);
+    assert_eq!(s.faults.agents_crashed, 1);
+    assert_eq!(s.scores.crashed, 1.0 / 6.0);
+    assert_eq!(s.scores.cr, 0.0, "a crash is not a collision");
     let rec = recording::read(&out.join("recording.bin")).unwrap();
     let last = rec.frames.last().unwrap();
     assert!(
@@ -347,7 +356,7 @@ fn d_killed_agent_is_crashed_others_finish_and_the_run_id_is_reusable() {
     let out2 = out_dir(&format!("{run}-again"));
     let o = murmur_run(&run, &out2, &args);
     assert_ok(&o, "second run with the same run id");
-    assert_eq!(summary(&out2)["crashed"].as_f64(), Some(0.0));
+    assert_eq!(summary(&out2).scores.crashed, 0.0);
     assert!(processes_of(&run).is_empty());
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(&out2);
@@ -650,18 +659,14 @@ fn i_a_dead_peer_in_lockstep_costs_nothing() {
     assert_ok(&o, "murmur run --kill-agent 3@100 (lockstep)");
     assert!(wall < Duration::from_secs(15), "took {wall:?}");
     let s = summary(&out);
-    let r = &s["requests"];
-    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("requests.{k}"));
+    let r = &s.requests;
     assert!(
-        n("gone") > 0,
-        "requests to the dead peer counted as gone: {r}"
+        r.gone > 0,
+        "requests to the dead peer counted as gone: {r:?}"
     );
-    assert_eq!(n("timed_out"), 0, "nothing waited out its deadline: {r}");
-    assert_eq!(
-        n("sent"),
-        n("answered") + n("dropped") + n("timed_out") + n("gone")
-    );
-    assert_eq!(s["faults"]["agents_crashed"], 1);
+    assert_eq!(r.timed_out, 0, "nothing waited out its deadline: {r:?}");
+    assert_eq!(r.sent, r.answered + r.dropped + r.timed_out + r.gone);
+    assert_eq!(s.faults.agents_crashed, 1);
     assert!(processes_of(&run).is_empty(), "processes of the run left");
     let _ = std::fs::remove_dir_all(&out);
 }
@@ -765,10 +770,10 @@ fn j_garbage_requests_from_a_rogue_process_are_refused_and_cost_nothing() {
     let status = wait_for(&mut world, Duration::from_secs(120), "murmur-world");
     assert!(status.success(), "the run finished: {status:?}");
     let s = summary(&out);
-    let refused = s["refused"]["requests"].as_u64().expect("refused.requests");
+    let refused = s.refused.requests;
     eprintln!(
-        "rogue: {sent} garbage requests sent, {refused} refused by the servers; agent 0 fds {fds_before} -> max {max_fds}; requests {}",
-        s["requests"]
+        "rogue: {sent} garbage requests sent, {refused} refused by the servers; agent 0 fds {fds_before} -> max {max_fds}; requests {:?}",
+        s.requests
     );
     assert!(
         refused > 0,

@@ -1,5 +1,6 @@
 //! Messaging across real processes: link choices show in NCR, and dropped replies are counted.
 
+use murmur_world::swarm::stats::Summary;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -19,12 +20,12 @@ fn bin(name: &str) -> PathBuf {
     p
 }
 
-fn swarm(tag: &str, extra: &[&str]) -> serde_json::Value {
+fn swarm(tag: &str, extra: &[&str]) -> Summary {
     swarm_at(tag, extra).0
 }
 
 /// Runs a lockstep 6-agent circle (seed 3) with `extra` flags; its summary and output dir.
-fn swarm_at(tag: &str, extra: &[&str]) -> (serde_json::Value, PathBuf) {
+fn swarm_at(tag: &str, extra: &[&str]) -> (Summary, PathBuf) {
     let out = std::env::temp_dir().join(format!("murmur-comm-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let run_id = format!("tc-{}-{tag}", std::process::id());
@@ -54,15 +55,14 @@ fn swarm_at(tag: &str, extra: &[&str]) -> (serde_json::Value, PathBuf) {
     );
     let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
     (
-        serde_json::from_str(&text).expect("summary.json parses"),
+        serde_json::from_str(&text).expect("summary.json parses as a Summary"),
         out,
     )
 }
 
-fn f(v: &serde_json::Value, key: &str) -> f64 {
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("`{key}` missing or not a number in {v}"))
+/// NCR, which every run with neighbours has.
+fn ncr(s: &Summary) -> f64 {
+    s.scores.ncr.expect("ncr: no agent had a neighbour")
 }
 
 #[test]
@@ -70,27 +70,34 @@ fn ncr_follows_the_comm_mode() {
     let selective = swarm("sel", &["--policy", "orca-intent", "--comm", "selective"]);
     // Lockstep does not depend on machine load, even for policies that talk.
     let again = swarm("sel2", &["--policy", "orca-intent", "--comm", "selective"]);
-    for key in ["ticks", "ncr", "tg_total", "path_ratio"] {
-        assert_eq!(
-            selective[key], again[key],
-            "`{key}` differs between identical lockstep runs"
-        );
-    }
-    assert_eq!(selective["requests"], again["requests"]);
+    let same = |s: &Summary| {
+        (
+            s.ticks,
+            s.scores.ncr,
+            s.scores.tg_total,
+            s.scores.path_ratio,
+        )
+    };
+    assert_eq!(
+        same(&selective),
+        same(&again),
+        "ticks, ncr, tg_total or path_ratio differ between identical lockstep runs"
+    );
+    assert_eq!(selective.requests, again.requests);
     let broadcast = swarm("bc", &["--policy", "orca-intent", "--comm", "broadcast"]);
     let none = swarm("none", &["--policy", "orca-intent", "--comm", "none"]);
-    let ncr = f(&selective, "ncr");
-    assert!(ncr > 0.0 && ncr < 1.0, "selective NCR {ncr}");
-    assert_eq!(f(&broadcast, "ncr"), 1.0);
-    assert_eq!(f(&none, "ncr"), 0.0);
-    assert_eq!(none["requests"]["sent"], 0);
+    let selective_ncr = ncr(&selective);
+    assert!(
+        selective_ncr > 0.0 && selective_ncr < 1.0,
+        "selective NCR {selective_ncr}"
+    );
+    assert_eq!(ncr(&broadcast), 1.0);
+    assert_eq!(ncr(&none), 0.0);
+    assert_eq!(none.requests.sent, 0);
     // Without faults every request is answered in lockstep (on the first tick without a
     // message, as nobody has one yet).
-    assert_eq!(
-        broadcast["requests"]["sent"],
-        broadcast["requests"]["answered"]
-    );
-    assert_eq!(broadcast["requests"]["timed_out"], 0);
+    assert_eq!(broadcast.requests.sent, broadcast.requests.answered);
+    assert_eq!(broadcast.requests.timed_out, 0);
 }
 
 #[test]
@@ -108,8 +115,8 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
             "5",
         ],
     );
-    let sent = s["requests"]["sent"].as_f64().expect("requests.sent");
-    let dropped = f(&s["faults"], "replies_dropped");
+    let sent = s.requests.sent as f64;
+    let dropped = s.faults.replies_dropped as f64;
     assert!(sent > 1000.0, "enough requests to judge the rate: {sent}");
     let rate = dropped / sent;
     // Binomial: σ = √(0.3·0.7/n) < 0.015 for n > 1000; allow 4σ.
@@ -119,31 +126,30 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
     );
     // In lockstep a dropped request is answered by a marker at once: the requesters count
     // exactly what the servers dropped as `dropped`, and nothing waits out its deadline.
-    let r = &s["requests"];
-    let n = |k: &str| r[k].as_u64().unwrap_or_else(|| panic!("requests.{k}"));
+    let r = &s.requests;
     // The servers' own count (faults.replies_dropped) can only be lower: an agent that has
     // arrived keeps serving but publishes no more actions, so its last drops are never
     // reported (4 of 4352 in one run).
     assert!(
-        n("dropped") as f64 >= dropped && n("dropped") as f64 <= 1.01 * dropped,
+        r.dropped as f64 >= dropped && r.dropped as f64 <= 1.01 * dropped,
         "requesters saw {} drops, the servers reported {dropped}",
-        n("dropped")
+        r.dropped
     );
     // Each request counted once (the world refuses actions whose counters do not add up).
     assert_eq!(
-        n("sent"),
-        n("answered") + n("dropped") + n("timed_out") + n("gone"),
-        "{r}"
+        r.sent,
+        r.answered + r.dropped + r.timed_out + r.gone,
+        "{r:?}"
     );
     // A request to a peer whose service is momentarily full would count as gone.
     assert!(
-        n("timed_out") + n("gone") <= (sent * 0.001) as u64,
+        r.timed_out + r.gone <= (sent * 0.001) as u64,
         "{} timed out, {} gone",
-        n("timed_out"),
-        n("gone")
+        r.timed_out,
+        r.gone
     );
-    assert_eq!(s["refused"]["actions"], serde_json::json!({}));
-    assert!(f(&s, "ticks") > 0.0);
+    assert!(s.refused.actions.is_empty(), "{:?}", s.refused.actions);
+    assert!(s.ticks > 0);
 }
 
 /// The learned policy over processes (one ONNX Runtime per agent, messages over iceoryx2)
@@ -191,14 +197,14 @@ fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
             assert_eq!(a, b, "{comm}: positions differ at tick {t}");
         }
         assert_eq!(got.final_status, expected.trajectory.final_status);
-        let sent = s["requests"]["sent"].as_u64().expect("requests.sent");
+        let sent = s.requests.sent;
         assert_eq!(
             sent, expected.outcome.requests_sent,
             "{comm}: requests sent"
         );
         if comm == CommMode::Broadcast {
             assert!(sent > 0, "broadcast asked nobody");
-            assert_eq!(f(&s, "ncr"), 1.0);
+            assert_eq!(ncr(&s), 1.0);
         }
         let _ = std::fs::remove_dir_all(&out);
     }

@@ -21,6 +21,6 @@ pub mod swarm;
 
 pub use episode::{EpisodeResult, Trajectory, run_episode};
 pub use geometry::{Shape, Vec2};
-pub use metrics::{AgentOutcome, EpisodeOutcome, Metrics, metrics};
+pub use metrics::{AgentOutcome, EpisodeOutcome, Metrics, Scores, metrics};
 pub use scenario::{AgentSpec, Scenario, ScenarioError, ScenarioOptions};
 pub use sim::{AgentState, Command, World};

@@ -1,7 +1,7 @@
 //! The paper's evaluation metrics (§V-B, DESIGN §4), from per-agent episode outcomes.
 
 use murmur_protocol::AgentStatus;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// How one agent's episode ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -25,13 +25,12 @@ pub struct EpisodeOutcome {
     pub broadcast_requests: u64,
 }
 
-/// Metrics over one or more episodes. Ratios pool all agents of all episodes; times and path
-/// ratios average over the agents (or episodes) for which they are defined, and are `None`
-/// where they are defined nowhere (the paper's "-").
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Metrics {
-    pub episodes: usize,
-    pub agents: usize,
+/// The paper's figures of merit under their DESIGN §6 names: the part of [`Metrics`] that
+/// `summary.json` and `results.json` both report as is. It is its own struct so that their row
+/// types flatten it (`#[serde(flatten)]`) instead of copying it field by field, while the
+/// counts around it (agents, ticks, episodes) stay theirs: each file states them its own way.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Scores {
     pub sr: f64,
     pub cr: f64,
     pub tr: f64,
@@ -40,14 +39,25 @@ pub struct Metrics {
     /// Mean over episodes in which every agent arrived without collision of the tick at which
     /// the last one arrived.
     pub tg_total: Option<f64>,
-    /// Episodes in which `tg_total` is defined.
-    pub tg_total_episodes: usize,
     /// Mean ticks to goal over arrived agents.
     pub tg_agent: Option<f64>,
     /// Mean of path length / straight-line distance over arrived agents.
     pub path_ratio: Option<f64>,
     /// Requests made / requests broadcast would make; `None` when nobody had a neighbour.
     pub ncr: Option<f64>,
+}
+
+/// Metrics over one or more episodes. Ratios pool all agents of all episodes; times and path
+/// ratios average over the agents (or episodes) for which they are defined, and are `None`
+/// where they are defined nowhere (the paper's "-").
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Metrics {
+    pub episodes: usize,
+    pub agents: usize,
+    #[serde(flatten)]
+    pub scores: Scores,
+    /// Episodes in which `tg_total` is defined.
+    pub tg_total_episodes: usize,
     /// Mean episode length in ticks.
     pub ticks: f64,
 }
@@ -88,15 +98,17 @@ pub fn metrics(episodes: &[EpisodeOutcome]) -> Metrics {
     Metrics {
         episodes: episodes.len(),
         agents: all.len(),
-        sr: share(AgentStatus::Arrived),
-        cr: share(AgentStatus::Collided),
-        tr: share(AgentStatus::TimedOut),
-        crashed: share(AgentStatus::Crashed),
-        tg_total: mean(&tg_total),
+        scores: Scores {
+            sr: share(AgentStatus::Arrived),
+            cr: share(AgentStatus::Collided),
+            tr: share(AgentStatus::TimedOut),
+            crashed: share(AgentStatus::Crashed),
+            tg_total: mean(&tg_total),
+            tg_agent: mean(&tg_agent),
+            path_ratio: mean(&ratios),
+            ncr: (possible > 0).then(|| sent as f64 / possible as f64),
+        },
         tg_total_episodes: tg_total.len(),
-        tg_agent: mean(&tg_agent),
-        path_ratio: mean(&ratios),
-        ncr: (possible > 0).then(|| sent as f64 / possible as f64),
         ticks: mean(
             &episodes
                 .iter()
@@ -110,7 +122,7 @@ pub fn metrics(episodes: &[EpisodeOutcome]) -> Metrics {
 /// Communication likelihood by inter-agent distance (paper Table IV): for every (agent,
 /// observed neighbour, tick) whether the agent asked that neighbour, binned by the centre
 /// distance rounded to the nearest metre, as the paper bins it.
-#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct CommByDistance {
     /// Per bin (index = metres): observed (agent, neighbour, tick) triples.
     pub observed: Vec<u64>,
@@ -179,7 +191,7 @@ mod tests {
             requests_sent: 30,
             broadcast_requests: 120,
         };
-        let m = metrics(&[e]);
+        let m = metrics(&[e]).scores;
         assert_eq!((m.sr, m.cr, m.tr), (1.0, 0.0, 0.0));
         assert_eq!(m.tg_total, Some(120.0));
         assert_eq!(m.tg_agent, Some(110.0));
@@ -212,14 +224,15 @@ mod tests {
             requests_sent: 10,
             broadcast_requests: 40,
         };
-        let m = metrics(&[e1, e2]);
-        assert_eq!(m.agents, 8);
+        let all = metrics(&[e1, e2]);
+        let m = &all.scores;
+        assert_eq!(all.agents, 8);
         assert_eq!(
             (m.sr, m.cr, m.tr, m.crashed),
             (6.0 / 8.0, 1.0 / 8.0, 1.0 / 8.0, 0.0)
         );
         assert_eq!(m.tg_total, Some(160.0));
-        assert_eq!(m.tg_total_episodes, 1);
+        assert_eq!(all.tg_total_episodes, 1);
         assert_eq!(
             m.tg_agent,
             Some((150.0 + 170.0 + 140.0 + 141.0 + 142.0 + 160.0) / 6.0)
@@ -227,7 +240,7 @@ mod tests {
         let pr = (15.4 / 14.0 + 18.2 / 14.0 + 4.0) / 6.0;
         assert!((m.path_ratio.unwrap() - pr).abs() < 1e-12);
         assert_eq!(m.ncr, Some(0.25));
-        assert_eq!(m.ticks, 330.0);
+        assert_eq!(all.ticks, 330.0);
     }
 
     #[test]
@@ -237,7 +250,7 @@ mod tests {
             ticks: 20,
             ..Default::default()
         };
-        let m = metrics(&[e]);
+        let m = metrics(&[e]).scores;
         assert_eq!((m.sr, m.cr, m.crashed), (0.0, 0.5, 0.5));
         assert_eq!(
             (m.tg_total, m.tg_agent, m.path_ratio, m.ncr),

@@ -41,8 +41,7 @@ use murmur_protocol::{
     Action, AgentStatus, Control, ControlKind, DT, Observation, PROTOCOL_VERSION, READY_TICK,
     RunId, ipc as mipc,
 };
-use serde_json::Value;
-use stats::{Cpu, Stats};
+use stats::{Cpu, Stats, Summary};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -67,7 +66,7 @@ pub struct Interrupted;
 /// What a finished run produced.
 #[derive(Debug)]
 pub struct RunOutcome {
-    pub summary: Value,
+    pub summary: Summary,
     pub summary_path: PathBuf,
     pub recording_path: PathBuf,
 }

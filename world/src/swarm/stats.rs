@@ -1,10 +1,11 @@
 //! What a swarm run counts, and `summary.json` (DESIGN §6 keys plus the swarm's own).
 
 use super::config::RunConfig;
-use crate::metrics::{EpisodeOutcome, metrics};
+use crate::metrics::{EpisodeOutcome, Scores, metrics};
 use hdrhistogram::Histogram;
 use murmur_protocol::{Action, MAX_NEIGHBORS, MsgReply, MsgRequest, Observation};
-use serde_json::{Value, json};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 const OBS_BYTES: u64 = std::mem::size_of::<Observation>() as u64;
 const REQ_BYTES: u64 = std::mem::size_of::<MsgRequest>() as u64;
@@ -37,7 +38,7 @@ pub struct Stats {
     pub requests_refused: u64,
     pub observations_refused: u64,
     /// Actions the world refused, by cause ([`murmur_protocol::ActionError::cause`]).
-    pub invalid_actions: std::collections::BTreeMap<&'static str, u64>,
+    pub invalid_actions: BTreeMap<&'static str, u64>,
     pub neighbors_observed: u64,
     pub observations_published: u64,
     pub deadline_misses: u64,
@@ -96,20 +97,12 @@ impl Stats {
     }
 }
 
-fn pct(h: &Histogram<u64>, q: f64) -> Value {
-    if h.is_empty() {
-        Value::Null
-    } else {
-        json!(h.value_at_quantile(q))
-    }
+fn pct(h: &Histogram<u64>, q: f64) -> Option<u64> {
+    (!h.is_empty()).then(|| h.value_at_quantile(q))
 }
 
-fn max(h: &Histogram<u64>) -> Value {
-    if h.is_empty() {
-        Value::Null
-    } else {
-        json!(h.max())
-    }
+fn max(h: &Histogram<u64>) -> Option<u64> {
+    (!h.is_empty()).then(|| h.max())
 }
 
 /// CPU time of the agent processes (absent with `--no-spawn`).
@@ -121,17 +114,135 @@ pub struct Cpu {
     pub shares: Vec<f64>,
 }
 
-fn mean_max(v: &[f64]) -> Value {
-    if v.is_empty() {
-        return json!({ "mean": null, "max": null });
+/// Mean and maximum over the agents; both `null` when there is no agent figure.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct MeanMax {
+    pub mean: Option<f64>,
+    pub max: Option<f64>,
+}
+
+impl MeanMax {
+    fn of(v: &[f64]) -> Self {
+        if v.is_empty() {
+            return Self::default();
+        }
+        Self {
+            mean: Some(v.iter().sum::<f64>() / v.len() as f64),
+            max: Some(v.iter().cloned().fold(f64::NEG_INFINITY, f64::max)),
+        }
     }
-    let mean = v.iter().sum::<f64>() / v.len() as f64;
-    let max = v.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-    json!({ "mean": mean, "max": max })
+}
+
+/// Request counters. sent = answered + dropped + timed_out + gone (each request once; the
+/// world refuses actions whose counters do not add up). `dropped` is what requesters saw:
+/// lockstep markers; in realtime a dropped request times out (`faults.replies_dropped` counts
+/// what the servers dropped).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Requests {
+    pub sent: u64,
+    pub answered: u64,
+    pub dropped: u64,
+    pub timed_out: u64,
+    pub gone: u64,
+}
+
+/// What the agents and the world refused as invalid (DESIGN §7: counted, not acted on).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Refused {
+    pub replies_invalid: u64,
+    pub requests: u64,
+    pub observations: u64,
+    /// Actions the world refused, by cause.
+    pub actions: BTreeMap<String, u64>,
+}
+
+/// Request round-trip percentiles, µs; `null` when no request was answered.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Latency {
+    pub p50: Option<u64>,
+    pub p90: Option<u64>,
+    pub p99: Option<u64>,
+    pub p999: Option<u64>,
+    pub max: Option<u64>,
+}
+
+/// A per-action time, µs; `null` when no action arrived.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Spread {
+    pub p50: Option<u64>,
+    pub p99: Option<u64>,
+    pub max: Option<u64>,
+}
+
+impl Spread {
+    fn of(h: &Histogram<u64>) -> Self {
+        Self {
+            p50: pct(h, 0.5),
+            p99: pct(h, 0.99),
+            max: max(h),
+        }
+    }
+}
+
+/// Bytes moved per tick; `broadcast` is what broadcasting to the same neighbours would move.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct BytesPerTick {
+    pub observations: f64,
+    pub requests: f64,
+    pub replies: f64,
+    pub total: f64,
+    pub broadcast: f64,
+}
+
+/// CPU of the agent processes, per agent.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct AgentCpu {
+    pub per_agent_s: MeanMax,
+    pub per_agent_share: MeanMax,
+}
+
+/// Every fault the run saw (DESIGN §7), injected or not.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Faults {
+    pub replies_dropped: u64,
+    pub reply_delay_ms: u64,
+    pub agents_killed: u64,
+    pub agents_crashed: u64,
+    pub late_actions: u64,
 }
 
 /// `summary.json`: exactly the DESIGN §6 keys plus `crashed`, `decision_us`, `comm_wait_us`,
-/// `cycle_share_p99`, `cpu` and `wall_s`.
+/// `cycle_share_p99`, `cpu`, `wall_s` and `refused`. One struct for the writer and every
+/// reader (`murmur-world`'s table, the benches, the tests), so that a key renamed on one side
+/// fails to compile or to parse instead of reading as missing.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub agents: usize,
+    pub policy: String,
+    pub comm: String,
+    pub mode: String,
+    pub seed: u64,
+    pub ticks: u32,
+    #[serde(flatten)]
+    pub scores: Scores,
+    pub requests: Requests,
+    pub refused: Refused,
+    pub latency_us: Latency,
+    pub decision_us: Spread,
+    pub comm_wait_us: Spread,
+    pub cycle_ms: f64,
+    /// p99 of decision + comm time per action over the cycle time.
+    pub cycle_share_p99: Option<f64>,
+    pub deadline_misses: u64,
+    pub bytes_per_tick: BytesPerTick,
+    /// `null` with `--no-spawn` (the agents are not our children).
+    pub cpu: Option<AgentCpu>,
+    pub wall_s: f64,
+    pub faults: Faults,
+}
+
+/// The summary of a finished run.
 pub fn summary(
     cfg: &RunConfig,
     outcome: &EpisodeOutcome,
@@ -139,148 +250,129 @@ pub fn summary(
     cpu: Option<&Cpu>,
     agents_crashed: u64,
     wall_s: f64,
-) -> Value {
-    let m = metrics(std::slice::from_ref(outcome));
+) -> Summary {
     let ticks = u64::from(outcome.ticks).max(1) as f64;
     let obs = (stats.observations_published * OBS_BYTES) as f64 / ticks;
     let req = (stats.requests_sent * REQ_BYTES) as f64 / ticks;
     let rep = (stats.requests_answered * REPLY_BYTES) as f64 / ticks;
     let broadcast = obs + (stats.neighbors_observed * (REQ_BYTES + REPLY_BYTES)) as f64 / ticks;
     let cycle_us = cfg.dt.as_secs_f64() * 1e6;
-    let cycle_share_p99 = if stats.busy_us.is_empty() {
-        Value::Null
-    } else {
-        json!(stats.busy_us.value_at_quantile(0.99) as f64 / cycle_us)
-    };
-    json!({
-        "scenario": cfg.scenario.name,
-        "agents": cfg.agents,
-        "policy": cfg.policy,
-        "comm": cfg.comm.as_str(),
-        "mode": cfg.mode.as_str(),
-        "seed": cfg.seed,
-        "ticks": outcome.ticks,
-        "sr": m.sr,
-        "cr": m.cr,
-        "tr": m.tr,
-        "crashed": m.crashed,
-        "tg_total": m.tg_total,
-        "tg_agent": m.tg_agent,
-        "path_ratio": m.path_ratio,
-        "ncr": m.ncr,
-        // sent = answered + dropped + timed_out + gone (each request once; the world refuses
-        // actions whose counters do not add up). `dropped` is what requesters saw: lockstep
-        // markers; in realtime a dropped request times out (faults.replies_dropped counts
-        // what the servers dropped).
-        "requests": {
-            "sent": stats.requests_sent,
-            "answered": stats.requests_answered,
-            "dropped": stats.requests_dropped,
-            "timed_out": stats.requests_timed_out,
-            "gone": stats.requests_gone,
+    Summary {
+        scenario: cfg.scenario.name.clone(),
+        agents: cfg.agents,
+        policy: cfg.policy.clone(),
+        comm: cfg.comm.as_str().to_string(),
+        mode: cfg.mode.as_str().to_string(),
+        seed: cfg.seed,
+        ticks: outcome.ticks,
+        scores: metrics(std::slice::from_ref(outcome)).scores,
+        requests: Requests {
+            sent: stats.requests_sent,
+            answered: stats.requests_answered,
+            dropped: stats.requests_dropped,
+            timed_out: stats.requests_timed_out,
+            gone: stats.requests_gone,
         },
-        "refused": {
-            "replies_invalid": stats.replies_invalid,
-            "requests": stats.requests_refused,
-            "observations": stats.observations_refused,
-            "actions": &stats.invalid_actions,
+        refused: Refused {
+            replies_invalid: stats.replies_invalid,
+            requests: stats.requests_refused,
+            observations: stats.observations_refused,
+            actions: stats
+                .invalid_actions
+                .iter()
+                .map(|(&cause, &n)| (cause.to_string(), n))
+                .collect(),
         },
-        "latency_us": {
-            "p50": pct(&stats.rtt_us, 0.5),
-            "p90": pct(&stats.rtt_us, 0.9),
-            "p99": pct(&stats.rtt_us, 0.99),
-            "p999": pct(&stats.rtt_us, 0.999),
-            "max": max(&stats.rtt_us),
+        latency_us: Latency {
+            p50: pct(&stats.rtt_us, 0.5),
+            p90: pct(&stats.rtt_us, 0.9),
+            p99: pct(&stats.rtt_us, 0.99),
+            p999: pct(&stats.rtt_us, 0.999),
+            max: max(&stats.rtt_us),
         },
-        "decision_us": {
-            "p50": pct(&stats.decision_us, 0.5),
-            "p99": pct(&stats.decision_us, 0.99),
-            "max": max(&stats.decision_us),
+        decision_us: Spread::of(&stats.decision_us),
+        comm_wait_us: Spread::of(&stats.comm_us),
+        cycle_ms: cfg.dt.as_secs_f64() * 1e3,
+        cycle_share_p99: pct(&stats.busy_us, 0.99).map(|us| us as f64 / cycle_us),
+        deadline_misses: stats.deadline_misses,
+        bytes_per_tick: BytesPerTick {
+            observations: obs,
+            requests: req,
+            replies: rep,
+            total: obs + req + rep,
+            broadcast,
         },
-        "comm_wait_us": {
-            "p50": pct(&stats.comm_us, 0.5),
-            "p99": pct(&stats.comm_us, 0.99),
-            "max": max(&stats.comm_us),
+        cpu: cpu.map(|c| AgentCpu {
+            per_agent_s: MeanMax::of(&c.seconds),
+            per_agent_share: MeanMax::of(&c.shares),
+        }),
+        wall_s,
+        faults: Faults {
+            replies_dropped: stats.replies_dropped,
+            reply_delay_ms: cfg.reply_delay_ms.unwrap_or(0),
+            agents_killed: stats.agents_killed,
+            agents_crashed,
+            late_actions: stats.late_actions,
         },
-        "cycle_ms": cfg.dt.as_secs_f64() * 1e3,
-        "cycle_share_p99": cycle_share_p99,
-        "deadline_misses": stats.deadline_misses,
-        "bytes_per_tick": {
-            "observations": obs,
-            "requests": req,
-            "replies": rep,
-            "total": obs + req + rep,
-            "broadcast": broadcast,
-        },
-        "cpu": match cpu {
-            Some(c) => json!({
-                "per_agent_s": mean_max(&c.seconds),
-                "per_agent_share": mean_max(&c.shares),
-            }),
-            None => Value::Null,
-        },
-        "wall_s": wall_s,
-        "faults": {
-            "replies_dropped": stats.replies_dropped,
-            "reply_delay_ms": cfg.reply_delay_ms.unwrap_or(0),
-            "agents_killed": stats.agents_killed,
-            "agents_crashed": agents_crashed,
-            "late_actions": stats.late_actions,
-        },
-    })
+    }
 }
 
-fn opt(v: &Value, digits: usize) -> String {
-    v.as_f64()
-        .map_or("-".to_string(), |x| format!("{x:.digits$}"))
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map_or("-".to_string(), |x| format!("{x:.digits$}"))
+}
+
+/// [`opt`] of a histogram figure.
+fn opt_us(v: Option<u64>, digits: usize) -> String {
+    opt(v.map(|x| x as f64), digits)
 }
 
 /// A compact Markdown table of a summary (the layout of `murmur eval`'s tables, plus the
 /// swarm's transport figures).
-pub fn markdown(s: &Value) -> String {
+pub fn markdown(s: &Summary) -> String {
+    let m = &s.scores;
     let mut out = String::from(
         "| Scenario | Agents | Policy | Comm | Mode | SR | CR | TR | Crashed | T_g total | T_g agent | Path ratio | NCR |\n\
          |---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     out += &format!(
         "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n\n",
-        s["scenario"].as_str().unwrap_or("?"),
-        s["agents"],
-        s["policy"].as_str().unwrap_or("?"),
-        s["comm"].as_str().unwrap_or("?"),
-        s["mode"].as_str().unwrap_or("?"),
-        opt(&s["sr"], 2),
-        opt(&s["cr"], 2),
-        opt(&s["tr"], 2),
-        opt(&s["crashed"], 2),
-        opt(&s["tg_total"], 1),
-        opt(&s["tg_agent"], 1),
-        opt(&s["path_ratio"], 2),
-        opt(&s["ncr"], 2),
+        s.scenario,
+        s.agents,
+        s.policy,
+        s.comm,
+        s.mode,
+        opt(Some(m.sr), 2),
+        opt(Some(m.cr), 2),
+        opt(Some(m.tr), 2),
+        opt(Some(m.crashed), 2),
+        opt(m.tg_total, 1),
+        opt(m.tg_agent, 1),
+        opt(m.path_ratio, 2),
+        opt(m.ncr, 2),
     );
     out += "| Ticks | Requests sent / answered / timed out / dropped | RTT p50 / p99 / max µs | Decision p99 µs | Cycle share p99 | Deadline misses | Late | Bytes/tick (broadcast) | Agent CPU mean s | Wall s |\n\
             |---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
-    let r = &s["requests"];
-    let l = &s["latency_us"];
-    let b = &s["bytes_per_tick"];
+    let r = &s.requests;
+    let l = &s.latency_us;
+    let b = &s.bytes_per_tick;
     out += &format!(
         "| {} | {} / {} / {} / {} | {} / {} / {} | {} | {} | {} | {} | {} ({}) | {} | {} |\n",
-        s["ticks"],
-        r["sent"],
-        r["answered"],
-        r["timed_out"],
-        r["dropped"],
-        opt(&l["p50"], 0),
-        opt(&l["p99"], 0),
-        opt(&l["max"], 0),
-        opt(&s["decision_us"]["p99"], 0),
-        opt(&s["cycle_share_p99"], 3),
-        s["deadline_misses"],
-        s["faults"]["late_actions"],
-        opt(&b["total"], 0),
-        opt(&b["broadcast"], 0),
-        opt(&s["cpu"]["per_agent_s"]["mean"], 2),
-        opt(&s["wall_s"], 2),
+        s.ticks,
+        r.sent,
+        r.answered,
+        r.timed_out,
+        r.dropped,
+        opt_us(l.p50, 0),
+        opt_us(l.p99, 0),
+        opt_us(l.max, 0),
+        opt_us(s.decision_us.p99, 0),
+        opt(s.cycle_share_p99, 3),
+        s.deadline_misses,
+        s.faults.late_actions,
+        opt(Some(b.total), 0),
+        opt(Some(b.broadcast), 0),
+        opt(s.cpu.and_then(|c| c.per_agent_s.mean), 2),
+        opt(Some(s.wall_s), 2),
     );
     out
 }
@@ -297,5 +389,101 @@ mod histogram_tests {
         h.saturating_record(50_000);
         assert!(h.max() >= 49_950, "max {}", h.max());
         assert!(h.value_at_quantile(0.5) >= 4_990);
+    }
+}
+
+#[cfg(test)]
+mod summary_tests {
+    use super::*;
+
+    /// The keys of DESIGN §6 and the swarm's own, at the top level of `summary.json`.
+    const KEYS: &[&str] = &[
+        "agents",
+        "bytes_per_tick",
+        "comm",
+        "comm_wait_us",
+        "cpu",
+        "cr",
+        "crashed",
+        "cycle_ms",
+        "cycle_share_p99",
+        "deadline_misses",
+        "decision_us",
+        "faults",
+        "latency_us",
+        "mode",
+        "ncr",
+        "path_ratio",
+        "policy",
+        "refused",
+        "requests",
+        "scenario",
+        "seed",
+        "sr",
+        "tg_agent",
+        "tg_total",
+        "ticks",
+        "tr",
+        "wall_s",
+    ];
+
+    fn sample() -> Summary {
+        let mut actions = BTreeMap::new();
+        actions.insert("tick".to_string(), 2);
+        Summary {
+            scenario: "circle".into(),
+            agents: 8,
+            policy: "orca".into(),
+            comm: "selective".into(),
+            mode: "lockstep".into(),
+            seed: 3,
+            ticks: 210,
+            scores: Scores {
+                sr: 1.0,
+                tg_total: Some(210.0),
+                ncr: Some(0.25),
+                ..Scores::default()
+            },
+            refused: Refused {
+                actions,
+                ..Refused::default()
+            },
+            latency_us: Latency {
+                p50: Some(197),
+                max: Some(45_055),
+                ..Latency::default()
+            },
+            cycle_share_p99: Some(0.1),
+            cpu: Some(AgentCpu {
+                per_agent_s: MeanMax::of(&[0.5, 1.0]),
+                per_agent_share: MeanMax::of(&[]),
+            }),
+            wall_s: 1.5,
+            ..Summary::default()
+        }
+    }
+
+    #[test]
+    fn keys_are_the_contract_and_it_reads_back() {
+        let s = sample();
+        let v = serde_json::to_value(&s).unwrap();
+        let keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+        assert_eq!(keys, KEYS, "summary.json keys (sorted)");
+        assert_eq!(v["ticks"], 210, "ticks is an integer");
+        assert!(v["tg_agent"].is_null() && v["cpu"]["per_agent_share"]["max"].is_null());
+        assert_eq!(v["refused"]["actions"]["tick"], 2);
+        let text = serde_json::to_string_pretty(&s).unwrap();
+        assert_eq!(serde_json::from_str::<Summary>(&text).unwrap(), s);
+    }
+
+    #[test]
+    fn the_table_shows_missing_figures_as_dashes() {
+        let md = markdown(&Summary {
+            cpu: None,
+            ..sample()
+        });
+        assert!(md.contains("| circle | 8 | orca | selective | lockstep | 1.00 | 0.00 | 0.00 |"));
+        assert!(md.contains("| 210 | 0 / 0 / 0 / 0 | 197 / - / 45055 | - | 0.100 |"));
+        assert!(md.ends_with("| - | 1.50 |\n"));
     }
 }
