@@ -4,21 +4,73 @@
 use iceoryx2::config::Config;
 use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventCreateError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeCreateError;
 
-/// A failure of the shared-memory layer, with what was being attempted.
+/// iceoryx2's own error, kept as the source so that callers decide on its type and variant
+/// and `{:#}` still prints it.
+type Source = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// A failure of the shared-memory layer: what was being attempted, with iceoryx2's error as
+/// the source. The variant is the one distinction callers act on.
 #[derive(Debug, thiserror::Error)]
-#[error("iceoryx2: {what}: {detail}")]
-pub struct IpcError {
-    pub what: String,
-    pub detail: String,
+pub enum IpcError {
+    /// Creating a service that exists already: another process created it first.
+    #[error("iceoryx2: {what}")]
+    AlreadyExists {
+        what: String,
+        #[source]
+        source: Source,
+    },
+    /// Anything else, reported as it is.
+    #[error("iceoryx2: {what}")]
+    Failed {
+        what: String,
+        #[source]
+        source: Source,
+    },
 }
 
 impl IpcError {
-    pub fn new(what: impl Into<String>, detail: impl std::fmt::Debug) -> Self {
-        Self {
+    pub fn new(
+        what: impl Into<String>,
+        source: impl std::error::Error + Send + Sync + 'static,
+    ) -> Self {
+        Self::Failed {
             what: what.into(),
-            detail: format!("{detail:?}"),
+            source: Box::new(source),
         }
+    }
+
+    /// A failed `create()` of a service: [`IpcError::AlreadyExists`] where iceoryx2 says so.
+    pub fn creating(what: impl Into<String>, source: impl CreateError) -> Self {
+        let what = what.into();
+        if source.already_exists() {
+            Self::AlreadyExists {
+                what,
+                source: Box::new(source),
+            }
+        } else {
+            Self::new(what, source)
+        }
+    }
+}
+
+/// The errors of iceoryx2's service `create()`s, which say by variant whether the service
+/// existed already.
+pub trait CreateError: std::error::Error + Send + Sync + 'static {
+    fn already_exists(&self) -> bool;
+}
+
+impl CreateError for PublishSubscribeCreateError {
+    fn already_exists(&self) -> bool {
+        matches!(self, Self::AlreadyExists)
+    }
+}
+
+impl CreateError for EventCreateError {
+    fn already_exists(&self) -> bool {
+        matches!(self, Self::AlreadyExists)
     }
 }
 
@@ -136,4 +188,30 @@ pub fn node_alive(cfg: &Config, id: UniqueNodeId) -> bool {
         Node::<ipc::Service>::state_of(cfg, id),
         Ok(Some(NodeState::Alive(_)))
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+
+    #[test]
+    fn a_service_created_twice_is_already_exists_with_iceoryx2s_error_as_source() {
+        quiet_logs();
+        let cfg = config(1);
+        let node = node("ipc-error-test", &cfg).expect("node");
+        let name = service_name(&format!("murmur-test/{}/exists", std::process::id())).unwrap();
+        let create = || node.service_builder(&name).event().create();
+        let _first = create().expect("first create");
+        let e = IpcError::creating("creating event", create().expect_err("second create"));
+        assert!(matches!(e, IpcError::AlreadyExists { .. }), "{e:?}");
+        assert_eq!(e.to_string(), "iceoryx2: creating event");
+        let source = e.source().expect("iceoryx2's error is the source");
+        assert_eq!(
+            source.downcast_ref::<EventCreateError>(),
+            Some(&EventCreateError::AlreadyExists)
+        );
+        let other = IpcError::creating("x", EventCreateError::InsufficientPermissions);
+        assert!(matches!(other, IpcError::Failed { .. }), "{other:?}");
+    }
 }

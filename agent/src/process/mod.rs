@@ -147,7 +147,9 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
     .map_err(anyhow::Error::msg)?;
     let cfg = config(s.agents);
     let node = node(&format!("agent-{}", s.id), &cfg)?;
-    let ipc = |what: &str, e: &dyn std::fmt::Debug| IpcError::new(what.to_string(), e);
+    fn ipc<E: std::error::Error + Clone + Send + Sync + 'static>(what: &str, e: &E) -> IpcError {
+        IpcError::new(what, e.clone())
+    }
 
     // Observation in, action out.
     let obs_name = service_name(&s.run.obs(s.id))?;
@@ -421,7 +423,7 @@ struct Fetched {
 
 /// Opens a service the world owns, waiting for it to appear (an agent started by hand may come
 /// up before the world). Creating it here instead would give it our limits, not the world's.
-fn open_world_service<T, E: std::fmt::Debug>(
+fn open_world_service<T, E: std::error::Error + Send + Sync + 'static>(
     what: &str,
     mut open: impl FnMut() -> Result<T, E>,
 ) -> Result<T> {

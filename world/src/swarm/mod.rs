@@ -27,7 +27,7 @@ pub use recording::{Frame, Recording};
 
 use crate::episode::outcome;
 use crate::sim::{Command, World};
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use children::AgentChild;
 use iceoryx2::config::Config;
 use iceoryx2::identifiers::UniqueNodeId;
@@ -37,6 +37,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use mipc::IpcError;
 use murmur_protocol::{
     Action, AgentStatus, Control, ControlKind, DT, Observation, PROTOCOL_VERSION, READY_TICK,
     RunId, ipc as mipc,
@@ -82,22 +83,21 @@ struct Ports {
     control_wake: Notifier<Svc>,
 }
 
-fn ipc_err(what: impl Into<String>) -> impl FnOnce(mipc::IpcError) -> anyhow::Error {
-    let what = what.into();
-    move |e| anyhow!("{what}: {e}")
+/// A failed `create()` of one of the run's services. One that exists already was made by
+/// agents started by hand (`--no-spawn`) before the world: they only open what it creates.
+fn creating<E: mipc::CreateError>(what: String) -> impl FnOnce(E) -> anyhow::Error {
+    move |e| match IpcError::creating(what, e) {
+        e @ IpcError::AlreadyExists { .. } => anyhow::Error::new(e).context(
+            "the world must create its services: with --no-spawn, start the agents only once \
+             the world is waiting for them",
+        ),
+        e => e.into(),
+    }
 }
 
-fn fail<E: std::fmt::Debug>(what: String) -> impl FnOnce(E) -> anyhow::Error {
-    move |e| {
-        let detail = format!("{e:?}");
-        let hint = if detail.contains("AlreadyExists") {
-            " (the world must create its services: with --no-spawn, start the agents only \
-             once the world is waiting for them)"
-        } else {
-            ""
-        };
-        anyhow!("iceoryx2: {what}: {detail}{hint}")
-    }
+/// A failed creation of a port on a service the world just created.
+fn port<E: std::error::Error + Send + Sync + 'static>(what: String) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError::new(what, e)
 }
 
 impl Ports {
@@ -109,7 +109,7 @@ impl Ports {
         let mut actions = Vec::with_capacity(n);
         for i in 0..n as u32 {
             let name = run.obs(i);
-            let sn = mipc::service_name(&name).map_err(ipc_err("obs service name"))?;
+            let sn = mipc::service_name(&name).context("obs service name")?;
             let svc = node
                 .service_builder(&sn)
                 .publish_subscribe::<Observation>()
@@ -119,26 +119,26 @@ impl Ports {
                 .subscriber_max_buffer_size(4)
                 .enable_safe_overflow(true)
                 .create()
-                .map_err(fail(format!("creating {name}")))?;
+                .map_err(creating(format!("creating {name}")))?;
             obs.push(
                 svc.publisher_builder()
                     .create()
-                    .map_err(fail(format!("publisher on {name}")))?,
+                    .map_err(port(format!("publisher on {name}")))?,
             );
             let ev = node
                 .service_builder(&sn)
                 .event()
                 .max_listeners(4)
                 .create()
-                .map_err(fail(format!("creating event {name}")))?;
+                .map_err(creating(format!("creating event {name}")))?;
             obs_wake.push(
                 ev.notifier_builder()
                     .create()
-                    .map_err(fail(format!("notifier on {name}")))?,
+                    .map_err(port(format!("notifier on {name}")))?,
             );
 
             let name = run.action(i);
-            let sn = mipc::service_name(&name).map_err(ipc_err("action service name"))?;
+            let sn = mipc::service_name(&name).context("action service name")?;
             let svc = node
                 .service_builder(&sn)
                 .publish_subscribe::<Action>()
@@ -148,28 +148,28 @@ impl Ports {
                 .subscriber_max_buffer_size(16)
                 .enable_safe_overflow(true)
                 .create()
-                .map_err(fail(format!("creating {name}")))?;
+                .map_err(creating(format!("creating {name}")))?;
             actions.push(
                 svc.subscriber_builder()
                     .create()
-                    .map_err(fail(format!("subscriber on {name}")))?,
+                    .map_err(port(format!("subscriber on {name}")))?,
             );
             action_services.push(svc);
         }
         let name = run.actions_ready();
-        let sn = mipc::service_name(&name).map_err(ipc_err("service name"))?;
+        let sn = mipc::service_name(&name).context("service name")?;
         let actions_ready = node
             .service_builder(&sn)
             .event()
             .max_notifiers(max_nodes)
             .max_listeners(2)
             .create()
-            .map_err(fail(format!("creating event {name}")))?
+            .map_err(creating(format!("creating event {name}")))?
             .listener_builder()
             .create()
-            .map_err(fail(format!("listener on {name}")))?;
+            .map_err(port(format!("listener on {name}")))?;
         let name = run.control();
-        let sn = mipc::service_name(&name).map_err(ipc_err("service name"))?;
+        let sn = mipc::service_name(&name).context("service name")?;
         let control = node
             .service_builder(&sn)
             .publish_subscribe::<Control>()
@@ -179,20 +179,20 @@ impl Ports {
             .subscriber_max_buffer_size(4)
             .enable_safe_overflow(true)
             .create()
-            .map_err(fail(format!("creating {name}")))?
+            .map_err(creating(format!("creating {name}")))?
             .publisher_builder()
             .create()
-            .map_err(fail(format!("publisher on {name}")))?;
+            .map_err(port(format!("publisher on {name}")))?;
         let control_wake = node
             .service_builder(&sn)
             .event()
             .max_listeners(max_nodes)
             .max_notifiers(max_nodes)
             .create()
-            .map_err(fail(format!("creating event {name}")))?
+            .map_err(creating(format!("creating event {name}")))?
             .notifier_builder()
             .create()
-            .map_err(fail(format!("notifier on {name}")))?;
+            .map_err(port(format!("notifier on {name}")))?;
         Ok(Self {
             obs,
             obs_wake,
@@ -234,7 +234,7 @@ impl Ports {
         }
         self.control
             .send_copy(c)
-            .map_err(|e| anyhow!("iceoryx2: publishing Control{{PeersGone}}: {e:?}"))?;
+            .map_err(|e| IpcError::new("publishing Control{PeersGone}", e))?;
         let _ = self.control_wake.notify();
         Ok(())
     }
@@ -334,7 +334,7 @@ fn clear_stale(node: &Node<Svc>, run: &RunId) -> Result<()> {
             let since = *orphans_since.get_or_insert_with(Instant::now);
             if since.elapsed() >= Duration::from_secs(1) {
                 for s in &left {
-                    let name = mipc::service_name(&s.name).map_err(|e| anyhow!("{e}"))?;
+                    let name = mipc::service_name(&s.name)?;
                     // SAFETY: no live process is attached to the service (checked above).
                     let removed = unsafe { node.force_remove_service(&name, s.pattern) };
                     if let Err(e) = removed {
@@ -417,7 +417,7 @@ pub fn run(cfg: &RunConfig, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     std::fs::create_dir_all(&cfg.out)
         .with_context(|| format!("creating output directory {}", cfg.out.display()))?;
     let icfg = mipc::config(cfg.agents);
-    let node = mipc::node("murmur-world", &icfg).map_err(|e| anyhow!("{e}"))?;
+    let node = mipc::node("murmur-world", &icfg)?;
     clear_stale(&node, &cfg.run_id)?;
     remove_half_made(node.config(), &cfg.run_id);
     let ports = Ports::create(&node, &cfg.run_id, cfg.agents)?;
@@ -519,7 +519,7 @@ impl Exchange<'_> {
             },
             timeout.min(POLL).max(Duration::from_millis(1)),
         )
-        .map_err(|e| anyhow!("iceoryx2: waiting for actions: {e:?}"))?;
+        .map_err(|e| IpcError::new("waiting for actions", e))?;
         Ok(())
     }
 
@@ -529,7 +529,7 @@ impl Exchange<'_> {
             loop {
                 let sample = self.ports.actions[i]
                     .receive()
-                    .map_err(|e| anyhow!("iceoryx2: receiving agent {i}'s action: {e:?}"))?;
+                    .map_err(|e| IpcError::new(format!("receiving agent {i}'s action"), e))?;
                 let Some(sample) = sample else { break };
                 let a: Action = *sample;
                 drop(sample);
@@ -673,7 +673,7 @@ impl Exchange<'_> {
             }
             let mut sample = self.ports.obs[i]
                 .loan_uninit()
-                .map_err(|e| anyhow!("iceoryx2: loaning agent {i}'s observation: {e:?}"))?;
+                .map_err(|e| IpcError::new(format!("loaning agent {i}'s observation"), e))?;
             // SAFETY: every field of Observation is a plain integer or float (the status is a
             // u32 on the wire), so the zeroed slot is a valid value that observe_into fills.
             let obs: &mut Observation = unsafe {
@@ -684,7 +684,7 @@ impl Exchange<'_> {
             world.observe_into(i, &positions, obs);
             unsafe { sample.assume_init() }
                 .send()
-                .map_err(|e| anyhow!("iceoryx2: publishing agent {i}'s observation: {e:?}"))?;
+                .map_err(|e| IpcError::new(format!("publishing agent {i}'s observation"), e))?;
             self.stats.observations_published += 1;
         }
         // Wake everyone only once every observation is out: a woken agent may preempt the
@@ -693,7 +693,7 @@ impl Exchange<'_> {
             if self.live[i] {
                 self.ports.obs_wake[i]
                     .notify()
-                    .map_err(|e| anyhow!("iceoryx2: waking agent {i}: {e:?}"))?;
+                    .map_err(|e| IpcError::new(format!("waking agent {i}"), e))?;
             }
         }
         Ok(())
@@ -707,10 +707,10 @@ impl Exchange<'_> {
 
     /// The whole episode; returns the final world and one frame per tick.
     fn episode(&mut self, kids: &mut Vec<AgentChild>) -> Result<(World, Vec<Frame>)> {
-        let ws = mipc::waitset().map_err(|e| anyhow!("{e}"))?;
+        let ws = mipc::waitset()?;
         let _guard = ws
             .attach_notification(&self.ports.actions_ready)
-            .map_err(|e| anyhow!("iceoryx2: attaching the actions listener: {e:?}"))?;
+            .map_err(|e| IpcError::new("attaching the actions listener", e))?;
         self.spawn(kids)?;
         self.await_ready(kids, &ws)?;
 
@@ -860,6 +860,27 @@ impl Exchange<'_> {
 mod tests {
     use super::*;
     use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_service_that_exists_already_says_how_to_start_agents_by_hand() {
+        use iceoryx2::service::builder::event::EventCreateError;
+        let e = creating("creating event x".into())(EventCreateError::AlreadyExists);
+        assert_eq!(
+            format!("{e:#}"),
+            "the world must create its services: with --no-spawn, start the agents only once \
+             the world is waiting for them: iceoryx2: creating event x: \
+             EventCreateError::AlreadyExists"
+        );
+        assert!(matches!(
+            e.downcast_ref::<IpcError>(),
+            Some(IpcError::AlreadyExists { .. })
+        ));
+        let e = creating("creating event x".into())(EventCreateError::InternalFailure);
+        assert_eq!(
+            format!("{e:#}"),
+            "iceoryx2: creating event x: EventCreateError::InternalFailure"
+        );
+    }
 
     #[test]
     fn only_unfinished_configs_of_this_run_are_removed() {
