@@ -714,145 +714,199 @@ impl Exchange<'_> {
         self.spawn(kids)?;
         self.await_ready(kids, &ws)?;
 
-        let n = self.cfg.agents;
         let mut world = World::new(&self.cfg.scenario);
         let mut frames = vec![Frame::of(&world)];
-        let mut commands: Vec<Option<Command>> = vec![None; n];
+        let mut commands: Vec<Option<Command>> = vec![None; self.cfg.agents];
         let mut cycle_start = Instant::now();
         let mut announced_gone = 0;
         while !world.is_done() {
-            let t = world.tick;
-            for k in self.cfg.kills.clone() {
-                if k.tick == t && self.live[k.agent as usize] {
-                    let i = k.agent as usize;
-                    if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
-                        c.kill();
-                    }
-                    self.live[i] = false;
-                    self.died += 1;
-                    self.stats.agents_killed += 1;
-                    world.mark_crashed(i);
-                }
-            }
-            for i in self.poll_agents(kids, true) {
-                world.mark_crashed(i);
-            }
-            let gone = self.live.iter().filter(|l| !**l).count();
-            if gone != announced_gone {
-                self.ports.announce_gone(&self.live, t)?;
-                announced_gone = gone;
-            }
+            self.start_tick(kids, &mut world, &mut announced_gone)?;
             self.publish(&world)?;
-            let mut expected: Vec<bool> = (0..n)
-                .map(|i| self.live[i] && world.agents[i].status == AgentStatus::Active)
-                .collect();
-            commands.iter_mut().for_each(|c| *c = None);
             let cycle_end = cycle_start + self.cfg.dt;
-            let mut last_progress = Instant::now();
-            loop {
-                let mut progress = false;
-                self.drain(|ex, i, r| {
-                    match r {
-                        Received::Ready => {}
-                        Received::Action(a) => {
-                            if a.tick == t && expected[i] && commands[i].is_none() {
-                                ex.stats.add_action(&a);
-                                commands[i] = Some(Command {
-                                    speed: f64::from(a.speed),
-                                    turn: f64::from(a.turn),
-                                });
-                                progress = true;
-                            } else {
-                                ex.late(&a);
-                            }
-                        }
-                    }
-                    Ok(())
-                })?;
-                if progress {
-                    last_progress = Instant::now();
-                }
-                for i in self.poll_agents(kids, false) {
-                    expected[i] = false;
-                    commands[i] = None;
-                    world.mark_crashed(i);
-                }
-                let waiting: Vec<usize> = (0..n)
-                    .filter(|&i| expected[i] && commands[i].is_none())
-                    .collect();
-                if waiting.is_empty() {
-                    break;
-                }
-                self.check_stop()?;
-                let now = Instant::now();
-                let timeout = match self.cfg.mode {
-                    Mode::Realtime => {
-                        if now >= cycle_end {
-                            self.stats.deadline_misses += waiting.len() as u64;
-                            break;
-                        }
-                        cycle_end - now
-                    }
-                    Mode::Lockstep => {
-                        let stalled_at = last_progress + self.cfg.ready_timeout;
-                        if now >= stalled_at {
-                            // Nothing hangs (DESIGN §7): an agent that stopped answering is
-                            // treated as crashed, and the others finish.
-                            for &i in &waiting {
-                                eprintln!(
-                                    "murmur-world: agent {i} sent no action for tick {t} within \
-                                     {:.1} s; killing it and counting it as crashed",
-                                    self.cfg.ready_timeout.as_secs_f64()
-                                );
-                                if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
-                                    c.kill();
-                                }
-                                self.live[i] = false;
-                                self.died += 1;
-                                expected[i] = false;
-                                world.mark_crashed(i);
-                            }
-                            continue;
-                        }
-                        stalled_at - now
-                    }
-                };
-                self.wait(&ws, timeout)?;
-            }
+            self.collect(kids, &ws, &mut world, cycle_end, &mut commands)?;
             world.step(&commands);
             frames.push(Frame::of(&world));
             if self.cfg.mode == Mode::Realtime {
                 // The next cycle starts dt after this one (or now, after an overrun); until
                 // then, late actions are counted and discarded.
                 let next = cycle_end.max(Instant::now());
-                loop {
-                    self.drain(|ex, _, r| {
-                        if let Received::Action(a) = r {
-                            ex.late(&a);
-                        }
-                        Ok(())
-                    })?;
-                    for i in self.poll_agents(kids, false) {
-                        world.mark_crashed(i);
-                    }
-                    self.check_stop()?;
-                    let now = Instant::now();
-                    if now >= next || world.is_done() {
-                        break;
-                    }
-                    self.wait(&ws, next - now)?;
-                }
+                self.idle_until(kids, &ws, &mut world, next)?;
                 cycle_start = next;
             }
         }
         // Actions still in flight at the end are late too.
+        self.drain_late()?;
+        Ok((world, frames))
+    }
+
+    /// Before tick `world.tick`'s observations go out: the `--kill-agent` kills due now, the
+    /// agents found dead marked crashed, and the others told who is gone (`announced_gone` is
+    /// how many they were last told of).
+    fn start_tick(
+        &mut self,
+        kids: &mut [AgentChild],
+        world: &mut World,
+        announced_gone: &mut usize,
+    ) -> Result<()> {
+        let t = world.tick;
+        let cfg = self.cfg;
+        for k in cfg.kills.iter().filter(|k| k.tick == t) {
+            let i = k.agent as usize;
+            if self.live[i] {
+                self.kill(kids, world, i);
+                self.stats.agents_killed += 1;
+            }
+        }
+        self.reap(kids, world, true);
+        let gone = self.live.iter().filter(|l| !**l).count();
+        if gone != *announced_gone {
+            self.ports.announce_gone(&self.live, t)?;
+            *announced_gone = gone;
+        }
+        Ok(())
+    }
+
+    /// Collects into `commands` tick `world.tick`'s action of every live, active agent, until
+    /// all have come, the cycle ends (realtime: the missing ones are deadline misses and stand
+    /// still), or nothing came for the stall timeout (lockstep: the silent agents are killed).
+    fn collect(
+        &mut self,
+        kids: &mut [AgentChild],
+        ws: &WaitSet<Svc>,
+        world: &mut World,
+        cycle_end: Instant,
+        commands: &mut [Option<Command>],
+    ) -> Result<()> {
+        let t = world.tick;
+        let n = self.cfg.agents;
+        let mut expected: Vec<bool> = (0..n)
+            .map(|i| self.live[i] && world.agents[i].status == AgentStatus::Active)
+            .collect();
+        commands.iter_mut().for_each(|c| *c = None);
+        let mut last_progress = Instant::now();
+        loop {
+            if self.take_actions(t, &expected, commands)? {
+                last_progress = Instant::now();
+            }
+            for i in self.reap(kids, world, false) {
+                expected[i] = false;
+                commands[i] = None;
+            }
+            let waiting: Vec<usize> = (0..n)
+                .filter(|&i| expected[i] && commands[i].is_none())
+                .collect();
+            if waiting.is_empty() {
+                return Ok(());
+            }
+            self.check_stop()?;
+            let now = Instant::now();
+            let timeout = match self.cfg.mode {
+                Mode::Realtime => {
+                    if now >= cycle_end {
+                        self.stats.deadline_misses += waiting.len() as u64;
+                        return Ok(());
+                    }
+                    cycle_end - now
+                }
+                Mode::Lockstep => {
+                    let stalled_at = last_progress + self.cfg.ready_timeout;
+                    if now >= stalled_at {
+                        // Nothing hangs (DESIGN §7): an agent that stopped answering is
+                        // treated as crashed, and the others finish.
+                        for &i in &waiting {
+                            eprintln!(
+                                "murmur-world: agent {i} sent no action for tick {t} within \
+                                 {:.1} s; killing it and counting it as crashed",
+                                self.cfg.ready_timeout.as_secs_f64()
+                            );
+                            self.kill(kids, world, i);
+                            expected[i] = false;
+                        }
+                        continue;
+                    }
+                    stalled_at - now
+                }
+            };
+            self.wait(ws, timeout)?;
+        }
+    }
+
+    /// Drains the actions: the first one for tick `t` of each agent still `expected` becomes
+    /// its command, any other is late. Returns whether a command came.
+    fn take_actions(
+        &mut self,
+        t: u32,
+        expected: &[bool],
+        commands: &mut [Option<Command>],
+    ) -> Result<bool> {
+        let mut progress = false;
+        self.drain(|ex, i, r| {
+            if let Received::Action(a) = r {
+                if a.tick == t && expected[i] && commands[i].is_none() {
+                    ex.stats.add_action(&a);
+                    commands[i] = Some(Command {
+                        speed: f64::from(a.speed),
+                        turn: f64::from(a.turn),
+                    });
+                    progress = true;
+                } else {
+                    ex.late(&a);
+                }
+            }
+            Ok(())
+        })?;
+        Ok(progress)
+    }
+
+    /// Realtime, between a tick's step and the next cycle at `next`: actions that come now are
+    /// late, agents that die are marked crashed.
+    fn idle_until(
+        &mut self,
+        kids: &mut [AgentChild],
+        ws: &WaitSet<Svc>,
+        world: &mut World,
+        next: Instant,
+    ) -> Result<()> {
+        loop {
+            self.drain_late()?;
+            self.reap(kids, world, false);
+            self.check_stop()?;
+            let now = Instant::now();
+            if now >= next || world.is_done() {
+                return Ok(());
+            }
+            self.wait(ws, next - now)?;
+        }
+    }
+
+    /// Drains the actions, every one of them late.
+    fn drain_late(&mut self) -> Result<()> {
         self.drain(|ex, _, r| {
             if let Received::Action(a) = r {
                 ex.late(&a);
             }
             Ok(())
-        })?;
-        Ok((world, frames))
+        })
+    }
+
+    /// [`Self::poll_agents`], with the agents newly found dead marked crashed in `world`.
+    fn reap(&mut self, kids: &mut [AgentChild], world: &mut World, force: bool) -> Vec<usize> {
+        let dead = self.poll_agents(kids, force);
+        for &i in &dead {
+            world.mark_crashed(i);
+        }
+        dead
+    }
+
+    /// Kills agent `i`'s process and counts it crashed: what the world does to an agent it
+    /// gives up on (`--kill-agent`, a lockstep stall).
+    fn kill(&mut self, kids: &mut [AgentChild], world: &mut World, i: usize) {
+        if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
+            c.kill();
+        }
+        self.live[i] = false;
+        self.died += 1;
+        world.mark_crashed(i);
     }
 }
 
