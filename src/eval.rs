@@ -157,16 +157,48 @@ pub fn evaluate(
         .with_context(|| format!("creating output directory {}", out.display()))?;
     let outcomes = run_jobs(&jobs, &rows_meta, model, stop)?;
     let interrupted = outcomes.iter().any(Option::is_none);
-    // Per row: (job index, result) of every episode that finished.
-    let mut per_row: Vec<Vec<(usize, EpisodeResult)>> =
-        rows_meta.iter().map(|_| Vec::new()).collect();
-    let mut comm_rows: Vec<CommByDistance> = rows_meta.iter().map(|_| Default::default()).collect();
+    let (per_row, failed) = collate(&jobs, &rows_meta, outcomes);
+    let finished = per_row.iter().map(|done| done.results.len()).sum();
+    let mut rows = Vec::new();
+    for (meta, done) in rows_meta.into_iter().zip(per_row) {
+        if let Some(row) = finish_row(&jobs, meta, done, seed_base, out, plots)? {
+            rows.push(row);
+        }
+    }
+    Ok(Evaluation {
+        rows,
+        failed,
+        interrupted,
+        planned: jobs.len(),
+        finished,
+    })
+}
+
+/// The episodes of one row that finished, in job order.
+#[derive(Default)]
+struct Finished {
+    /// Index of each one's job.
+    jobs: Vec<usize>,
+    results: Vec<EpisodeResult>,
+    /// Their Table IV counts, merged.
+    comm: CommByDistance,
+}
+
+/// Sorts the outcomes of `jobs` into their rows' finished episodes and the failures.
+fn collate(
+    jobs: &[Job],
+    rows_meta: &[RowMeta],
+    outcomes: Vec<JobOutcome>,
+) -> (Vec<Finished>, Vec<FailedEpisode>) {
+    let mut per_row: Vec<Finished> = rows_meta.iter().map(|_| Finished::default()).collect();
     let mut failed = Vec::new();
     for (k, (job, outcome)) in jobs.iter().zip(outcomes).enumerate() {
         match outcome {
             Some(Ok((r, c))) => {
-                per_row[job.row].push((k, r));
-                comm_rows[job.row].merge(&c);
+                let done = &mut per_row[job.row];
+                done.jobs.push(k);
+                done.results.push(r);
+                done.comm.merge(&c);
             }
             Some(Err(error)) => failed.push(FailedEpisode {
                 scenario: job.scenario.name.clone(),
@@ -178,44 +210,47 @@ pub fn evaluate(
             None => {}
         }
     }
-    let finished = per_row.iter().map(Vec::len).sum();
-    let mut rows = Vec::new();
-    for (((scenario, spec, policy), done), comm) in
-        rows_meta.into_iter().zip(per_row).zip(comm_rows)
-    {
-        if done.is_empty() {
-            continue;
-        }
-        let (done_jobs, episodes): (Vec<usize>, Vec<EpisodeResult>) = done.into_iter().unzip();
-        let seeds_done: Vec<u64> = done_jobs.iter().map(|&k| jobs[k].seed).collect();
-        let mut row = Row::from_episodes(&scenario, &policy, seed_base, &episodes, &seeds_done);
-        row.comm = spec.comm.name().to_string();
-        if spec.comm != CommMode::None && spec.kind.communicates() {
-            row.comm_by_distance = Some(comm);
-        }
-        if plots {
-            let file = out.join(format!("{}.png", row.stem()));
-            let title = format!(
-                "{} · {} agents · {} · seed {} · SR {:.2}",
-                scenario.name,
-                scenario.agents.len(),
-                policy,
-                seeds_done[0],
-                report::metrics_of(&episodes[..1]).scores.sr
-            );
-            // The first episode that finished, drawn on the scenario of its own seed.
-            let shown = &jobs[done_jobs[0]].scenario;
-            plot::trajectory_png(&file, shown, &episodes[0].trajectory, &title)?;
-        }
-        rows.push(row);
+    (per_row, failed)
+}
+
+/// The row of one setup × policy over its finished episodes (none when none finished), and
+/// with `plots` the figure of the first of them, drawn on the scenario of its own seed.
+fn finish_row(
+    jobs: &[Job],
+    (scenario, spec, policy): RowMeta,
+    done: Finished,
+    seed_base: u64,
+    out: &Path,
+    plots: bool,
+) -> Result<Option<Row>> {
+    let Some(&first) = done.jobs.first() else {
+        return Ok(None);
+    };
+    let seeds_done: Vec<u64> = done.jobs.iter().map(|&k| jobs[k].seed).collect();
+    let episodes = &done.results;
+    let mut row = Row::from_episodes(&scenario, &policy, seed_base, episodes, &seeds_done);
+    row.comm = spec.comm.name().to_string();
+    if spec.comm != CommMode::None && spec.kind.communicates() {
+        row.comm_by_distance = Some(done.comm);
     }
-    Ok(Evaluation {
-        rows,
-        failed,
-        interrupted,
-        planned: jobs.len(),
-        finished,
-    })
+    if plots {
+        let file = out.join(format!("{}.png", row.stem()));
+        let title = format!(
+            "{} · {} agents · {} · seed {} · SR {:.2}",
+            scenario.name,
+            scenario.agents.len(),
+            policy,
+            seeds_done[0],
+            report::metrics_of(&episodes[..1]).scores.sr
+        );
+        plot::trajectory_png(
+            &file,
+            &jobs[first].scenario,
+            &episodes[0].trajectory,
+            &title,
+        )?;
+    }
+    Ok(Some(row))
 }
 
 /// Parses the policies, loads each model once (a missing runtime, file or contract is one
@@ -293,8 +328,15 @@ fn run_jobs(
             .map_err(|e| anyhow!("progress template: {e}"))?
             .progress_chars("=> "),
     );
-    let results: Vec<Mutex<JobOutcome>> = jobs.iter().map(|_| Mutex::new(None)).collect();
-    let next = AtomicUsize::new(0);
+    let queue = Queue {
+        jobs,
+        rows_meta,
+        model,
+        stop,
+        next: AtomicUsize::new(0),
+        results: jobs.iter().map(|_| Mutex::new(None)).collect(),
+        bar,
+    };
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .min(jobs.len());
@@ -310,58 +352,88 @@ fn run_jobs(
     }));
     std::thread::scope(|scope| {
         for _ in 0..threads {
-            scope.spawn(|| {
-                let mut factories: Vec<PolicyFactory> = Vec::new();
-                while !stop.load(Ordering::Relaxed) {
-                    let k = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(job) = jobs.get(k) else { break };
-                    let spec = rows_meta[job.row].1;
-                    let run = std::panic::catch_unwind(AssertUnwindSafe(|| {
-                        failpoint(job.seed);
-                        factory(&mut factories, spec.kind, model)
-                            .and_then(|f| run_with(&job.scenario, spec.comm, f))
-                    }));
-                    let outcome = match run {
-                        Ok(Ok(r)) => Ok(r),
-                        Ok(Err(e)) => Err(format!("{e:#}")),
-                        Err(panic) => {
-                            factories.clear();
-                            let at = PANIC_AT.with(|p| p.borrow_mut().take());
-                            Err(format!(
-                                "panicked at {}: {}",
-                                at.as_deref().unwrap_or("(unknown place)"),
-                                panic_message(panic.as_ref())
-                            ))
-                        }
-                    };
-                    if let Err(e) = &outcome {
-                        bar.suspend(|| {
-                            eprintln!(
-                                "episode failed: {} with {} agents, policy {}, seed {}: {e}",
-                                job.scenario.name,
-                                job.scenario.agents.len(),
-                                rows_meta[job.row].2,
-                                job.seed
-                            )
-                        });
-                    }
-                    if let Ok(mut slot) = results[k].lock() {
-                        *slot = Some(outcome);
-                    }
-                    bar.inc(1);
-                }
-            });
+            scope.spawn(|| queue.work());
         }
     });
     std::panic::set_hook(previous_hook);
-    bar.finish_and_clear();
-    results
+    queue.bar.finish_and_clear();
+    queue
+        .results
         .into_iter()
         .map(|m| {
             m.into_inner()
                 .map_err(|_| anyhow!("a result slot was poisoned"))
         })
         .collect()
+}
+
+/// What the workers of [`run_jobs`] share: the jobs, the index of the next one to take, and a
+/// slot per job for its outcome.
+struct Queue<'a> {
+    jobs: &'a [Job],
+    rows_meta: &'a [RowMeta],
+    model: Option<&'a Path>,
+    stop: &'a AtomicBool,
+    next: AtomicUsize,
+    results: Vec<Mutex<JobOutcome>>,
+    bar: ProgressBar,
+}
+
+impl Queue<'_> {
+    /// One worker: takes the next job until none is left or `stop` is set, keeping the
+    /// policies it loaded from one episode to the next.
+    fn work(&self) {
+        let mut factories: Vec<PolicyFactory> = Vec::new();
+        while !self.stop.load(Ordering::Relaxed) {
+            let k = self.next.fetch_add(1, Ordering::Relaxed);
+            let Some(job) = self.jobs.get(k) else { break };
+            let (_, spec, policy) = &self.rows_meta[job.row];
+            let outcome = run_isolated(job, *spec, self.model, &mut factories);
+            if let Err(e) = &outcome {
+                self.bar.suspend(|| {
+                    eprintln!(
+                        "episode failed: {} with {} agents, policy {}, seed {}: {e}",
+                        job.scenario.name,
+                        job.scenario.agents.len(),
+                        policy,
+                        job.seed
+                    )
+                });
+            }
+            if let Ok(mut slot) = self.results[k].lock() {
+                *slot = Some(outcome);
+            }
+            self.bar.inc(1);
+        }
+    }
+}
+
+/// One episode under `catch_unwind`: its result, or its error or panic (with where it
+/// happened, from the hook of [`run_jobs`]) as its failure. A panic also empties `factories`.
+fn run_isolated(
+    job: &Job,
+    spec: PolicySpec,
+    model: Option<&Path>,
+    factories: &mut Vec<PolicyFactory>,
+) -> Result<(EpisodeResult, CommByDistance), String> {
+    let run = std::panic::catch_unwind(AssertUnwindSafe(|| {
+        failpoint(job.seed);
+        factory(&mut *factories, spec.kind, model)
+            .and_then(|f| run_with(&job.scenario, spec.comm, f))
+    }));
+    match run {
+        Ok(Ok(r)) => Ok(r),
+        Ok(Err(e)) => Err(format!("{e:#}")),
+        Err(panic) => {
+            factories.clear();
+            let at = PANIC_AT.with(|p| p.borrow_mut().take());
+            Err(format!(
+                "panicked at {}: {}",
+                at.as_deref().unwrap_or("(unknown place)"),
+                panic_message(panic.as_ref())
+            ))
+        }
+    }
 }
 
 /// Test hook: `MURMUR_EVAL_PANIC_SEED=S` makes every episode of seed `S` panic, so that the
