@@ -72,14 +72,19 @@ pub struct RunOutcome {
     pub recording_path: PathBuf,
 }
 
+type ObsPublisher = Publisher<Svc, Observation, ()>;
+type ActionService = PubSubFactory<Svc, Action, ()>;
+type ActionSubscriber = Subscriber<Svc, Action, ()>;
+type ControlPublisher = Publisher<Svc, Control, ()>;
+
 /// The world's ports of one swarm.
 struct Ports {
-    obs: Vec<Publisher<Svc, Observation, ()>>,
+    obs: Vec<ObsPublisher>,
     obs_wake: Vec<Notifier<Svc>>,
-    action_services: Vec<PubSubFactory<Svc, Action, ()>>,
-    actions: Vec<Subscriber<Svc, Action, ()>>,
+    action_services: Vec<ActionService>,
+    actions: Vec<ActionSubscriber>,
     actions_ready: Listener<Svc>,
-    control: Publisher<Svc, Control, ()>,
+    control: ControlPublisher,
     control_wake: Notifier<Svc>,
 }
 
@@ -95,6 +100,28 @@ fn creating<E: mipc::CreateError>(what: String) -> impl FnOnce(E) -> anyhow::Err
     }
 }
 
+/// Creates the pub-sub service `sn` (called `name`) of payload `T` the way all of the world's
+/// are made: one publisher (the world or the agent, never a stranger), the last sample kept for
+/// a subscriber that comes late, and the oldest of a subscriber's `buffer` samples overwritten
+/// rather than the publisher blocked.
+fn pubsub<T: std::fmt::Debug + IceoryxSend + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    sn: &ServiceName,
+    name: &str,
+    subscribers: usize,
+    buffer: usize,
+) -> Result<PubSubFactory<Svc, T, ()>> {
+    node.service_builder(sn)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(subscribers)
+        .history_size(1)
+        .subscriber_max_buffer_size(buffer)
+        .enable_safe_overflow(true)
+        .create()
+        .map_err(creating(format!("creating {name}")))
+}
+
 /// A failed creation of a port on a service the world just created.
 fn port<E: std::error::Error + Send + Sync + 'static>(what: String) -> impl FnOnce(E) -> IpcError {
     move |e| IpcError::new(what, e)
@@ -102,60 +129,74 @@ fn port<E: std::error::Error + Send + Sync + 'static>(what: String) -> impl FnOn
 
 impl Ports {
     fn create(node: &Node<Svc>, run: &RunId, n: usize) -> Result<Self> {
-        let max_nodes = mipc::max_nodes(n);
         let mut obs = Vec::with_capacity(n);
         let mut obs_wake = Vec::with_capacity(n);
         let mut action_services = Vec::with_capacity(n);
         let mut actions = Vec::with_capacity(n);
         for i in 0..n as u32 {
-            let name = run.obs(i);
-            let sn = mipc::service_name(&name).context("obs service name")?;
-            let svc = node
-                .service_builder(&sn)
-                .publish_subscribe::<Observation>()
-                .max_publishers(1)
-                .max_subscribers(4)
-                .history_size(1)
-                .subscriber_max_buffer_size(4)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(creating(format!("creating {name}")))?;
-            obs.push(
-                svc.publisher_builder()
-                    .create()
-                    .map_err(port(format!("publisher on {name}")))?,
-            );
-            let ev = node
-                .service_builder(&sn)
-                .event()
-                .max_listeners(4)
-                .create()
-                .map_err(creating(format!("creating event {name}")))?;
-            obs_wake.push(
-                ev.notifier_builder()
-                    .create()
-                    .map_err(port(format!("notifier on {name}")))?,
-            );
-
-            let name = run.action(i);
-            let sn = mipc::service_name(&name).context("action service name")?;
-            let svc = node
-                .service_builder(&sn)
-                .publish_subscribe::<Action>()
-                .max_publishers(1)
-                .max_subscribers(4)
-                .history_size(1)
-                .subscriber_max_buffer_size(16)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(creating(format!("creating {name}")))?;
-            actions.push(
-                svc.subscriber_builder()
-                    .create()
-                    .map_err(port(format!("subscriber on {name}")))?,
-            );
-            action_services.push(svc);
+            let (publisher, wake) = Self::observations(node, run, i)?;
+            obs.push(publisher);
+            obs_wake.push(wake);
+            let (service, subscriber) = Self::actions(node, run, i)?;
+            actions.push(subscriber);
+            action_services.push(service);
         }
+        let (actions_ready, control, control_wake) = Self::shared(node, run, mipc::max_nodes(n))?;
+        Ok(Self {
+            obs,
+            obs_wake,
+            action_services,
+            actions,
+            actions_ready,
+            control,
+            control_wake,
+        })
+    }
+
+    /// Agent `i`'s observation publisher and the notifier that wakes it.
+    fn observations(
+        node: &Node<Svc>,
+        run: &RunId,
+        i: u32,
+    ) -> Result<(ObsPublisher, Notifier<Svc>)> {
+        let name = run.obs(i);
+        let sn = mipc::service_name(&name).context("obs service name")?;
+        let publisher = pubsub::<Observation>(node, &sn, &name, 4, 4)?
+            .publisher_builder()
+            .create()
+            .map_err(port(format!("publisher on {name}")))?;
+        let wake = node
+            .service_builder(&sn)
+            .event()
+            .max_listeners(4)
+            .create()
+            .map_err(creating(format!("creating event {name}")))?
+            .notifier_builder()
+            .create()
+            .map_err(port(format!("notifier on {name}")))?;
+        Ok((publisher, wake))
+    }
+
+    /// Agent `i`'s action service (kept: it tells whose node publishes there) and the world's
+    /// subscriber on it.
+    fn actions(node: &Node<Svc>, run: &RunId, i: u32) -> Result<(ActionService, ActionSubscriber)> {
+        let name = run.action(i);
+        let sn = mipc::service_name(&name).context("action service name")?;
+        let svc = pubsub::<Action>(node, &sn, &name, 4, 16)?;
+        let subscriber = svc
+            .subscriber_builder()
+            .create()
+            .map_err(port(format!("subscriber on {name}")))?;
+        Ok((svc, subscriber))
+    }
+
+    /// The services of the whole swarm: the actions-ready listener, and the control publisher
+    /// with its notifier, open to `max_nodes` nodes.
+    fn shared(
+        node: &Node<Svc>,
+        run: &RunId,
+        max_nodes: usize,
+    ) -> Result<(Listener<Svc>, ControlPublisher, Notifier<Svc>)> {
         let name = run.actions_ready();
         let sn = mipc::service_name(&name).context("service name")?;
         let actions_ready = node
@@ -170,16 +211,7 @@ impl Ports {
             .map_err(port(format!("listener on {name}")))?;
         let name = run.control();
         let sn = mipc::service_name(&name).context("service name")?;
-        let control = node
-            .service_builder(&sn)
-            .publish_subscribe::<Control>()
-            .max_publishers(1)
-            .max_subscribers(max_nodes)
-            .history_size(1)
-            .subscriber_max_buffer_size(4)
-            .enable_safe_overflow(true)
-            .create()
-            .map_err(creating(format!("creating {name}")))?
+        let control = pubsub::<Control>(node, &sn, &name, max_nodes, 4)?
             .publisher_builder()
             .create()
             .map_err(port(format!("publisher on {name}")))?;
@@ -193,15 +225,7 @@ impl Ports {
             .notifier_builder()
             .create()
             .map_err(port(format!("notifier on {name}")))?;
-        Ok(Self {
-            obs,
-            obs_wake,
-            action_services,
-            actions,
-            actions_ready,
-            control,
-            control_wake,
-        })
+        Ok((actions_ready, control, control_wake))
     }
 
     /// Publishes `Control{Shutdown}` and wakes every agent.
