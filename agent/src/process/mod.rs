@@ -130,8 +130,8 @@ struct WorldPorts {
     replies: Listener,
 }
 
-fn ipc(what: &str, e: &dyn std::fmt::Debug) -> IpcError {
-    IpcError::new(what.to_string(), e)
+fn ipc<E: std::error::Error + Clone + Send + Sync + 'static>(what: &str, e: &E) -> IpcError {
+    IpcError::new(what, e.clone())
 }
 
 impl WorldPorts {
@@ -518,7 +518,7 @@ struct Fetched {
 
 /// Opens a service the world owns, waiting for it to appear (an agent started by hand may come
 /// up before the world). Creating it here instead would give it our limits, not the world's.
-fn open_world_service<T, E: std::fmt::Debug>(
+fn open_world_service<T, E: std::error::Error + Send + Sync + 'static>(
     wait: Duration,
     what: &str,
     mut open: impl FnMut() -> Result<T, E>,

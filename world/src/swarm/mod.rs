@@ -27,7 +27,7 @@ pub use recording::{Frame, Recording};
 
 use crate::episode::outcome;
 use crate::sim::{Command, World};
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use children::AgentChild;
 use iceoryx2::config::Config;
 use iceoryx2::identifiers::UniqueNodeId;
@@ -37,12 +37,12 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use mipc::IpcError;
 use murmur_protocol::{
     Action, AgentStatus, Control, ControlKind, DT, Observation, PROTOCOL_VERSION, READY_TICK,
     RunId, TickMode, ipc as mipc,
 };
-use serde_json::Value;
-use stats::{Cpu, Stats};
+use stats::{Cpu, Stats, Summary};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -67,133 +67,81 @@ pub struct Interrupted;
 /// What a finished run produced.
 #[derive(Debug)]
 pub struct RunOutcome {
-    pub summary: Value,
+    pub summary: Summary,
     pub summary_path: PathBuf,
     pub recording_path: PathBuf,
 }
 
+type ObsPublisher = Publisher<Svc, Observation, ()>;
+type ActionService = PubSubFactory<Svc, Action, ()>;
+type ActionSubscriber = Subscriber<Svc, Action, ()>;
+type ControlPublisher = Publisher<Svc, Control, ()>;
+
 /// The world's ports of one swarm.
 struct Ports {
-    obs: Vec<Publisher<Svc, Observation, ()>>,
+    obs: Vec<ObsPublisher>,
     obs_wake: Vec<Notifier<Svc>>,
-    action_services: Vec<PubSubFactory<Svc, Action, ()>>,
-    actions: Vec<Subscriber<Svc, Action, ()>>,
+    action_services: Vec<ActionService>,
+    actions: Vec<ActionSubscriber>,
     actions_ready: Listener<Svc>,
-    control: Publisher<Svc, Control, ()>,
+    control: ControlPublisher,
     control_wake: Notifier<Svc>,
 }
 
-fn ipc_err(what: impl Into<String>) -> impl FnOnce(mipc::IpcError) -> anyhow::Error {
-    let what = what.into();
-    move |e| anyhow!("{what}: {e}")
+/// A failed `create()` of one of the run's services. One that exists already was made by
+/// agents started by hand (`--no-spawn`) before the world: they only open what it creates.
+fn creating<E: mipc::CreateError>(what: String) -> impl FnOnce(E) -> anyhow::Error {
+    move |e| match IpcError::creating(what, e) {
+        e @ IpcError::AlreadyExists { .. } => anyhow::Error::new(e).context(
+            "the world must create its services: with --no-spawn, start the agents only once \
+             the world is waiting for them",
+        ),
+        e => e.into(),
+    }
 }
 
-fn fail<E: std::fmt::Debug>(what: String) -> impl FnOnce(E) -> anyhow::Error {
-    move |e| {
-        let detail = format!("{e:?}");
-        let hint = if detail.contains("AlreadyExists") {
-            " (the world must create its services: with --no-spawn, start the agents only \
-             once the world is waiting for them)"
-        } else {
-            ""
-        };
-        anyhow!("iceoryx2: {what}: {detail}{hint}")
-    }
+/// Creates the pub-sub service `sn` (called `name`) of payload `T` the way all of the world's
+/// are made: one publisher (the world or the agent, never a stranger), the last sample kept for
+/// a subscriber that comes late, and the oldest of a subscriber's `buffer` samples overwritten
+/// rather than the publisher blocked.
+fn pubsub<T: std::fmt::Debug + IceoryxSend + ZeroCopySend + 'static>(
+    node: &Node<Svc>,
+    sn: &ServiceName,
+    name: &str,
+    subscribers: usize,
+    buffer: usize,
+) -> Result<PubSubFactory<Svc, T, ()>> {
+    node.service_builder(sn)
+        .publish_subscribe::<T>()
+        .max_publishers(1)
+        .max_subscribers(subscribers)
+        .history_size(1)
+        .subscriber_max_buffer_size(buffer)
+        .enable_safe_overflow(true)
+        .create()
+        .map_err(creating(format!("creating {name}")))
+}
+
+/// A failed creation of a port on a service the world just created.
+fn port<E: std::error::Error + Send + Sync + 'static>(what: String) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError::new(what, e)
 }
 
 impl Ports {
     fn create(node: &Node<Svc>, run: &RunId, n: usize) -> Result<Self> {
-        let max_nodes = mipc::max_nodes(n);
         let mut obs = Vec::with_capacity(n);
         let mut obs_wake = Vec::with_capacity(n);
         let mut action_services = Vec::with_capacity(n);
         let mut actions = Vec::with_capacity(n);
         for i in 0..n as u32 {
-            let name = run.obs(i);
-            let sn = mipc::service_name(&name).map_err(ipc_err("obs service name"))?;
-            let svc = node
-                .service_builder(&sn)
-                .publish_subscribe::<Observation>()
-                .max_publishers(1)
-                .max_subscribers(4)
-                .history_size(1)
-                .subscriber_max_buffer_size(4)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(fail(format!("creating {name}")))?;
-            obs.push(
-                svc.publisher_builder()
-                    .create()
-                    .map_err(fail(format!("publisher on {name}")))?,
-            );
-            let ev = node
-                .service_builder(&sn)
-                .event()
-                .max_listeners(4)
-                .create()
-                .map_err(fail(format!("creating event {name}")))?;
-            obs_wake.push(
-                ev.notifier_builder()
-                    .create()
-                    .map_err(fail(format!("notifier on {name}")))?,
-            );
-
-            let name = run.action(i);
-            let sn = mipc::service_name(&name).map_err(ipc_err("action service name"))?;
-            let svc = node
-                .service_builder(&sn)
-                .publish_subscribe::<Action>()
-                .max_publishers(1)
-                .max_subscribers(4)
-                .history_size(1)
-                .subscriber_max_buffer_size(16)
-                .enable_safe_overflow(true)
-                .create()
-                .map_err(fail(format!("creating {name}")))?;
-            actions.push(
-                svc.subscriber_builder()
-                    .create()
-                    .map_err(fail(format!("subscriber on {name}")))?,
-            );
-            action_services.push(svc);
+            let (publisher, wake) = Self::observations(node, run, i)?;
+            obs.push(publisher);
+            obs_wake.push(wake);
+            let (service, subscriber) = Self::actions(node, run, i)?;
+            actions.push(subscriber);
+            action_services.push(service);
         }
-        let name = run.actions_ready();
-        let sn = mipc::service_name(&name).map_err(ipc_err("service name"))?;
-        let actions_ready = node
-            .service_builder(&sn)
-            .event()
-            .max_notifiers(max_nodes)
-            .max_listeners(2)
-            .create()
-            .map_err(fail(format!("creating event {name}")))?
-            .listener_builder()
-            .create()
-            .map_err(fail(format!("listener on {name}")))?;
-        let name = run.control();
-        let sn = mipc::service_name(&name).map_err(ipc_err("service name"))?;
-        let control = node
-            .service_builder(&sn)
-            .publish_subscribe::<Control>()
-            .max_publishers(1)
-            .max_subscribers(max_nodes)
-            .history_size(1)
-            .subscriber_max_buffer_size(4)
-            .enable_safe_overflow(true)
-            .create()
-            .map_err(fail(format!("creating {name}")))?
-            .publisher_builder()
-            .create()
-            .map_err(fail(format!("publisher on {name}")))?;
-        let control_wake = node
-            .service_builder(&sn)
-            .event()
-            .max_listeners(max_nodes)
-            .max_notifiers(max_nodes)
-            .create()
-            .map_err(fail(format!("creating event {name}")))?
-            .notifier_builder()
-            .create()
-            .map_err(fail(format!("notifier on {name}")))?;
+        let (actions_ready, control, control_wake) = Self::shared(node, run, mipc::max_nodes(n))?;
         Ok(Self {
             obs,
             obs_wake,
@@ -203,6 +151,81 @@ impl Ports {
             control,
             control_wake,
         })
+    }
+
+    /// Agent `i`'s observation publisher and the notifier that wakes it.
+    fn observations(
+        node: &Node<Svc>,
+        run: &RunId,
+        i: u32,
+    ) -> Result<(ObsPublisher, Notifier<Svc>)> {
+        let name = run.obs(i);
+        let sn = mipc::service_name(&name).context("obs service name")?;
+        let publisher = pubsub::<Observation>(node, &sn, &name, 4, 4)?
+            .publisher_builder()
+            .create()
+            .map_err(port(format!("publisher on {name}")))?;
+        let wake = node
+            .service_builder(&sn)
+            .event()
+            .max_listeners(4)
+            .create()
+            .map_err(creating(format!("creating event {name}")))?
+            .notifier_builder()
+            .create()
+            .map_err(port(format!("notifier on {name}")))?;
+        Ok((publisher, wake))
+    }
+
+    /// Agent `i`'s action service (kept: it tells whose node publishes there) and the world's
+    /// subscriber on it.
+    fn actions(node: &Node<Svc>, run: &RunId, i: u32) -> Result<(ActionService, ActionSubscriber)> {
+        let name = run.action(i);
+        let sn = mipc::service_name(&name).context("action service name")?;
+        let svc = pubsub::<Action>(node, &sn, &name, 4, 16)?;
+        let subscriber = svc
+            .subscriber_builder()
+            .create()
+            .map_err(port(format!("subscriber on {name}")))?;
+        Ok((svc, subscriber))
+    }
+
+    /// The services of the whole swarm: the actions-ready listener, and the control publisher
+    /// with its notifier, open to `max_nodes` nodes.
+    fn shared(
+        node: &Node<Svc>,
+        run: &RunId,
+        max_nodes: usize,
+    ) -> Result<(Listener<Svc>, ControlPublisher, Notifier<Svc>)> {
+        let name = run.actions_ready();
+        let sn = mipc::service_name(&name).context("service name")?;
+        let actions_ready = node
+            .service_builder(&sn)
+            .event()
+            .max_notifiers(max_nodes)
+            .max_listeners(2)
+            .create()
+            .map_err(creating(format!("creating event {name}")))?
+            .listener_builder()
+            .create()
+            .map_err(port(format!("listener on {name}")))?;
+        let name = run.control();
+        let sn = mipc::service_name(&name).context("service name")?;
+        let control = pubsub::<Control>(node, &sn, &name, max_nodes, 4)?
+            .publisher_builder()
+            .create()
+            .map_err(port(format!("publisher on {name}")))?;
+        let control_wake = node
+            .service_builder(&sn)
+            .event()
+            .max_listeners(max_nodes)
+            .max_notifiers(max_nodes)
+            .create()
+            .map_err(creating(format!("creating event {name}")))?
+            .notifier_builder()
+            .create()
+            .map_err(port(format!("notifier on {name}")))?;
+        Ok((actions_ready, control, control_wake))
     }
 
     /// Publishes `Control{Shutdown}` and wakes every agent.
@@ -235,7 +258,7 @@ impl Ports {
         }
         self.control
             .send_copy(c)
-            .map_err(|e| anyhow!("iceoryx2: publishing Control{{PeersGone}}: {e:?}"))?;
+            .map_err(|e| IpcError::new("publishing Control{PeersGone}", e))?;
         let _ = self.control_wake.notify();
         Ok(())
     }
@@ -335,7 +358,7 @@ fn clear_stale(node: &Node<Svc>, run: &RunId) -> Result<()> {
             let since = *orphans_since.get_or_insert_with(Instant::now);
             if since.elapsed() >= Duration::from_secs(1) {
                 for s in &left {
-                    let name = mipc::service_name(&s.name).map_err(|e| anyhow!("{e}"))?;
+                    let name = mipc::service_name(&s.name)?;
                     // SAFETY: no live process is attached to the service (checked above).
                     let removed = unsafe { node.force_remove_service(&name, s.pattern) };
                     if let Err(e) = removed {
@@ -418,7 +441,7 @@ pub fn run(cfg: &RunConfig, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     std::fs::create_dir_all(&cfg.out)
         .with_context(|| format!("creating output directory {}", cfg.out.display()))?;
     let icfg = mipc::config(cfg.agents);
-    let node = mipc::node("murmur-world", &icfg).map_err(|e| anyhow!("{e}"))?;
+    let node = mipc::node("murmur-world", &icfg)?;
     clear_stale(&node, &cfg.run_id)?;
     remove_half_made(node.config(), &cfg.run_id);
     let ports = Ports::create(&node, &cfg.run_id, cfg.agents)?;
@@ -523,7 +546,7 @@ impl Exchange<'_> {
             },
             timeout.min(POLL).max(Duration::from_millis(1)),
         )
-        .map_err(|e| anyhow!("iceoryx2: waiting for actions: {e:?}"))?;
+        .map_err(|e| IpcError::new("waiting for actions", e))?;
         Ok(())
     }
 
@@ -533,7 +556,7 @@ impl Exchange<'_> {
             loop {
                 let sample = self.ports.actions[i]
                     .receive()
-                    .map_err(|e| anyhow!("iceoryx2: receiving agent {i}'s action: {e:?}"))?;
+                    .map_err(|e| IpcError::new(format!("receiving agent {i}'s action"), e))?;
                 let Some(sample) = sample else { break };
                 let a: Action = *sample;
                 drop(sample);
@@ -691,7 +714,7 @@ impl Exchange<'_> {
             }
             let mut sample = self.ports.obs[i]
                 .loan_uninit()
-                .map_err(|e| anyhow!("iceoryx2: loaning agent {i}'s observation: {e:?}"))?;
+                .map_err(|e| IpcError::new(format!("loaning agent {i}'s observation"), e))?;
             // SAFETY: every field of Observation is a plain integer or float (the status is a
             // u32 on the wire), so the zeroed slot is a valid value that observe_into fills.
             let obs: &mut Observation = unsafe {
@@ -702,7 +725,7 @@ impl Exchange<'_> {
             world.observe_into(i, &positions, obs);
             unsafe { sample.assume_init() }
                 .send()
-                .map_err(|e| anyhow!("iceoryx2: publishing agent {i}'s observation: {e:?}"))?;
+                .map_err(|e| IpcError::new(format!("publishing agent {i}'s observation"), e))?;
             self.stats.observations_published += 1;
         }
         // Wake everyone only once every observation is out: a woken agent may preempt the
@@ -711,7 +734,7 @@ impl Exchange<'_> {
             if self.live[i] {
                 self.ports.obs_wake[i]
                     .notify()
-                    .map_err(|e| anyhow!("iceoryx2: waking agent {i}: {e:?}"))?;
+                    .map_err(|e| IpcError::new(format!("waking agent {i}"), e))?;
             }
         }
         Ok(())
@@ -725,152 +748,206 @@ impl Exchange<'_> {
 
     /// The whole episode; returns the final world and one frame per tick.
     fn episode(&mut self, kids: &mut Vec<AgentChild>) -> Result<(World, Vec<Frame>)> {
-        let ws = mipc::waitset().map_err(|e| anyhow!("{e}"))?;
+        let ws = mipc::waitset()?;
         let _guard = ws
             .attach_notification(&self.ports.actions_ready)
-            .map_err(|e| anyhow!("iceoryx2: attaching the actions listener: {e:?}"))?;
+            .map_err(|e| IpcError::new("attaching the actions listener", e))?;
         self.spawn(kids)?;
         self.await_ready(kids, &ws)?;
 
-        let n = self.cfg.agents;
         let mut world = World::new(&self.cfg.scenario);
         let mut frames = vec![Frame::of(&world)];
-        let mut commands: Vec<Option<Command>> = vec![None; n];
+        let mut commands: Vec<Option<Command>> = vec![None; self.cfg.agents];
         let mut cycle_start = Instant::now();
         let mut announced_gone = 0;
         while !world.is_done() {
-            let t = world.tick;
-            for k in self.cfg.kills.clone() {
-                if k.tick == t && self.live[k.agent as usize] {
-                    let i = k.agent as usize;
-                    if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
-                        c.kill();
-                    }
-                    self.live[i] = false;
-                    self.died += 1;
-                    self.stats.agents_killed += 1;
-                    world.mark_crashed(i);
-                }
-            }
-            for i in self.poll_agents(kids, true) {
-                world.mark_crashed(i);
-            }
-            let gone = self.live.iter().filter(|l| !**l).count();
-            if gone != announced_gone {
-                self.ports.announce_gone(&self.live, t)?;
-                announced_gone = gone;
-            }
+            self.start_tick(kids, &mut world, &mut announced_gone)?;
             self.publish(&world)?;
-            let mut expected: Vec<bool> = (0..n)
-                .map(|i| self.live[i] && world.agents[i].status == AgentStatus::Active)
-                .collect();
-            commands.iter_mut().for_each(|c| *c = None);
             let cycle_end = cycle_start + self.cfg.dt;
-            let mut last_progress = Instant::now();
-            loop {
-                let mut progress = false;
-                self.drain(|ex, i, r| {
-                    match r {
-                        Received::Ready(_) => {}
-                        Received::Action(a) => {
-                            if a.tick == t && expected[i] && commands[i].is_none() {
-                                ex.stats.add_action(&a);
-                                commands[i] = Some(Command {
-                                    speed: f64::from(a.speed),
-                                    turn: f64::from(a.turn),
-                                });
-                                progress = true;
-                            } else {
-                                ex.late(&a);
-                            }
-                        }
-                    }
-                    Ok(())
-                })?;
-                if progress {
-                    last_progress = Instant::now();
-                }
-                for i in self.poll_agents(kids, false) {
-                    expected[i] = false;
-                    commands[i] = None;
-                    world.mark_crashed(i);
-                }
-                let waiting: Vec<usize> = (0..n)
-                    .filter(|&i| expected[i] && commands[i].is_none())
-                    .collect();
-                if waiting.is_empty() {
-                    break;
-                }
-                self.check_stop()?;
-                let now = Instant::now();
-                let timeout = match self.cfg.mode {
-                    TickMode::Realtime => {
-                        if now >= cycle_end {
-                            self.stats.deadline_misses += waiting.len() as u64;
-                            break;
-                        }
-                        cycle_end - now
-                    }
-                    TickMode::Lockstep => {
-                        let stalled_at = last_progress + self.cfg.ready_timeout;
-                        if now >= stalled_at {
-                            // Nothing hangs (DESIGN §7): an agent that stopped answering is
-                            // treated as crashed, and the others finish.
-                            for &i in &waiting {
-                                eprintln!(
-                                    "murmur-world: agent {i} sent no action for tick {t} within \
-                                     {:.1} s; killing it and counting it as crashed",
-                                    self.cfg.ready_timeout.as_secs_f64()
-                                );
-                                if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
-                                    c.kill();
-                                }
-                                self.live[i] = false;
-                                self.died += 1;
-                                expected[i] = false;
-                                world.mark_crashed(i);
-                            }
-                            continue;
-                        }
-                        stalled_at - now
-                    }
-                };
-                self.wait(&ws, timeout)?;
-            }
+            self.collect(kids, &ws, &mut world, cycle_end, &mut commands)?;
             world.step(&commands);
             frames.push(Frame::of(&world));
             if self.cfg.mode == TickMode::Realtime {
                 // The next cycle starts dt after this one (or now, after an overrun); until
                 // then, late actions are counted and discarded.
                 let next = cycle_end.max(Instant::now());
-                loop {
-                    self.drain(|ex, _, r| {
-                        if let Received::Action(a) = r {
-                            ex.late(&a);
-                        }
-                        Ok(())
-                    })?;
-                    for i in self.poll_agents(kids, false) {
-                        world.mark_crashed(i);
-                    }
-                    self.check_stop()?;
-                    let now = Instant::now();
-                    if now >= next || world.is_done() {
-                        break;
-                    }
-                    self.wait(&ws, next - now)?;
-                }
+                self.idle_until(kids, &ws, &mut world, next)?;
                 cycle_start = next;
             }
         }
         // Actions still in flight at the end are late too.
+        self.drain_late()?;
+        Ok((world, frames))
+    }
+
+    /// Before tick `world.tick`'s observations go out: the `--kill-agent` kills due now, the
+    /// agents found dead marked crashed, and the others told who is gone (`announced_gone` is
+    /// how many they were last told of).
+    fn start_tick(
+        &mut self,
+        kids: &mut [AgentChild],
+        world: &mut World,
+        announced_gone: &mut usize,
+    ) -> Result<()> {
+        let t = world.tick;
+        let cfg = self.cfg;
+        for k in cfg.kills.iter().filter(|k| k.tick == t) {
+            let i = k.agent as usize;
+            if self.live[i] {
+                self.kill(kids, world, i);
+                self.stats.agents_killed += 1;
+            }
+        }
+        self.reap(kids, world, true);
+        let gone = self.live.iter().filter(|l| !**l).count();
+        if gone != *announced_gone {
+            self.ports.announce_gone(&self.live, t)?;
+            *announced_gone = gone;
+        }
+        Ok(())
+    }
+
+    /// Collects into `commands` tick `world.tick`'s action of every live, active agent, until
+    /// all have come, the cycle ends (realtime: the missing ones are deadline misses and stand
+    /// still), or nothing came for the stall timeout (lockstep: the silent agents are killed).
+    fn collect(
+        &mut self,
+        kids: &mut [AgentChild],
+        ws: &WaitSet<Svc>,
+        world: &mut World,
+        cycle_end: Instant,
+        commands: &mut [Option<Command>],
+    ) -> Result<()> {
+        let t = world.tick;
+        let n = self.cfg.agents;
+        let mut expected: Vec<bool> = (0..n)
+            .map(|i| self.live[i] && world.agents[i].status == AgentStatus::Active)
+            .collect();
+        commands.iter_mut().for_each(|c| *c = None);
+        let mut last_progress = Instant::now();
+        loop {
+            if self.take_actions(t, &expected, commands)? {
+                last_progress = Instant::now();
+            }
+            for i in self.reap(kids, world, false) {
+                expected[i] = false;
+                commands[i] = None;
+            }
+            let waiting: Vec<usize> = (0..n)
+                .filter(|&i| expected[i] && commands[i].is_none())
+                .collect();
+            if waiting.is_empty() {
+                return Ok(());
+            }
+            self.check_stop()?;
+            let now = Instant::now();
+            let timeout = match self.cfg.mode {
+                TickMode::Realtime => {
+                    if now >= cycle_end {
+                        self.stats.deadline_misses += waiting.len() as u64;
+                        return Ok(());
+                    }
+                    cycle_end - now
+                }
+                TickMode::Lockstep => {
+                    let stalled_at = last_progress + self.cfg.ready_timeout;
+                    if now >= stalled_at {
+                        // Nothing hangs (DESIGN §7): an agent that stopped answering is
+                        // treated as crashed, and the others finish.
+                        for &i in &waiting {
+                            eprintln!(
+                                "murmur-world: agent {i} sent no action for tick {t} within \
+                                 {:.1} s; killing it and counting it as crashed",
+                                self.cfg.ready_timeout.as_secs_f64()
+                            );
+                            self.kill(kids, world, i);
+                            expected[i] = false;
+                        }
+                        continue;
+                    }
+                    stalled_at - now
+                }
+            };
+            self.wait(ws, timeout)?;
+        }
+    }
+
+    /// Drains the actions: the first one for tick `t` of each agent still `expected` becomes
+    /// its command, any other is late. Returns whether a command came.
+    fn take_actions(
+        &mut self,
+        t: u32,
+        expected: &[bool],
+        commands: &mut [Option<Command>],
+    ) -> Result<bool> {
+        let mut progress = false;
+        self.drain(|ex, i, r| {
+            if let Received::Action(a) = r {
+                if a.tick == t && expected[i] && commands[i].is_none() {
+                    ex.stats.add_action(&a);
+                    commands[i] = Some(Command {
+                        speed: f64::from(a.speed),
+                        turn: f64::from(a.turn),
+                    });
+                    progress = true;
+                } else {
+                    ex.late(&a);
+                }
+            }
+            Ok(())
+        })?;
+        Ok(progress)
+    }
+
+    /// Realtime, between a tick's step and the next cycle at `next`: actions that come now are
+    /// late, agents that die are marked crashed.
+    fn idle_until(
+        &mut self,
+        kids: &mut [AgentChild],
+        ws: &WaitSet<Svc>,
+        world: &mut World,
+        next: Instant,
+    ) -> Result<()> {
+        loop {
+            self.drain_late()?;
+            self.reap(kids, world, false);
+            self.check_stop()?;
+            let now = Instant::now();
+            if now >= next || world.is_done() {
+                return Ok(());
+            }
+            self.wait(ws, next - now)?;
+        }
+    }
+
+    /// Drains the actions, every one of them late.
+    fn drain_late(&mut self) -> Result<()> {
         self.drain(|ex, _, r| {
             if let Received::Action(a) = r {
                 ex.late(&a);
             }
             Ok(())
-        })?;
-        Ok((world, frames))
+        })
+    }
+
+    /// [`Self::poll_agents`], with the agents newly found dead marked crashed in `world`.
+    fn reap(&mut self, kids: &mut [AgentChild], world: &mut World, force: bool) -> Vec<usize> {
+        let dead = self.poll_agents(kids, force);
+        for &i in &dead {
+            world.mark_crashed(i);
+        }
+        dead
+    }
+
+    /// Kills agent `i`'s process and counts it crashed: what the world does to an agent it
+    /// gives up on (`--kill-agent`, a lockstep stall).
+    fn kill(&mut self, kids: &mut [AgentChild], world: &mut World, i: usize) {
+        if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
+            c.kill();
+        }
+        self.live[i] = false;
+        self.died += 1;
+        world.mark_crashed(i);
     }
 }
 
@@ -878,6 +955,27 @@ impl Exchange<'_> {
 mod tests {
     use super::*;
     use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_service_that_exists_already_says_how_to_start_agents_by_hand() {
+        use iceoryx2::service::builder::event::EventCreateError;
+        let e = creating("creating event x".into())(EventCreateError::AlreadyExists);
+        assert_eq!(
+            format!("{e:#}"),
+            "the world must create its services: with --no-spawn, start the agents only once \
+             the world is waiting for them: iceoryx2: creating event x: \
+             EventCreateError::AlreadyExists"
+        );
+        assert!(matches!(
+            e.downcast_ref::<IpcError>(),
+            Some(IpcError::AlreadyExists { .. })
+        ));
+        let e = creating("creating event x".into())(EventCreateError::InternalFailure);
+        assert_eq!(
+            format!("{e:#}"),
+            "iceoryx2: creating event x: EventCreateError::InternalFailure"
+        );
+    }
 
     #[test]
     fn only_unfinished_configs_of_this_run_are_removed() {
