@@ -1,8 +1,9 @@
 """DAgger warm start of the selective-communication policy: imitate murmur's teacher, batched.
 
-One file, top to bottom (CleanRL style): hyper-parameters, environments of several agent counts
-in one batch, DAgger rollouts, the aggregated data set, the cross-entropy update, logging,
-checkpoints (the same format as train.py, so `train.py --init-from` fine-tunes with PPO and
+One file, top to bottom (CleanRL style): hyper-parameters, where a run starts, DAgger rollouts
+of environments of several agent counts, the update on the aggregated data set and its
+cross-entropy loss, logging, and the loop that calls them. Rollout bookkeeping and checkpoints are
+train.py's (the same checkpoint format, so `train.py --init-from` fine-tunes with PPO and
 `export.py` exports).
 
     python imitate.py --run-name dagger                  # ~/.cache/murmur/train/dagger/
@@ -37,9 +38,7 @@ Method (also in the model card):
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import random
 import sys
 import time
@@ -52,53 +51,56 @@ import torch
 import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import murmur_sim  # noqa: E402
-from network import FLAT_LEN, SIZES, Net, param_count  # noqa: E402
+from network import MSG_DIM, NUM_ACTIONS, SIZES, Net, param_count  # noqa: E402
 import runs  # noqa: E402
 from plot import write_curves  # noqa: E402
-from train import save_checkpoint  # noqa: E402
+from runs import flag  # noqa: E402
+from train import (batch_envs, encode_window, neighbour_messages, new_group, record_tick, save_run,  # noqa: E402
+                   seed_all, tick_buffers)
 
 
 # ---------------------------------------------------------------------------------------------
-# Hyper-parameters
+# Hyper-parameters (every field is a --flag; `python imitate.py --help` lists them)
 # ---------------------------------------------------------------------------------------------
 @dataclass
 class Args:
-    run_name: str = "dagger"
-    run_dir: str = ""
-    resume: bool = False
-    init_from: str = ""  # start from another checkpoint's weights (optimiser and counters too)
-    size: str = "small"
-    seed: int = 7
-    threads: int = 1
-    # groups: "AGENTS:scenario+scenario+...;..." -> one BatchEnv per group, one env per scenario
-    groups: str = ("4:free+intersection+narrow+sparse;8:free+intersection+narrow+sparse+crossing;"
-                   "12:circle+crossing;16:crossing+sparse+free;24:circle+crossing;32:crossing;"
-                   "40:circle;50:crossing")
-    max_ticks: int = 500
-    switch_distance: float = 1.0  # teacher: ORCA within this distance of an obstacle (m)
-    teacher_intents: bool = False  # privileged teacher: neighbours move as the teacher chose for them at t-1
-    # (measured: its labels differ from the plain teacher's on 0.1-0.7 % of rows, KL 0.001-0.006)
-    rollout: int = 32  # ticks per iteration
-    window: int = 8  # ticks per training minibatch (plus the tick before, for the messages)
-    beta0: float = 1.0  # probability of executing the teacher's action, first iteration
-    beta_decay: float = 0.98  # per iteration
-    beta_min: float = 0.0
-    buffer_iters: int = 40  # iterations kept in the aggregated data set
-    train_steps: int = 48  # optimiser steps per iteration, one window of one (iteration, group)
-    # chunk each: every group's newest chunk first, then random ones from the aggregate
-    lr: float = 7e-4
-    link_cost: float = 0.02  # per unit of p_link, per valid link
-    max_grad_norm: float = 1.0
-    link_threshold: float = 0.5
-    total_steps: float = 2e7  # agent-steps collected
-    max_iters: int = 0  # 0 = until total_steps
-    episodes_window: int = 200  # episodes in the rolling metrics
-    ckpt_minutes: float = 8.0
-    ckpt_every: int = 50  # iterations
-    keep_ckpts: int = 3
-    plot_every: int = 10
-    smoke: bool = False
+    run_name: str = flag("dagger", "name of the run: its directory is ~/.cache/murmur/train/<run-name>")
+    run_dir: str = flag("", "run directory instead of ~/.cache/murmur/train/<run-name>")
+    resume: bool = flag(False, "continue this run from its latest.pt; hyper-parameters come from the checkpoint, "
+                               "flags given now override them")
+    init_from: str = flag("", "start from another checkpoint's weights and optimiser (the counters start at 0)")
+    size: str = flag("small", f"network size: {' | '.join(SIZES)} (network.SIZES)")
+    seed: int = flag(7, "seed of the random generators and of the environments")
+    threads: int = flag(1, "torch intra-op threads")
+    groups: str = flag("4:free+intersection+narrow+sparse;8:free+intersection+narrow+sparse+crossing;"
+                       "12:circle+crossing;16:crossing+sparse+free;24:circle+crossing;32:crossing;"
+                       "40:circle;50:crossing",
+                       '"AGENTS:scenario+scenario+...;...": one BatchEnv per group, one environment per scenario')
+    max_ticks: int = flag(500, "ticks after which an episode times out")
+    switch_distance: float = flag(1.0, "teacher: ORCA within this distance of an obstacle (m), GA3C-CADRL beyond")
+    teacher_intents: bool = flag(False, "privileged teacher: neighbours move as the teacher chose for them at t-1 "
+                                        "(measured: its labels differ from the plain teacher's on 0.1-0.7 % of rows, "
+                                        "KL 0.001-0.006)")
+    rollout: int = flag(32, "ticks per iteration")
+    window: int = flag(8, "ticks per training minibatch (plus the tick before, for the messages)")
+    beta0: float = flag(1.0, "probability of executing the teacher's action, first iteration ...")
+    beta_decay: float = flag(0.98, "... times this per iteration ...")
+    beta_min: float = flag(0.0, "... and never below this")
+    buffer_iters: int = flag(40, "iterations kept in the aggregated data set")
+    train_steps: int = flag(48, "optimiser steps per iteration, one window of one (iteration, group) chunk each: "
+                                "every group's newest chunk first, then random ones from the aggregate")
+    lr: float = flag(7e-4, "Adam learning rate")
+    link_cost: float = flag(0.02, "cost per unit of p_link, per valid link (shuts links the actor does not use)")
+    max_grad_norm: float = flag(1.0, "clip of the gradient norm")
+    link_threshold: float = flag(0.5, "the rollouts' hard link gate: a link opens when p_link exceeds this")
+    total_steps: float = flag(2e7, "agent-steps collected")
+    max_iters: int = flag(0, "stop after this many iterations of this invocation (0 = until --total-steps)")
+    episodes_window: int = flag(200, "episodes in the rolling metrics")
+    ckpt_minutes: float = flag(8.0, "checkpoint after the first iteration that ends this long after the last ...")
+    ckpt_every: int = flag(50, "... and every this many iterations")
+    keep_ckpts: int = flag(3, "numbered checkpoints kept beside latest.pt")
+    plot_every: int = flag(10, "redraw train.png every this many iterations")
+    smoke: bool = flag(False, "tiny configuration for tests (SMOKE in imitate.py): a few iterations of a few ticks")
 
 
 SMOKE = dict(groups="2:free+crossing;4:circle", rollout=8, max_iters=4, buffer_iters=3, train_steps=3,
@@ -116,21 +118,25 @@ def parse_args(argv=None) -> tuple[Args, dict]:
     return runs.parse_dataclass_args(Args, argv, SMOKE, __doc__.split("\n")[0])
 
 
-def main(argv=None):
-    args, given = parse_args(argv)
-    run_dir = runs.run_dir(args.run_name, args.run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
+# ---------------------------------------------------------------------------------------------
+# Where a run starts (the checkpoint format is train.py's)
+# ---------------------------------------------------------------------------------------------
+def load_source(args: Args, given: dict, run_dir: Path) -> tuple[Args, Path | None, dict | None]:
+    """The checkpoint the run starts from (its latest.pt with --resume, else --init-from's, if
+    there), with the arguments it runs with: a resume's are the checkpoint's with the flags given
+    now on top."""
     source = run_dir / "latest.pt" if args.resume else Path(args.init_from).expanduser() if args.init_from else None
     ck = torch.load(source, weights_only=False) if source is not None and source.exists() else None
     if args.resume and ck is not None:
         saved = {k: v for k, v in ck["args"].items() if k in {f.name for f in dataclasses.fields(Args)}}
         args = dataclasses.replace(args, **{**saved, **given, "resume": True})
-    torch.set_num_threads(args.threads)
-    groups = runs.parse_groups(args.groups)
+    return args, source, ck
 
-    # ---- network, optimiser, state ------------------------------------------------------------
-    net = Net(SIZES[args.size])
-    opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
+
+def start_state(args: Args, net: Net, opt, source: Path | None, ck: dict | None):
+    """The run's counters and episode window, with `net` and `opt` loaded from the checkpoint if
+    there is one (a resume continues its counters, --init-from starts them at 0), and the random
+    generators seeded anew from the update, so a resume draws new samples."""
     st = dict(update=0, global_step=0, stage=0, stage_step=0, wall=0.0, episodes=0, phase="dagger")
     window = deque(maxlen=args.episodes_window)
     if ck is not None:
@@ -142,174 +148,77 @@ def main(argv=None):
             st = ck["state"]
             window.extend(ck["window"])
         print(f"{'resumed' if args.resume else 'initialised from'} {source} at update {ck['state']['update']}")
-    seed = args.seed * 1_000_003 + st["update"]
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
-    (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
-    csv_path = run_dir / "train.csv"
-    if not args.resume and csv_path.exists():
-        csv_path.unlink()
-    new_csv = not csv_path.exists()
-    csv_file = open(csv_path, "a", newline="")
-    writer = csv.DictWriter(csv_file, fieldnames=CSV_FIELDS)
-    if new_csv:
-        writer.writeheader()
+    seed_all(args.seed * 1_000_003 + st["update"])
+    return st, window
 
-    # ---- environments: one BatchEnv per agent count ---------------------------------------------
-    # Seeds: far above the evaluation's 0..9 and the selection's 100..104, and new on a resume.
-    base = 10_000_000 + (args.seed * 1_000_003 + st["update"] * 10_007) % (2**40)
-    envs = [murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=base + 100_000 * k, max_ticks=args.max_ticks)
-            for k, (a, scen) in enumerate(groups)]
-    obs = [e.reset() for e in envs]
-    prev_msg = [torch.zeros(e.n_rows, 32) for e in envs]
-    last_x = [torch.from_numpy(o["features"]) for o in obs]  # features of the tick before a rollout
-    print(f"run dir {run_dir}; net {args.size} ({param_count(net)} parameters); "
-          f"groups {[(a, len(s)) for a, s in groups]}; {sum(e.n_rows for e in envs)} rows per tick")
 
-    def checkpoint():
-        state = dict(net=net.state_dict(), opt=opt.state_dict(), state=dict(st), window=list(window),
-                     args={**dataclasses.asdict(args), "stage_agents": str(max(a for a, _ in groups))},
-                     size=SIZES[args.size].to_dict(), torch_rng=torch.get_rng_state(),
-                     np_rng=np.random.get_state(), py_rng=random.getstate())
-        return save_checkpoint(run_dir, state, args.keep_ckpts)
-
-    stopping, restore_signals = runs.stop_on_signals("iteration")
-    buffer: deque = deque(maxlen=args.buffer_iters)  # one list of per-group chunks per iteration
-    T = args.rollout
-    t_start = time.time() - st["wall"]
-    last_ckpt, last_ckpt_update = time.time(), st["update"]
-    iters = 0
-
-    while not stopping and st["global_step"] < args.total_steps and not (args.max_iters and iters >= args.max_iters):
-        beta = max(args.beta_min, args.beta0 * args.beta_decay ** st["update"])
-        prof = dict(sim=0.0, teacher=0.0, forward=0.0)
-        chunk, finished = [], []
-        hits = labelled = links_on = links_valid = 0
-        p_sum = 0.0
-        # ---- DAgger rollout: every group for T ticks ------------------------------------------
-        for g, env in enumerate(envs):
-            N = env.n_rows
-            X = torch.zeros(T + 1, N, FLAT_LEN)
-            X[0] = last_x[g]
-            NB = torch.full((T, N, 32), -1, dtype=torch.long)
-            PREV_OK = torch.zeros(T, N, dtype=torch.bool)
-            ACTIVE = torch.zeros(T, N, dtype=torch.bool)
-            LABEL = torch.zeros(T, N, dtype=torch.long)
-            TARGET = torch.zeros(T, N, 27)
-            KMAX = 1
-            o = obs[g]
-            for t in range(T):
-                flat = torch.from_numpy(o["features"])
-                X[t + 1] = flat
-                nb = torch.from_numpy(o["nbr_rows"])
-                NB[t] = nb
-                PREV_OK[t] = torch.from_numpy(o["tick"] > 0)
-                active = torch.from_numpy(o["status"] == 0)
-                ACTIVE[t] = active
-                k = max(1, int(o["nbr_count"].max()))
-                KMAX = max(KMAX, k)
-                t0 = time.time()
-                target = torch.from_numpy(env.teacher_targets(switch_distance=args.switch_distance,
-                                                              intents=args.teacher_intents))
-                label = target.argmax(1)
-                prof["teacher"] += time.time() - t0
-                LABEL[t] = label
-                TARGET[t] = target
-                t0 = time.time()
-                with torch.no_grad():
-                    enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
-                    p_link = F.softmax(link_logits, dim=-1)[..., 1]
-                    nbk = nb[:, :k]
-                    base_ok = (nbk >= 0) & PREV_OK[t][:, None] & (mask > 0)
-                    links = (p_link > args.link_threshold) & base_ok
-                    logits = net.actor_logits(enc, nbr, prev_msg[g][nbk.clamp(min=0)], links.float())
-                    student = logits.argmax(1)
-                prof["forward"] += time.time() - t0
-                prev_msg[g] = msg
-                valid = base_ok & active[:, None]
-                links_on += int((links & valid).sum())
-                links_valid += int(valid.sum())
-                p_sum += float((p_link * valid).sum())
-                hits += int(((student == label) & active).sum())
-                labelled += int(active.sum())
-                use_teacher = torch.rand(N) < beta
-                act = torch.where(use_teacher, label, student)
-                t0 = time.time()
-                o = env.step(act.numpy().astype(np.int64), (links & valid).sum(1).numpy().astype(np.int64))
-                prof["sim"] += time.time() - t0
-                finished += env.pop_episodes()
-            obs[g] = o
-            last_x[g] = X[T].clone()
-            chunk.append(dict(X=X, NB=NB, PREV_OK=PREV_OK, ACTIVE=ACTIVE, TARGET=TARGET, K=KMAX))
-        buffer.append(chunk)
-
-        # ---- imitation update: one optimiser step per (iteration, group) chunk; first every
-        # group's newest chunk, then chunks drawn at random from the aggregate ------------------
+# ---------------------------------------------------------------------------------------------
+# DAgger rollout, the imitation update and its loss
+# ---------------------------------------------------------------------------------------------
+def dagger_rollout(net: Net, g: dict, args: Args, beta: float, prof: dict, tally: dict) -> dict:
+    """--rollout ticks of group g: every active agent executes the teacher's action with
+    probability beta, else the student's deployment action (argmax, hard links), and every
+    visited state is labelled with the teacher's distribution there. Returns the chunk for the
+    aggregate; adds the timings to `prof` and the counts to `tally`."""
+    env, o, N, T = g["env"], g["obs"], g["env"].n_rows, args.rollout
+    c = dict(tick_buffers(g, T), TARGET=torch.zeros(T, N, NUM_ACTIONS), K=1)
+    for t in range(T):
+        flat, nb, active, prev_ok, k = record_tick(c, t, o)
+        c["K"] = max(c["K"], k)
         t0 = time.time()
-        losses = []
-        picks = [(len(buffer) - 1, g) for g in range(len(envs))]
-        picks += [(random.randrange(len(buffer)), random.randrange(len(envs)))
-                  for _ in range(max(0, args.train_steps - len(picks)))]
-        for b, g in picks:
-            c = buffer[b][g]
-            t0w = random.randrange(max(1, T - args.window + 1))
-            w = min(args.window, T)
-            n_act = int(c["ACTIVE"][t0w:t0w + w].sum())
-            if n_act == 0:
-                continue
-            ce, cost = imitation_loss(net, c, t0w, w)
-            opt.zero_grad()
-            ((ce + args.link_cost * cost) / n_act).backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
-            opt.step()
-            losses.append(ce.item() / n_act)
-        t_train = time.time() - t0
+        target = torch.from_numpy(env.teacher_targets(switch_distance=args.switch_distance,
+                                                      intents=args.teacher_intents))
+        label = target.argmax(1)
+        prof["teacher"] += time.time() - t0
+        c["TARGET"][t] = target
+        t0 = time.time()
+        with torch.no_grad():
+            enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
+            p_link = F.softmax(link_logits, dim=-1)[..., 1]
+            m_nb, heard = neighbour_messages(g["prev_msg"], nb, prev_ok, k)
+            base_ok = heard & (mask > 0)
+            links = (p_link > args.link_threshold) & base_ok
+            student = net.actor_logits(enc, nbr, m_nb, links.float()).argmax(1)
+        prof["forward"] += time.time() - t0
+        g["prev_msg"] = msg
+        valid = base_ok & active[:, None]
+        tally["links_on"] += int((links & valid).sum())
+        tally["links_valid"] += int(valid.sum())
+        tally["p_sum"] += float((p_link * valid).sum())
+        tally["hits"] += int(((student == label) & active).sum())
+        tally["labelled"] += int(active.sum())
+        act = torch.where(torch.rand(N) < beta, label, student)
+        t0 = time.time()
+        o = env.step(act.numpy().astype(np.int64), (links & valid).sum(1).numpy().astype(np.int64))
+        prof["sim"] += time.time() - t0
+        tally["finished"] += env.pop_episodes()
+    g["obs"], g["last_x"] = o, c["X"][T].clone()
+    return c
 
-        # ---- bookkeeping ---------------------------------------------------------------------
-        steps = labelled
-        iters += 1
-        st["update"] += 1
-        st["global_step"] += steps
-        st["stage_step"] += steps
-        st["episodes"] += len(finished)
-        st["wall"] = time.time() - t_start
-        window.extend(finished)
-        wm = runs.window_metrics(window)
-        sr, cr, tr, ncr = wm["sr"], wm["cr"], wm["tr"], wm["ncr"]
-        by_a = {}
-        for e in window:
-            s = by_a.setdefault(e["agents"], [0, 0])
-            s[0] += e["arrived"]
-            s[1] += e["agents"]
-        sr_by = " ".join(f"{a}:{v[0] / v[1]:.2f}" for a, v in sorted(by_a.items()))
-        t_all = sum(prof.values()) + t_train
-        row = dict(update=st["update"], agent_steps=st["global_step"], wall_s=round(st["wall"], 1), stage=0,
-                   agents=max(a for a, _ in groups), episodes=st["episodes"],
-                   ep_return=wm["ep_return"],
-                   sr=sr, cr=cr, tr=tr, ncr=ncr, path_ratio=wm["path_ratio"],
-                   beta=beta, ce_loss=float(np.mean(losses)), accuracy=hits / max(1, labelled),
-                   link_rate=links_on / max(1, links_valid), p_link=p_sum / max(1, links_valid),
-                   sps=steps / max(t_all, 1e-9), t_sim=prof["sim"], t_teacher=prof["teacher"],
-                   t_forward=prof["forward"], t_train=t_train, sr_by_agents=sr_by, lr=opt.param_groups[0]["lr"])
-        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-        csv_file.flush()
-        print(f"it {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:6.1f} min | beta {beta:.3f} "
-              f"| ce {row['ce_loss']:.3f} acc {row['accuracy']:.2f} links {row['link_rate']:.2f} "
-              f"| SR {sr:.2f} CR {cr:.2f} TR {tr:.2f} [{sr_by}] | {row['sps']:,.0f} sps "
-              f"(sim {prof['sim']:.1f} teach {prof['teacher']:.1f} fwd {prof['forward']:.1f} train {t_train:.1f} s)",
-              flush=True)
-        if st["update"] % args.plot_every == 0:
-            write_curves(str(csv_path), str(run_dir / "train.png"), f"{args.run_name} (DAgger, {args.size})")
-        if st["update"] % args.ckpt_every == 0 or time.time() - last_ckpt >= 60 * args.ckpt_minutes:
-            print(f"checkpoint {checkpoint()}", flush=True)
-            last_ckpt, last_ckpt_update = time.time(), st["update"]
 
-    restore_signals()
-    if iters and last_ckpt_update != st["update"]:
-        print(f"checkpoint {checkpoint()}")
-    csv_file.close()
-    print(f"done: {st['update']} iterations, {st['global_step']:,} agent-steps, {st['wall'] / 60:.1f} min")
+def imitation_update(net: Net, opt, buffer: deque, args: Args) -> list[float]:
+    """One optimiser step per (iteration, group) chunk, on a random window of it: first every
+    group's newest chunk, then chunks drawn at random from the aggregate. Returns each step's
+    cross-entropy per active row."""
+    T, n_groups = args.rollout, len(buffer[-1])
+    losses = []
+    picks = [(len(buffer) - 1, g) for g in range(n_groups)]
+    picks += [(random.randrange(len(buffer)), random.randrange(n_groups))
+              for _ in range(max(0, args.train_steps - len(picks)))]
+    for b, g in picks:
+        c = buffer[b][g]
+        t0w = random.randrange(max(1, T - args.window + 1))
+        w = min(args.window, T)
+        n_act = int(c["ACTIVE"][t0w:t0w + w].sum())
+        if n_act == 0:
+            continue
+        ce, cost = imitation_loss(net, c, t0w, w)
+        opt.zero_grad()
+        ((ce + args.link_cost * cost) / n_act).backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
+        opt.step()
+        losses.append(ce.item() / n_act)
+    return losses
 
 
 def imitation_loss(net: Net, c: dict, t0: int, w: int):
@@ -321,16 +230,10 @@ def imitation_loss(net: Net, c: dict, t0: int, w: int):
     NB, PREV_OK, ACTIVE, TARGET = (c[key][t0:t0 + w] for key in ("NB", "PREV_OK", "ACTIVE", "TARGET"))
     k = c["K"]
     T, N = ACTIVE.shape
-    enc, msg, link_logits, nbr, mask = net.encode(X.reshape(-1, FLAT_LEN), k, skip_empty=True)
-    E = enc.shape[1]
-    enc = enc.reshape(T + 1, N, E)[1:].reshape(T * N, E)
-    prev = msg.reshape(T + 1, N, 32)[:-1]
-    link_logits = link_logits.reshape(T + 1, N, k, 2)[1:].reshape(T * N, k, 2)
-    nbr = nbr.reshape(T + 1, N, k, 7)[1:].reshape(T * N, k, 7)
-    mask = mask.reshape(T + 1, N, k)[1:].reshape(T * N, k)
+    enc, prev, link_logits, nbr, mask = encode_window(net, X, k)
     nbk = NB[:, :, :k]
     tix = torch.arange(T)[:, None, None].expand_as(nbk)
-    m_nb = prev[tix, nbk.clamp(min=0)].reshape(T * N, k, 32)
+    m_nb = prev[tix, nbk.clamp(min=0)].reshape(T * N, k, MSG_DIM)
     base = ((nbk >= 0) & PREV_OK[:, :, None]).reshape(T * N, k) & (mask > 0)
     log_p = F.log_softmax(link_logits, dim=-1)[..., 1]
     bias = torch.where(base, log_p.clamp(min=-30.0), torch.zeros_like(log_p))
@@ -339,6 +242,96 @@ def imitation_loss(net: Net, c: dict, t0: int, w: int):
     ce = -(TARGET.reshape(T * N, -1)[act] * F.log_softmax(logits[act], dim=-1)).sum()
     cost = (log_p.exp() * (base & act[:, None])).sum()
     return ce, cost
+
+
+# ---------------------------------------------------------------------------------------------
+# Logging
+# ---------------------------------------------------------------------------------------------
+def log_iteration(log: runs.CsvLog, st: dict, window, tally: dict, prof: dict, t_train: float, t_start: float,
+                  agents: int, beta: float, losses: list[float], lr: float) -> None:
+    """Counts the iteration into the run's state and episode window, writes its CSV row (with
+    the rolling SR per agent count) and prints its line."""
+    steps = tally["labelled"]
+    st["update"] += 1
+    st["global_step"] += steps
+    st["stage_step"] += steps
+    st["episodes"] += len(tally["finished"])
+    st["wall"] = time.time() - t_start
+    window.extend(tally["finished"])
+    wm = runs.window_metrics(window)
+    by_a = {}
+    for e in window:
+        s = by_a.setdefault(e["agents"], [0, 0])
+        s[0] += e["arrived"]
+        s[1] += e["agents"]
+    sr_by = " ".join(f"{a}:{v[0] / v[1]:.2f}" for a, v in sorted(by_a.items()))
+    t_all = sum(prof.values()) + t_train
+    row = dict(update=st["update"], agent_steps=st["global_step"], wall_s=round(st["wall"], 1), stage=0,
+               agents=agents, episodes=st["episodes"], ep_return=wm["ep_return"],
+               sr=wm["sr"], cr=wm["cr"], tr=wm["tr"], ncr=wm["ncr"], path_ratio=wm["path_ratio"],
+               beta=beta, ce_loss=float(np.mean(losses)), accuracy=tally["hits"] / max(1, tally["labelled"]),
+               link_rate=tally["links_on"] / max(1, tally["links_valid"]),
+               p_link=tally["p_sum"] / max(1, tally["links_valid"]),
+               sps=steps / max(t_all, 1e-9), t_sim=prof["sim"], t_teacher=prof["teacher"],
+               t_forward=prof["forward"], t_train=t_train, sr_by_agents=sr_by, lr=lr)
+    log.write(row)
+    print(f"it {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:6.1f} min | beta {beta:.3f} "
+          f"| ce {row['ce_loss']:.3f} acc {row['accuracy']:.2f} links {row['link_rate']:.2f} "
+          f"| SR {wm['sr']:.2f} CR {wm['cr']:.2f} TR {wm['tr']:.2f} [{sr_by}] | {row['sps']:,.0f} sps "
+          f"(sim {prof['sim']:.1f} teach {prof['teacher']:.1f} fwd {prof['forward']:.1f} train {t_train:.1f} s)",
+          flush=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# The imitation loop
+# ---------------------------------------------------------------------------------------------
+def main(argv=None):
+    args, given = parse_args(argv)
+    run_dir = runs.run_dir(args.run_name, args.run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    args, source, ck = load_source(args, given, run_dir)
+    torch.set_num_threads(args.threads)
+    groups = runs.parse_groups(args.groups)
+    net = Net(SIZES[args.size])
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
+    st, window = start_state(args, net, opt, source, ck)
+    log = runs.open_log(run_dir, dataclasses.asdict(args), CSV_FIELDS, args.resume)
+    envs = [new_group(env) for env in batch_envs(groups, args.seed, st["update"], args.max_ticks)]
+    agents = max(a for a, _ in groups)
+    print(f"run dir {run_dir}; net {args.size} ({param_count(net)} parameters); "
+          f"groups {[(a, len(s)) for a, s in groups]}; {sum(g['env'].n_rows for g in envs)} rows per tick")
+
+    def checkpoint() -> Path:
+        # stage_agents: the largest crowd, for export.py's model card (train.py's flag of that name)
+        return save_run(run_dir, net, opt, st, window, {**dataclasses.asdict(args), "stage_agents": str(agents)},
+                        args.size, args.keep_ckpts)
+
+    stopping, restore_signals = runs.stop_on_signals("iteration")
+    buffer: deque = deque(maxlen=args.buffer_iters)  # one list of per-group chunks per iteration
+    t_start = time.time() - st["wall"]
+    last_ckpt, last_ckpt_update = time.time(), st["update"]
+    iters = 0
+    while not stopping and st["global_step"] < args.total_steps and not (args.max_iters and iters >= args.max_iters):
+        beta = max(args.beta_min, args.beta0 * args.beta_decay ** st["update"])
+        prof = dict(sim=0.0, teacher=0.0, forward=0.0)
+        tally = dict(finished=[], hits=0, labelled=0, links_on=0, links_valid=0, p_sum=0.0)
+        buffer.append([dagger_rollout(net, g, args, beta, prof, tally) for g in envs])
+        t0 = time.time()
+        losses = imitation_update(net, opt, buffer, args)
+        t_train = time.time() - t0
+        iters += 1
+        log_iteration(log, st, window, tally, prof, t_train, t_start, agents, beta, losses, opt.param_groups[0]["lr"])
+        if st["update"] % args.plot_every == 0:
+            write_curves(str(log.path), str(run_dir / "train.png"), f"{args.run_name} (DAgger, {args.size})")
+        if st["update"] % args.ckpt_every == 0 or time.time() - last_ckpt >= 60 * args.ckpt_minutes:
+            print(f"checkpoint {checkpoint()}", flush=True)
+            last_ckpt, last_ckpt_update = time.time(), st["update"]
+
+    restore_signals()
+    if iters and last_ckpt_update != st["update"]:
+        print(f"checkpoint {checkpoint()}")
+    log.close()
+    print(f"done: {st['update']} iterations, {st['global_step']:,} agent-steps, {st['wall'] / 60:.1f} min")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""Where training runs live: one definition for train.py, export.py and plot.py.
+"""Where training runs live and what they write: one definition for train.py, imitate.py,
+export.py and plot.py (run directories, flags, the CSV log, the rolling metrics).
 
 Kept in its own module without torch, so that plot.py (and the scripts that call it) can find a
 run without importing the trainer."""
@@ -6,7 +7,9 @@ run without importing the trainer."""
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
+import json
 import math
 import signal
 import sys
@@ -57,22 +60,63 @@ def parse_groups(spec: str) -> list[tuple[int, list[str]]]:
     return out
 
 
+def flag(default, help: str):
+    """A field of an Args dataclass with the help text its --flag shows."""
+    return dataclasses.field(default=default, metadata={"help": help})
+
+
 def parse_dataclass_args(cls, argv, smoke: dict, description: str):
-    """Every field of the dataclass `cls` as a `--flag` (bools as --x / --no-x). Returns the
-    arguments (defaults, then `smoke` if --smoke was given, then the flags given) and the flags
-    actually given (a resume overrides the checkpoint's values with exactly those)."""
+    """Every field of the dataclass `cls` as a `--flag` (bools as --x / --no-x) with the help of
+    its `flag(...)` and its default. Returns the arguments (defaults, then `smoke` if --smoke was
+    given, then the flags given) and the flags actually given (a resume overrides the
+    checkpoint's values with exactly those)."""
     p = argparse.ArgumentParser(description=description)
     for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
+        if "help" not in f.metadata:
+            raise TypeError(f"{cls.__name__}.{f.name}: declare it with runs.flag(default, help)")
+        flag_name = "--" + f.name.replace("_", "-")
+        # argparse %-formats help texts; the default is given here since the parser's is None
+        help_text = f"{f.metadata['help']} (default: {f.default!r})".replace("%", "%%")
         if f.type in ("bool", bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
+            p.add_argument(flag_name, action=argparse.BooleanOptionalAction, default=None, help=help_text)
         else:
-            p.add_argument(flag, type={"int": int, "float": float, "str": str}.get(f.type, str), default=None)
+            p.add_argument(flag_name, type={"int": int, "float": float, "str": str}.get(f.type, str), default=None,
+                           help=help_text)
     given = {k: v for k, v in vars(p.parse_args(argv)).items() if v is not None}
     args = cls()
     if given.get("smoke"):
         args = dataclasses.replace(args, **smoke)
     return dataclasses.replace(args, **given), given
+
+
+class CsvLog:
+    """A run's train.csv, one row per update, flushed at once so that plot.py and whoever
+    watches the run read every finished update."""
+
+    def __init__(self, path: Path, fields: list[str]):
+        self.path = path
+        new = not path.exists()
+        self.file = open(path, "a", newline="")
+        self.writer = csv.DictWriter(self.file, fieldnames=fields)
+        if new:
+            self.writer.writeheader()
+
+    def write(self, row: dict) -> None:
+        self.writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+        self.file.flush()
+
+    def close(self) -> None:
+        self.file.close()
+
+
+def open_log(run_dir: Path, args: dict, fields: list[str], resume: bool) -> CsvLog:
+    """Writes the run's args.json and opens its train.csv: a resume appends to the curve, a new
+    run in the same directory starts a new one (train.log, the console's, is appended either way)."""
+    (run_dir / "args.json").write_text(json.dumps(args, indent=2))
+    csv_path = run_dir / "train.csv"
+    if not resume and csv_path.exists():
+        csv_path.unlink()
+    return CsvLog(csv_path, fields)
 
 
 def window_metrics(window) -> dict:

@@ -1,7 +1,8 @@
 """PPO training of the paper's selective-communication policy on murmur's simulator.
 
-One file, top to bottom (CleanRL style): hyper-parameters, environment (the Rust `murmur_sim`
-binding), rollout, GAE, PPO update, logging, checkpoints, curriculum.
+One file, top to bottom (CleanRL style): hyper-parameters, where a run starts (fresh, resumed,
+forked), checkpoints, environments (the Rust `murmur_sim` binding) and the curriculum, rollout,
+GAE, the PPO loss and update, logging, and the loop that calls them.
 
     python train.py --run-name small                 # ~/.cache/murmur/train/small/
     python train.py --run-name small --resume        # continue from its latest.pt
@@ -42,9 +43,7 @@ Design choices (also in models/<name>/MODEL.md):
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import os
 import random
 import shutil
@@ -60,60 +59,64 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import murmur_sim  # noqa: E402
-from network import FLAT_LEN, MAX_NEIGHBORS, SIZES, Net, param_count  # noqa: E402
+from network import FLAT_LEN, MAX_NEIGHBORS, MSG_DIM, OBS_LEN, SIZES, Net, param_count  # noqa: E402
 import runs  # noqa: E402
 from plot import write_curves  # noqa: E402
+from runs import flag  # noqa: E402
 
 
 # ---------------------------------------------------------------------------------------------
-# Hyper-parameters
+# Hyper-parameters (every field is a --flag; `python train.py --help` lists them)
 # ---------------------------------------------------------------------------------------------
 @dataclass
 class Args:
-    run_name: str = "small"
-    run_dir: str = ""  # default: ~/.cache/murmur/train/<run_name>
-    resume: bool = False  # hyper-parameters come from the checkpoint; flags given now override them
-    init_from: str = ""  # start a NEW run from this checkpoint (weights, optimiser, counters)
-    start_stage: int = -1  # with a fresh run or --init-from: begin at this curriculum stage (-1 = as is)
-    size: str = "small"  # network size: small | paper
-    seed: int = 1
-    threads: int = 1  # torch intra-op threads (2 is slower than 1 on the contended 2-core box)
+    run_name: str = flag("small", "name of the run: its directory is ~/.cache/murmur/train/<run-name>")
+    run_dir: str = flag("", "run directory instead of ~/.cache/murmur/train/<run-name>")
+    resume: bool = flag(False, "continue this run from its latest.pt; hyper-parameters come from the checkpoint, "
+                               "flags given now override them")
+    init_from: str = flag("", "start a NEW run from this checkpoint (weights, optimiser, counters)")
+    start_stage: int = flag(-1, "with a fresh run or --init-from: begin at this curriculum stage (-1 = as is)")
+    size: str = flag("small", f"network size: {' | '.join(SIZES)} (network.SIZES)")
+    seed: int = flag(1, "seed of the random generators and of the environments")
+    threads: int = flag(1, "torch intra-op threads (2 is slower than 1 on the contended 2-core box)")
     # curriculum: agents per stage, environments per stage, agent-step budget per stage
-    scenarios: str = "free,intersection,narrow,sparse"
-    stage_agents: str = "2,4,8"
-    stage_envs: str = "32,16,8"  # 64 rows (agents) per tick in every stage
-    stage_steps: str = "2e6,4e6,0"  # 0 = until total_steps
-    promote_sr: float = 0.9  # leave a stage early at this rolling SR ...
-    promote_min_frac: float = 0.25  # ... once this fraction of its budget is spent
-    total_steps: float = 5e7  # agent-steps over all stages
-    max_ticks: int = 500
+    scenarios: str = flag("free,intersection,narrow,sparse",
+                          "curriculum scenarios: environment e of a stage plays scenarios[e % count]")
+    stage_agents: str = flag("2,4,8", "agents per environment, one value per curriculum stage")
+    stage_envs: str = flag("32,16,8", "environments per stage (64 rows, i.e. agents, per tick in every stage)")
+    stage_steps: str = flag("2e6,4e6,0", "agent-step budget per stage (0 = until --total-steps)")
+    promote_sr: float = flag(0.9, "leave a stage early at this rolling SR ...")
+    promote_min_frac: float = flag(0.25, "... once this fraction of its budget is spent")
+    total_steps: float = flag(5e7, "agent-steps over all stages")
+    max_ticks: int = flag(500, "ticks after which an episode times out")
     # PPO
-    rollout: int = 64  # ticks per update (x 64 rows = 4096 agent-steps at most)
-    epochs: int = 4
-    minibatches: int = 4  # split over environments
-    lr: float = 3e-4
-    anneal_lr: bool = False
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    ent_coef: float = 0.01
-    link_ent_coef: float = 0.001
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    target_kl: float = 0.05  # stop the epochs of an update early beyond this KL (0 = never)
+    rollout: int = flag(64, "ticks per update (x 64 rows = 4096 agent-steps at most)")
+    epochs: int = flag(4, "passes over the rollout per update")
+    minibatches: int = flag(4, "minibatches per pass, split over environments")
+    lr: float = flag(3e-4, "Adam learning rate")
+    anneal_lr: bool = flag(False, "decay the learning rate linearly with agent-steps, to 5 % of --lr at --total-steps")
+    gamma: float = flag(0.99, "discount per tick")
+    gae_lambda: float = flag(0.95, "lambda of the generalised advantage estimate")
+    clip: float = flag(0.2, "PPO's clip of the probability ratio")
+    ent_coef: float = flag(0.01, "weight of the move's entropy bonus")
+    link_ent_coef: float = flag(0.001, "weight of the links' entropy bonus")
+    vf_coef: float = flag(0.5, "weight of the value loss")
+    max_grad_norm: float = flag(0.5, "clip of the gradient norm")
+    target_kl: float = flag(0.05, "stop the epochs of an update early beyond this KL (0 = never)")
     # bookkeeping
-    window: int = 200  # episodes in the rolling metrics
-    ckpt_every: int = 25  # updates
-    ckpt_minutes: float = 8.0  # ... and after the first update that ends this long after the last
-    keep_ckpts: int = 3
-    plot_every: int = 10
-    max_updates: int = 0  # stop after this many updates in total (0 = until total_steps)
-    smoke: bool = False
+    window: int = flag(200, "episodes in the rolling metrics (the log's SR, CR, ... and the promotion's SR)")
+    ckpt_every: int = flag(25, "checkpoint every this many updates ...")
+    ckpt_minutes: float = flag(8.0, "... and after the first update that ends this long after the last")
+    keep_ckpts: int = flag(3, "numbered checkpoints kept beside latest.pt")
+    plot_every: int = flag(10, "redraw train.png every this many updates")
+    max_updates: int = flag(0, "stop after this many updates in total (0 = until --total-steps)")
+    smoke: bool = flag(False, "tiny configuration for tests (SMOKE in train.py): a few updates of a few ticks")
     # mixed crowds and the warm start (a fine-tune of imitate.py's student)
-    groups: str = ""  # "AGENTS:scen+scen;...": one BatchEnv per group, all stepped every update (no curriculum)
-    kl_coef: float = 0.0  # weight of KL(warm start || policy) on the move, decaying linearly to 0 ...
-    kl_steps: float = 2e6  # ... over this many agent-steps from the start of this run
-    critic_warmup: int = 0  # updates at the start of this run that train only the critic
+    groups: str = flag("", '"AGENTS:scen+scen;...": one BatchEnv per group, all stepped every update '
+                           "(no curriculum)")
+    kl_coef: float = flag(0.0, "weight of KL(warm start || policy) on the move, decaying linearly to 0 ...")
+    kl_steps: float = flag(2e6, "... over this many agent-steps from the start of this run")
+    critic_warmup: int = flag(0, "updates at the start of this run that train only the critic")
 
 
 SMOKE = dict(
@@ -164,6 +167,79 @@ def curriculum_error(args: Args) -> str | None:
 
 
 # ---------------------------------------------------------------------------------------------
+# Where a run starts: fresh, resumed, or forked from another run's checkpoint
+# ---------------------------------------------------------------------------------------------
+def load_source(args: Args, given: dict, run_dir: Path) -> tuple[Args, Path | None, dict | None]:
+    """The checkpoint the run starts from (its own latest.pt with --resume, else --init-from's;
+    None for a fresh run), with the arguments it then runs with: a resume's are the checkpoint's
+    with the flags given now on top."""
+    if args.resume and args.init_from:
+        sys.exit("--resume and --init-from exclude each other: --resume continues this run, --init-from starts a new one")
+    source = run_dir / "latest.pt" if args.resume else Path(args.init_from).expanduser() if args.init_from else None
+    if args.init_from and not source.is_file():
+        sys.exit(f"--init-from: no checkpoint at {source}")
+    ck = torch.load(source, weights_only=False) if source is not None and source.exists() else None
+    if ck is not None:
+        if args.resume:
+            args = resumed_args(ck["args"], given)
+        if ck["args"]["size"] != args.size:
+            sys.exit(f"--resume/--init-from: checkpoint {source} has size {ck['args']['size']}, not {args.size}")
+    return args, source, ck
+
+
+def set_threads(n: int) -> None:
+    torch.set_num_threads(n)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # already set (main() called twice in one process, e.g. by tests)
+        pass
+
+
+def seed_all(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % 2**32)
+    torch.manual_seed(seed)
+
+
+def start_state(args: Args, run_dir: Path, net: Net, opt, source: Path | None, ck: dict | None):
+    """The run's counters and episode window, with `net` and `opt` loaded from the checkpoint if
+    there is one. A resume replays the checkpoint's random generators; a fork draws its own
+    samples, not a replay of its parent's; a fresh run seeds from --seed."""
+    st = dict(update=0, global_step=0, stage=0, stage_step=0, wall=0.0, episodes=0)
+    window = deque(maxlen=args.window)
+    if ck is None:
+        if args.resume:
+            print(f"--resume: no {run_dir / 'latest.pt'} yet, starting fresh")
+        seed_all(args.seed)
+    else:
+        net.load_state_dict(ck["net"])
+        opt.load_state_dict(ck["opt"])
+        for group in opt.param_groups:  # the learning rate of this run, not the parent's
+            group["lr"] = args.lr
+        st = ck["state"]
+        window.extend(ck["window"])
+        if args.resume:
+            torch.set_rng_state(ck["torch_rng"])
+            np.random.set_state(ck["np_rng"])
+            random.setstate(ck["py_rng"])
+        else:
+            seed_all(args.seed * 1_000_003 + st["update"])
+        print(f"{'resumed' if args.resume else 'initialised from'} {source} at update {st['update']}, "
+              f"{st['global_step']} agent-steps, stage {st['stage']}")
+        if args.init_from:
+            # A copy in this run's directory: the parent run rotates its numbered checkpoints
+            # away, and the lineage (plot.py --lineage, model cards) must still find it.
+            parent = run_dir / "parent.pt"
+            if source.resolve() != parent.resolve():
+                shutil.copyfile(source, parent)
+            st["parent"] = str(parent)
+    if not args.resume and args.start_stage >= 0:
+        st.update(stage=args.start_stage, stage_step=0)
+        window.clear()
+    return st, window
+
+
+# ---------------------------------------------------------------------------------------------
 # Checkpoints (atomic; latest.pt + the last `keep_ckpts` numbered ones)
 # ---------------------------------------------------------------------------------------------
 def save_checkpoint(run_dir: Path, state: dict, keep: int) -> Path:
@@ -178,6 +254,16 @@ def save_checkpoint(run_dir: Path, state: dict, keep: int) -> Path:
     return path
 
 
+def save_run(run_dir: Path, net: Net, opt, st: dict, window, args: dict, size: str, keep: int) -> Path:
+    """A checkpoint of everything a resume continues from (weights, optimiser moments, counters,
+    episode window, arguments, every random generator), in the format export.py and
+    `--init-from` read; imitate.py writes the same."""
+    state = dict(net=net.state_dict(), opt=opt.state_dict(), state=dict(st), window=list(window), args=args,
+                 size=SIZES[size].to_dict(), torch_rng=torch.get_rng_state(), np_rng=np.random.get_state(),
+                 py_rng=random.getstate())
+    return save_checkpoint(run_dir, state, keep)
+
+
 CSV_FIELDS = [
     "update", "agent_steps", "wall_s", "stage", "agents", "episodes", "ep_return", "sr", "cr", "tr",
     "ncr", "path_ratio", "pg_loss", "v_loss", "entropy", "link_entropy", "link_rate", "approx_kl",
@@ -186,52 +272,144 @@ CSV_FIELDS = [
 
 
 # ---------------------------------------------------------------------------------------------
-# Rollout, GAE and the PPO loss, for one group (one BatchEnv) at a time
+# Environments: the curriculum's stages, or fixed groups of several agent counts
 # ---------------------------------------------------------------------------------------------
-def new_group(env, T: int) -> dict:
-    """A BatchEnv and what its rollouts carry over: the observation, the features of the tick
-    before the next rollout (X[0]) and the previous tick's messages."""
+@dataclass(frozen=True)
+class Curriculum:
+    """The stages of the flags (agents, environments and agent-step budget per stage), or the
+    fixed --groups that replace them."""
+
+    agents: list[int]
+    envs: list[int]
+    budget: list[float]
+    scenarios: list[str]
+    fixed: list[tuple[int, list[str]]]
+
+    @classmethod
+    def of(cls, args: Args) -> Curriculum:
+        fixed = runs.parse_groups(args.groups) if args.groups else []
+        return cls(agents=[int(x) for x in args.stage_agents.split(",")], envs=[int(x) for x in args.stage_envs.split(",")],
+                   budget=floats(args.stage_steps), scenarios=args.scenarios.split(","), fixed=fixed)
+
+
+def batch_envs(groups: list[tuple[int, list[str]]], seed: int, update: int, max_ticks: int) -> list:
+    """One BatchEnv per (agents, scenarios) group, one environment per scenario. The seeds lie
+    far above the evaluation's 0..9 and the model selection's 100..104, and are new on every
+    resume or fork (they depend on the update)."""
+    base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
+    return [murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=base + 100_000 * k, max_ticks=max_ticks)
+            for k, (a, scen) in enumerate(groups)]
+
+
+def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> list[dict]:
+    """The groups the next update steps: every --groups entry (made once), else the current
+    stage's one BatchEnv, made anew when the stage changes the agent count."""
+    s = st["stage"]
+    if cur.fixed and not groups:
+        groups = [new_group(env) for env in batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks)]
+        print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
+    elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
+        seed = (args.seed * 1_000_003 + st["update"] * 10_007 + s * 7) % (2**62)
+        env = murmur_sim.BatchEnv(cur.scenarios, n_envs=cur.envs[s], agents=cur.agents[s], seed=seed,
+                                  max_ticks=args.max_ticks)
+        groups = [new_group(env)]
+        print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
+              f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")
+    return groups
+
+
+def advance_stage(args: Args, cur: Curriculum, st: dict, window, sr: float) -> None:
+    """Moves to the next stage after the stage's agent-step budget, or earlier once the rolling
+    SR of a full enough window reaches --promote-sr with a share of the budget spent."""
+    s = st["stage"]
+    budget = cur.budget[s]
+    last_stage = bool(cur.fixed) or s == len(cur.agents) - 1
+    full = len(window) >= min(args.window, 50)
+    if not last_stage and ((budget and st["stage_step"] >= budget) or
+                           (full and sr >= args.promote_sr and st["stage_step"] >= args.promote_min_frac * budget)):
+        st["stage"] += 1
+        st["stage_step"] = 0
+        window.clear()
+        print(f"curriculum: stage {s} -> {st['stage']} after {st['global_step']:,} agent-steps (SR {sr:.2f})")
+
+
+# ---------------------------------------------------------------------------------------------
+# Rollout, GAE and the PPO loss, for one group (one BatchEnv) at a time. The rollout helpers
+# are imitate.py's too.
+# ---------------------------------------------------------------------------------------------
+def new_group(env) -> dict:
+    """A BatchEnv and what one rollout hands the next: the observation, the features of the
+    tick before (its messages are what the next rollout's first tick hears) and those messages."""
     obs = env.reset()
-    X = torch.zeros(T + 1, env.n_rows, FLAT_LEN)
-    X[0] = torch.from_numpy(obs["features"])
-    return dict(env=env, obs=obs, X=X, prev_msg=torch.zeros(env.n_rows, 32))
+    return dict(env=env, obs=obs, last_x=torch.from_numpy(obs["features"]), prev_msg=torch.zeros(env.n_rows, MSG_DIM))
+
+
+def tick_buffers(g: dict, T: int) -> dict:
+    """The observations a rollout of T ticks of group g stores: features X [T + 1, N, FLAT_LEN]
+    (X[0] = the tick before), neighbour rows, whether a row has a previous tick in its
+    episode (else it hears no message), and the active rows."""
+    N = g["env"].n_rows
+    X = torch.zeros(T + 1, N, FLAT_LEN)
+    X[0] = g["last_x"]
+    return dict(X=X, NB=torch.full((T, N, MAX_NEIGHBORS), -1, dtype=torch.long),
+                PREV_OK=torch.zeros(T, N, dtype=torch.bool), ACTIVE=torch.zeros(T, N, dtype=torch.bool))
+
+
+def record_tick(B: dict, t: int, obs: dict):
+    """Stores the observation of tick t in the buffers B; returns the features, neighbour rows,
+    active rows, rows with a previous tick, and k = the neighbour slots in use (at least 1)."""
+    flat = torch.from_numpy(obs["features"])
+    nb = torch.from_numpy(obs["nbr_rows"])
+    B["X"][t + 1], B["NB"][t] = flat, nb
+    B["PREV_OK"][t] = torch.from_numpy(obs["tick"] > 0)
+    B["ACTIVE"][t] = torch.from_numpy(obs["status"] == 0)
+    return flat, nb, B["ACTIVE"][t], B["PREV_OK"][t], max(1, int(obs["nbr_count"].max()))
+
+
+def neighbour_messages(prev_msg: torch.Tensor, nb: torch.Tensor, prev_ok: torch.Tensor, k: int):
+    """The previous tick's message of the neighbour in each of the first k slots [N, k, MSG_DIM],
+    and which slots have one (a neighbour there, and a previous tick in the row's episode)."""
+    nbk = nb[:, :k]
+    return prev_msg[nbk.clamp(min=0)], (nbk >= 0) & prev_ok[:, None]
+
+
+def encode_window(net: Net, X: torch.Tensor, k: int):
+    """One encoder pass over the features X [T + 1, n, FLAT_LEN] of T ticks and the tick before:
+    the encodings [T*n, E], link logits [T*n, k, 2], neighbour rows [T*n, k, OBS_LEN] and masks
+    [T*n, k] of the T ticks, and the messages [T, n, MSG_DIM] that each of them hears (those of
+    the tick before it). One pass, so that the loss reaches the senders' message head."""
+    T, n = X.shape[0] - 1, X.shape[1]
+    enc, msg, link_logits, nbr, mask = net.encode(X.reshape(-1, FLAT_LEN), k, skip_empty=True)
+    E = enc.shape[1]
+    return (enc.reshape(T + 1, n, E)[1:].reshape(T * n, E), msg.reshape(T + 1, n, MSG_DIM)[:-1],
+            link_logits.reshape(T + 1, n, k, 2)[1:].reshape(T * n, k, 2),
+            nbr.reshape(T + 1, n, k, OBS_LEN)[1:].reshape(T * n, k, OBS_LEN), mask.reshape(T + 1, n, k)[1:].reshape(T * n, k))
 
 
 def rollout(net: Net, g: dict, T: int) -> dict:
     """T ticks of group g with the stochastic policy (moves and links sampled)."""
     env, obs, N = g["env"], g["obs"], g["env"].n_rows
-    X = g["X"]
-    R = dict(NB=torch.full((T, N, MAX_NEIGHBORS), -1, dtype=torch.long), PREV_OK=torch.zeros(T, N, dtype=torch.bool),
-             ACTIVE=torch.zeros(T, N, dtype=torch.bool), ACT=torch.zeros(T, N, dtype=torch.long),
+    R = dict(tick_buffers(g, T), ACT=torch.zeros(T, N, dtype=torch.long),
              LINKS=torch.zeros(T, N, MAX_NEIGHBORS, dtype=torch.bool), LOGP=torch.zeros(T, N), VAL=torch.zeros(T, N),
              REW=torch.zeros(T, N), DONE=torch.zeros(T, N, dtype=torch.bool), TRUNC=torch.zeros(T, N, dtype=torch.bool),
              KMAX=torch.zeros(T, dtype=torch.long))
     finished, links_sent, links_possible = [], 0, 0
     prev_msg = g["prev_msg"]
     for t in range(T):
-        flat = torch.from_numpy(obs["features"])
-        X[t + 1] = flat
-        nb = torch.from_numpy(obs["nbr_rows"])
-        R["NB"][t] = nb
-        R["PREV_OK"][t] = torch.from_numpy(obs["tick"] > 0)
-        active = torch.from_numpy(obs["status"] == 0)
-        R["ACTIVE"][t] = active
-        k = max(1, int(obs["nbr_count"].max()))
+        flat, nb, active, prev_ok, k = record_tick(R, t, obs)
         R["KMAX"][t] = k
         with torch.no_grad():
             enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
             lp = F.log_softmax(link_logits, dim=-1)  # [N, k, 2]
             valid = (mask > 0) & active[:, None]
             links = (torch.rand(N, k) < lp[..., 1].exp()) & valid
-            nbk = nb[:, :k]
-            base = (nbk >= 0) & R["PREV_OK"][t][:, None]
-            m_nb = prev_msg[nbk.clamp(min=0)]
-            logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
+            m_nb, heard = neighbour_messages(prev_msg, nb, prev_ok, k)
+            logits = net.actor_logits(enc, nbr, m_nb, (links & heard).float())
             dist = torch.distributions.Categorical(logits=logits)
             a = dist.sample()
             link_lp = torch.where(links, lp[..., 1], lp[..., 0]) * valid
             R["LOGP"][t] = dist.log_prob(a) + link_lp.sum(1)
-            R["VAL"][t] = net.value(enc, nbr, m_nb, base.float())
+            R["VAL"][t] = net.value(enc, nbr, m_nb, heard.float())
         prev_msg = msg
         R["ACT"][t] = a
         R["LINKS"][t, :, :k] = links
@@ -244,15 +422,15 @@ def rollout(net: Net, g: dict, T: int) -> dict:
         R["TRUNC"][t] = torch.from_numpy(obs["done"] & (obs["outcome"] == 3))
         finished += env.pop_episodes()
     # bootstrap value of the observation after the last tick
-    flat = torch.from_numpy(obs["features"])
     nb = torch.from_numpy(obs["nbr_rows"])
     k = max(1, int(obs["nbr_count"].max()))
     with torch.no_grad():
-        enc, _, _, nbr, _ = net.encode(flat, k, skip_empty=True)
-        base = (nb[:, :k] >= 0) & torch.from_numpy(obs["tick"] > 0)[:, None]
-        R["next_value"] = net.value(enc, nbr, prev_msg[nb[:, :k].clamp(min=0)], base.float())
-    g["obs"], g["prev_msg"] = obs, prev_msg
-    R.update(X=X, n_envs=env.n_envs, agents=env.agents, finished=finished, links_sent=links_sent,
+        enc, _, _, nbr, _ = net.encode(torch.from_numpy(obs["features"]), k, skip_empty=True)
+        m_nb, heard = neighbour_messages(prev_msg, nb, torch.from_numpy(obs["tick"] > 0), k)
+        R["next_value"] = net.value(enc, nbr, m_nb, heard.float())
+    # the last tick's features are the "tick before" of the next rollout
+    g["obs"], g["prev_msg"], g["last_x"] = obs, prev_msg, R["X"][T].clone()
+    R.update(n_envs=env.n_envs, agents=env.agents, finished=finished, links_sent=links_sent,
              links_possible=links_possible)
     return R
 
@@ -286,17 +464,11 @@ def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, ref_net, kl_coef
     lut = torch.full((N,), -1, dtype=torch.long)
     lut[rows] = torch.arange(n)
     k = int(R["KMAX"].max())
-    enc, msg, link_logits, nbr, mask = net.encode(X[:, rows].reshape(-1, FLAT_LEN), k, skip_empty=True)
-    E = enc.shape[1]
-    enc = enc.reshape(T + 1, n, E)[1:].reshape(T * n, E)
-    prev = msg.reshape(T + 1, n, 32)[:-1]  # messages of tick t-1 for ticks 0..T-1
-    link_logits = link_logits.reshape(T + 1, n, k, 2)[1:].reshape(T * n, k, 2)
-    nbr = nbr.reshape(T + 1, n, k, 7)[1:].reshape(T * n, k, 7)
-    mask = mask.reshape(T + 1, n, k)[1:].reshape(T * n, k)
+    enc, prev, link_logits, nbr, mask = encode_window(net, X[:, rows], k)
     nbk = R["NB"][:, rows, :k]  # [T, n, k] rows of the group
     local = torch.where(nbk >= 0, lut[nbk.clamp(min=0)], torch.zeros_like(nbk))
     tix = torch.arange(T)[:, None, None].expand_as(local)
-    m_nb = prev[tix, local].reshape(T * n, k, 32)
+    m_nb = prev[tix, local].reshape(T * n, k, MSG_DIM)
     base = ((nbk >= 0) & R["PREV_OK"][:, rows, None]).reshape(T * n, k)
     links = R["LINKS"][:, rows, :k].reshape(T * n, k)
     act = R["ACTIVE"][:, rows].reshape(-1)
@@ -345,102 +517,101 @@ def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, ref_net, kl_coef
                 ref_kl=ref_kl.item())
 
 
+def schedule(args: Args, st: dict, opt) -> tuple[float, bool]:
+    """This update's learning rate (set in `opt`, with --anneal-lr), KL weight and whether it
+    is in the critic warm-up. The KL decay and the warm-up count from the first update of this
+    run (recorded in the state, so a resume goes on where it stopped)."""
+    if args.anneal_lr:
+        opt.param_groups[0]["lr"] = args.lr * max(0.05, 1.0 - st["global_step"] / args.total_steps)
+    kl_coef = args.kl_coef * max(0.0, 1.0 - (st["global_step"] - st.setdefault("kl_from", st["global_step"]))
+                                 / max(1.0, args.kl_steps))
+    warmup = st["update"] - st.setdefault("ppo_from", st["update"]) < args.critic_warmup
+    return kl_coef, warmup
+
+
+def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, ref_net, kl_coef: float,
+               warmup: bool) -> dict:
+    """`epochs` passes over minibatches of whole environments of one group over the whole
+    rollout (the messages of t-1 are recomputed inside the minibatch), in random order across
+    groups; stops early past --target-kl. Returns each loss term of every minibatch."""
+    stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[], ref_kl=[])
+    step_opt = critic_opt if warmup else opt
+    for _ in range(args.epochs):
+        batches = []
+        for gi, r in enumerate(rolls):
+            n_envs = r["n_envs"]
+            mb_envs = max(1, n_envs // args.minibatches)
+            perm = torch.randperm(n_envs)
+            batches += [(gi, perm[i:i + mb_envs]) for i in range(0, n_envs, mb_envs)]
+        random.shuffle(batches)
+        for gi, envs in batches:
+            out = ppo_loss(net, rolls[gi], envs, args, ref_net, kl_coef, warmup)
+            step_opt.zero_grad()
+            out["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
+            step_opt.step()
+            for key in stats:
+                stats[key].append(out[key])
+            if args.target_kl and out["kl"] > args.target_kl and not warmup:
+                return stats
+    return stats
+
+
+# ---------------------------------------------------------------------------------------------
+# Logging
+# ---------------------------------------------------------------------------------------------
+def log_update(log: runs.CsvLog, st: dict, window, rolls: list[dict], stats: dict, t_roll: float, t_upd: float,
+               t_start: float, lr: float, kl_coef: float) -> dict:
+    """Counts the update into the run's state and episode window, writes its CSV row and prints
+    its line; returns the rolling metrics."""
+    active = torch.cat([r["ACTIVE"].reshape(-1) for r in rolls])
+    finished = [e for r in rolls for e in r["finished"]]
+    steps = int(active.sum())
+    st["update"] += 1
+    st["global_step"] += steps
+    st["stage_step"] += steps
+    st["episodes"] += len(finished)
+    st["wall"] = time.time() - t_start
+    window.extend(finished)
+    wm = runs.window_metrics(window)
+    y = torch.cat([r["ret"].reshape(-1) for r in rolls])[active]
+    yhat = torch.cat([r["VAL"].reshape(-1) for r in rolls])[active]
+    ev = float(1 - (y - yhat).var() / y.var()) if y.numel() > 1 and y.var() > 0 else float("nan")
+    sps = steps / (t_roll + t_upd)
+    s, A = st["stage"], max(r["agents"] for r in rolls)
+    links_rate = sum(r["links_sent"] for r in rolls) / max(1, sum(r["links_possible"] for r in rolls))
+    row = dict(update=st["update"], agent_steps=st["global_step"], wall_s=round(st["wall"], 1), stage=s, agents=A,
+               episodes=st["episodes"], ep_return=wm["ep_return"], sr=wm["sr"], cr=wm["cr"], tr=wm["tr"],
+               ncr=wm["ncr"], path_ratio=wm["path_ratio"],
+               pg_loss=np.mean(stats["pg"]), v_loss=np.mean(stats["v"]), entropy=np.mean(stats["ent"]),
+               link_entropy=np.mean(stats["lent"]), link_rate=links_rate,
+               approx_kl=np.mean(stats["kl"]), clipfrac=np.mean(stats["cf"]), explained_var=ev, sps=sps,
+               lr=lr, ref_kl=np.mean(stats["ref_kl"]), kl_coef=kl_coef)
+    log.write(row)
+    print(f"upd {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:7.1f} min | stage {s} ({A} ag) "
+          f"| ret {wm['ep_return']:+.3f} SR {wm['sr']:.2f} CR {wm['cr']:.2f} TR {wm['tr']:.2f} NCR {wm['ncr']:.2f} "
+          f"| pg {row['pg_loss']:+.4f} v {row['v_loss']:.4f} ent {row['entropy']:.2f} kl {row['approx_kl']:.4f} "
+          f"| {sps:,.0f} sps (roll {t_roll:.1f}s upd {t_upd:.1f}s)", flush=True)
+    return wm
+
+
+# ---------------------------------------------------------------------------------------------
+# The training loop
+# ---------------------------------------------------------------------------------------------
 def main(argv=None):
     args, given = parse_args(argv)
     run_dir = runs.run_dir(args.run_name, args.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    if args.resume and args.init_from:
-        sys.exit("--resume and --init-from exclude each other: --resume continues this run, --init-from starts a new one")
-    source = run_dir / "latest.pt" if args.resume else Path(args.init_from).expanduser() if args.init_from else None
-    if args.init_from and not source.is_file():
-        sys.exit(f"--init-from: no checkpoint at {source}")
-    ck = torch.load(source, weights_only=False) if source is not None and source.exists() else None
-    if ck is not None:
-        if args.resume:
-            args = resumed_args(ck["args"], given)
-        if ck["args"]["size"] != args.size:
-            sys.exit(f"--resume/--init-from: checkpoint {source} has size {ck['args']['size']}, not {args.size}")
-    torch.set_num_threads(args.threads)
-    try:
-        torch.set_num_interop_threads(1)
-    except RuntimeError:  # already set (main() called twice in one process, e.g. by tests)
-        pass
-
-    fixed_groups = runs.parse_groups(args.groups) if args.groups else []
-    stage_agents = [int(x) for x in args.stage_agents.split(",")]
-    stage_envs = [int(x) for x in args.stage_envs.split(",")]
-    stage_budget = floats(args.stage_steps)
-    scenarios = args.scenarios.split(",")
+    args, source, ck = load_source(args, given, run_dir)
+    set_threads(args.threads)
+    cur = Curriculum.of(args)
     if err := curriculum_error(args):
         sys.exit(f"train.py: {err}")
-
-    # ---- network, optimiser, state (fresh or resumed) ----------------------------------------
     net = Net(SIZES[args.size])
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
-    st = dict(update=0, global_step=0, stage=0, stage_step=0, wall=0.0, episodes=0)
-    window = deque(maxlen=args.window)
-    if ck is not None:
-        net.load_state_dict(ck["net"])
-        opt.load_state_dict(ck["opt"])
-        for group in opt.param_groups:  # the learning rate of this run, not the parent's
-            group["lr"] = args.lr
-        st = ck["state"]
-        window.extend(ck["window"])
-        if args.resume:
-            torch.set_rng_state(ck["torch_rng"])
-            np.random.set_state(ck["np_rng"])
-            random.setstate(ck["py_rng"])
-        else:  # a fork draws its own samples, not a replay of its parent's
-            fork_seed = args.seed * 1_000_003 + st["update"]
-            random.seed(fork_seed)
-            np.random.seed(fork_seed % 2**32)
-            torch.manual_seed(fork_seed)
-        print(f"{'resumed' if args.resume else 'initialised from'} {source} at update {st['update']}, "
-              f"{st['global_step']} agent-steps, stage {st['stage']}")
-        if args.init_from:
-            # A copy in this run's directory: the parent run rotates its numbered checkpoints
-            # away, and the lineage (plot.py --lineage, model cards) must still find it.
-            parent = run_dir / "parent.pt"
-            if source.resolve() != parent.resolve():
-                shutil.copyfile(source, parent)
-            st["parent"] = str(parent)
-    else:
-        if args.resume:
-            print(f"--resume: no {run_dir / 'latest.pt'} yet, starting fresh")
-        random.seed(args.seed)
-        np.random.seed(args.seed)
-        torch.manual_seed(args.seed)
-    if not args.resume:
-        if (run_dir / "train.csv").exists():  # a new run replaces the old curve (train.log is appended)
-            (run_dir / "train.csv").unlink()
-        if args.start_stage >= 0:
-            st.update(stage=args.start_stage, stage_step=0)
-            window.clear()
-    (run_dir / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2))
-    csv_path = run_dir / "train.csv"
-    new_csv = not csv_path.exists()
-    csv_file = open(csv_path, "a", newline="")
-    writer = csv.DictWriter(csv_file, fieldnames=CSV_FIELDS)
-    if new_csv:
-        writer.writeheader()
+    st, window = start_state(args, run_dir, net, opt, source, ck)
+    log = runs.open_log(run_dir, dataclasses.asdict(args), CSV_FIELDS, args.resume)
     print(f"run dir {run_dir}; net {args.size} {SIZES[args.size]} ({param_count(net)} parameters); threads {args.threads}")
-
-    def make_env(stage: int):
-        seed = (args.seed * 1_000_003 + st["update"] * 10_007 + stage * 7) % (2**62)
-        return murmur_sim.BatchEnv(scenarios, n_envs=stage_envs[stage], agents=stage_agents[stage], seed=seed,
-                                   max_ticks=args.max_ticks)
-
-    def checkpoint():
-        state = dict(net=net.state_dict(), opt=opt.state_dict(), state=dict(st), window=list(window),
-                     args=dataclasses.asdict(args), size=SIZES[args.size].to_dict(),
-                     torch_rng=torch.get_rng_state(), np_rng=np.random.get_state(), py_rng=random.getstate())
-        return save_checkpoint(run_dir, state, args.keep_ckpts)
-
-    T = args.rollout
-    t_start = time.time() - st["wall"]
-    last_ckpt, last_ckpt_update = time.time(), st["update"]
-    updates_this_run = 0
-    groups: list[dict] = []  # one per BatchEnv: the curriculum's stage, or every --groups entry
     # During the critic warm-up only the critic's layers step (a fresh optimiser: the shared
     # one's moments would move the policy even with zero gradients).
     critic_opt = torch.optim.Adam(net.critic.parameters(), lr=args.lr, eps=1e-5)
@@ -451,121 +622,34 @@ def main(argv=None):
         ref_net.load_state_dict(net.state_dict())
         ref_net.requires_grad_(False)
 
-    # SIGTERM / Ctrl-C: finish the update in flight, write the checkpoint, exit 0 (a second
-    # signal aborts at once). A stopped session loses nothing of a background run.
-    stopping, restore_signals = runs.stop_on_signals("update")
-    while True:
-        # ---- curriculum (or the fixed groups) ------------------------------------------------
-        if stopping:
-            break
-        if args.max_updates and st["update"] >= args.max_updates:
-            break
-        if st["global_step"] >= args.total_steps:
-            break
-        s = st["stage"]
-        if fixed_groups and not groups:
-            base = (args.seed * 1_000_003 + st["update"] * 10_007) % (2**40)
-            groups = [new_group(murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=10_000_000 + base + 100_000 * k,
-                                                    max_ticks=args.max_ticks), T)
-                      for k, (a, scen) in enumerate(fixed_groups)]
-            print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
-        elif not fixed_groups and (not groups or groups[0]["env"].agents != stage_agents[s]):
-            groups = [new_group(make_env(s), T)]
-            env = groups[0]["env"]
-            print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
-                  f"scenarios {env.env_scenarios[:len(scenarios)]}")
-        if args.anneal_lr:
-            opt.param_groups[0]["lr"] = args.lr * max(0.05, 1.0 - st["global_step"] / args.total_steps)
-        kl_coef = args.kl_coef * max(0.0, 1.0 - (st["global_step"] - st.setdefault("kl_from", st["global_step"]))
-                                     / max(1.0, args.kl_steps))
+    def checkpoint() -> Path:
+        return save_run(run_dir, net, opt, st, window, dataclasses.asdict(args), args.size, args.keep_ckpts)
 
-        # ---- rollout and GAE, group by group -------------------------------------------------
+    def plot() -> None:
+        write_curves(str(log.path), str(run_dir / "train.png"), f"{args.run_name} ({args.size})")
+
+    t_start = time.time() - st["wall"]
+    last_ckpt, last_ckpt_update = time.time(), st["update"]
+    updates_this_run = 0
+    groups: list[dict] = []  # one per BatchEnv: the curriculum's stage, or every --groups entry
+    stopping, restore_signals = runs.stop_on_signals("update")
+    while not stopping and not (args.max_updates and st["update"] >= args.max_updates) \
+            and st["global_step"] < args.total_steps:
+        groups = env_groups(args, cur, st, groups)
+        kl_coef, warmup = schedule(args, st, opt)
         t_roll = time.time()
-        rolls = [rollout(net, g, T) for g in groups]
+        rolls = [rollout(net, g, args.rollout) for g in groups]
         for r in rolls:
             r["adv"], r["ret"] = gae(r, args.gamma, args.gae_lambda)
         t_roll = time.time() - t_roll
-        finished = [e for r in rolls for e in r["finished"]]
-        links_sent = sum(r["links_sent"] for r in rolls)
-        links_possible = sum(r["links_possible"] for r in rolls)
-
-        # ---- PPO update (minibatches = whole environments of one group over the whole rollout)
         t_upd = time.time()
-        stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[], ref_kl=[])
-        warmup = st["update"] - st.setdefault("ppo_from", st["update"]) < args.critic_warmup
-        stop = False
-        for epoch in range(args.epochs):
-            batches = []
-            for gi, r in enumerate(rolls):
-                n_envs = r["n_envs"]
-                mb_envs = max(1, n_envs // args.minibatches)
-                perm = torch.randperm(n_envs)
-                batches += [(gi, perm[i:i + mb_envs]) for i in range(0, n_envs, mb_envs)]
-            random.shuffle(batches)
-            for gi, envs in batches:
-                out = ppo_loss(net, rolls[gi], envs, args, ref_net, kl_coef, warmup)
-                step_opt = critic_opt if warmup else opt
-                step_opt.zero_grad()
-                out["loss"].backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
-                step_opt.step()
-                for key in stats:
-                    stats[key].append(out[key])
-                if args.target_kl and out["kl"] > args.target_kl and not warmup:
-                    stop = True
-                    break
-            if stop:
-                break
+        stats = ppo_update(net, opt, critic_opt, rolls, args, ref_net, kl_coef, warmup)
         t_upd = time.time() - t_upd
-        for g, r in zip(groups, rolls):
-            g["X"][0] = r["X"][T]  # the last observation becomes the "previous tick" of the next rollout
-        A = max(g["env"].agents for g in groups)
-        ACTIVE = torch.cat([r["ACTIVE"].reshape(-1) for r in rolls])
-        RET = torch.cat([r["ret"].reshape(-1) for r in rolls])
-        VAL = torch.cat([r["VAL"].reshape(-1) for r in rolls])
-
-        # ---- bookkeeping, logging ------------------------------------------------------------
-        steps = int(ACTIVE.sum())
-        st["update"] += 1
-        st["global_step"] += steps
-        st["stage_step"] += steps
-        st["episodes"] += len(finished)
-        st["wall"] = time.time() - t_start
+        wm = log_update(log, st, window, rolls, stats, t_roll, t_upd, t_start, opt.param_groups[0]["lr"], kl_coef)
         updates_this_run += 1
-        window.extend(finished)
-        wm = runs.window_metrics(window)
-        sr, cr, tr, ncr = wm["sr"], wm["cr"], wm["tr"], wm["ncr"]
-        ret = wm["ep_return"]
-        y, yhat = RET[ACTIVE], VAL[ACTIVE]
-        ev = float(1 - (y - yhat).var() / y.var()) if y.numel() > 1 and y.var() > 0 else float("nan")
-        sps = steps / (t_roll + t_upd)
-        row = dict(update=st["update"], agent_steps=st["global_step"], wall_s=round(st["wall"], 1), stage=s, agents=A,
-                   episodes=st["episodes"], ep_return=ret, sr=sr, cr=cr, tr=tr, ncr=ncr,
-                   path_ratio=wm["path_ratio"],
-                   pg_loss=np.mean(stats["pg"]), v_loss=np.mean(stats["v"]), entropy=np.mean(stats["ent"]),
-                   link_entropy=np.mean(stats["lent"]), link_rate=links_sent / max(1, links_possible),
-                   approx_kl=np.mean(stats["kl"]), clipfrac=np.mean(stats["cf"]), explained_var=ev, sps=sps,
-                   lr=opt.param_groups[0]["lr"], ref_kl=np.mean(stats["ref_kl"]), kl_coef=kl_coef)
-        writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
-        csv_file.flush()
-        print(f"upd {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:7.1f} min | stage {s} ({A} ag) "
-              f"| ret {ret:+.3f} SR {sr:.2f} CR {cr:.2f} TR {tr:.2f} NCR {ncr:.2f} | pg {row['pg_loss']:+.4f} "
-              f"v {row['v_loss']:.4f} ent {row['entropy']:.2f} kl {row['approx_kl']:.4f} | {sps:,.0f} sps "
-              f"(roll {t_roll:.1f}s upd {t_upd:.1f}s)", flush=True)
-
-        # ---- curriculum: advance the stage --------------------------------------------------
-        budget = stage_budget[s]
-        last_stage = bool(fixed_groups) or s == len(stage_agents) - 1
-        full = len(window) >= min(args.window, 50)
-        if not last_stage and ((budget and st["stage_step"] >= budget) or
-                               (full and sr >= args.promote_sr and st["stage_step"] >= args.promote_min_frac * budget)):
-            st["stage"] += 1
-            st["stage_step"] = 0
-            window.clear()
-            print(f"curriculum: stage {s} -> {st['stage']} after {st['global_step']:,} agent-steps (SR {sr:.2f})")
-
+        advance_stage(args, cur, st, window, wm["sr"])
         if st["update"] % args.plot_every == 0:
-            write_curves(str(csv_path), str(run_dir / "train.png"), f"{args.run_name} ({args.size})")
+            plot()
         if st["update"] % args.ckpt_every == 0 or time.time() - last_ckpt >= 60 * args.ckpt_minutes:
             path = checkpoint()
             last_ckpt, last_ckpt_update = time.time(), st["update"]
@@ -573,10 +657,10 @@ def main(argv=None):
 
     restore_signals()
     if updates_this_run:
-        write_curves(str(csv_path), str(run_dir / "train.png"), f"{args.run_name} ({args.size})")
+        plot()
         if last_ckpt_update != st["update"]:
             print(f"checkpoint {checkpoint()}")
-    csv_file.close()
+    log.close()
     print(f"done: {st['update']} updates, {st['global_step']:,} agent-steps, {st['wall'] / 60:.1f} min; run dir {run_dir}")
 
 

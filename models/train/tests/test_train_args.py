@@ -1,8 +1,12 @@
-"""train.py's argument handling: a resume keeps the checkpoint's hyper-parameters unless a flag
-overrides them (it once silently fell back to the defaults), and bookkeeping flags never carry over."""
+"""train.py's and imitate.py's argument handling: every flag has help; a resume keeps the
+checkpoint's hyper-parameters unless a flag overrides them (it once silently fell back to the
+defaults), and bookkeeping flags never carry over."""
 
 import dataclasses
 
+import pytest
+
+import imitate
 import train
 
 
@@ -73,3 +77,14 @@ def test_stages_before_the_start_stage_are_not_checked():
 def test_smoke_and_default_curricula_are_valid():
     assert train.curriculum_error(train.Args()) is None
     assert train.curriculum_error(dataclasses.replace(train.Args(), **train.SMOKE)) is None
+
+
+@pytest.mark.parametrize("module", [train, imitate])
+def test_help_explains_every_flag(module, capsys):
+    with pytest.raises(SystemExit):
+        module.parse_args(["--help"])
+    out = "".join(capsys.readouterr().out.split())  # argparse wraps lines (also at hyphens)
+    for f in dataclasses.fields(module.Args):
+        assert f.metadata.get("help"), f"{module.__name__}.Args.{f.name} has no help"
+        assert "--" + f.name.replace("_", "-") in out
+        assert "".join(f.metadata["help"].split()) + "(default:" in out, f.name
