@@ -1,127 +1,32 @@
-"""Training curves as a PNG with nothing but numpy and zlib (matplotlib is not in the venv).
+"""Training curves as a PNG (matplotlib, Agg backend: no display needed).
 
 `write_curves(csv_path, png_path)` (or a list of CSVs, parent runs first: `python plot.py OUT.png
 PARENT.csv FORK.csv`, or `python plot.py OUT.png --lineage CKPT` to find them from a checkpoint)
-draws one panel per metric group against agent-steps:
-episode return; SR / CR / TR; NCR and link rate; policy / value loss. Each panel has a frame,
-the min and max of its y range and the x range written in a 3×5 pixel font, and a legend of
-coloured names.
+draws one panel per metric group against agent-steps: episode return; SR / CR / TR; NCR and link
+rate; the losses (PPO's policy and value loss, imitate.py's cross-entropy). A metric that none of
+the CSVs has is left out, so a PPO run, a DAgger run and a lineage of both each get the lines
+they have.
 """
 
 from __future__ import annotations
 
 import csv
 import math
-import struct
 import sys
-import zlib
 from pathlib import Path
 
-import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 import runs  # beside this file, on sys.path whether plot.py is run or imported
 
-# 3×5 glyphs, rows top to bottom, 3 bits per row (MSB = left).
-_FONT = {
-    "0": [7, 5, 5, 5, 7], "1": [2, 6, 2, 2, 7], "2": [7, 1, 7, 4, 7], "3": [7, 1, 7, 1, 7],
-    "4": [5, 5, 7, 1, 1], "5": [7, 4, 7, 1, 7], "6": [7, 4, 7, 5, 7], "7": [7, 1, 1, 1, 1],
-    "8": [7, 5, 7, 5, 7], "9": [7, 5, 7, 1, 7], ".": [0, 0, 0, 0, 2], "-": [0, 0, 7, 0, 0],
-    "+": [0, 2, 7, 2, 0], "e": [0, 7, 7, 4, 7], " ": [0, 0, 0, 0, 0], "/": [1, 1, 2, 4, 4],
-    "_": [0, 0, 0, 0, 7], ":": [0, 2, 0, 2, 0], "(": [1, 2, 2, 2, 1], ")": [4, 2, 2, 2, 4],
-    "A": [2, 5, 7, 5, 5], "B": [6, 5, 6, 5, 6], "C": [7, 4, 4, 4, 7], "D": [6, 5, 5, 5, 6],
-    "E": [7, 4, 6, 4, 7], "F": [7, 4, 6, 4, 4], "G": [7, 4, 5, 5, 7], "H": [5, 5, 7, 5, 5],
-    "I": [7, 2, 2, 2, 7], "J": [1, 1, 1, 5, 7], "K": [5, 5, 6, 5, 5], "L": [4, 4, 4, 4, 7],
-    "M": [5, 7, 7, 5, 5], "N": [6, 5, 5, 5, 5], "O": [7, 5, 5, 5, 7], "P": [7, 5, 7, 4, 4],
-    "Q": [7, 5, 5, 7, 1], "R": [7, 5, 6, 5, 5], "S": [7, 4, 7, 1, 7], "T": [7, 2, 2, 2, 2],
-    "U": [5, 5, 5, 5, 7], "V": [5, 5, 5, 5, 2], "W": [5, 5, 7, 7, 5], "X": [5, 5, 2, 5, 5],
-    "Y": [5, 5, 2, 2, 2], "Z": [7, 1, 2, 4, 7],
-}
-
-COLORS = [(31, 119, 180), (214, 39, 40), (44, 160, 44), (148, 103, 189), (255, 127, 14)]
-
-
-class Canvas:
-    def __init__(self, w: int, h: int):
-        self.img = np.full((h, w, 3), 255, dtype=np.uint8)
-
-    def text(self, x: int, y: int, s: str, color=(0, 0, 0), scale: int = 2):
-        for ch in s:
-            g = _FONT.get(ch) or _FONT.get(ch.upper()) or _FONT[" "]
-            for r, bits in enumerate(g):
-                for c in range(3):
-                    if bits & (4 >> c):
-                        self.img[y + r * scale:y + (r + 1) * scale, x + c * scale:x + (c + 1) * scale] = color
-            x += 4 * scale
-
-    def line(self, x0, y0, x1, y1, color, width: int = 1):
-        n = int(max(abs(x1 - x0), abs(y1 - y0))) + 1
-        xs = np.linspace(x0, x1, n).round().astype(int)
-        ys = np.linspace(y0, y1, n).round().astype(int)
-        h, w, _ = self.img.shape
-        for dx in range(-(width // 2), width - width // 2):
-            for dy in range(-(width // 2), width - width // 2):
-                xx, yy = np.clip(xs + dx, 0, w - 1), np.clip(ys + dy, 0, h - 1)
-                self.img[yy, xx] = color
-
-    def rect(self, x0, y0, x1, y1, color=(0, 0, 0)):
-        self.line(x0, y0, x1, y0, color)
-        self.line(x1, y0, x1, y1, color)
-        self.line(x1, y1, x0, y1, color)
-        self.line(x0, y1, x0, y0, color)
-
-    def save_png(self, path: str):
-        h, w, _ = self.img.shape
-        raw = b"".join(b"\x00" + self.img[r].tobytes() for r in range(h))
-
-        def chunk(tag: bytes, data: bytes) -> bytes:
-            return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data) & 0xFFFFFFFF)
-
-        png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-        png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-        with open(path, "wb") as f:
-            f.write(png)
-
-
-def _fmt(v: float) -> str:
-    if not math.isfinite(v):
-        return "NAN"
-    if v != 0 and (abs(v) >= 1e4 or abs(v) < 1e-2):
-        return f"{v:.1e}"
-    return f"{v:.2f}"
-
-
-def panel(cv: Canvas, x0, y0, w, h, title, xs, series):
-    """series: list of (name, ys)."""
-    cv.text(x0, y0 - 14, title)
-    cv.rect(x0, y0, x0 + w, y0 + h)
-    xs = np.asarray(xs, dtype=float)
-    allv = np.concatenate([np.asarray(s, dtype=float) for _, s in series]) if series else np.array([])
-    allv = allv[np.isfinite(allv)]
-    if len(xs) == 0 or len(allv) == 0:
-        cv.text(x0 + 8, y0 + h // 2, "NO DATA")
-        return
-    lo, hi = float(allv.min()), float(allv.max())
-    if hi - lo < 1e-12:
-        lo, hi = lo - 0.5, hi + 0.5
-    xlo, xhi = float(xs.min()), float(xs.max())
-    if xhi - xlo < 1e-12:
-        xhi = xlo + 1
-    cv.text(x0 + 4, y0 + 4, _fmt(hi), (90, 90, 90))
-    cv.text(x0 + 4, y0 + h - 14, _fmt(lo), (90, 90, 90))
-    cv.text(x0, y0 + h + 6, _fmt(xlo), (90, 90, 90))
-    cv.text(x0 + w - 60, y0 + h + 6, _fmt(xhi), (90, 90, 90))
-    for k, (name, ys) in enumerate(series):
-        ys = np.asarray(ys, dtype=float)
-        color = COLORS[k % len(COLORS)]
-        cv.text(x0 + w - 110, y0 + 6 + 14 * k, name, color)
-        px = x0 + (xs - xlo) / (xhi - xlo) * w
-        py = y0 + h - (ys - lo) / (hi - lo) * h
-        ok = np.isfinite(py)
-        for i in range(len(xs) - 1):
-            if ok[i] and ok[i + 1]:
-                cv.line(px[i], py[i], px[i + 1], py[i + 1], color, width=2)
-            elif ok[i] and len(xs) == 1:
-                cv.line(px[i], py[i], px[i], py[i], color, width=3)
+# (panel title, [(legend name, CSV column), ...])
+PANELS = [
+    ("episode return", [("return", "ep_return")]),
+    ("SR / CR / TR", [("SR", "sr"), ("CR", "cr"), ("TR", "tr")]),
+    ("NCR / link rate", [("NCR", "ncr"), ("link rate", "link_rate")]),
+    ("losses", [("policy", "pg_loss"), ("value", "v_loss"), ("cross-entropy", "ce_loss")]),
+]
 
 
 def lineage_rows(csv_paths: list[str], until: int | None = None) -> list[dict]:
@@ -174,24 +79,33 @@ def checkpoint_lineage(ckpt: str | Path, load=None, exists=None) -> tuple[list[P
     return csvs, update
 
 
+def _column(rows: list[dict], key: str) -> list[float]:
+    """The column as floats, NaN where a row has no value (a gap in the line)."""
+    return [float(r[key]) if r.get(key, "") not in ("", "nan", None) else math.nan for r in rows]
+
+
 def write_curves(csv_path: str | list[str], png_path: str, title: str = "", until: int | None = None) -> None:
     rows = lineage_rows([csv_path] if isinstance(csv_path, str) else list(csv_path), until)
-    col = lambda k: [float(r[k]) if r.get(k, "") not in ("", "nan") else float("nan") for r in rows]  # noqa: E731
-    xs = col("agent_steps")
-    cv = Canvas(1000, 700)
+    xs = _column(rows, "agent_steps")
+    fig = Figure(figsize=(10, 7), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
     if title:
-        cv.text(20, 8, title.upper())
-    groups = [
-        ("EPISODE RETURN", [("RETURN", col("ep_return"))]),
-        ("SR CR TR", [("SR", col("sr")), ("CR", col("cr")), ("TR", col("tr"))]),
-        ("NCR / LINK RATE", [("NCR", col("ncr"))]),
-        ("LOSSES", [("PG", col("pg_loss")), ("V", col("v_loss"))]),
-    ]
-    for i, (t, s) in enumerate(groups):
-        r, c = divmod(i, 2)
-        panel(cv, 60 + c * 480, 50 + r * 330, 420, 260, t, xs, s)
-    cv.text(420, 680, "AGENT STEPS", (90, 90, 90))
-    cv.save_png(png_path)
+        fig.suptitle(title)
+    for ax, (panel_title, series) in zip(fig.subplots(2, 2).flat, PANELS):
+        ax.set_title(panel_title)
+        ax.set_xlabel("agent-steps")
+        ax.grid(alpha=0.3)
+        drawn = 0
+        for name, key in series:
+            ys = _column(rows, key)
+            if any(math.isfinite(y) for y in ys):
+                ax.plot(xs, ys, label=name, linewidth=1.2, marker="o" if len(xs) == 1 else None)
+                drawn += 1
+        if drawn:
+            ax.legend(loc="best", fontsize="small")
+        else:
+            ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes)
+    fig.savefig(png_path, format="png")
 
 
 if __name__ == "__main__":

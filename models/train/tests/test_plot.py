@@ -1,6 +1,8 @@
-"""Training-curve lineage: a fork's curve continues its parent's up to the fork point only."""
+"""Training curves: a fork's curve continues its parent's up to the fork point only, and the PNG
+is written whatever columns the runs have."""
 
 import csv
+import struct
 from pathlib import Path
 
 from plot import lineage_rows, write_curves
@@ -24,12 +26,31 @@ def test_parent_is_cut_where_the_fork_begins(tmp_path):
     assert [int(r["update"]) for r in rows] == [1, 2, 3, 4, 5, 6, 7, 8]
 
 
+def png_size(path):
+    """(width, height) of a PNG file, after checking its signature and that IHDR comes first."""
+    data = path.read_bytes()
+    assert len(data) > 1000, f"{path}: {len(data)} bytes"
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
 def test_png_of_a_lineage_is_written(tmp_path):
     write(tmp_path / "a.csv", range(1, 4))
     write(tmp_path / "b.csv", range(3, 6))
     out = tmp_path / "c.png"
     write_curves([str(tmp_path / "a.csv"), str(tmp_path / "b.csv")], str(out), "x")
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png_size(out) == (1000, 700)
+
+
+def test_png_of_a_single_row_and_of_columns_a_run_lacks(tmp_path):
+    # an imitation run's CSV: no policy or value loss, a cross-entropy instead, one update so far
+    with open(tmp_path / "dagger.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["update", "agent_steps", "sr", "ce_loss"])
+        w.writeheader()
+        w.writerow(dict(update=1, agent_steps=64, sr=0.5, ce_loss=2.1))
+    out = tmp_path / "dagger.png"
+    write_curves(str(tmp_path / "dagger.csv"), str(out))
+    assert png_size(out) == (1000, 700)
 
 
 def test_checkpoint_lineage_follows_parents_to_the_first_run(tmp_path):
