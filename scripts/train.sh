@@ -12,8 +12,9 @@
 #                                              run by murmur eval and a lockstep swarm (minutes)
 #
 # Every mode first runs scripts/setup_python.sh (idempotent) and installs
-# models/train/requirements.txt into that venv, then builds the `murmur_sim` binding with maturin
-# into it. Cargo builds go to $MURMUR_PY_TARGET (default: ../target-py next to the repo, so the
+# models/train/requirements.txt into that venv, then scripts/setup_ort.sh (the binding's teacher
+# runs GA3C-CADRL on ONNX Runtime; its wheel is already in the wheelhouse), then builds the
+# `murmur_sim` binding with maturin into it. Cargo builds go to $MURMUR_PY_TARGET (default: ../target-py next to the repo, so the
 # binding never blocks the workspace's own target/), niced, with at most 2 jobs.
 # Run directories: ~/.cache/murmur/train/<run-name>/ (checkpoints latest.pt + ckpt_*.pt,
 # train.csv, train.png, train.log, args.json). Resume with --resume and the same --run-name.
@@ -47,6 +48,9 @@ if ! "$PY" -m pip install --quiet --no-index --find-links "$CACHE/wheels" --no-w
   "$PY" -m pip install --quiet --no-index --find-links "$CACHE/wheels" --no-warn-conflicts "${REQS[@]}" ||
     die "pip install of models/train/requirements.txt failed"
 fi
+
+MURMUR_ORT_DYLIB=${MURMUR_ORT_DYLIB:-$(scripts/setup_ort.sh)} || die "scripts/setup_ort.sh failed"
+export MURMUR_ORT_DYLIB
 
 # 2. The binding (pyo3 module into the venv) and the Rust reference binary of the tests.
 say "building murmur_sim into $VENV (target $CARGO_TARGET_DIR)"
