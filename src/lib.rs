@@ -9,7 +9,7 @@ pub mod plot;
 pub mod report;
 pub mod run;
 
-/// Input the user can fix: reported with exit code 2 (DESIGN §6), naming field and value. One
+/// Input the user can fix: reported with exit code 2 (architecture §6), naming field and value. One
 /// type for the whole workspace, so a refusal deep in the world's flag checks and one of the
 /// CLI's own exit alike.
 pub use murmur_world::BadInput;

@@ -1,4 +1,4 @@
-//! Result rows: the DESIGN §6 keys in results.json, and paper-style Markdown tables.
+//! Result rows: the architecture §6 keys in results.json, and paper-style Markdown tables.
 
 use murmur_protocol::DT;
 use murmur_world::metrics::CommByDistance;

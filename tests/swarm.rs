@@ -227,7 +227,7 @@ fn assert_same_as_in_process(rec: &Recording, n: usize, seed: u64, s: &Summary) 
     assert_eq!(s.ticks, expected.outcome.ticks);
 }
 
-/// Keys summary.json has beyond the DESIGN §6 contract.
+/// Keys summary.json has beyond the architecture §6 contract.
 const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "crashed",
     "decision_us",

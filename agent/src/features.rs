@@ -1,4 +1,4 @@
-//! The feature encoding of the learned policy (paper §III-B, DESIGN §4), computed from an
+//! The feature encoding of the learned policy (paper §III-B, architecture §4), computed from an
 //! [`Observation`] alone.
 //!
 //! This is the one implementation used by training (through the Python binding) and by

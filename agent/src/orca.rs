@@ -24,7 +24,7 @@
 //! Determinism: `dodgy_2d` draws a thread-local random direction when the agent overlaps a
 //! neighbour (in the radii it was given) and the relative velocity is degenerate. [`Orca`]
 //! never lets it get there: an agent that truly overlaps a neighbour is already collided
-//! (DESIGN §4: centre distance ≤ r_i + r_j) and stands still without calling the solver; inside
+//! (architecture §4: centre distance ≤ r_i + r_j) and stands still without calling the solver; inside
 //! the extra [`AGENT_CLEARANCE`] the solver separates the pair deterministically, and the one
 //! degenerate case it would randomise is detected beforehand with the solver's own `f32`
 //! expressions (and also answered by standing still). Same observation, same decision, bit for
@@ -261,7 +261,7 @@ fn reaches_random_branch(agent: &Agent, neighbour: &Agent, time_step: f32) -> bo
     !(recip.is_finite() && recip > 0.0)
 }
 
-/// The world's collision rule (DESIGN §4): centre distance ≤ r_i + r_j.
+/// The world's collision rule (architecture §4): centre distance ≤ r_i + r_j.
 fn touching(obs: &Observation, n: &Neighbor) -> bool {
     let e = &obs.ego;
     let dx = f64::from(n.position[0]) - f64::from(e.position[0]);
@@ -644,7 +644,7 @@ mod tests {
         assert_eq!(unicycle_command([0.0, 0.0], 1.0, 1.0), (0.0, 0.0));
     }
 
-    /// A minimal unicycle world for closed-loop tests (DESIGN §4: turn, then move).
+    /// A minimal unicycle world for closed-loop tests (architecture §4: turn, then move).
     #[derive(Clone)]
     struct Bot {
         p: [f64; 2],

@@ -334,7 +334,7 @@ with nothing received pass K = 1 with mask 0 — any K with an all-zero mask giv
    Bernoulli(p_link) per valid slot, whose mode is p > 0.5; a threshold other than 0.5 was
    chosen on selection seeds apart from the evaluation's, see Evaluation). Broadcast: every
    valid slot; none: no slot. The reward's communication term counted every request made, answered or not.
-4. Requests carry tick t; replies are m_j(t−1) (the previous tick's message, DESIGN §2). At the
+4. Requests carry tick t; replies are m_j(t−1) (the previous tick's message, architecture §2). At the
    first tick of an episode nobody has a message yet (`valid == 0`) → mask 0, as in training.
 5. Actor with the rows of the replies that arrived valid → `logits`; deterministic deployment
    takes argmax, training sampled Categorical(softmax(logits)).

@@ -19,7 +19,7 @@ Design choices (also in models/<name>/MODEL.md):
     observed neighbour (p_link from the link head); the log-probability is the sum of the move's
     and of every valid neighbour's link log-probability; entropies likewise (the link entropy with
     its own small coefficient).
-  * Messages of the PREVIOUS tick, as in the paper and as the swarm serves them (DESIGN §2): at
+  * Messages of the PREVIOUS tick, as in the paper and as the swarm serves them (architecture §2): at
     tick t agent i receives m_j(t−1) = message_head(encode(obs_j(t−1))) from every linked j. In
     the update the messages are recomputed from the stored observations of t−1 inside the same
     minibatch (minibatches are whole environments over the whole rollout), so the policy gradient

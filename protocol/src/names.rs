@@ -1,4 +1,4 @@
-//! Service names of one swarm (DESIGN §3). Every name starts with `murmur/<run id>/`, so
+//! Service names of one swarm (architecture §3). Every name starts with `murmur/<run id>/`, so
 //! concurrent swarms (and parallel tests) never see each other.
 //!
 //! | name | pattern | who |

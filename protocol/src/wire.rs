@@ -1,4 +1,4 @@
-//! Fixed-size payloads (DESIGN §3). Plain `#[repr(C)]` data: no pointers, no padding surprises
+//! Fixed-size payloads (architecture §3). Plain `#[repr(C)]` data: no pointers, no padding surprises
 //! (sizes are asserted at compile time), so the same bytes can live in shared memory.
 
 use crate::{MAP_LEN, MAX_AGENTS, MAX_NEIGHBORS, MSG_DIM, PROTOCOL_VERSION};
@@ -415,7 +415,7 @@ pub struct MsgRequest {
     pub tick: u32,
 }
 
-/// Agent `j`'s answer: its message of the previous tick (DESIGN §2).
+/// Agent `j`'s answer: its message of the previous tick (architecture §2).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::MsgReply"))]
@@ -478,7 +478,7 @@ impl ReplyError {
 impl MsgReply {
     /// Checks a reply from `asked` to a request of `request_tick` before anything is taken
     /// from it; on success, its `valid` value ([`REPLY_MESSAGE`], [`REPLY_EMPTY`] or
-    /// [`REPLY_DROPPED`]). A message must be of an earlier tick (DESIGN §2) and finite.
+    /// [`REPLY_DROPPED`]). A message must be of an earlier tick (architecture §2) and finite.
     pub fn check(&self, asked: u32, request_tick: u32) -> Result<u32, ReplyError> {
         if self.version != PROTOCOL_VERSION {
             return Err(ReplyError::Version(self.version));

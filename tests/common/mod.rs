@@ -1,6 +1,6 @@
 //! What several integration tests check against.
 
-/// The `summary.json` / `results.json` keys of DESIGN §6 (contract).
+/// The `summary.json` / `results.json` keys of architecture §6 (contract).
 pub const DESIGN_KEYS: &[&str] = &[
     "scenario",
     "agents",

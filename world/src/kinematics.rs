@@ -1,4 +1,4 @@
-//! Unicycle kinematics (DESIGN §4): heading first, then position.
+//! Unicycle kinematics (architecture §4): heading first, then position.
 
 use crate::geometry::Vec2;
 

@@ -4,7 +4,7 @@
 //! in-process evaluation runner, the multi-process world that serves agents over shared
 //! memory, and the training binding) step exactly the same physics and see exactly the same
 //! observations. Geometry is exact for collisions; the 0.1 m grid is only what robots *see*.
-//! Tick order, thresholds and the reward follow DESIGN §4 (gym-collision-avoidance where the
+//! Tick order, thresholds and the reward follow architecture §4 (gym-collision-avoidance where the
 //! paper is silent).
 
 pub mod episode;
@@ -19,7 +19,7 @@ pub mod sim;
 #[cfg(feature = "ipc")]
 pub mod swarm;
 
-/// Input the user can fix: exit code 2 at every binary (DESIGN §6). The message names the
+/// Input the user can fix: exit code 2 at every binary (architecture §6). The message names the
 /// flag or field and its value.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("{0}")]

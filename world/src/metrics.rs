@@ -1,4 +1,4 @@
-//! The paper's evaluation metrics (§V-B, DESIGN §4), from per-agent episode outcomes.
+//! The paper's evaluation metrics (§V-B, architecture §4), from per-agent episode outcomes.
 
 use murmur_protocol::AgentStatus;
 use serde::{Deserialize, Serialize};
@@ -25,7 +25,7 @@ pub struct EpisodeOutcome {
     pub broadcast_requests: u64,
 }
 
-/// The paper's figures of merit under their DESIGN §6 names: the part of [`Metrics`] that
+/// The paper's figures of merit under their architecture §6 names: the part of [`Metrics`] that
 /// `summary.json` and `results.json` both report as is. It is its own struct so that their row
 /// types flatten it (`#[serde(flatten)]`) instead of copying it field by field, while the
 /// counts around it (agents, ticks, episodes) stay theirs: each file states them its own way.

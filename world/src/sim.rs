@@ -1,4 +1,4 @@
-//! The world state and its tick (DESIGN §4): move everyone, then arrivals, then collisions,
+//! The world state and its tick (architecture §4): move everyone, then arrivals, then collisions,
 //! then sensing. Pure data in, pure data out: the in-process runner, the multi-process world
 //! and the training binding all step this same type.
 

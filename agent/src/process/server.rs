@@ -1,5 +1,5 @@
 //! The agent's message server: a thread that blocks on its request event and answers every
-//! request with the agent's newest message of an earlier tick (DESIGN §2), so serving never
+//! request with the agent's newest message of an earlier tick (architecture §2), so serving never
 //! waits for the agent's own inference. Fault injection (dropped and delayed replies) lives
 //! here, on the server side, as a real lost or late reply would.
 

@@ -295,7 +295,7 @@ impl BatchCore {
     /// replaced by the velocity the teacher chose for that neighbour at the previous tick of
     /// the same episode ([`murmur_agent::teacher::with_intents`]; none at an episode's first
     /// tick). What the student can learn of it is exactly what the neighbour could have put in
-    /// its message of the previous tick (DESIGN §2: replies carry the previous tick's message).
+    /// its message of the previous tick (architecture §2: replies carry the previous tick's message).
     pub fn teacher_targets(
         &mut self,
         teacher: &mut TeacherBatch,

@@ -1,4 +1,4 @@
-//! The built-in scenarios of DESIGN §5. Every number the paper does not state is chosen here,
+//! The built-in scenarios of architecture §5. Every number the paper does not state is chosen here,
 //! written in the generator's doc comment, and recorded in [`Scenario::params`] so that it is
 //! printed with every result.
 
@@ -201,7 +201,7 @@ fn scenario(
     }
 }
 
-/// Circle radius of DESIGN §5: 7 m up to 35 agents (of radius 0.5), then wide enough that
+/// Circle radius of architecture §5: 7 m up to 35 agents (of radius 0.5), then wide enough that
 /// neighbours on the circle keep 1.25 diameters of arc between centres.
 pub fn circle_radius(n: usize, radius: f64) -> f64 {
     (1.25 * n as f64 * 2.0 * radius / TAU).max(7.0)

@@ -1,6 +1,6 @@
 //! The command line of a swarm run (`murmur-world` and `murmur run` share it), and its
 //! validation. Everything a user can get wrong is checked here, before any service is created
-//! or any process spawned (DESIGN §7); a refusal names the flag or field and the value.
+//! or any process spawned (architecture §7); a refusal names the flag or field and the value.
 
 pub use crate::BadInput;
 use crate::scenario::{Scenario, ScenarioArgs, ScenarioOptions, resolve};

@@ -1,4 +1,4 @@
-//! The multi-process swarm, world side (DESIGN §2, §3, §7): the world owns physics and sensing,
+//! The multi-process swarm, world side (architecture §2, §3, §7): the world owns physics and sensing,
 //! publishes each agent's [`Observation`] over iceoryx2, collects each agent's [`Action`], and
 //! spawns and supervises the `murmur-agent` processes. It follows "The exchange" of the
 //! `murmur_protocol` crate doc exactly; [`run`] is the whole of it.
@@ -338,7 +338,7 @@ pub fn services_of_run(cfg: &Config, run: &RunId) -> Vec<RunService> {
     found
 }
 
-/// Cleans what an earlier run with this id left behind (DESIGN §7: a crashed run never blocks
+/// Cleans what an earlier run with this id left behind (architecture §7: a crashed run never blocks
 /// the next one). Dead nodes are removed (another process may be removing them at the same
 /// time, hence the waits); agents of an earlier world that are still shutting down get
 /// [`STALE_WAIT`]; remnants without any live node are then removed by force. A live swarm
@@ -852,7 +852,7 @@ impl Exchange<'_> {
                 TickMode::Lockstep => {
                     let stalled_at = last_progress + self.cfg.ready_timeout;
                     if now >= stalled_at {
-                        // Nothing hangs (DESIGN §7): an agent that stopped answering is
+                        // Nothing hangs (architecture §7): an agent that stopped answering is
                         // treated as crashed, and the others finish.
                         for &i in &waiting {
                             eprintln!(

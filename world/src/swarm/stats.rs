@@ -1,4 +1,4 @@
-//! What a swarm run counts, and `summary.json` (DESIGN §6 keys plus the swarm's own).
+//! What a swarm run counts, and `summary.json` (architecture §6 keys plus the swarm's own).
 
 use super::config::RunConfig;
 use crate::metrics::{EpisodeOutcome, Scores, metrics};
@@ -162,7 +162,7 @@ pub struct Requests {
     pub gone: u64,
 }
 
-/// What the agents and the world refused as invalid (DESIGN §7: counted, not acted on).
+/// What the agents and the world refused as invalid (architecture §7: counted, not acted on).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Refused {
     pub replies_invalid: u64,
@@ -230,7 +230,7 @@ pub struct AgentCpu {
     pub per_agent_share: MeanMax,
 }
 
-/// Every fault the run saw (DESIGN §7), injected or not.
+/// Every fault the run saw (architecture §7), injected or not.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Faults {
     pub replies_dropped: u64,
@@ -240,7 +240,7 @@ pub struct Faults {
     pub late_actions: u64,
 }
 
-/// `summary.json`: exactly the DESIGN §6 keys plus `crashed`, `decision_us`, `comm_wait_us`,
+/// `summary.json`: exactly the architecture §6 keys plus `crashed`, `decision_us`, `comm_wait_us`,
 /// `cycle_share_p99`, `cpu`, `wall_s` and `refused`. One struct for the writer and every
 /// reader (`murmur-world`'s table, the benches, the tests), so that a key renamed on one side
 /// fails to compile or to parse instead of reading as missing.
@@ -431,7 +431,7 @@ mod histogram_tests {
 mod summary_tests {
     use super::*;
 
-    /// The keys of DESIGN §6 and the swarm's own, at the top level of `summary.json`.
+    /// The keys of architecture §6 and the swarm's own, at the top level of `summary.json`.
     const KEYS: &[&str] = &[
         "agents",
         "bytes_per_tick",
