@@ -453,6 +453,7 @@ mod summary_tests {
         "refused",
         "requests",
         "scenario",
+        "sched",
         "seed",
         "sr",
         "tg_agent",
