@@ -237,6 +237,7 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "wall_s",
     "refused",
     "sched",
+    "phases_us",
 ];
 
 /// (a) Lockstep ORCA over processes = the in-process runner, every tick, exactly.

@@ -225,6 +225,10 @@ pub struct Action {
     pub decision_us: u32,
     /// Time spent waiting for replies, microseconds.
     pub comm_us: u32,
+    /// Of `decision_us`: planning (features, encoder, link choice) and acting (actor, the
+    /// command), microseconds; the rest is bookkeeping.
+    pub plan_us: u32,
+    pub act_us: u32,
     /// Neighbours this agent could have asked this tick (what broadcast would send).
     pub neighbors_observed: u16,
     /// Requests the policy made this tick: `requests_answered + requests_dropped +
@@ -362,6 +366,8 @@ impl Action {
             turn,
             decision_us: 0,
             comm_us: 0,
+            plan_us: 0,
+            act_us: 0,
             neighbors_observed: 0,
             requests_sent: 0,
             requests_answered: 0,
@@ -568,7 +574,7 @@ const _: () =
     assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 56 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
+const _: () = assert!(std::mem::size_of::<Action>() == 64 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
 const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);

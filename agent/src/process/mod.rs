@@ -454,8 +454,10 @@ impl Agent {
         let mut rtts: Vec<u32> = Vec::new();
         let mut fetched = Fetched::default();
         let (s, peers, gone) = (&self.s, &mut self.peers, &self.gone);
+        let mut planned = None;
         let done = exchange(self.policy.as_mut(), obs, s.comm, |links| {
             let t = Instant::now();
+            planned = Some(t);
             let got = fetch(
                 node,
                 s,
@@ -491,6 +493,11 @@ impl Agent {
         let total = started.elapsed();
         action.comm_us = micros(waited);
         action.decision_us = micros(total.saturating_sub(waited));
+        // Without requests the exchange never called fetch: planning and acting are not told
+        // apart, and all of it counts as planning.
+        let plan = planned.map_or(total, |t| t - started);
+        action.plan_us = micros(plan);
+        action.act_us = micros(total.saturating_sub(plan).saturating_sub(waited));
         let (served, dropped, refused) = self.stats.take();
         action.replies_served = served;
         action.replies_dropped = dropped;

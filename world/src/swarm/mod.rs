@@ -762,9 +762,13 @@ impl Exchange<'_> {
         let mut announced_gone = 0;
         while !world.is_done() {
             self.start_tick(kids, &mut world, &mut announced_gone)?;
+            let t = Instant::now();
             self.publish(&world)?;
+            self.stats.publish_us.saturating_record(micros_since(t));
             let cycle_end = cycle_start + self.cfg.dt;
+            let t = Instant::now();
             self.collect(kids, &ws, &mut world, cycle_end, &mut commands)?;
+            self.stats.collect_us.saturating_record(micros_since(t));
             world.step(&commands);
             frames.push(Frame::of(&world));
             if self.cfg.mode == TickMode::Realtime {
@@ -949,6 +953,10 @@ impl Exchange<'_> {
         self.died += 1;
         world.mark_crashed(i);
     }
+}
+
+fn micros_since(t: Instant) -> u64 {
+    u64::try_from(t.elapsed().as_micros()).unwrap_or(u64::MAX)
 }
 
 #[cfg(test)]

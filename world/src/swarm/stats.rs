@@ -24,6 +24,12 @@ pub struct Stats {
     pub rtt_us: Histogram<u64>,
     pub decision_us: Histogram<u64>,
     pub comm_us: Histogram<u64>,
+    /// The phases of a tick: the agents' planning and acting (per action), the world's
+    /// publishing of every observation and its collecting of the actions (per tick), µs.
+    pub plan_us: Histogram<u64>,
+    pub act_us: Histogram<u64>,
+    pub publish_us: Histogram<u64>,
+    pub collect_us: Histogram<u64>,
     /// decision + comm per action, µs (for the share of the cycle).
     pub busy_us: Histogram<u64>,
     pub requests_sent: u64,
@@ -56,6 +62,10 @@ impl Default for Stats {
             rtt_us: histogram(),
             decision_us: histogram(),
             comm_us: histogram(),
+            plan_us: histogram(),
+            act_us: histogram(),
+            publish_us: histogram(),
+            collect_us: histogram(),
             busy_us: histogram(),
             requests_sent: 0,
             requests_answered: 0,
@@ -94,6 +104,8 @@ impl Stats {
     pub fn add_action(&mut self, a: &Action) {
         self.decision_us.saturating_record(u64::from(a.decision_us));
         self.comm_us.saturating_record(u64::from(a.comm_us));
+        self.plan_us.saturating_record(u64::from(a.plan_us));
+        self.act_us.saturating_record(u64::from(a.act_us));
         self.busy_us
             .saturating_record(u64::from(a.decision_us) + u64::from(a.comm_us));
         self.requests_sent += u64::from(a.requests_sent);
@@ -170,6 +182,19 @@ pub struct Refused {
     pub observations: u64,
     /// Actions the world refused, by cause.
     pub actions: BTreeMap<String, u64>,
+}
+
+/// Where a tick's time goes, µs: per action, an agent's planning (features, encoder, link
+/// choice), its request fan-out and wait (= `comm_wait_us`) and its acting; per tick, the
+/// world publishing every observation and collecting the actions (in realtime the collecting
+/// lasts until the last action or the cycle's deadline).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Phases {
+    pub agent_plan: Spread,
+    pub agent_fetch: Spread,
+    pub agent_act: Spread,
+    pub world_publish: Spread,
+    pub world_collect: Spread,
 }
 
 /// What the agents' threads were scheduled with: the `--sched` asked for, and how many
@@ -261,6 +286,7 @@ pub struct Summary {
     pub latency_us: Latency,
     pub decision_us: Spread,
     pub comm_wait_us: Spread,
+    pub phases_us: Phases,
     pub cycle_ms: f64,
     /// p99 of decision + comm time per action over the cycle time.
     pub cycle_share_p99: Option<f64>,
@@ -326,6 +352,13 @@ pub fn summary(
             max: max(&stats.rtt_us),
         },
         decision_us: Spread::of(&stats.decision_us),
+        phases_us: Phases {
+            agent_plan: Spread::of(&stats.plan_us),
+            agent_fetch: Spread::of(&stats.comm_us),
+            agent_act: Spread::of(&stats.act_us),
+            world_publish: Spread::of(&stats.publish_us),
+            world_collect: Spread::of(&stats.collect_us),
+        },
         comm_wait_us: Spread::of(&stats.comm_us),
         cycle_ms: cfg.dt.as_secs_f64() * 1e3,
         cycle_share_p99: pct(&stats.busy_us, 0.99).map(|us| us as f64 / cycle_us),
@@ -449,6 +482,7 @@ mod summary_tests {
         "mode",
         "ncr",
         "path_ratio",
+        "phases_us",
         "policy",
         "refused",
         "requests",
