@@ -68,6 +68,10 @@ pub struct AgentArgs {
     pub spin_us: u64,
 }
 
+/// Longest reply poll before blocking (`--spin-us`), microseconds: beyond a few ms spinning
+/// is a busy loop. Both the world (for `murmur run`'s flag) and the agent check it.
+pub const MAX_SPIN_US: u64 = 5_000;
+
 impl AgentArgs {
     /// The flags that make `murmur-agent` parse exactly this (every field, defaults included,
     /// so the child never depends on its own defaults).

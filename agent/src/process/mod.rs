@@ -37,9 +37,7 @@ const MAX_TICK_JUMP: u32 = 1000;
 const LIVENESS_CHECK: Duration = Duration::from_millis(250);
 
 pub use murmur_protocol::agent_cli::AgentArgs;
-
-/// Longest reply poll before blocking, microseconds: beyond a few ms spinning is a busy loop.
-const MAX_SPIN_US: u64 = 5_000;
+use murmur_protocol::agent_cli::MAX_SPIN_US;
 
 /// Ticks a peer's ports stay open without a request to it (5 s of 0.1 s ticks): ports cost
 /// file descriptors and shared memory, and neighbours change.
@@ -64,6 +62,7 @@ struct Settings {
     comm: CommMode,
     mode: TickMode,
     deadline: Duration,
+    /// `--sched`; `Default` after the start-up probe where the reply wait cannot be boosted.
     sched: SchedPolicy,
     /// How long to poll for replies before blocking (0 = block at once).
     spin: Duration,
@@ -235,7 +234,7 @@ impl WorldPorts {
 
 /// Runs the agent until the world says stop or is gone; returns why it stopped.
 pub fn run(args: &AgentArgs) -> Result<&'static str> {
-    let s = validate(args)?;
+    let mut s = validate(args)?;
     // Loaded before anything is announced: a missing runtime or model, or one that breaks the
     // contract, is refused in the ready sample, naming what was expected, and the world ends
     // the run before its first tick.
@@ -279,9 +278,15 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         stop: stop.clone(),
         sched: s.sched,
     })?;
+    // Whether the reply wait can be boosted is tried once, here: where it is not allowed,
+    // every tick would otherwise repeat a failing system call on the request path.
+    let boosted = sched::Boost::new(s.sched).raised();
+    if !boosted {
+        s.sched = SchedPolicy::Default;
+    }
     let mut ready = Action::new(READY_TICK, s.id, -1, 0.0, 0.0);
     ready.server_sched = server_sched as u16;
-    ready.requester_sched = if sched::Boost::new(s.sched).raised() {
+    ready.requester_sched = if boosted {
         SchedClass::Fifo as u16
     } else {
         SchedClass::Normal as u16

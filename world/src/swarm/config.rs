@@ -4,7 +4,7 @@
 
 pub use crate::BadInput;
 use crate::scenario::{Scenario, ScenarioArgs, ScenarioOptions, resolve};
-use murmur_protocol::agent_cli::AgentArgs;
+use murmur_protocol::agent_cli::{AgentArgs, MAX_SPIN_US};
 use murmur_protocol::argv::Argv;
 use murmur_protocol::{CommMode, MAX_TICKS, PolicyKind, RunId, SchedPolicy, TickMode};
 use std::ffi::OsString;
@@ -297,9 +297,9 @@ fn check_timing(a: &RunArgs) -> Result<(), BadInput> {
             a.comm_deadline_ms, a.dt_ms
         )));
     }
-    if a.spin_us > 5_000 {
+    if a.spin_us > MAX_SPIN_US {
         return Err(BadInput(format!(
-            "--spin-us = {}: must be in 0..=5000 (beyond that it is a busy loop)",
+            "--spin-us = {}: must be in 0..={MAX_SPIN_US} (beyond that it is a busy loop)",
             a.spin_us
         )));
     }
