@@ -5,20 +5,25 @@ use crate::plot;
 use crate::report::{self, Row};
 use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
-use murmur_agent::{CommMode, MessageBoard, PolicyFactory, PolicyKind, exchange, make_policies};
+use murmur_agent::{
+    CommMode, MessageBoard, PolicyFactory, PolicyKind, Tally, exchange, make_policies,
+};
+use murmur_protocol::DEFAULT_COMM_DEADLINE_MS;
 use murmur_world::metrics::CommByDistance;
 use murmur_world::scenario::{ScenarioOptions, resolve};
-use murmur_world::{EpisodeResult, Scenario, run_episode};
+use murmur_world::{Channel, ChannelConfig, EpisodeResult, Scenario, run_episode};
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-/// One table row's setup: a scenario with its options (the seed varies per episode).
+/// One table row's setup: a scenario with its options (the seed varies per episode), under a
+/// channel (seeded by the episode's seed).
 #[derive(Debug, Clone)]
 pub struct Setup {
     pub scenario: String,
     pub options: ScenarioOptions,
+    pub channel: ChannelConfig,
 }
 
 /// The `--suite paper` setups: Table II (circle, 4 to 50 agents) and Table III (formation of
@@ -32,6 +37,7 @@ pub fn paper_suite() -> Vec<Setup> {
                 agents: Some(n),
                 ..Default::default()
             },
+            channel: ChannelConfig::ideal(),
         })
         .collect();
     v.extend([0.4, 0.5, 0.6].iter().map(|&r| Setup {
@@ -40,6 +46,7 @@ pub fn paper_suite() -> Vec<Setup> {
             radius: Some(r),
             ..Default::default()
         },
+        channel: ChannelConfig::ideal(),
     }));
     v
 }
@@ -59,8 +66,53 @@ pub fn fig5_suite() -> Vec<Setup> {
                         speed: Some(speed),
                         ..Default::default()
                     },
+                    channel: ChannelConfig::ideal(),
                 });
             }
+        }
+    }
+    v
+}
+
+/// The channels of `--suite robustness`: uniform loss 0–70 %, disk ranges 2–8 m, and the
+/// presets. Loss 0 is `ideal`, shared by both sweeps.
+pub const ROBUSTNESS_DROPS: [f64; 5] = [0.0, 0.1, 0.3, 0.5, 0.7];
+pub const ROBUSTNESS_RANGES: [f64; 3] = [2.0, 4.0, 8.0];
+
+pub fn robustness_channels() -> Vec<ChannelConfig> {
+    let mut v = vec![ChannelConfig::ideal()];
+    for p in &ROBUSTNESS_DROPS[1..] {
+        v.extend(ChannelConfig::resolve(&format!("drop:{p}")).ok());
+    }
+    for r in ROBUSTNESS_RANGES {
+        v.extend(ChannelConfig::resolve(&format!("disk:{r}")).ok());
+    }
+    for p in &murmur_world::channel::PRESETS[1..] {
+        v.extend(ChannelConfig::preset(p));
+    }
+    v
+}
+
+/// `--suite robustness`: circle 16 and 32 and formation (r 0.5) under every channel of
+/// [`robustness_channels`].
+pub fn robustness_suite() -> Vec<Setup> {
+    let scenarios = [
+        ("circle", Some(16), None),
+        ("circle", Some(32), None),
+        ("formation", None, Some(0.5)),
+    ];
+    let mut v = Vec::new();
+    for (scenario, agents, radius) in scenarios {
+        for channel in robustness_channels() {
+            v.push(Setup {
+                scenario: scenario.into(),
+                options: ScenarioOptions {
+                    agents,
+                    radius,
+                    ..Default::default()
+                },
+                channel,
+            });
         }
     }
     v
@@ -70,8 +122,9 @@ pub fn suite(name: &str) -> Result<Vec<Setup>, BadInput> {
     match name {
         "paper" => Ok(paper_suite()),
         "fig5" => Ok(fig5_suite()),
+        "robustness" => Ok(robustness_suite()),
         other => Err(BadInput(format!(
-            "--suite = {other}: unknown suite, expected one of: paper, fig5"
+            "--suite = {other}: unknown suite, expected one of: paper, fig5, robustness"
         ))),
     }
 }
@@ -109,11 +162,12 @@ struct Job {
     row: usize,
     seed: u64,
     scenario: Scenario,
+    channel: Channel,
 }
 
 /// One row's setup: its first scenario (for names, parameters and the figure), its policy as
-/// parsed, and as the user wrote it.
-type RowMeta = (Scenario, PolicySpec, String);
+/// parsed, and as the user wrote it, and its channel.
+type RowMeta = (Scenario, PolicySpec, String, ChannelConfig);
 
 /// An episode that ran but did not finish: its error, or the message of the panic it raised.
 /// Reported on stderr and in results.json, and left out of its row's figures.
@@ -217,7 +271,7 @@ fn collate(
 /// with `plots` the figure of the first of them, drawn on the scenario of its own seed.
 fn finish_row(
     jobs: &[Job],
-    (scenario, spec, policy): RowMeta,
+    (scenario, spec, policy, channel): RowMeta,
     done: Finished,
     seed_base: u64,
     out: &Path,
@@ -230,16 +284,22 @@ fn finish_row(
     let episodes = &done.results;
     let mut row = Row::from_episodes(&scenario, &policy, seed_base, episodes, &seeds_done);
     row.comm = spec.comm.name().to_string();
+    row.channel = channel;
     if spec.comm != CommMode::None && spec.kind.communicates() {
         row.comm_by_distance = Some(done.comm);
     }
     if plots {
         let file = out.join(format!("{}.png", row.stem()));
         let title = format!(
-            "{} · {} agents · {} · seed {} · SR {:.2}",
+            "{} · {} agents · {}{} · seed {} · SR {:.2}",
             scenario.name,
             scenario.agents.len(),
             policy,
+            if row.channel.is_ideal() {
+                String::new()
+            } else {
+                format!(" · {}", row.channel.name)
+            },
             seeds_done[0],
             report::metrics_of(&episodes[..1]).scores.sr
         );
@@ -296,9 +356,15 @@ fn plan(
                     row,
                     seed,
                     scenario,
+                    channel: Channel::new(setup.channel.clone(), seed),
                 });
             }
-            rows_meta.push((first.context("no seeds")?, *kind, policies[p].clone()));
+            rows_meta.push((
+                first.context("no seeds")?,
+                *kind,
+                policies[p].clone(),
+                setup.channel.clone(),
+            ));
         }
     }
     Ok((jobs, rows_meta))
@@ -387,7 +453,7 @@ impl Queue<'_> {
         while !self.stop.load(Ordering::Relaxed) {
             let k = self.next.fetch_add(1, Ordering::Relaxed);
             let Some(job) = self.jobs.get(k) else { break };
-            let (_, spec, policy) = &self.rows_meta[job.row];
+            let (_, spec, policy, _) = &self.rows_meta[job.row];
             let outcome = run_isolated(job, *spec, self.model, &mut factories);
             if let Err(e) = &outcome {
                 self.bar.suspend(|| {
@@ -419,7 +485,7 @@ fn run_isolated(
     let run = std::panic::catch_unwind(AssertUnwindSafe(|| {
         failpoint(job.seed);
         factory(&mut *factories, spec.kind, model)
-            .and_then(|f| run_with(&job.scenario, spec.comm, f))
+            .and_then(|f| run_with(&job.scenario, &job.channel, spec.comm, f))
     }));
     match run {
         Ok(Ok(r)) => Ok(r),
@@ -458,14 +524,20 @@ fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
 }
 
 /// One episode in this process, with the same exchange (plan, links, replies of the previous
-/// tick, act) as an agent process, served from an in-process board. Also returns who asked
-/// whom by distance (Table IV).
+/// tick, act) as an agent process, served from an in-process board, through `channel` with
+/// the default comm deadline simulated. Also returns who asked whom by distance (Table IV).
 pub fn run_one(
     scenario: &Scenario,
+    channel: &Channel,
     spec: PolicySpec,
     model: Option<&Path>,
 ) -> Result<(EpisodeResult, CommByDistance)> {
-    run_with(scenario, spec.comm, &PolicyFactory::new(spec.kind, model)?)
+    run_with(
+        scenario,
+        channel,
+        spec.comm,
+        &PolicyFactory::new(spec.kind, model)?,
+    )
 }
 
 /// The factory of `kind` in `cache`, loaded on first use.
@@ -487,6 +559,7 @@ fn factory<'a>(
 /// [`run_one`] with agents built by `factory`.
 fn run_with(
     scenario: &Scenario,
+    channel: &Channel,
     mode: CommMode,
     factory: &PolicyFactory,
 ) -> Result<(EpisodeResult, CommByDistance)> {
@@ -495,26 +568,25 @@ fn run_with(
     let mut policies = factory.make(&ids)?;
     let mut board = MessageBoard::new(n);
     let mut comm = CommByDistance::default();
-    let result = run_episode(scenario, |obs| {
+    let deadline_us = (DEFAULT_COMM_DEADLINE_MS * 1000) as u32;
+    let result = run_episode(scenario, channel, |obs| {
         let policy = policies[obs.agent_id as usize].as_mut();
-        let mut asked = Vec::new();
-        let done = exchange(policy, obs, mode, |links| {
-            asked = links.to_vec();
-            links
-                .iter()
-                .filter_map(|&j| board.serve(j, obs.tick))
-                .collect()
+        let mut tally = Tally::default();
+        let done = exchange(policy, obs, mode, |asks| {
+            board.answer(asks, obs.tick, deadline_us, &mut tally)
         })?;
         let p = obs.ego.position;
         for nb in obs.neighbors() {
             let d = f64::from(nb.position[0] - p[0]).hypot(f64::from(nb.position[1] - p[1]));
-            comm.record(d, asked.contains(&nb.id));
+            // Table IV is about whom the policy chose to ask, whatever the channel did.
+            comm.record(d, done.links.contains(&nb.id));
         }
         if let Some(m) = done.message {
             board.post(obs.agent_id, obs.tick, m);
         }
         let mut action = done.decision.to_action(obs);
-        action.requests_answered = done.answered;
+        tally.write(&mut action);
+        action.requests_over_budget = done.over_budget;
         Ok::<_, anyhow::Error>(action)
     })?;
     Ok((result, comm))

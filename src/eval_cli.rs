@@ -5,6 +5,7 @@
 use crate::{BadInput, eval, report};
 use anyhow::{Context, Result};
 use clap::Args;
+use murmur_world::ChannelConfig;
 use murmur_world::scenario::ScenarioArgs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -18,9 +19,16 @@ pub struct EvalArgs {
     pub scenario: Option<String>,
     /// A named set of scenarios: `paper` = circle 4/8/16/32/50 and formation r 0.4/0.5/0.6;
     /// `fig5` = pair-parallel and pair-opposite at x 2/3 m and v 1/0.2 m/s, with an NCR heatmap
-    /// per policy (fig5-<policy>.png).
+    /// per policy (fig5-<policy>.png); `robustness` = circle 16/32 and formation under loss
+    /// 0–70 %, disk ranges 2/4/8 m and the channel presets, with SR-versus-channel curves
+    /// (robustness-*.png) and robustness.md.
     #[arg(long)]
     pub suite: Option<String>,
+    /// The radio channel: a preset (ideal, wifi-open, wifi-indoor, lossy), drop:P,
+    /// disk:METRES or a TOML file (architecture §13); seeded by each episode's seed. Not with
+    /// --suite robustness, which sets its own.
+    #[arg(long, default_value = "ideal")]
+    pub channel: String,
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
     /// Policies to evaluate, comma separated (orca, orca-intent, go-straight, ga3c-cadrl,
@@ -105,8 +113,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// The scenarios to evaluate: a suite, or one scenario with the flags' overrides.
+/// The scenarios to evaluate: a suite, or one scenario with the flags' overrides, under
+/// `--channel`.
 fn setups(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
+    let channel = ChannelConfig::resolve(&a.channel)
+        .map_err(|e| BadInput(format!("--channel = {}: {e}", a.channel)))?;
     match (&a.suite, &a.scenario) {
         (Some(s), _) => {
             if a.scenario_args.agents.is_some() || a.scenario_args.radius.is_some() {
@@ -115,11 +126,26 @@ fn setups(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
                 )
                 .into());
             }
-            Ok(eval::suite(s)?)
+            let mut setups = eval::suite(s)?;
+            if s == "robustness" {
+                if !channel.is_ideal() {
+                    return Err(BadInput(format!(
+                        "--channel = {}: not allowed with --suite robustness (it sweeps the channels)",
+                        a.channel
+                    ))
+                    .into());
+                }
+            } else {
+                for setup in &mut setups {
+                    setup.channel = channel.clone();
+                }
+            }
+            Ok(setups)
         }
         (None, Some(name)) => Ok(vec![eval::Setup {
             scenario: name.clone(),
             options: a.scenario_args.options(0),
+            channel,
         }]),
         (None, None) => Err(BadInput("--scenario or --suite is required".into()).into()),
     }
@@ -160,6 +186,7 @@ fn results_json(a: &EvalArgs, e: &eval::Evaluation, wall_s: f64) -> serde_json::
             "policies": a.policies,
             "seed": a.seed,
             "seeds": a.seeds,
+            "channel": a.channel,
             "model": a.model.as_ref().map(|m| m.display().to_string()),
         },
         "wall_s": wall_s,

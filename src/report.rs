@@ -2,17 +2,27 @@
 
 use murmur_protocol::DT;
 use murmur_world::metrics::CommByDistance;
-use murmur_world::{EpisodeResult, Metrics, Scenario, Scores, metrics};
+use murmur_world::{ChannelConfig, EpisodeResult, Metrics, Scenario, Scores, metrics};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
-/// Message counters (all zero for in-process policies that do not talk).
+/// Message counters (all zero for in-process policies that do not talk). `dropped` is what
+/// the channel took (`out_of_range + lost + late`); in-process nothing times out.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Requests {
     pub sent: u64,
     pub answered: u64,
     pub dropped: u64,
     pub timed_out: u64,
+    #[serde(default)]
+    pub out_of_range: u64,
+    #[serde(default)]
+    pub lost: u64,
+    #[serde(default)]
+    pub late: u64,
+    /// Chosen, but beyond the bandwidth budget: never sent.
+    #[serde(default)]
+    pub over_budget: u64,
 }
 
 /// Per-seed figures kept next to the aggregate, so a surprising mean can be traced.
@@ -35,6 +45,9 @@ pub struct Row {
     pub policy: String,
     pub comm: String,
     pub mode: String,
+    /// The radio channel (architecture §13), seeded per episode by its scenario seed.
+    #[serde(default)]
+    pub channel: ChannelConfig,
     /// First seed; the row covers `seeds` consecutive seeds.
     pub seed: u64,
     pub seeds: usize,
@@ -75,6 +88,7 @@ impl Row {
         seeds: &[u64],
     ) -> Self {
         let m = metrics_of(episodes);
+        let l = m.links;
         let radius = scenario.agents.first().map_or(0.0, |a| a.radius);
         Row {
             scenario: scenario.name.clone(),
@@ -83,6 +97,7 @@ impl Row {
             policy: policy.to_string(),
             comm: "none".into(),
             mode: "in-process".into(),
+            channel: ChannelConfig::ideal(),
             seed,
             seeds: episodes.len(),
             ticks: m.ticks,
@@ -90,7 +105,13 @@ impl Row {
             tg_total_episodes: m.tg_total_episodes,
             requests: Requests {
                 sent: episodes.iter().map(|e| e.outcome.requests_sent).sum(),
-                ..Requests::default()
+                answered: l.answered,
+                dropped: l.out_of_range + l.lost + l.late,
+                timed_out: 0,
+                out_of_range: l.out_of_range,
+                lost: l.lost,
+                late: l.late,
+                over_budget: l.over_budget,
             },
             latency_us: None,
             cycle_ms: DT * 1000.0,
@@ -122,12 +143,30 @@ impl Row {
         }
     }
 
-    /// File-name stem for this row's figures.
+    /// File-name stem for this row's figures (the channel only when not ideal, so the
+    /// names of existing figures do not change).
     pub fn stem(&self) -> String {
-        format!(
+        let stem = format!(
             "{}-n{}-r{}-{}",
             self.scenario, self.agents, self.radius, self.policy
-        )
+        );
+        if self.channel.is_ideal() {
+            stem
+        } else {
+            let ch: String = self
+                .channel
+                .name
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() || c == '.' {
+                        c
+                    } else {
+                        '-'
+                    }
+                })
+                .collect();
+            format!("{stem}-{ch}")
+        }
     }
 }
 
@@ -135,12 +174,21 @@ fn opt(v: Option<f64>, digits: usize) -> String {
     v.map_or("-".to_string(), |x| format!("{x:.digits$}"))
 }
 
-/// The paper's table layout (Table II columns; Table III is its SR/CR/TR part).
+/// The paper's table layout (Table II columns; Table III is its SR/CR/TR part), with a
+/// Channel column and the delivered share of the requests when any row's channel is not ideal.
 pub fn markdown(rows: &[Row]) -> String {
+    let channels = rows.iter().any(|r| !r.channel.is_ideal());
     let mut s = String::from(
-        "| Scenario | Agents | Radius | Policy | SR | CR | TR | T_g total | T_g agent | Path ratio | NCR |\n\
-         |---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| Scenario | Agents | Radius | Policy | SR | CR | TR | T_g total | T_g agent | Path ratio | NCR |",
     );
+    if channels {
+        s += " Channel | Delivered |";
+    }
+    s += "\n|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|";
+    if channels {
+        s += "---|---:|";
+    }
+    s.push('\n');
     for r in rows {
         let m = &r.scores;
         let tg_total = match m.tg_total {
@@ -155,7 +203,7 @@ pub fn markdown(rows: &[Row]) -> String {
             _ => r.scenario.clone(),
         };
         s += &format!(
-            "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} | {} |",
             scenario,
             r.agents,
             r.radius,
@@ -168,6 +216,12 @@ pub fn markdown(rows: &[Row]) -> String {
             opt(m.path_ratio, 2),
             opt(m.ncr, 2),
         );
+        if channels {
+            let q = &r.requests;
+            let delivered = (q.sent > 0).then(|| q.answered as f64 / q.sent as f64);
+            s += &format!(" {} | {} |", r.channel.name, opt(delivered, 2));
+        }
+        s.push('\n');
     }
     s
 }

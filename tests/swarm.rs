@@ -190,7 +190,7 @@ fn in_process(n: usize, seed: u64) -> (murmur_world::Scenario, murmur_world::Epi
     let mut policies: Vec<_> = (0..n as u32)
         .map(|i| make_policy(PolicyKind::Orca, i, None).expect("orca"))
         .collect();
-    let result = run_episode(&scenario, |obs| {
+    let result = run_episode(&scenario, &murmur_world::Channel::default(), |obs| {
         policies[obs.agent_id as usize]
             .decide(obs)
             .map(|d| d.to_action(obs))
@@ -238,6 +238,7 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "refused",
     "sched",
     "phases_us",
+    "channel",
 ];
 
 /// (a) Lockstep ORCA over processes = the in-process runner, every tick, exactly.

@@ -1,4 +1,5 @@
-//! Messaging across real processes: link choices show in NCR, and dropped replies are counted.
+//! Messaging across real processes: link choices show in NCR, the channel's losses are counted,
+//! and a lossy, delayed, budgeted channel gives the same run in lockstep as in-process.
 
 use murmur_world::swarm::stats::Summary;
 use std::path::{Path, PathBuf};
@@ -20,22 +21,40 @@ fn bin(name: &str) -> PathBuf {
     p
 }
 
+/// The scenario every swarm of [`swarm_at`] runs, resolved here for the in-process runner.
+fn circle6() -> murmur_world::Scenario {
+    use murmur_world::scenario::{ScenarioOptions, resolve};
+    resolve(
+        "circle",
+        &ScenarioOptions {
+            agents: Some(6),
+            seed: 3,
+            ..Default::default()
+        },
+    )
+    .expect("circle resolves")
+}
+
 fn swarm(tag: &str, extra: &[&str]) -> Summary {
     swarm_at(tag, extra).0
 }
 
-/// Runs a lockstep 6-agent circle (seed 3) with `extra` flags; its summary and output dir.
+/// Runs a 6-agent circle (seed 3; lockstep unless `extra` sets `--mode`) with `extra` flags;
+/// its summary and output dir.
 fn swarm_at(tag: &str, extra: &[&str]) -> (Summary, PathBuf) {
     let out = std::env::temp_dir().join(format!("murmur-comm-{}-{tag}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let run_id = format!("tc-{}-{tag}", std::process::id());
+    let mode = if extra.contains(&"--mode") {
+        &[][..]
+    } else {
+        &["--mode", "lockstep"][..]
+    };
     let mut args = vec![
         "--scenario",
         "circle",
         "--agents",
         "6",
-        "--mode",
-        "lockstep",
         "--seed",
         "3",
         "--run-id",
@@ -43,6 +62,7 @@ fn swarm_at(tag: &str, extra: &[&str]) -> (Summary, PathBuf) {
         "--out",
         out.to_str().expect("utf-8 path"),
     ];
+    args.extend_from_slice(mode);
     args.extend_from_slice(extra);
     let o = Command::new(bin("murmur-world"))
         .args(&args)
@@ -115,26 +135,22 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
             "5",
         ],
     );
-    let sent = s.requests.sent as f64;
-    let dropped = s.faults.replies_dropped as f64;
+    // --drop-replies is the channel's uniform loss, stated with the results.
+    assert_eq!((s.channel.config.loss, s.channel.seed), (0.3, 3));
+    let r = &s.requests;
+    let sent = r.sent as f64;
     assert!(sent > 1000.0, "enough requests to judge the rate: {sent}");
-    let rate = dropped / sent;
+    let rate = r.lost as f64 / sent;
     // Binomial: σ = √(0.3·0.7/n) < 0.015 for n > 1000; allow 4σ.
     assert!(
         (rate - 0.3).abs() < 0.06,
-        "dropped {dropped} of {sent} = {rate}"
+        "lost {} of {sent} = {rate}",
+        r.lost
     );
-    // In lockstep a dropped request is answered by a marker at once: the requesters count
-    // exactly what the servers dropped as `dropped`, and nothing waits out its deadline.
-    let r = &s.requests;
-    // The servers' own count (faults.replies_dropped) can only be lower: an agent that has
-    // arrived keeps serving but publishes no more actions, so its last drops are never
-    // reported (4 of 4352 in one run).
-    assert!(
-        r.dropped as f64 >= dropped && r.dropped as f64 <= 1.01 * dropped,
-        "requesters saw {} drops, the servers reported {dropped}",
-        r.dropped
-    );
+    // In lockstep a lost request is not sent at all (time is simulated): nothing waits out
+    // its deadline, and every loss is the channel's.
+    assert_eq!(r.dropped, r.lost);
+    assert_eq!((r.out_of_range, r.late, r.over_budget), (0, 0, 0));
     // Each request counted once (the world refuses actions whose counters do not add up).
     assert_eq!(
         r.sent,
@@ -152,6 +168,127 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
     assert!(s.ticks > 0);
 }
 
+/// Lockstep over processes equals the in-process runner under a channel that loses (by
+/// range and at random), delays past the deadline and caps the bandwidth: the verdicts are the
+/// world's, so both runtimes enact the same ones, move for move and count for count.
+#[test]
+fn a_lossy_delayed_budgeted_channel_gives_the_same_run_in_lockstep_and_in_process() {
+    use murmur::eval::{PolicySpec, run_one};
+    use murmur_agent::{CommMode, PolicyKind};
+    use murmur_world::swarm::recording;
+    use murmur_world::{Channel, ChannelConfig};
+
+    let dir = std::env::temp_dir().join(format!("murmur-channel-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let file = dir.join("harsh.toml");
+    // 40 kbit/s = 3 exchanges of 1248 bits per 0.1 s tick; delays 5–30 ms against the 20 ms
+    // deadline: 40 % late.
+    std::fs::write(
+        &file,
+        "model = \"disk\"\nrange_m = 7.0\nloss = 0.2\nbandwidth_kbit_s = 40.0\n\
+         [delay]\nbase_ms = 5.0\njitter = \"uniform\"\njitter_ms = 25.0\n",
+    )
+    .expect("channel file");
+    let file = file.to_str().expect("utf-8 path");
+    let channel = Channel::new(
+        ChannelConfig::resolve(file).expect("channel file parses"),
+        3,
+    );
+    let scenario = circle6();
+    for kind in [PolicyKind::OrcaIntent, PolicyKind::Learned] {
+        let (s, out) = swarm_at(
+            &format!("harsh-{kind}"),
+            &[
+                "--policy",
+                kind.name(),
+                "--comm",
+                "broadcast",
+                "--channel",
+                file,
+            ],
+        );
+        let spec = PolicySpec {
+            kind,
+            comm: CommMode::Broadcast,
+        };
+        let (expected, _) = run_one(&scenario, &channel, spec, None).expect("in-process episode");
+        let rec = recording::read(&out.join("recording.bin")).expect("recording.bin");
+        let got = rec.trajectory();
+        assert_eq!(
+            got.positions, expected.trajectory.positions,
+            "{kind}: positions"
+        );
+        assert_eq!(got.final_status, expected.trajectory.final_status);
+        let (r, l) = (&s.requests, &expected.outcome.links);
+        assert_eq!(
+            (
+                r.sent,
+                r.answered,
+                r.out_of_range,
+                r.lost,
+                r.late,
+                r.over_budget
+            ),
+            (
+                l.sent,
+                l.answered,
+                l.out_of_range,
+                l.lost,
+                l.late,
+                l.over_budget
+            ),
+            "{kind}: counts by cause"
+        );
+        assert!(
+            r.out_of_range > 0 && r.lost > 0 && r.late > 0 && r.over_budget > 0,
+            "{kind}: every cause shows: {r:?}"
+        );
+        assert_eq!((r.timed_out, r.gone), (0, 0), "{kind}");
+        assert_eq!(s.channel.budget_per_tick, Some(3));
+        let _ = std::fs::remove_dir_all(&out);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// In realtime the channel's delay is real time: a reply is held until its delay has passed
+/// since the request (so every round trip is at least that long), and one delayed past the
+/// deadline is waited for until the deadline and counted late, not timed out.
+#[test]
+fn realtime_replies_take_the_channels_delay() {
+    let run = |tag: &str, delay_ms: &str| {
+        swarm(
+            tag,
+            &[
+                "--policy",
+                "orca-intent",
+                "--comm",
+                "broadcast",
+                "--mode",
+                "realtime",
+                "--dt-ms",
+                "40",
+                "--comm-deadline-ms",
+                "30",
+                "--reply-delay-ms",
+                delay_ms,
+            ],
+        )
+    };
+    let s = run("rt-delay", "6");
+    let r = &s.requests;
+    assert!(r.answered > 100, "{r:?}");
+    assert_eq!((r.late, r.lost, r.out_of_range), (0, 0, 0), "{r:?}");
+    let p50 = s.latency_us.p50.expect("round trips measured");
+    assert!(p50 >= 6_000, "RTT p50 {p50} µs under the 6 ms delay");
+    let s = run("rt-late", "35");
+    let r = &s.requests;
+    assert!(r.sent > 100, "{r:?}");
+    assert_eq!((r.answered, r.late), (0, r.sent), "{r:?}");
+    // The agents waited out their deadline for what never came in time.
+    let waited = s.comm_wait_us.p50.expect("waits measured");
+    assert!(waited >= 29_000, "comm wait p50 {waited} µs");
+}
+
 /// The learned policy over processes (one ONNX Runtime per agent, messages over iceoryx2)
 /// makes exactly the moves of the in-process runner `murmur eval` uses, tick for tick, and
 /// asks for exactly as many messages.
@@ -159,18 +296,9 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
 fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
     use murmur::eval::{PolicySpec, run_one};
     use murmur_agent::{CommMode, PolicyKind};
-    use murmur_world::scenario::{ScenarioOptions, resolve};
     use murmur_world::swarm::recording;
 
-    let scenario = resolve(
-        "circle",
-        &ScenarioOptions {
-            agents: Some(6),
-            seed: 3,
-            ..Default::default()
-        },
-    )
-    .expect("circle resolves");
+    let scenario = circle6();
     for comm in [CommMode::Selective, CommMode::Broadcast] {
         let (s, out) = swarm_at(
             &format!("learned-{comm}"),
@@ -180,7 +308,8 @@ fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
             kind: PolicyKind::Learned,
             comm,
         };
-        let (expected, _) = run_one(&scenario, spec, None).expect("in-process learned episode");
+        let (expected, _) = run_one(&scenario, &murmur_world::Channel::default(), spec, None)
+            .expect("in-process learned episode");
         let rec = recording::read(&out.join("recording.bin")).expect("recording.bin");
         let got = rec.trajectory();
         assert_eq!(

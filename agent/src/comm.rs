@@ -1,13 +1,17 @@
 //! The message exchange between the two phases of a tick, written once for every runtime.
 //!
 //! [`exchange`] turns a policy's [`CommPlan`] into the set of peers actually asked (by the
-//! communication mode), lets the runtime fetch their replies, and hands those to
-//! [`Policy::act`]. The in-process runner fetches from a [`MessageBoard`]; the agent process
-//! fetches over iceoryx2 with a deadline. Both therefore count requests, and choose links,
-//! identically, which is what makes lockstep runs reproduce in-process runs exactly.
+//! communication mode, then the channel's bandwidth budget), lets the runtime fetch their
+//! replies, and hands those to [`Policy::act`]. Each request goes out with the channel's
+//! verdict on its link, which the world wrote into the observation (architecture §13). The
+//! in-process runner fetches from a [`MessageBoard`] and the lockstep agent process over
+//! iceoryx2, both settling every verdict with [`settle`] (time is simulated); a realtime agent
+//! process enacts it against its clock. All of them count requests, and choose links,
+//! identically, which is what makes lockstep runs reproduce in-process runs exactly, channel
+//! included.
 
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply};
-use murmur_protocol::{CommMode, MSG_DIM, Observation};
+use murmur_protocol::{Action, CommMode, LinkFate, LinkState, MSG_DIM, Observation};
 
 /// The peers to ask this tick, in the observation's (nearest-first) order.
 pub fn links(mode: CommMode, plan: &CommPlan, obs: &Observation) -> Vec<u32> {
@@ -24,41 +28,124 @@ pub fn links(mode: CommMode, plan: &CommPlan, obs: &Observation) -> Vec<u32> {
     }
 }
 
+/// One request the exchange lets out: the peer, and the channel's verdict on the link.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ask {
+    pub peer: u32,
+    pub link: LinkState,
+}
+
+/// The first `obs.link_budget` of `links` (link order: the policy's, nearest first) with their
+/// verdicts, and how many the budget held back.
+pub fn asks(obs: &Observation, links: &[u32]) -> (Vec<Ask>, u16) {
+    let budget = usize::try_from(obs.link_budget).unwrap_or(usize::MAX);
+    let nbrs = obs.neighbors();
+    let asks: Vec<Ask> = links
+        .iter()
+        .take(budget)
+        .map(|&peer| Ask {
+            peer,
+            link: nbrs
+                .iter()
+                .position(|n| n.id == peer)
+                .map_or(LinkState::default(), |k| obs.links[k]),
+        })
+        .collect();
+    let held = u16::try_from(links.len() - asks.len()).unwrap_or(u16::MAX);
+    (asks, held)
+}
+
+/// How a request ends where time is simulated (the in-process runner, a lockstep swarm): a
+/// delivered reply is on time if the channel delays it by less than the comm deadline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Settled {
+    Answered,
+    OutOfRange,
+    Lost,
+    Late,
+}
+
+pub fn settle(link: LinkState, deadline_us: u32) -> Settled {
+    match link.fate() {
+        Some(LinkFate::Delivered) if link.delay_us < deadline_us => Settled::Answered,
+        Some(LinkFate::Delivered) => Settled::Late,
+        Some(LinkFate::OutOfRange) => Settled::OutOfRange,
+        // An unknown fate never passes `Observation::validate`; lost is the safe reading.
+        Some(LinkFate::Lost) | None => Settled::Lost,
+    }
+}
+
+/// This tick's requests by how they ended, for the wire `Action`'s counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Tally {
+    pub answered: u16,
+    pub out_of_range: u16,
+    pub lost: u16,
+    pub late: u16,
+}
+
+impl Tally {
+    pub fn count(&mut self, s: Settled) {
+        let c = match s {
+            Settled::Answered => &mut self.answered,
+            Settled::OutOfRange => &mut self.out_of_range,
+            Settled::Lost => &mut self.lost,
+            Settled::Late => &mut self.late,
+        };
+        *c = c.saturating_add(1);
+    }
+
+    /// Writes the four counters into `a`.
+    pub fn write(&self, a: &mut Action) {
+        a.requests_answered = self.answered;
+        a.requests_out_of_range = self.out_of_range;
+        a.requests_lost = self.lost;
+        a.requests_late = self.late;
+    }
+}
+
 /// What one tick's exchange did, for the counters of the wire `Action`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Exchanged {
     pub decision: Decision,
     /// This tick's own message, to be served from the next tick on.
     pub message: Option<[f32; MSG_DIM]>,
+    /// The peers the policy chose (in link order), before the budget.
+    pub links: Vec<u32>,
+    /// Requests sent (within the budget), and chosen links the budget held back.
     pub requested: u16,
+    pub over_budget: u16,
     pub answered: u16,
 }
 
-/// One tick of one agent: plan, ask the peers `mode` picks (through `fetch`, which returns
-/// the replies that arrived in time, in any order), act on them.
+/// One tick of one agent: plan, ask the peers `mode` picks within the channel's budget
+/// (through `fetch`, which returns the replies that arrived in time, in any order), act on them.
 pub fn exchange(
     policy: &mut dyn Policy,
     obs: &Observation,
     mode: CommMode,
-    fetch: impl FnOnce(&[u32]) -> Vec<Reply>,
+    fetch: impl FnOnce(&[Ask]) -> Vec<Reply>,
 ) -> Result<Exchanged, PolicyError> {
     let plan = policy.plan(obs)?;
     let links = links(mode, &plan, obs);
-    let mut replies = if links.is_empty() {
+    let (asks, over_budget) = asks(obs, &links);
+    let mut replies = if asks.is_empty() {
         Vec::new()
     } else {
-        fetch(&links)
+        fetch(&asks)
     };
     // Replies arrive in whatever order the peers answered; the policy sees them in link order,
     // so its floating-point work (and a lockstep run) does not depend on scheduling.
     replies.sort_by_key(|r| links.iter().position(|&j| j == r.sender));
     let mut decision = policy.act(obs, &replies)?;
-    let requested = u16::try_from(links.len()).unwrap_or(u16::MAX);
+    let requested = u16::try_from(asks.len()).unwrap_or(u16::MAX);
     decision.requests_sent = requested;
     Ok(Exchanged {
         decision,
         message: plan.message,
+        links,
         requested,
+        over_budget,
         answered: u16::try_from(replies.len()).unwrap_or(u16::MAX),
     })
 }
@@ -90,6 +177,26 @@ impl MessageBoard {
                 s[1] = Some((tick, message));
             }
         }
+    }
+
+    /// The replies to `asks` made at `tick`, each settled by its verdict against a simulated
+    /// comm deadline (the in-process runner's fetch); counts every ask in `tally`.
+    pub fn answer(
+        &self,
+        asks: &[Ask],
+        tick: u32,
+        deadline_us: u32,
+        tally: &mut Tally,
+    ) -> Vec<Reply> {
+        asks.iter()
+            .filter_map(|a| {
+                let s = settle(a.link, deadline_us);
+                tally.count(s);
+                (s == Settled::Answered)
+                    .then(|| self.serve(a.peer, tick))
+                    .flatten()
+            })
+            .collect()
     }
 
     /// `agent`'s newest message made before `tick`.
@@ -136,6 +243,80 @@ mod tests {
         assert_eq!(links(CommMode::Selective, &plan, &o), vec![4, 9]);
         assert_eq!(links(CommMode::Broadcast, &plan, &o), vec![4, 2, 9]);
         assert!(links(CommMode::None, &plan, &o).is_empty());
+    }
+
+    #[test]
+    fn the_budget_lets_out_the_first_links_with_their_verdicts() {
+        let mut o = obs_with(&[4, 2, 9]);
+        o.links[1] = LinkState::failed(LinkFate::Lost);
+        o.links[2] = LinkState::delivered(25_000);
+        let (a, held) = asks(&o, &[2, 9, 4]);
+        assert_eq!(held, 0);
+        assert_eq!(
+            a.iter().map(|a| (a.peer, a.link)).collect::<Vec<_>>(),
+            vec![
+                (2, LinkState::failed(LinkFate::Lost)),
+                (9, LinkState::delivered(25_000)),
+                (4, LinkState::default())
+            ]
+        );
+        o.link_budget = 2;
+        let (a, held) = asks(&o, &[2, 9, 4]);
+        assert_eq!((a.len(), held), (2, 1));
+        o.link_budget = 0;
+        assert_eq!(asks(&o, &[2]).1, 1);
+    }
+
+    #[test]
+    fn simulated_time_settles_by_the_deadline() {
+        assert_eq!(
+            settle(LinkState::delivered(19_999), 20_000),
+            Settled::Answered
+        );
+        assert_eq!(settle(LinkState::delivered(20_000), 20_000), Settled::Late);
+        assert_eq!(
+            settle(LinkState::failed(LinkFate::OutOfRange), 20_000),
+            Settled::OutOfRange
+        );
+        assert_eq!(
+            settle(
+                LinkState {
+                    fate: 9,
+                    delay_us: 0
+                },
+                20_000
+            ),
+            Settled::Lost
+        );
+        let mut b = MessageBoard::new(3);
+        b.post(1, 0, [1.0; MSG_DIM]);
+        b.post(2, 0, [2.0; MSG_DIM]);
+        let asks = [
+            Ask {
+                peer: 1,
+                link: LinkState::delivered(3_000),
+            },
+            Ask {
+                peer: 2,
+                link: LinkState::delivered(30_000),
+            },
+            Ask {
+                peer: 0,
+                link: LinkState::default(),
+            }, // answered, but nothing to serve yet
+        ];
+        let mut t = Tally::default();
+        let got = b.answer(&asks, 1, 20_000, &mut t);
+        assert_eq!(got.iter().map(|r| r.sender).collect::<Vec<_>>(), vec![1]);
+        assert_eq!(
+            t,
+            Tally {
+                answered: 2,
+                out_of_range: 0,
+                lost: 0,
+                late: 1
+            }
+        );
     }
 
     #[test]

@@ -32,7 +32,7 @@ pub mod policy;
 pub mod process;
 pub mod teacher;
 
-pub use comm::{Exchanged, MessageBoard, exchange, links};
+pub use comm::{Ask, Exchanged, MessageBoard, Settled, Tally, asks, exchange, links, settle};
 pub use features::{FLAT_LEN, FeatureError, Features, OCC_SIGMA_CELLS};
 pub use learned::{Learned, LearnedModel};
 pub use orca::{Orca, OrcaOptions};

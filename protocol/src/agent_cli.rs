@@ -40,21 +40,14 @@ pub struct AgentArgs {
     /// Whom to ask for messages: selective (the policy's choice), broadcast, none.
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub comm: CommMode,
-    /// How long to wait for replies each tick, milliseconds.
-    #[cfg_attr(feature = "cli", arg(long, default_value_t = 20))]
+    /// How long to wait for replies each tick, milliseconds. In lockstep it is simulated: a
+    /// reply the channel delays by this much is late; the real wait is at least 2 s, so that
+    /// results do not depend on machine load.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = crate::DEFAULT_COMM_DEADLINE_MS))]
     pub comm_deadline_ms: u64,
-    /// Fault injection: ignore this fraction of incoming requests (seeded, deterministic).
-    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0.0))]
-    pub drop_replies: f64,
-    /// Fault injection: delay every batch of replies by this many milliseconds.
-    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
-    pub reply_delay_ms: u64,
-    /// Seed of the fault injection.
-    #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
-    pub seed: u64,
-    /// The world's tick mode: lockstep or realtime. In lockstep every request is answered (a
-    /// dropped one with a "dropped" marker) and the comm deadline is at least 2 s, so results
-    /// do not depend on machine load; in realtime a dropped request is simply never answered.
+    /// The world's tick mode: lockstep or realtime. The channel's verdicts come with each
+    /// observation; in lockstep a lost or late request is not sent (time is simulated), in
+    /// realtime the agent waits out its deadline for it, as on a real radio.
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub mode: TickMode,
     /// Thread scheduling: realtime (the message server, and the wait for replies, in
@@ -84,9 +77,6 @@ impl AgentArgs {
             .opt_path("--model", self.model.as_deref())
             .flag("--comm", self.comm)
             .flag("--comm-deadline-ms", self.comm_deadline_ms)
-            .flag("--drop-replies", self.drop_replies)
-            .flag("--reply-delay-ms", self.reply_delay_ms)
-            .flag("--seed", self.seed)
             .flag("--mode", self.mode)
             .flag("--sched", self.sched)
             .flag("--spin-us", self.spin_us)
@@ -109,9 +99,6 @@ mod tests {
             model: Some("/models/a b".into()),
             comm: CommMode::Broadcast,
             comm_deadline_ms: 15,
-            drop_replies: 0.25,
-            reply_delay_ms: 4,
-            seed: 9,
             mode: TickMode::Realtime,
             sched: SchedPolicy::Default,
             spin_us: 50,

@@ -46,9 +46,10 @@ pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
 pub use kinds::{CommMode, PolicyKind, SchedClass, SchedPolicy, TickMode, UnknownName};
 pub use names::{RunId, RunIdError};
 pub use wire::{
-    Action, ActionError, AgentStatus, Control, ControlKind, EgoState, MAX_MESSAGE_ABS,
-    MAX_OBSERVED_TICK, MsgReply, MsgRequest, Neighbor, Observation, ObservationError, READY_TICK,
-    REFUSAL_LEN, REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
+    Action, ActionError, AgentStatus, Control, ControlKind, EgoState, LinkFate, LinkState,
+    MAX_MESSAGE_ABS, MAX_OBSERVED_TICK, MsgReply, MsgRequest, Neighbor, Observation,
+    ObservationError, READY_TICK, REFUSAL_LEN, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
+    UNLIMITED_LINKS,
 };
 
 /// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here
@@ -61,7 +62,12 @@ pub fn wrap_angle(a: f64) -> f64 {
 }
 
 /// Bumped on every change of a wire type's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
+
+/// How long an agent waits for its replies each tick unless told otherwise, ms. In lockstep
+/// and in-process runs, where time is simulated, a reply the channel delays by this much or
+/// more is late (architecture §13); in realtime the agent's own clock decides.
+pub const DEFAULT_COMM_DEADLINE_MS: u64 = 20;
 
 /// Most neighbours one observation carries (nearest first).
 pub const MAX_NEIGHBORS: usize = 32;

@@ -77,6 +77,68 @@ pub struct Neighbor {
     pub radius: f32,
 }
 
+/// What the radio channel does to one link at one tick (architecture §13): whether a request
+/// from the observing agent to that neighbour gets its reply, and how late. The world decides it,
+/// because only the world knows both ends' positions and the obstacles between them at that
+/// tick, so every runtime (in-process, lockstep, realtime, training) enacts one verdict. It
+/// stands for what the air does, not for anything a robot perceives: policies and features
+/// never read it; the requester's transport does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::LinkState"))]
+pub struct LinkState {
+    /// [`LinkFate`] as `u32`.
+    pub fate: u32,
+    /// Extra one-way-and-back delay of a delivered exchange, microseconds.
+    pub delay_us: u32,
+}
+
+/// The fate of one request-reply exchange on one link, as the channel decided it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum LinkFate {
+    /// The reply comes back, `delay_us` later than the transport alone would bring it.
+    Delivered = 0,
+    /// The peer is beyond the channel's range: nothing comes back.
+    OutOfRange = 1,
+    /// Lost on the way (uniform loss, or packet error from a weak signal): nothing comes back.
+    Lost = 2,
+}
+
+impl LinkFate {
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            0 => Self::Delivered,
+            1 => Self::OutOfRange,
+            2 => Self::Lost,
+            _ => return None,
+        })
+    }
+}
+
+impl LinkState {
+    pub fn delivered(delay_us: u32) -> Self {
+        Self {
+            fate: LinkFate::Delivered as u32,
+            delay_us,
+        }
+    }
+
+    pub fn failed(fate: LinkFate) -> Self {
+        Self {
+            fate: fate as u32,
+            delay_us: 0,
+        }
+    }
+
+    pub fn fate(&self) -> Option<LinkFate> {
+        LinkFate::from_u32(self.fate)
+    }
+}
+
+/// No bandwidth budget: [`Observation::link_budget`] of an ideal channel.
+pub const UNLIMITED_LINKS: u32 = u32::MAX;
+
 /// Everything one agent learns from the world at one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
@@ -99,6 +161,13 @@ pub struct Observation {
     /// has its centre at `((col + 0.5 − 15)·res, (row + 0.5 − 15)·res)` in the robot frame
     /// (x forward along the heading, y to the left).
     pub occupancy: [u8; MAP_LEN],
+    /// `links[k]`: the channel's verdict on asking `neighbors[k]` this tick (see [`LinkState`];
+    /// not an observation: the transport's, never the policy's).
+    pub links: [LinkState; MAX_NEIGHBORS],
+    /// Most requests this agent's radio can carry this tick (the channel's bandwidth budget);
+    /// the exchange sends the first ones of its link list and counts the rest as over budget.
+    /// [`UNLIMITED_LINKS`] without a budget.
+    pub link_budget: u32,
 }
 
 impl Default for Observation {
@@ -112,6 +181,8 @@ impl Default for Observation {
             neighbor_count: 0,
             neighbors: [Neighbor::default(); MAX_NEIGHBORS],
             occupancy: [0; MAP_LEN],
+            links: [LinkState::default(); MAX_NEIGHBORS],
+            link_budget: UNLIMITED_LINKS,
         }
     }
 }
@@ -133,6 +204,8 @@ pub enum ObservationError {
     Tick(u32),
     #[error("agent_id = {found} on the observation service of agent {expected}")]
     AgentId { found: u32, expected: u32 },
+    #[error("links[{index}].fate = {fate} is not a known link fate")]
+    LinkFate { index: usize, fate: u32 },
 }
 
 /// Largest tick an observation may carry: no episode runs that long (the world's own limit is
@@ -179,6 +252,10 @@ impl Observation {
                 return Err(ObservationError::NotFinite(
                     "a neighbour's position/velocity/radius",
                 ));
+            }
+            let fate = self.links[index].fate;
+            if LinkFate::from_u32(fate).is_none() {
+                return Err(ObservationError::LinkFate { index, fate });
             }
         }
         Ok(())
@@ -231,15 +308,20 @@ pub struct Action {
     pub act_us: u32,
     /// Neighbours this agent could have asked this tick (what broadcast would send).
     pub neighbors_observed: u16,
-    /// Requests the policy made this tick: `requests_answered + requests_dropped +
+    /// Requests sent this tick (the policy's links within the bandwidth budget):
+    /// `requests_answered + requests_out_of_range + requests_lost + requests_late +
     /// requests_timed_out + requests_gone`, each request counted in exactly one of them.
     pub requests_sent: u16,
     /// A reply came back in time (with a message, or [`REPLY_EMPTY`] on a first tick).
     pub requests_answered: u16,
-    /// Lockstep only: the peer answered with the [`REPLY_DROPPED`] marker (fault injection).
-    pub requests_dropped: u16,
-    /// Nothing came back before the comm deadline (in realtime this includes dropped ones:
-    /// the requester cannot tell them apart).
+    /// The channel's causes ([`LinkFate`]): the peer was out of range; the exchange was lost;
+    /// its reply was delayed past the comm deadline. In realtime the requester still waits
+    /// out its deadline for them, as it would on a real radio.
+    pub requests_out_of_range: u16,
+    pub requests_lost: u16,
+    pub requests_late: u16,
+    /// Nothing came back before the comm deadline although the channel delivered it: the
+    /// transport or the host was too slow.
     pub requests_timed_out: u16,
     /// Not sent: the world said the peer is gone (crashed or killed), or its service refused
     /// the request.
@@ -252,10 +334,11 @@ pub struct Action {
     /// Observations this agent refused since its previous action
     /// ([`Observation::validate`]): dropped, never decided on.
     pub observations_refused: u32,
-    /// Requests this agent's server answered / deliberately dropped (fault injection) since
-    /// its previous action.
+    /// Requests this agent's server answered since its previous action.
     pub replies_served: u16,
-    pub replies_dropped: u16,
+    /// Links the policy chose but the bandwidth budget did not let out (not sent, so not
+    /// in `requests_sent`).
+    pub requests_over_budget: u16,
     /// Round trip of each answered request this tick, microseconds (first
     /// `requests_answered` entries), so the world can build the swarm's latency histogram.
     pub rtt_us: [u32; MAX_NEIGHBORS],
@@ -284,12 +367,14 @@ pub enum ActionError {
     #[error("speed {speed} or turn {turn} is not finite")]
     Command { speed: f32, turn: f32 },
     #[error(
-        "requests do not add up: sent {sent} != answered {answered} + dropped {dropped} + timed out {timed_out} + gone {gone}"
+        "requests do not add up: sent {sent} != answered {answered} + out of range {out_of_range} + lost {lost} + late {late} + timed out {timed_out} + gone {gone}"
     )]
     Counters {
         sent: u16,
         answered: u16,
-        dropped: u16,
+        out_of_range: u16,
+        lost: u16,
+        late: u16,
         timed_out: u16,
         gone: u16,
     },
@@ -329,14 +414,18 @@ impl Action {
             });
         }
         let parts = u32::from(self.requests_answered)
-            + u32::from(self.requests_dropped)
+            + u32::from(self.requests_out_of_range)
+            + u32::from(self.requests_lost)
+            + u32::from(self.requests_late)
             + u32::from(self.requests_timed_out)
             + u32::from(self.requests_gone);
         if parts != u32::from(self.requests_sent) {
             return Err(ActionError::Counters {
                 sent: self.requests_sent,
                 answered: self.requests_answered,
-                dropped: self.requests_dropped,
+                out_of_range: self.requests_out_of_range,
+                lost: self.requests_lost,
+                late: self.requests_late,
                 timed_out: self.requests_timed_out,
                 gone: self.requests_gone,
             });
@@ -371,14 +460,16 @@ impl Action {
             neighbors_observed: 0,
             requests_sent: 0,
             requests_answered: 0,
-            requests_dropped: 0,
+            requests_out_of_range: 0,
+            requests_lost: 0,
+            requests_late: 0,
             requests_timed_out: 0,
             requests_gone: 0,
             replies_invalid: 0,
             requests_refused: 0,
             observations_refused: 0,
             replies_served: 0,
-            replies_dropped: 0,
+            requests_over_budget: 0,
             rtt_us: [0; MAX_NEIGHBORS],
             refusal: [0; REFUSAL_LEN],
             server_sched: 0,
@@ -430,8 +521,7 @@ pub struct MsgReply {
     pub sender: u32,
     /// Tick at which the message was made.
     pub tick: u32,
-    /// [`REPLY_MESSAGE`], [`REPLY_EMPTY`] (no message older than the request's tick yet) or
-    /// [`REPLY_DROPPED`] (lockstep fault injection: stands for a reply that never came).
+    /// [`REPLY_MESSAGE`] or [`REPLY_EMPTY`] (no message older than the request's tick yet).
     pub valid: u32,
     pub message: [f32; MSG_DIM],
 }
@@ -460,7 +550,7 @@ pub enum ReplyError {
     Version(u32),
     #[error("sender {found} answered a request to {asked}")]
     Sender { found: u32, asked: u32 },
-    #[error("valid = {0} is not 0, 1 or 2")]
+    #[error("valid = {0} is not 0 or 1")]
     Valid(u32),
     #[error("message of tick {tick} answers a request of tick {request}")]
     Tick { tick: u32, request: u32 },
@@ -483,8 +573,7 @@ impl ReplyError {
 
 impl MsgReply {
     /// Checks a reply from `asked` to a request of `request_tick` before anything is taken
-    /// from it; on success, its `valid` value ([`REPLY_MESSAGE`], [`REPLY_EMPTY`] or
-    /// [`REPLY_DROPPED`]). A message must be of an earlier tick (architecture §2) and finite.
+    /// from it; on success, its `valid` value ([`REPLY_MESSAGE`] or [`REPLY_EMPTY`]). A message must be of an earlier tick (architecture §2) and finite.
     pub fn check(&self, asked: u32, request_tick: u32) -> Result<u32, ReplyError> {
         if self.version != PROTOCOL_VERSION {
             return Err(ReplyError::Version(self.version));
@@ -496,7 +585,7 @@ impl MsgReply {
             });
         }
         match self.valid {
-            REPLY_EMPTY | REPLY_DROPPED => Ok(self.valid),
+            REPLY_EMPTY => Ok(self.valid),
             REPLY_MESSAGE => {
                 if self.tick >= request_tick {
                     return Err(ReplyError::Tick {
@@ -523,10 +612,6 @@ impl MsgReply {
 pub const REPLY_MESSAGE: u32 = 1;
 /// `MsgReply::valid`: the sender has no message of an earlier tick yet (first tick).
 pub const REPLY_EMPTY: u32 = 0;
-/// `MsgReply::valid`: in lockstep runs a dropped request is answered with this marker instead
-/// of silence, so the requester acts without it at once instead of waiting out its deadline:
-/// the outcome is the same as a lost reply, and lockstep stays independent of machine speed.
-pub const REPLY_DROPPED: u32 = 2;
 
 /// What the world tells every agent at once.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -570,11 +655,13 @@ impl Control {
 // Layout is part of the protocol: a change here must be a deliberate version bump.
 const _: () = assert!(std::mem::size_of::<EgoState>() == 40);
 const _: () = assert!(std::mem::size_of::<Neighbor>() == 24);
-const _: () =
-    assert!(std::mem::size_of::<Observation>() == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN);
+const _: () = assert!(
+    std::mem::size_of::<Observation>()
+        == 16 + 40 + 4 + 24 * MAX_NEIGHBORS + MAP_LEN + 8 * MAX_NEIGHBORS + 4
+);
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 64 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
+const _: () = assert!(std::mem::size_of::<Action>() == 68 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
 const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);
@@ -666,7 +753,7 @@ mod tests {
         let mut a = Action::new(5, 2, 22, 1.0, 0.0);
         a.requests_sent = 4;
         a.requests_answered = 1;
-        a.requests_dropped = 1;
+        a.requests_lost = 1;
         a.requests_timed_out = 1;
         a.requests_gone = 1;
         assert_eq!(a.check(2), Ok(()));
@@ -699,6 +786,14 @@ mod tests {
             ..Observation::default()
         };
         o.neighbors[0].id = 2;
+        assert_eq!(o.validate(), Ok(()));
+        o.links[0].fate = 3;
+        assert_eq!(
+            o.validate(),
+            Err(ObservationError::LinkFate { index: 0, fate: 3 })
+        );
+        o.links[1].fate = 3; // past the neighbour count: not looked at
+        o.links[0] = LinkState::failed(LinkFate::Lost);
         assert_eq!(o.validate(), Ok(()));
         o.neighbors[0].id = 1;
         assert_eq!(

@@ -1,7 +1,8 @@
 //! The in-process episode loop: observe, let every active agent decide, step, repeat.
 //! The multi-process world runs the same [`World`] with actions that arrive over shared memory.
 
-use crate::metrics::{AgentOutcome, EpisodeOutcome};
+use crate::channel::Channel;
+use crate::metrics::{AgentOutcome, EpisodeOutcome, LinkCounts};
 use crate::scenario::Scenario;
 use crate::sim::{Command, World};
 use murmur_protocol::{Action, AgentStatus, Observation};
@@ -50,16 +51,20 @@ pub fn outcome(world: &World) -> EpisodeOutcome {
         ticks: world.tick,
         requests_sent: 0,
         broadcast_requests: 0,
+        links: LinkCounts::default(),
     }
 }
 
-/// Runs one episode in this process. `decide(obs)` is called for every active agent at every
-/// tick, in agent order, and returns that agent's action; an error stops the episode.
+/// Runs one episode in this process, its links decided by `channel`. `decide(obs)` is called
+/// for every active agent at every tick, in agent order, and returns that agent's action; an
+/// error stops the episode.
 pub fn run_episode<E>(
     scenario: &Scenario,
+    channel: &Channel,
     mut decide: impl FnMut(&Observation) -> Result<Action, E>,
 ) -> Result<EpisodeResult, E> {
-    let mut world = World::new(scenario);
+    let mut world = World::new(scenario).with_channel(channel.clone());
+    let mut links = LinkCounts::default();
     let mut trajectory = Trajectory::default();
     trajectory.record(&world);
     let mut observations = Vec::new();
@@ -75,6 +80,7 @@ pub fn run_episode<E>(
             let action = decide(obs)?;
             sent += u64::from(action.requests_sent);
             possible += u64::from(action.neighbors_observed);
+            links.add(&action);
             commands[i] = Some(Command {
                 speed: f64::from(action.speed),
                 turn: f64::from(action.turn),
@@ -86,6 +92,7 @@ pub fn run_episode<E>(
     let mut outcome = outcome(&world);
     outcome.requests_sent = sent;
     outcome.broadcast_requests = possible;
+    outcome.links = links;
     Ok(EpisodeResult {
         outcome,
         trajectory,
@@ -113,7 +120,7 @@ mod tests {
             }],
             vec![],
         );
-        let r = run_episode(&s, |o| {
+        let r = run_episode(&s, &Channel::default(), |o| {
             Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 22, 1.0, 0.0))
         })
         .unwrap();
@@ -136,7 +143,7 @@ mod tests {
             }],
             vec![],
         );
-        let r = run_episode(&s, |o| {
+        let r = run_episode(&s, &Channel::default(), |o| {
             Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 4, 0.0, 0.0))
         })
         .unwrap();

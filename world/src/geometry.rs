@@ -42,7 +42,39 @@ pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
     (p - (a + ab * t)).norm()
 }
 
+/// Whether the closed segments `p1`–`p2` and `q1`–`q2` share a point (touching counts).
+pub fn segments_intersect(p1: Vec2, p2: Vec2, q1: Vec2, q2: Vec2) -> bool {
+    let cross = |o: Vec2, a: Vec2, b: Vec2| (a - o).perp(&(b - o));
+    let on = |o: Vec2, a: Vec2, b: Vec2| {
+        a.x.min(b.x) <= o.x && o.x <= a.x.max(b.x) && a.y.min(b.y) <= o.y && o.y <= a.y.max(b.y)
+    };
+    let (d1, d2) = (cross(q1, q2, p1), cross(q1, q2, p2));
+    let (d3, d4) = (cross(p1, p2, q1), cross(p1, p2, q2));
+    if ((d1 > 0.0 && d2 < 0.0) || (d1 < 0.0 && d2 > 0.0))
+        && ((d3 > 0.0 && d4 < 0.0) || (d3 < 0.0 && d4 > 0.0))
+    {
+        return true;
+    }
+    (d1 == 0.0 && on(p1, q1, q2))
+        || (d2 == 0.0 && on(p2, q1, q2))
+        || (d3 == 0.0 && on(q1, p1, p2))
+        || (d4 == 0.0 && on(q2, p1, p2))
+}
+
 impl Shape {
+    /// Whether the segment `a`–`b` passes through the shape (or touches it): the line of sight
+    /// between two robots is blocked by it. Exact, like the collisions.
+    pub fn blocks(&self, a: Vec2, b: Vec2) -> bool {
+        if let Shape::Circle { center, radius } = self {
+            return point_segment_distance(v2(*center), a, b) <= *radius;
+        }
+        if self.contains(a) || self.contains(b) {
+            return true;
+        }
+        let ring = self.outline();
+        (0..ring.len()).any(|i| segments_intersect(a, b, ring[i], ring[(i + 1) % ring.len()]))
+    }
+
     /// Whether `p` lies inside or on the boundary.
     pub fn contains(&self, p: Vec2) -> bool {
         self.signed_distance(p) <= 0.0
@@ -203,6 +235,72 @@ mod tests {
             vertices: vec![[0.0, 0.0], [0.0, 4.0], [4.0, 0.0]],
         };
         assert_eq!(cw.signed_distance(Vec2::new(1.0, 1.0)), -1.0);
+    }
+
+    #[test]
+    fn segments_cross_touch_or_miss() {
+        let v = Vec2::new;
+        assert!(segments_intersect(
+            v(0.0, 0.0),
+            v(2.0, 2.0),
+            v(0.0, 2.0),
+            v(2.0, 0.0)
+        ));
+        assert!(!segments_intersect(
+            v(0.0, 0.0),
+            v(1.0, 0.0),
+            v(0.0, 1.0),
+            v(1.0, 1.0)
+        ));
+        // An end point on the other segment counts; collinear but apart does not.
+        assert!(segments_intersect(
+            v(0.0, 0.0),
+            v(1.0, 0.0),
+            v(1.0, 0.0),
+            v(1.0, 5.0)
+        ));
+        assert!(segments_intersect(
+            v(0.0, 0.0),
+            v(2.0, 0.0),
+            v(1.0, 0.0),
+            v(3.0, 0.0)
+        ));
+        assert!(!segments_intersect(
+            v(0.0, 0.0),
+            v(1.0, 0.0),
+            v(2.0, 0.0),
+            v(3.0, 0.0)
+        ));
+    }
+
+    #[test]
+    fn a_shape_blocks_the_segments_through_it_only() {
+        let v = Vec2::new;
+        let wall = Shape::Rect {
+            center: [0.0, 0.0],
+            size: [0.2, 4.0],
+        };
+        assert!(wall.blocks(v(-3.0, 0.0), v(3.0, 0.0)));
+        assert!(
+            wall.blocks(v(-3.0, 2.0), v(3.0, 2.0)),
+            "grazing the top edge"
+        );
+        assert!(!wall.blocks(v(-3.0, 2.1), v(3.0, 2.1)));
+        assert!(
+            !wall.blocks(v(-3.0, 0.0), v(-1.0, 0.0)),
+            "short of the wall"
+        );
+        let c = Shape::Circle {
+            center: [0.0, 1.0],
+            radius: 1.0,
+        };
+        assert!(c.blocks(v(-2.0, 0.0), v(2.0, 0.0)), "tangent");
+        assert!(!c.blocks(v(-2.0, -0.01), v(2.0, -0.01)));
+        let tri = Shape::Polygon {
+            vertices: vec![[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]],
+        };
+        assert!(tri.blocks(v(1.0, 1.0), v(9.0, 9.0)), "starting inside");
+        assert!(!tri.blocks(v(3.0, 3.0), v(9.0, 9.0)));
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! Tick order, thresholds and the reward follow architecture §4 (gym-collision-avoidance where the
 //! paper is silent).
 
+pub mod channel;
 pub mod episode;
 pub mod geometry;
 pub mod grid;
@@ -25,8 +26,9 @@ pub mod swarm;
 #[error("{0}")]
 pub struct BadInput(pub String);
 
+pub use channel::{Channel, ChannelConfig, ChannelError};
 pub use episode::{EpisodeResult, Trajectory, run_episode};
 pub use geometry::{Shape, Vec2};
-pub use metrics::{AgentOutcome, EpisodeOutcome, Metrics, Scores, metrics};
+pub use metrics::{AgentOutcome, EpisodeOutcome, LinkCounts, Metrics, Scores, metrics};
 pub use scenario::{AgentSpec, Scenario, ScenarioError, ScenarioOptions};
 pub use sim::{AgentState, Command, World};

@@ -1,6 +1,6 @@
 //! The paper's evaluation metrics (§V-B, architecture §4), from per-agent episode outcomes.
 
-use murmur_protocol::AgentStatus;
+use murmur_protocol::{Action, AgentStatus};
 use serde::{Deserialize, Serialize};
 
 /// How one agent's episode ended.
@@ -23,6 +23,41 @@ pub struct EpisodeOutcome {
     pub requests_sent: u64,
     /// Requests a broadcast policy would have made to the same neighbour sets.
     pub broadcast_requests: u64,
+    /// What the channel did to the requests.
+    pub links: LinkCounts,
+}
+
+/// What became of the requests, by cause (architecture §13): `sent = answered + out_of_range +
+/// lost + late + timed_out + gone`; `over_budget` were chosen but never sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LinkCounts {
+    pub sent: u64,
+    pub answered: u64,
+    pub out_of_range: u64,
+    pub lost: u64,
+    pub late: u64,
+    pub over_budget: u64,
+}
+
+impl LinkCounts {
+    /// Adds one action's counters.
+    pub fn add(&mut self, a: &Action) {
+        self.sent += u64::from(a.requests_sent);
+        self.answered += u64::from(a.requests_answered);
+        self.out_of_range += u64::from(a.requests_out_of_range);
+        self.lost += u64::from(a.requests_lost);
+        self.late += u64::from(a.requests_late);
+        self.over_budget += u64::from(a.requests_over_budget);
+    }
+
+    pub fn merge(&mut self, o: &LinkCounts) {
+        self.sent += o.sent;
+        self.answered += o.answered;
+        self.out_of_range += o.out_of_range;
+        self.lost += o.lost;
+        self.late += o.late;
+        self.over_budget += o.over_budget;
+    }
 }
 
 /// The paper's figures of merit under their architecture §6 names: the part of [`Metrics`] that
@@ -60,6 +95,8 @@ pub struct Metrics {
     pub tg_total_episodes: usize,
     /// Mean episode length in ticks.
     pub ticks: f64,
+    /// The requests of all episodes by fate.
+    pub links: LinkCounts,
 }
 
 fn mean(xs: &[f64]) -> Option<f64> {
@@ -116,6 +153,10 @@ pub fn metrics(episodes: &[EpisodeOutcome]) -> Metrics {
                 .collect::<Vec<_>>(),
         )
         .unwrap_or(0.0),
+        links: episodes.iter().fold(LinkCounts::default(), |mut t, e| {
+            t.merge(&e.links);
+            t
+        }),
     }
 }
 
@@ -190,6 +231,7 @@ mod tests {
             ticks: 120,
             requests_sent: 30,
             broadcast_requests: 120,
+            links: LinkCounts::default(),
         };
         let m = metrics(&[e]).scores;
         assert_eq!((m.sr, m.cr, m.tr), (1.0, 0.0, 0.0));
@@ -213,6 +255,12 @@ mod tests {
             ticks: 500,
             requests_sent: 0,
             broadcast_requests: 0,
+            links: LinkCounts {
+                sent: 5,
+                answered: 2,
+                lost: 3,
+                ..LinkCounts::default()
+            },
         };
         // Episode 2: 4 agents, all arrive at 140, 141, 142, 160, path ratio 1.0 each.
         let e2 = EpisodeOutcome {
@@ -223,8 +271,26 @@ mod tests {
             ticks: 160,
             requests_sent: 10,
             broadcast_requests: 40,
+            links: LinkCounts {
+                sent: 10,
+                answered: 6,
+                late: 4,
+                over_budget: 1,
+                ..LinkCounts::default()
+            },
         };
         let all = metrics(&[e1, e2]);
+        assert_eq!(
+            all.links,
+            LinkCounts {
+                sent: 15,
+                answered: 8,
+                out_of_range: 0,
+                lost: 3,
+                late: 4,
+                over_budget: 1
+            }
+        );
         let m = &all.scores;
         assert_eq!(all.agents, 8);
         assert_eq!(

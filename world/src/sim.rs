@@ -2,13 +2,14 @@
 //! then sensing. Pure data in, pure data out: the in-process runner, the multi-process world
 //! and the training binding all step this same type.
 
+use crate::channel::Channel;
 use crate::geometry::{Shape, Vec2, v2};
 use crate::grid::OccupancyGrid;
 use crate::kinematics::{sanitize_command, unicycle_step};
 use crate::scenario::Scenario;
 use crate::sensing::neighbours;
 use murmur_protocol::{
-    AgentStatus, DT, EgoState, GOAL_TOLERANCE, MAP_RESOLUTION, Neighbor, Observation,
+    AgentStatus, DT, EgoState, GOAL_TOLERANCE, LinkState, MAP_RESOLUTION, Neighbor, Observation,
     PROTOCOL_VERSION,
 };
 
@@ -56,6 +57,8 @@ pub struct World {
     pub grid: OccupancyGrid,
     pub tick: u32,
     pub max_ticks: u32,
+    /// Decides every link's fate in the observations (ideal unless [`World::with_channel`]).
+    pub channel: Channel,
 }
 
 impl World {
@@ -87,7 +90,14 @@ impl World {
             grid: OccupancyGrid::rasterize(&scenario.obstacles, MAP_RESOLUTION),
             tick: 0,
             max_ticks: scenario.max_ticks,
+            channel: Channel::default(),
         }
+    }
+
+    /// The same world with its links decided by `channel`.
+    pub fn with_channel(mut self, channel: Channel) -> Self {
+        self.channel = channel;
+        self
     }
 
     /// The episode is over when nobody is active any more.
@@ -220,6 +230,21 @@ impl World {
                 None => Neighbor::default(),
             };
         }
+        // The reply to a request for neighbours[k] travels from k to i.
+        for (slot, l) in out.links.iter_mut().enumerate() {
+            *l = match seen.get(slot) {
+                Some(&j) if !self.channel.is_ideal() => self.channel.link(
+                    self.tick,
+                    j as u32,
+                    i as u32,
+                    positions[j],
+                    positions[i],
+                    &self.obstacles,
+                ),
+                _ => LinkState::default(),
+            };
+        }
+        out.link_budget = self.channel.budget();
         self.grid.crop(a.position, a.heading, &mut out.occupancy);
     }
 
@@ -391,5 +416,34 @@ mod tests {
             occupied,
             vec![14 * 30 + 24, 14 * 30 + 25, 15 * 30 + 24, 15 * 30 + 25]
         );
+    }
+
+    #[test]
+    fn observations_carry_the_channels_verdict_per_neighbour() {
+        use crate::channel::ChannelConfig;
+        use murmur_protocol::{LinkFate, UNLIMITED_LINKS};
+        let agents = vec![
+            agent([0.0, 0.0], [5.0, 0.0]),
+            agent([3.0, 0.0], [0.0, 0.0]),
+            agent([0.0, 5.0], [0.0, 0.0]),
+        ];
+        let mut obs = vec![];
+        world(agents.clone(), vec![]).observe_all(&mut obs);
+        assert!(obs[0].links.iter().all(|l| *l == LinkState::default()));
+        assert_eq!(obs[0].link_budget, UNLIMITED_LINKS);
+        let disk = Channel::new(ChannelConfig::resolve("disk:4").unwrap(), 0);
+        world(agents, vec![])
+            .with_channel(disk)
+            .observe_all(&mut obs);
+        // Agent 0 sees 1 (3 m, in range) then 2 (5 m, beyond the 4 m disk).
+        assert_eq!(obs[0].neighbors[0].id, 1);
+        assert_eq!(obs[0].links[0].fate(), Some(LinkFate::Delivered));
+        assert_eq!(obs[0].links[1].fate(), Some(LinkFate::OutOfRange));
+        assert_eq!(
+            obs[0].links[2],
+            LinkState::default(),
+            "past the neighbour count"
+        );
+        assert_eq!(obs[0].validate(), Ok(()));
     }
 }

@@ -11,7 +11,7 @@
 mod sched;
 mod server;
 
-use crate::comm::{MessageBoard, exchange};
+use crate::comm::{Ask, MessageBoard, Settled, Tally, exchange, settle};
 use crate::make_policy;
 use crate::policy::{PolicyError, Reply};
 use anyhow::{Context, Result, anyhow, bail};
@@ -21,8 +21,8 @@ use iceoryx2::prelude::*;
 use murmur_protocol::ipc::{IpcError, config, node, node_alive, quiet_logs, service_name, waitset};
 use murmur_protocol::{
     Action, AgentStatus, CommMode, Control, ControlKind, MAX_NEIGHBORS, MsgReply, MsgRequest,
-    Observation, PROTOCOL_VERSION, PolicyKind, READY_TICK, REPLY_DROPPED, REPLY_MESSAGE, RunId,
-    SchedClass, SchedPolicy, TickMode,
+    Observation, PROTOCOL_VERSION, PolicyKind, READY_TICK, REPLY_MESSAGE, RunId, SchedClass,
+    SchedPolicy, TickMode,
 };
 use server::ServerStats;
 use std::collections::HashMap;
@@ -61,7 +61,10 @@ struct Settings {
     model: Option<std::path::PathBuf>,
     comm: CommMode,
     mode: TickMode,
+    /// How long the fan-out really waits (in lockstep at least [`LOCKSTEP_DEADLINE`]).
     deadline: Duration,
+    /// `--comm-deadline-ms`, µs: the deadline a channel delay is settled against.
+    nominal_deadline_us: u32,
     /// `--sched`; `Default` after the start-up probe where the reply wait cannot be boosted.
     sched: SchedPolicy,
     /// How long to poll for replies before blocking (0 = block at once).
@@ -80,9 +83,6 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
     if a.id as usize >= a.agents {
         bail!("--id = {}: must be below --agents = {}", a.id, a.agents);
     }
-    if !(0.0..=1.0).contains(&a.drop_replies) {
-        bail!("--drop-replies = {}: must be in [0, 1]", a.drop_replies);
-    }
     if a.spin_us > MAX_SPIN_US {
         bail!("--spin-us = {}: must be in 0..={MAX_SPIN_US}", a.spin_us);
     }
@@ -99,6 +99,7 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
             TickMode::Lockstep => deadline.max(LOCKSTEP_DEADLINE),
             TickMode::Realtime => deadline,
         },
+        nominal_deadline_us: micros(deadline),
         sched: a.sched,
         spin: Duration::from_micros(a.spin_us),
     })
@@ -269,10 +270,6 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         run: s.run.clone(),
         id: s.id,
         agents: s.agents,
-        drop_replies: args.drop_replies,
-        lockstep: s.mode == TickMode::Lockstep,
-        reply_delay: Duration::from_millis(args.reply_delay_ms),
-        seed: args.seed,
         slots: slots.clone(),
         stats: stats.clone(),
         stop: stop.clone(),
@@ -460,7 +457,7 @@ impl Agent {
         let mut fetched = Fetched::default();
         let (s, peers, gone) = (&self.s, &mut self.peers, &self.gone);
         let mut planned = None;
-        let done = exchange(self.policy.as_mut(), obs, s.comm, |links| {
+        let done = exchange(self.policy.as_mut(), obs, s.comm, |asks| {
             let t = Instant::now();
             planned = Some(t);
             let got = fetch(
@@ -470,7 +467,7 @@ impl Agent {
                 gone,
                 replies_ws,
                 replies,
-                links,
+                asks,
                 obs.tick,
                 &mut rtts,
                 &mut fetched,
@@ -484,14 +481,16 @@ impl Agent {
             g.post(0, obs.tick, m);
         }
         let mut action = done.decision.to_action(obs);
-        // Every request in exactly one of answered / dropped / gone / timed out.
-        action.requests_answered = fetched.answered;
-        action.requests_dropped = fetched.dropped;
+        // Every request in exactly one of answered / out of range / lost / late / gone /
+        // timed out.
+        let t = fetched.tally;
+        t.write(&mut action);
         action.requests_gone = fetched.gone;
         action.replies_invalid = fetched.invalid;
         action.requests_timed_out = done
             .requested
-            .saturating_sub(fetched.answered + fetched.dropped + fetched.gone);
+            .saturating_sub(t.answered + t.out_of_range + t.lost + t.late + fetched.gone);
+        action.requests_over_budget = done.over_budget;
         for (slot, rtt) in action.rtt_us.iter_mut().zip(&rtts) {
             *slot = *rtt;
         }
@@ -503,9 +502,8 @@ impl Agent {
         let plan = planned.map_or(total, |t| t - started);
         action.plan_us = micros(plan);
         action.act_us = micros(total.saturating_sub(plan).saturating_sub(waited));
-        let (served, dropped, refused) = self.stats.take();
+        let (served, refused) = self.stats.take();
         action.replies_served = served;
-        action.replies_dropped = dropped;
         action.requests_refused = refused;
         action.observations_refused = std::mem::take(&mut self.refused_obs);
         // Between ticks, off the request path: close the ports of peers not asked lately.
@@ -518,10 +516,9 @@ impl Agent {
 /// What became of this tick's requests (the rest timed out).
 #[derive(Debug, Default)]
 struct Fetched {
-    /// A reply came back in time (with a message or, on the first tick, without).
-    answered: u16,
-    /// The lockstep "dropped" marker came back.
-    dropped: u16,
+    /// Answered in time (with a message or, on the first tick, without), or ended by the
+    /// channel's verdict.
+    tally: Tally,
     /// Not sent: the peer is gone, or its service refused the request.
     gone: u16,
     /// A reply came but failed [`MsgReply::check`] (counted as timed out too).
@@ -560,9 +557,15 @@ fn micros(d: Duration) -> u32 {
     u32::try_from(d.as_micros()).unwrap_or(u32::MAX)
 }
 
-/// Asks every peer in `links` for its message at once, then waits on the replies event until
+/// Asks every peer in `asks` for its message at once, then waits on the replies event until
 /// all valid replies are in or the deadline passed. Late replies are discarded with their
 /// pending responses.
+///
+/// The channel's verdicts are enacted here. In lockstep time is simulated: a request the
+/// channel loses, or delays past the comm deadline, is not sent, and the others are answered
+/// as fast as the transport goes ([`settle`], exactly as the in-process runner). In realtime
+/// the requester lives with the verdict as on a real radio: a reply is held until the channel's
+/// delay has passed since its request, and a lost or late one is waited for until the deadline.
 #[allow(clippy::too_many_arguments)]
 fn fetch(
     node: &Node<Svc>,
@@ -571,7 +574,7 @@ fn fetch(
     gone: &[bool],
     ws: &WaitSet<Svc>,
     wake: &iceoryx2::port::listener::Listener<Svc>,
-    links: &[u32],
+    asks: &[Ask],
     tick: u32,
     rtts: &mut Vec<u32>,
     outcome: &mut Fetched,
@@ -580,11 +583,21 @@ fn fetch(
     // Sending, the wait and reading the replies run in a real-time class where allowed (see
     // `sched`): the reply must not wait behind other agents' inference to be read.
     let _boost = sched::Boost::new(s.sched);
-    let mut pending = Vec::with_capacity(links.len());
-    for &j in links.iter().take(MAX_NEIGHBORS) {
+    let realtime = s.mode == TickMode::Realtime;
+    // Realtime only: some request will never be answered in time, so the wait runs out.
+    let mut wait_out = false;
+    let mut pending = Vec::with_capacity(asks.len());
+    for ask in asks.iter().take(MAX_NEIGHBORS) {
+        let j = ask.peer;
         if gone.get(j as usize).copied().unwrap_or(true) {
             // Gone, or an id outside the swarm: answered at once, as "gone".
             outcome.gone += 1;
+            continue;
+        }
+        let verdict = settle(ask.link, s.nominal_deadline_us);
+        if verdict != Settled::Answered {
+            outcome.tally.count(verdict);
+            wait_out |= realtime;
             continue;
         }
         let peer = match peers.entry(j) {
@@ -593,6 +606,11 @@ fn fetch(
         };
         peer.last_used = tick;
         let sent = Instant::now();
+        let due = if realtime {
+            sent + Duration::from_micros(u64::from(ask.link.delay_us))
+        } else {
+            sent
+        };
         let request = MsgRequest {
             version: PROTOCOL_VERSION,
             requester: s.id,
@@ -601,50 +619,69 @@ fn fetch(
         match peer.client.send_copy(request) {
             Ok(p) => {
                 let _ = peer.wake.notify();
-                pending.push(Some((j, p, sent)));
+                pending.push(Some((j, p, sent, due)));
             }
             // A peer whose service is full or gone counts as gone.
             Err(_) => outcome.gone += 1,
         }
     }
     let mut got = Vec::new();
+    // Replies in before their channel delay passed: (due, sent, reply, valid).
+    let mut held: Vec<(Instant, Instant, MsgReply, u32)> = Vec::new();
     let spin_until = Instant::now() + s.spin;
+    let mut accept = |r: &MsgReply, valid: u32, sent: Instant, outcome: &mut Fetched| {
+        rtts.push(micros(sent.elapsed()));
+        outcome.tally.count(Settled::Answered);
+        if valid == REPLY_MESSAGE {
+            got.push(Reply {
+                sender: r.sender,
+                tick: r.tick,
+                message: r.message,
+            });
+        }
+    };
     loop {
+        let now = Instant::now();
         for slot in pending.iter_mut() {
-            if let Some((j, p, sent)) = slot
+            if let Some((j, p, sent, due)) = slot
                 && let Ok(Some(r)) = p.receive()
             {
                 // Checked before anything is taken from it: a garbage reply counts as no
                 // reply (timed out) and as invalid, and never reaches the policy.
                 match r.check(*j, tick) {
-                    Ok(REPLY_DROPPED) => outcome.dropped += 1,
-                    Ok(valid) => {
-                        rtts.push(micros(sent.elapsed()));
-                        outcome.answered += 1;
-                        if valid == REPLY_MESSAGE {
-                            got.push(Reply {
-                                sender: r.sender,
-                                tick: r.tick,
-                                message: r.message,
-                            });
-                        }
-                    }
+                    Ok(valid) if *due <= now => accept(&r, valid, *sent, outcome),
+                    Ok(valid) => held.push((*due, *sent, *r, valid)),
                     Err(_) => outcome.invalid += 1,
                 }
                 *slot = None;
             }
         }
-        let now = Instant::now();
-        if pending.iter().all(Option::is_none) || now >= deadline {
+        held.retain(|(due, sent, r, valid)| {
+            let ready = *due <= now;
+            if ready {
+                accept(r, *valid, *sent, outcome);
+            }
+            !ready
+        });
+        if (pending.iter().all(Option::is_none) && held.is_empty() && !wait_out) || now >= deadline
+        {
             break;
         }
         if now < spin_until {
             std::hint::spin_loop();
             continue;
         }
-        ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, deadline - now)
-            .map_err(|e| IpcError::new("waiting for replies", e))?;
+        let until = held.iter().map(|h| h.0).fold(deadline, Instant::min);
+        ws.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Continue,
+            until.saturating_duration_since(now),
+        )
+        .map_err(|e| IpcError::new("waiting for replies", e))?;
         let _ = wake.try_wait(|_| {});
+    }
+    // Held past the deadline: the channel made them late.
+    for _ in &held {
+        outcome.tally.count(Settled::Late);
     }
     Ok(got)
 }

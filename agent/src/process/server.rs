@@ -1,7 +1,7 @@
 //! The agent's message server: a thread that blocks on its request event and answers every
 //! request with the agent's newest message of an earlier tick (architecture §2), so serving never
-//! waits for the agent's own inference. Fault injection (dropped and delayed replies) lives
-//! here, on the server side, as a real lost or late reply would.
+//! waits for the agent's own inference. It answers every acceptable request: what the radio
+//! loses or delays is the channel's verdict, which the requester enacts (architecture §13).
 
 use super::sched::{SchedClass, SchedPolicy, raise_server_thread};
 use crate::comm::MessageBoard;
@@ -9,29 +9,25 @@ use anyhow::{Result, anyhow};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use murmur_protocol::ipc::{IpcError, config, node, service_name, waitset};
-use murmur_protocol::{
-    MsgReply, MsgRequest, PROTOCOL_VERSION, REPLY_DROPPED, REPLY_EMPTY, REPLY_MESSAGE, RunId,
-};
+use murmur_protocol::{MsgReply, MsgRequest, PROTOCOL_VERSION, REPLY_EMPTY, REPLY_MESSAGE, RunId};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Replies served, deliberately dropped, and requests refused since the decision loop last
-/// looked.
+/// Replies served and requests refused since the decision loop last looked.
 #[derive(Debug, Default)]
 pub struct ServerStats {
     served: AtomicU32,
-    dropped: AtomicU32,
     refused: AtomicU32,
 }
 
 impl ServerStats {
-    /// Takes (and resets) the counters: (served, dropped, refused).
-    pub fn take(&self) -> (u16, u16, u16) {
+    /// Takes (and resets) the counters: (served, refused).
+    pub fn take(&self) -> (u16, u16) {
         let take = |c: &AtomicU32| u16::try_from(c.swap(0, Ordering::Relaxed)).unwrap_or(u16::MAX);
-        (take(&self.served), take(&self.dropped), take(&self.refused))
+        (take(&self.served), take(&self.refused))
     }
 }
 
@@ -47,32 +43,12 @@ pub struct ServerConfig {
     pub run: RunId,
     pub id: u32,
     pub agents: usize,
-    pub drop_replies: f64,
-    /// Answer dropped requests with a marker instead of silence (see `AgentArgs::mode`).
-    pub lockstep: bool,
-    pub reply_delay: Duration,
-    pub seed: u64,
     /// This agent's messages (agent index 0 of a one-agent board).
     pub slots: Arc<Mutex<MessageBoard>>,
     pub stats: Arc<ServerStats>,
     pub stop: Arc<AtomicBool>,
     /// How to schedule the server thread (see [`super::sched`]).
     pub sched: SchedPolicy,
-}
-
-/// Whether the request of `requester` at `tick` to `server` is dropped: a pure function of the
-/// seed, so a faulty run can be reproduced.
-pub fn dropped(seed: u64, server: u32, requester: u32, tick: u32, p: f64) -> bool {
-    if p <= 0.0 {
-        return false;
-    }
-    let mut z = seed ^ (u64::from(server) << 42) ^ (u64::from(requester) << 21) ^ u64::from(tick);
-    // splitmix64 finaliser
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    ((z >> 11) as f64 / (1u64 << 53) as f64) < p
 }
 
 /// Starts the server thread; returns once its ports are up (or with why they are not), with
@@ -140,7 +116,6 @@ fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<SchedClass, String>>) -> 
         )
         .map_err(|e| IpcError::new("waiting for requests", e))?;
         let _ = requests.try_wait(|_| {});
-        let mut batch = Vec::new();
         while let Some(req) = server
             .receive()
             .map_err(|e| IpcError::new("receiving request", e))?
@@ -149,30 +124,9 @@ fn serve(c: &ServerConfig, ready: &mpsc::Sender<Result<SchedClass, String>>) -> 
                 c.stats.refused.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
-            let drop_it = dropped(c.seed, c.id, req.requester, req.tick, c.drop_replies);
-            if drop_it {
-                c.stats.dropped.fetch_add(1, Ordering::Relaxed);
-                if !c.lockstep {
-                    continue; // dropping the active request: the requester times out
-                }
-            }
-            batch.push((req, drop_it));
-        }
-        if batch.is_empty() {
-            continue;
-        }
-        if !c.reply_delay.is_zero() {
-            std::thread::sleep(c.reply_delay);
-        }
-        for (req, drop_it) in batch {
             let (requester, tick) = (req.requester, req.tick);
             let served = c.slots.lock().ok().and_then(|b| b.serve(0, tick));
             let reply = match served {
-                _ if drop_it => MsgReply {
-                    sender: c.id,
-                    valid: REPLY_DROPPED,
-                    ..MsgReply::default()
-                },
                 Some(r) => MsgReply {
                     version: PROTOCOL_VERSION,
                     sender: c.id,
@@ -234,18 +188,5 @@ mod tests {
         assert!(!acceptable(&req(PROTOCOL_VERSION, 4), 0, 4), "out of range");
         assert!(!acceptable(&req(PROTOCOL_VERSION, u32::MAX), 0, 4));
         assert!(!acceptable(&req(PROTOCOL_VERSION + 1, 1), 0, 4), "version");
-    }
-
-    #[test]
-    fn drop_rate_is_close_to_p_and_reproducible() {
-        let n = 20_000;
-        let hits = (0..n)
-            .filter(|&k| dropped(7, 3, k % 50, k / 50, 0.3))
-            .count();
-        let rate = hits as f64 / f64::from(n);
-        assert!((rate - 0.3).abs() < 0.02, "rate {rate}");
-        assert_eq!(dropped(7, 3, 1, 2, 0.3), dropped(7, 3, 1, 2, 0.3));
-        assert!(!dropped(7, 3, 1, 2, 0.0));
-        assert!(dropped(7, 3, 1, 2, 1.0));
     }
 }

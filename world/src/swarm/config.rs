@@ -3,6 +3,7 @@
 //! or any process spawned (architecture §7); a refusal names the flag or field and the value.
 
 pub use crate::BadInput;
+use crate::channel::{ChannelConfig, Model};
 use crate::scenario::{Scenario, ScenarioArgs, ScenarioOptions, resolve};
 use murmur_protocol::agent_cli::{AgentArgs, MAX_SPIN_US};
 use murmur_protocol::argv::Argv;
@@ -67,10 +68,14 @@ pub struct RunArgs {
     /// The agent executable (default: murmur-agent next to this executable).
     #[arg(long)]
     pub agent_bin: Option<PathBuf>,
-    /// Fault: every agent's server drops each reply with this probability.
+    /// The radio channel between the agents: a preset (ideal, wifi-open, wifi-indoor, lossy),
+    /// drop:P, disk:METRES, or a TOML file (architecture §13). Seeded by --seed.
+    #[arg(long, default_value = "ideal")]
+    pub channel: String,
+    /// Fault: lose each exchange with this probability (sets the channel's uniform `loss`).
     #[arg(long)]
     pub drop_replies: Option<f64>,
-    /// Fault: every agent's server delays each reply by this many ms.
+    /// Fault: delay each reply by this many ms (sets the channel's `delay.base_ms`).
     #[arg(long)]
     pub reply_delay_ms: Option<u64>,
     /// Fault: SIGKILL agent ID at the start of tick TICK (repeatable), e.g. 3@20.
@@ -111,6 +116,9 @@ pub struct RunConfig {
     pub comm_deadline_ms: u64,
     /// The agent executable, or `None` with `--no-spawn`.
     pub agent_bin: Option<PathBuf>,
+    /// `--channel` as given, and the channel it resolved to with the fault flags applied.
+    pub channel_arg: String,
+    pub channel: ChannelConfig,
     pub drop_replies: Option<f64>,
     pub reply_delay_ms: Option<u64>,
     pub kills: Vec<Kill>,
@@ -191,6 +199,7 @@ impl RunConfig {
             .transpose()?;
         check_timing(&a)?;
         check_faults(&a)?;
+        let channel = channel_with_faults(&a)?;
         let kills = parse_kills(&a.kill_agent, agents, a.no_spawn)?;
         let run_id = RunId::new(a.run_id.as_deref().unwrap_or(&default_run_id()))
             .map_err(|e| BadInput(format!("--run-id: {e}")))?;
@@ -222,6 +231,8 @@ impl RunConfig {
             dt: Duration::from_millis(a.dt_ms),
             comm_deadline_ms: a.comm_deadline_ms,
             agent_bin,
+            channel_arg: a.channel,
+            channel,
             drop_replies: a.drop_replies,
             reply_delay_ms: a.reply_delay_ms,
             kills,
@@ -248,6 +259,7 @@ impl RunConfig {
             .flag("--comm-deadline-ms", self.comm_deadline_ms)
             .opt_path("--agent-bin", self.agent_bin.as_deref())
             .switch("--no-spawn", self.agent_bin.is_none())
+            .flag("--channel", &self.channel_arg)
             .opt("--drop-replies", self.drop_replies)
             .opt("--reply-delay-ms", self.reply_delay_ms)
             .each(
@@ -268,9 +280,6 @@ impl RunConfig {
             model: self.model.clone(),
             comm: self.comm,
             comm_deadline_ms: self.comm_deadline_ms,
-            drop_replies: self.drop_replies.unwrap_or(0.0),
-            reply_delay_ms: self.reply_delay_ms.unwrap_or(0),
-            seed: self.seed,
             mode: self.mode,
             sched: self.sched,
             spin_us: self.spin_us,
@@ -328,6 +337,25 @@ fn check_faults(a: &RunArgs) -> Result<(), BadInput> {
         )));
     }
     Ok(())
+}
+
+/// `--channel`, with `--drop-replies` and `--reply-delay-ms` written over its loss and base
+/// delay (an ideal channel given a loss becomes `drop`).
+fn channel_with_faults(a: &RunArgs) -> Result<ChannelConfig, BadInput> {
+    let mut c = ChannelConfig::resolve(&a.channel)
+        .map_err(|e| BadInput(format!("--channel = {}: {e}", a.channel)))?;
+    if let Some(p) = a.drop_replies {
+        c.loss = p;
+        if c.model == Model::Ideal {
+            c.model = Model::Drop;
+        }
+    }
+    if let Some(d) = a.reply_delay_ms {
+        c.delay.base_ms = d as f64;
+    }
+    c.validate()
+        .map_err(|e| BadInput(format!("--channel = {}: {e}", a.channel)))?;
+    Ok(c)
 }
 
 fn parse_kills(specs: &[String], agents: usize, no_spawn: bool) -> Result<Vec<Kill>, BadInput> {
@@ -439,21 +467,27 @@ mod tests {
     }
 
     #[test]
-    fn agent_args_carry_the_run_and_its_faults() {
-        let c = check(&[
-            "--policy",
-            "learned",
-            "--drop-replies",
-            "0.25",
-            "--mode",
-            "realtime",
-        ])
-        .unwrap();
+    fn agent_args_carry_the_run() {
+        let c = check(&["--policy", "learned", "--mode", "realtime"]).unwrap();
         let a = c.agent_args(2);
         assert_eq!((a.id, a.agents, a.policy), (2, 4, PolicyKind::Learned));
-        assert_eq!((a.drop_replies, a.reply_delay_ms), (0.25, 0));
         assert_eq!(a.mode, TickMode::Realtime);
         assert_eq!(a.run_id, c.run_id.as_str());
+    }
+
+    #[test]
+    fn the_fault_flags_are_written_over_the_channel() {
+        let c = check(&["--drop-replies", "0.25", "--reply-delay-ms", "4"]).unwrap();
+        assert_eq!((c.channel.model, c.channel.loss), (Model::Drop, 0.25));
+        assert_eq!(c.channel.delay.base_ms, 4.0);
+        let c = check(&["--channel", "disk:5", "--drop-replies", "0.1"]).unwrap();
+        assert_eq!((c.channel.model, c.channel.loss), (Model::Disk, 0.1));
+        assert_eq!(check(&[]).unwrap().channel, ChannelConfig::ideal());
+        assert_eq!(
+            err(&["--channel", "drop:2"]),
+            "--channel = drop:2: loss = 2: must be a probability in [0, 1]"
+        );
+        assert!(err(&["--channel", "wifi"]).starts_with("--channel = wifi: unknown channel"));
     }
 
     #[test]

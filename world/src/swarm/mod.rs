@@ -477,7 +477,8 @@ pub fn run(cfg: &RunConfig, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
             .collect(),
     });
     let mut out = outcome(&world);
-    out.requests_sent = stats.requests_sent;
+    out.requests_sent = stats.links.sent;
+    out.links = stats.links;
     out.broadcast_requests = stats.neighbors_observed;
     let summary = stats::summary(cfg, &out, &stats, cpu.as_ref(), died, wall_s);
     let summary_path = cfg.out.join("summary.json");
@@ -755,7 +756,8 @@ impl Exchange<'_> {
         self.spawn(kids)?;
         self.await_ready(kids, &ws)?;
 
-        let mut world = World::new(&self.cfg.scenario);
+        let mut world = World::new(&self.cfg.scenario)
+            .with_channel(crate::Channel::new(self.cfg.channel.clone(), self.cfg.seed));
         let mut frames = vec![Frame::of(&world)];
         let mut commands: Vec<Option<Command>> = vec![None; self.cfg.agents];
         let mut cycle_start = Instant::now();

@@ -1,7 +1,8 @@
 //! What a swarm run counts, and `summary.json` (architecture §6 keys plus the swarm's own).
 
 use super::config::RunConfig;
-use crate::metrics::{EpisodeOutcome, Scores, metrics};
+use crate::channel::ChannelConfig;
+use crate::metrics::{EpisodeOutcome, LinkCounts, Scores, metrics};
 use hdrhistogram::Histogram;
 use murmur_protocol::{Action, MAX_NEIGHBORS, MsgReply, MsgRequest, Observation, SchedClass};
 use serde::{Deserialize, Serialize};
@@ -32,12 +33,10 @@ pub struct Stats {
     pub collect_us: Histogram<u64>,
     /// decision + comm per action, µs (for the share of the cycle).
     pub busy_us: Histogram<u64>,
-    pub requests_sent: u64,
-    pub requests_answered: u64,
-    pub requests_dropped: u64,
+    /// Sent, answered, and the channel's causes (and the links the budget held back).
+    pub links: LinkCounts,
     pub requests_timed_out: u64,
     pub requests_gone: u64,
-    pub replies_dropped: u64,
     /// Refused by the agents: replies that failed their check, requests from outside the
     /// swarm, observations that failed validation.
     pub replies_invalid: u64,
@@ -67,12 +66,9 @@ impl Default for Stats {
             publish_us: histogram(),
             collect_us: histogram(),
             busy_us: histogram(),
-            requests_sent: 0,
-            requests_answered: 0,
-            requests_dropped: 0,
+            links: LinkCounts::default(),
             requests_timed_out: 0,
             requests_gone: 0,
-            replies_dropped: 0,
             replies_invalid: 0,
             requests_refused: 0,
             observations_refused: 0,
@@ -108,12 +104,9 @@ impl Stats {
         self.act_us.saturating_record(u64::from(a.act_us));
         self.busy_us
             .saturating_record(u64::from(a.decision_us) + u64::from(a.comm_us));
-        self.requests_sent += u64::from(a.requests_sent);
-        self.requests_answered += u64::from(a.requests_answered);
-        self.requests_dropped += u64::from(a.requests_dropped);
+        self.links.add(a);
         self.requests_timed_out += u64::from(a.requests_timed_out);
         self.requests_gone += u64::from(a.requests_gone);
-        self.replies_dropped += u64::from(a.replies_dropped);
         self.replies_invalid += u64::from(a.replies_invalid);
         self.requests_refused += u64::from(a.requests_refused);
         self.observations_refused += u64::from(a.observations_refused);
@@ -162,9 +155,9 @@ impl MeanMax {
 }
 
 /// Request counters. sent = answered + dropped + timed_out + gone (each request once; the
-/// world refuses actions whose counters do not add up). `dropped` is what requesters saw:
-/// lockstep markers; in realtime a dropped request times out (`faults.replies_dropped` counts
-/// what the servers dropped).
+/// world refuses actions whose counters do not add up). `dropped` is what the channel took,
+/// `out_of_range + lost + late` (architecture §13); `timed_out` is what the transport or the
+/// host was too slow for. `over_budget` links were chosen but never sent.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Requests {
     pub sent: u64,
@@ -172,6 +165,31 @@ pub struct Requests {
     pub dropped: u64,
     pub timed_out: u64,
     pub gone: u64,
+    pub out_of_range: u64,
+    pub lost: u64,
+    pub late: u64,
+    pub over_budget: u64,
+}
+
+/// The channel of the run as configured, with its seed and the budget it works out to.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ChannelSummary {
+    #[serde(flatten)]
+    pub config: ChannelConfig,
+    pub seed: u64,
+    /// Exchanges per robot per tick; `null` without a bandwidth cap.
+    pub budget_per_tick: Option<u32>,
+}
+
+impl ChannelSummary {
+    pub fn of(config: &ChannelConfig, seed: u64) -> Self {
+        let b = config.budget();
+        Self {
+            config: config.clone(),
+            seed,
+            budget_per_tick: (b != murmur_protocol::UNLIMITED_LINKS).then_some(b),
+        }
+    }
 }
 
 /// What the agents and the world refused as invalid (architecture §7: counted, not acted on).
@@ -258,8 +276,6 @@ pub struct AgentCpu {
 /// Every fault the run saw (architecture §7), injected or not.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Faults {
-    pub replies_dropped: u64,
-    pub reply_delay_ms: u64,
     pub agents_killed: u64,
     pub agents_crashed: u64,
     pub late_actions: u64,
@@ -281,6 +297,7 @@ pub struct Summary {
     #[serde(flatten)]
     pub scores: Scores,
     pub requests: Requests,
+    pub channel: ChannelSummary,
     pub sched: Sched,
     pub refused: Refused,
     pub latency_us: Latency,
@@ -309,8 +326,8 @@ pub fn summary(
 ) -> Summary {
     let ticks = u64::from(outcome.ticks).max(1) as f64;
     let obs = (stats.observations_published * OBS_BYTES) as f64 / ticks;
-    let req = (stats.requests_sent * REQ_BYTES) as f64 / ticks;
-    let rep = (stats.requests_answered * REPLY_BYTES) as f64 / ticks;
+    let req = (stats.links.sent * REQ_BYTES) as f64 / ticks;
+    let rep = (stats.links.answered * REPLY_BYTES) as f64 / ticks;
     let broadcast = obs + (stats.neighbors_observed * (REQ_BYTES + REPLY_BYTES)) as f64 / ticks;
     let cycle_us = cfg.dt.as_secs_f64() * 1e6;
     Summary {
@@ -323,12 +340,17 @@ pub fn summary(
         ticks: outcome.ticks,
         scores: metrics(std::slice::from_ref(outcome)).scores,
         requests: Requests {
-            sent: stats.requests_sent,
-            answered: stats.requests_answered,
-            dropped: stats.requests_dropped,
+            sent: stats.links.sent,
+            answered: stats.links.answered,
+            dropped: stats.links.out_of_range + stats.links.lost + stats.links.late,
             timed_out: stats.requests_timed_out,
             gone: stats.requests_gone,
+            out_of_range: stats.links.out_of_range,
+            lost: stats.links.lost,
+            late: stats.links.late,
+            over_budget: stats.links.over_budget,
         },
+        channel: ChannelSummary::of(&cfg.channel, cfg.seed),
         sched: Sched {
             requested: cfg.sched.name().to_string(),
             server: names(&stats.server_sched),
@@ -376,8 +398,6 @@ pub fn summary(
         }),
         wall_s,
         faults: Faults {
-            replies_dropped: stats.replies_dropped,
-            reply_delay_ms: cfg.reply_delay_ms.unwrap_or(0),
             agents_killed: stats.agents_killed,
             agents_crashed,
             late_actions: stats.late_actions,
@@ -468,6 +488,7 @@ mod summary_tests {
     const KEYS: &[&str] = &[
         "agents",
         "bytes_per_tick",
+        "channel",
         "comm",
         "comm_wait_us",
         "cpu",
@@ -524,6 +545,10 @@ mod summary_tests {
                 ..Latency::default()
             },
             cycle_share_p99: Some(0.1),
+            channel: ChannelSummary::of(
+                &ChannelConfig::preset("wifi-indoor").expect("a preset"),
+                3,
+            ),
             cpu: Some(AgentCpu {
                 per_agent_s: MeanMax::of(&[0.5, 1.0]),
                 per_agent_share: MeanMax::of(&[]),
@@ -542,6 +567,9 @@ mod summary_tests {
         assert_eq!(v["ticks"], 210, "ticks is an integer");
         assert!(v["tg_agent"].is_null() && v["cpu"]["per_agent_share"]["max"].is_null());
         assert_eq!(v["refused"]["actions"]["tick"], 2);
+        assert_eq!(v["channel"]["name"], "wifi-indoor");
+        assert_eq!(v["channel"]["path_loss"]["wall_db"], 10.0);
+        assert_eq!(v["channel"]["budget_per_tick"], 20);
         let text = serde_json::to_string_pretty(&s).unwrap();
         assert_eq!(serde_json::from_str::<Summary>(&text).unwrap(), s);
     }
