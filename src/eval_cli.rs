@@ -83,6 +83,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
     if !a.no_plot {
         fig5_heatmaps(rows, &out)?;
     }
+    if a.suite.as_deref() == Some("robustness") {
+        for f in crate::robustness::write(rows, &out, !a.no_plot)? {
+            eprintln!("wrote {}", f.display());
+        }
+    }
     let path = out.join("results.json");
     let json = results_json(&a, &evaluation, started.elapsed().as_secs_f64());
     std::fs::write(&path, serde_json::to_string_pretty(&json)?)

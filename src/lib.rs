@@ -7,6 +7,7 @@ pub mod eval;
 pub mod eval_cli;
 pub mod plot;
 pub mod report;
+pub mod robustness;
 pub mod run;
 
 /// Input the user can fix: reported with exit code 2 (architecture §6), naming field and value. One

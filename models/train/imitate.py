@@ -56,6 +56,7 @@ import runs  # noqa: E402
 from plot import write_curves  # noqa: E402
 from runs import flag  # noqa: E402
 from train import (batch_envs, encode_window, neighbour_messages, new_group, record_tick, save_run,  # noqa: E402
+                   within_budget,
                    seed_all, tick_buffers)
 
 
@@ -77,6 +78,9 @@ class Args:
                        "40:circle;50:crossing",
                        '"AGENTS:scenario+scenario+...;...": one BatchEnv per group, one environment per scenario')
     max_ticks: int = flag(500, "ticks after which an episode times out")
+    channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
+                             "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
+                             "channels[e % len]; empty = ideal")
     switch_distance: float = flag(1.0, "teacher: ORCA within this distance of an obstacle (m), GA3C-CADRL beyond")
     teacher_intents: bool = flag(False, "privileged teacher: neighbours move as the teacher chose for them at t-1 "
                                         "(measured: its labels differ from the plain teacher's on 0.1-0.7 % of rows, "
@@ -175,9 +179,9 @@ def dagger_rollout(net: Net, g: dict, args: Args, beta: float, prof: dict, tally
         with torch.no_grad():
             enc, msg, link_logits, nbr, mask = net.encode(flat, k, skip_empty=True)
             p_link = F.softmax(link_logits, dim=-1)[..., 1]
-            m_nb, heard = neighbour_messages(g["prev_msg"], nb, prev_ok, k)
+            m_nb, heard = neighbour_messages(g["prev_msg"], nb, prev_ok, k, c["DELIV"][t])
             base_ok = heard & (mask > 0)
-            links = (p_link > args.link_threshold) & base_ok
+            links = within_budget((p_link > args.link_threshold) & base_ok, c["BUDGET"][t])
             student = net.actor_logits(enc, nbr, m_nb, links.float()).argmax(1)
         prof["forward"] += time.time() - t0
         g["prev_msg"] = msg
@@ -227,14 +231,15 @@ def imitation_loss(net: Net, c: dict, t0: int, w: int):
     tick t come from each neighbour's observation at t-1, recomputed in this forward pass (as
     train.py's PPO update), so the window encodes w + 1 ticks."""
     X = c["X"][t0:t0 + w + 1]
-    NB, PREV_OK, ACTIVE, TARGET = (c[key][t0:t0 + w] for key in ("NB", "PREV_OK", "ACTIVE", "TARGET"))
+    NB, PREV_OK, ACTIVE, TARGET, DELIV = (c[key][t0:t0 + w] for key in ("NB", "PREV_OK", "ACTIVE", "TARGET", "DELIV"))
     k = c["K"]
     T, N = ACTIVE.shape
     enc, prev, link_logits, nbr, mask = encode_window(net, X, k)
     nbk = NB[:, :, :k]
     tix = torch.arange(T)[:, None, None].expand_as(nbk)
     m_nb = prev[tix, nbk.clamp(min=0)].reshape(T * N, k, MSG_DIM)
-    base = ((nbk >= 0) & PREV_OK[:, :, None]).reshape(T * N, k) & (mask > 0)
+    # The relaxed gate hears what the channel delivers; the budget only cuts hard links.
+    base = ((nbk >= 0) & PREV_OK[:, :, None] & DELIV[:, :, :k]).reshape(T * N, k) & (mask > 0)
     log_p = F.log_softmax(link_logits, dim=-1)[..., 1]
     bias = torch.where(base, log_p.clamp(min=-30.0), torch.zeros_like(log_p))
     logits = net.actor_logits(enc, nbr, m_nb, base.float(), bias)
@@ -296,7 +301,7 @@ def main(argv=None):
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
     st, window = start_state(args, net, opt, source, ck)
     log = runs.open_log(run_dir, dataclasses.asdict(args), CSV_FIELDS, args.resume)
-    envs = [new_group(env) for env in batch_envs(groups, args.seed, st["update"], args.max_ticks)]
+    envs = [new_group(env) for env in batch_envs(groups, args.seed, st["update"], args.max_ticks, args.channels)]
     agents = max(a for a, _ in groups)
     print(f"run dir {run_dir}; net {args.size} ({param_count(net)} parameters); "
           f"groups {[(a, len(s)) for a, s in groups]}; {sum(g['env'].n_rows for g in envs)} rows per tick")

@@ -89,6 +89,9 @@ class Args:
     promote_min_frac: float = flag(0.25, "... once this fraction of its budget is spent")
     total_steps: float = flag(5e7, "agent-steps over all stages")
     max_ticks: int = flag(500, "ticks after which an episode times out")
+    channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
+                             "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
+                             "channels[e % len]; empty = ideal")
     # PPO
     rollout: int = flag(64, "ticks per update (x 64 rows = 4096 agent-steps at most)")
     epochs: int = flag(4, "passes over the rollout per update")
@@ -292,12 +295,20 @@ class Curriculum:
                    budget=floats(args.stage_steps), scenarios=args.scenarios.split(","), fixed=fixed)
 
 
-def batch_envs(groups: list[tuple[int, list[str]]], seed: int, update: int, max_ticks: int) -> list:
-    """One BatchEnv per (agents, scenarios) group, one environment per scenario. The seeds lie
-    far above the evaluation's 0..9 and the model selection's 100..104, and are new on every
-    resume or fork (they depend on the update)."""
+def channel_list(spec: str) -> list[str]:
+    """--channels as the binding takes it (empty: every environment ideal)."""
+    return [c.strip() for c in spec.split(",") if c.strip()]
+
+
+def batch_envs(groups: list[tuple[int, list[str]]], seed: int, update: int, max_ticks: int,
+               channels: str = "") -> list:
+    """One BatchEnv per (agents, scenarios) group, one environment per scenario, environment e
+    under channels[e % len] of --channels. The seeds lie far above the evaluation's 0..9 and
+    the model selection's 100..104, and are new on every resume or fork (they depend on the
+    update)."""
     base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
-    return [murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=base + 100_000 * k, max_ticks=max_ticks)
+    return [murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=base + 100_000 * k, max_ticks=max_ticks,
+                                channels=channel_list(channels))
             for k, (a, scen) in enumerate(groups)]
 
 
@@ -306,12 +317,13 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
     stage's one BatchEnv, made anew when the stage changes the agent count."""
     s = st["stage"]
     if cur.fixed and not groups:
-        groups = [new_group(env) for env in batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks)]
+        groups = [new_group(env) for env in batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks,
+                                                        args.channels)]
         print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
     elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
         seed = (args.seed * 1_000_003 + st["update"] * 10_007 + s * 7) % (2**62)
         env = murmur_sim.BatchEnv(cur.scenarios, n_envs=cur.envs[s], agents=cur.agents[s], seed=seed,
-                                  max_ticks=args.max_ticks)
+                                  max_ticks=args.max_ticks, channels=channel_list(args.channels))
         groups = [new_group(env)]
         print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
               f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")
@@ -352,25 +364,42 @@ def tick_buffers(g: dict, T: int) -> dict:
     X = torch.zeros(T + 1, N, FLAT_LEN)
     X[0] = g["last_x"]
     return dict(X=X, NB=torch.full((T, N, MAX_NEIGHBORS), -1, dtype=torch.long),
-                PREV_OK=torch.zeros(T, N, dtype=torch.bool), ACTIVE=torch.zeros(T, N, dtype=torch.bool))
+                PREV_OK=torch.zeros(T, N, dtype=torch.bool), ACTIVE=torch.zeros(T, N, dtype=torch.bool),
+                DELIV=torch.zeros(T, N, MAX_NEIGHBORS, dtype=torch.bool),
+                BUDGET=torch.zeros(T, N, dtype=torch.long))
 
 
 def record_tick(B: dict, t: int, obs: dict):
     """Stores the observation of tick t in the buffers B; returns the features, neighbour rows,
-    active rows, rows with a previous tick, and k = the neighbour slots in use (at least 1)."""
+    active rows, rows with a previous tick, and k = the neighbour slots in use (at least 1).
+    B also keeps the channel's verdicts: which slots' replies would arrive (DELIV) and each
+    row's request budget (BUDGET)."""
     flat = torch.from_numpy(obs["features"])
     nb = torch.from_numpy(obs["nbr_rows"])
     B["X"][t + 1], B["NB"][t] = flat, nb
     B["PREV_OK"][t] = torch.from_numpy(obs["tick"] > 0)
     B["ACTIVE"][t] = torch.from_numpy(obs["status"] == 0)
+    B["DELIV"][t] = torch.from_numpy(obs["nbr_delivered"])
+    B["BUDGET"][t] = torch.from_numpy(obs["link_budget"].astype(np.int64))
     return flat, nb, B["ACTIVE"][t], B["PREV_OK"][t], max(1, int(obs["nbr_count"].max()))
 
 
-def neighbour_messages(prev_msg: torch.Tensor, nb: torch.Tensor, prev_ok: torch.Tensor, k: int):
+def neighbour_messages(prev_msg: torch.Tensor, nb: torch.Tensor, prev_ok: torch.Tensor, k: int,
+                       deliv: torch.Tensor | None = None):
     """The previous tick's message of the neighbour in each of the first k slots [N, k, MSG_DIM],
-    and which slots have one (a neighbour there, and a previous tick in the row's episode)."""
+    and which slots have one: a neighbour there, a previous tick in the row's episode, and (with
+    `deliv`, the observation's nbr_delivered) a channel that delivers its reply."""
     nbk = nb[:, :k]
-    return prev_msg[nbk.clamp(min=0)], (nbk >= 0) & prev_ok[:, None]
+    heard = (nbk >= 0) & prev_ok[:, None]
+    if deliv is not None:
+        heard = heard & deliv[:, :k]
+    return prev_msg[nbk.clamp(min=0)], heard
+
+
+def within_budget(links: torch.Tensor, budget: torch.Tensor) -> torch.Tensor:
+    """The chosen links [N, k] the radio lets out: each row's first `budget` [N] chosen slots
+    (murmur_agent::asks, which every runtime uses)."""
+    return links & (links.long().cumsum(1) <= budget[:, None])
 
 
 def encode_window(net: Net, X: torch.Tensor, k: int):
@@ -403,8 +432,8 @@ def rollout(net: Net, g: dict, T: int) -> dict:
             lp = F.log_softmax(link_logits, dim=-1)  # [N, k, 2]
             valid = (mask > 0) & active[:, None]
             links = (torch.rand(N, k) < lp[..., 1].exp()) & valid
-            m_nb, heard = neighbour_messages(prev_msg, nb, prev_ok, k)
-            logits = net.actor_logits(enc, nbr, m_nb, (links & heard).float())
+            m_nb, heard = neighbour_messages(prev_msg, nb, prev_ok, k, R["DELIV"][t])
+            logits = net.actor_logits(enc, nbr, m_nb, (within_budget(links, R["BUDGET"][t]) & heard).float())
             dist = torch.distributions.Categorical(logits=logits)
             a = dist.sample()
             link_lp = torch.where(links, lp[..., 1], lp[..., 0]) * valid
@@ -426,7 +455,8 @@ def rollout(net: Net, g: dict, T: int) -> dict:
     k = max(1, int(obs["nbr_count"].max()))
     with torch.no_grad():
         enc, _, _, nbr, _ = net.encode(torch.from_numpy(obs["features"]), k, skip_empty=True)
-        m_nb, heard = neighbour_messages(prev_msg, nb, torch.from_numpy(obs["tick"] > 0), k)
+        m_nb, heard = neighbour_messages(prev_msg, nb, torch.from_numpy(obs["tick"] > 0), k,
+                                         torch.from_numpy(obs["nbr_delivered"]))
         R["next_value"] = net.value(enc, nbr, m_nb, heard.float())
     # the last tick's features are the "tick before" of the next rollout
     g["obs"], g["prev_msg"], g["last_x"] = obs, prev_msg, R["X"][T].clone()
@@ -469,10 +499,11 @@ def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, ref_net, kl_coef
     local = torch.where(nbk >= 0, lut[nbk.clamp(min=0)], torch.zeros_like(nbk))
     tix = torch.arange(T)[:, None, None].expand_as(local)
     m_nb = prev[tix, local].reshape(T * n, k, MSG_DIM)
-    base = ((nbk >= 0) & R["PREV_OK"][:, rows, None]).reshape(T * n, k)
+    base = ((nbk >= 0) & R["PREV_OK"][:, rows, None] & R["DELIV"][:, rows, :k]).reshape(T * n, k)
     links = R["LINKS"][:, rows, :k].reshape(T * n, k)
     act = R["ACTIVE"][:, rows].reshape(-1)
-    logits = net.actor_logits(enc, nbr, m_nb, (links & base).float())
+    sent = within_budget(links, R["BUDGET"][:, rows].reshape(-1))
+    logits = net.actor_logits(enc, nbr, m_nb, (sent & base).float())
     if warmup:
         # Only the critic's own layers learn: the encoder and the aggregator are the policy's too.
         e_comm = net.aggregate(nbr, m_nb, base.float()).detach()

@@ -13,11 +13,13 @@
 //! exactly as an agent process would send them; rewards are [`murmur_world::reward::reward`].
 
 use murmur_agent::teacher::TeacherBatch;
-use murmur_agent::{Decision, FLAT_LEN, Features};
-use murmur_protocol::{AgentStatus, MAX_AGENTS, MAX_NEIGHBORS, NUM_ACTIONS, Observation};
+use murmur_agent::{Decision, FLAT_LEN, Features, Settled, settle};
+use murmur_protocol::{
+    AgentStatus, DEFAULT_COMM_DEADLINE_MS, MAX_AGENTS, MAX_NEIGHBORS, NUM_ACTIONS, Observation,
+};
 use murmur_world::reward::{RewardInput, RewardTerms, reward};
 use murmur_world::scenario::{BUILTIN_NAMES, ScenarioOptions, builtin};
-use murmur_world::{Command, Scenario, World};
+use murmur_world::{Channel, ChannelConfig, Command, Scenario, World};
 
 /// Names of the reward components, in the column order of [`StepOut::terms`].
 pub const REWARD_TERMS: [&str; 7] = [
@@ -44,6 +46,9 @@ pub struct BatchConfig {
     /// Robot radius and preferred speed overrides (default: the scenario's).
     pub radius: Option<f64>,
     pub speed: Option<f64>,
+    /// Radio channels (`--channel` values: presets, `drop:P`, `disk:M`, TOML files);
+    /// environment `e` uses `channels[e % len]`, seeded by its episode's seed. Empty: ideal.
+    pub channels: Vec<String>,
 }
 
 /// One finished episode, reported once when its environment restarts.
@@ -81,6 +86,12 @@ pub struct ObsOut<'a> {
     pub status: &'a mut [i32],
     /// `[n_rows]`: the observation's tick (0 = first observation of an episode).
     pub tick: &'a mut [i32],
+    /// `[n_rows, MAX_NEIGHBORS]`: a request to that neighbour would be answered in time
+    /// (the channel's verdict settled against the default comm deadline, as in-process).
+    pub nbr_delivered: &'a mut [bool],
+    /// `[n_rows]`: most requests the row's radio carries this tick (`i32::MAX`: no cap);
+    /// the first ones in slot order go out.
+    pub link_budget: &'a mut [i32],
 }
 
 /// Where the per-step results go.
@@ -122,6 +133,8 @@ struct Slot {
 /// The batch of environments.
 pub struct BatchCore {
     cfg: BatchConfig,
+    /// `cfg.channels` resolved (one ideal channel when none is given).
+    channels: Vec<ChannelConfig>,
     slots: Vec<Slot>,
     finished: Vec<EpisodeSummary>,
     features: Features,
@@ -182,7 +195,16 @@ impl BatchCore {
         if cfg.max_ticks == Some(0) {
             return Err("max_ticks = 0: must be > 0".into());
         }
+        let mut channels = cfg
+            .channels
+            .iter()
+            .map(|c| ChannelConfig::resolve(c).map_err(|e| format!("channels: {c}: {e}")))
+            .collect::<Result<Vec<_>, _>>()?;
+        if channels.is_empty() {
+            channels.push(ChannelConfig::ideal());
+        }
         let mut core = Self {
+            channels,
             slots: Vec::with_capacity(cfg.n_envs),
             cfg,
             finished: Vec::new(),
@@ -219,7 +241,8 @@ impl BatchCore {
             let seed = self.episode_seed(env, k);
             match scenario_for(&self.cfg, &scenario, seed) {
                 Ok(s) => {
-                    let world = World::new(&s);
+                    let channel = self.channels[env % self.channels.len()].clone();
+                    let world = World::new(&s).with_channel(Channel::new(channel, seed));
                     let mut obs = Vec::new();
                     world.observe_all(&mut obs);
                     return Ok(Slot {
@@ -355,6 +378,9 @@ impl BatchCore {
         check_len("nbr_count", out.nbr_count.len(), n)?;
         check_len("status", out.status.len(), n)?;
         check_len("tick", out.tick.len(), n)?;
+        check_len("nbr_delivered", out.nbr_delivered.len(), n * MAX_NEIGHBORS)?;
+        check_len("link_budget", out.link_budget.len(), n)?;
+        let deadline_us = (DEFAULT_COMM_DEADLINE_MS * 1000) as u32;
         let a = self.cfg.agents;
         for (e, slot) in self.slots.iter().enumerate() {
             for (i, obs) in slot.obs.iter().enumerate() {
@@ -370,6 +396,12 @@ impl BatchCore {
                 for (slot_k, nb) in obs.neighbors().iter().enumerate() {
                     ids[slot_k] = (e * a + nb.id as usize) as i64;
                 }
+                let heard = &mut out.nbr_delivered[row * MAX_NEIGHBORS..(row + 1) * MAX_NEIGHBORS];
+                for (k, h) in heard.iter_mut().enumerate() {
+                    *h = k < obs.neighbors().len()
+                        && settle(obs.links[k], deadline_us) == Settled::Answered;
+                }
+                out.link_budget[row] = i32::try_from(obs.link_budget).unwrap_or(i32::MAX);
                 out.nbr_count[row] = obs.neighbors().len() as i32;
                 out.status[row] = obs.status as i32;
                 out.tick[row] = obs.tick as i32;
@@ -564,6 +596,8 @@ pub struct ObsArrays {
     pub nbr_count: Vec<i32>,
     pub status: Vec<i32>,
     pub tick: Vec<i32>,
+    pub nbr_delivered: Vec<bool>,
+    pub link_budget: Vec<i32>,
 }
 
 impl ObsArrays {
@@ -574,6 +608,8 @@ impl ObsArrays {
             nbr_count: vec![0; n_rows],
             status: vec![0; n_rows],
             tick: vec![0; n_rows],
+            nbr_delivered: vec![false; n_rows * MAX_NEIGHBORS],
+            link_budget: vec![0; n_rows],
         }
     }
 
@@ -584,6 +620,8 @@ impl ObsArrays {
             nbr_count: &mut self.nbr_count,
             status: &mut self.status,
             tick: &mut self.tick,
+            nbr_delivered: &mut self.nbr_delivered,
+            link_budget: &mut self.link_budget,
         }
     }
 }
@@ -642,7 +680,58 @@ mod tests {
             max_ticks: Some(40),
             radius: None,
             speed: None,
+            channels: Vec::new(),
         }
+    }
+
+    #[test]
+    fn each_environment_hears_through_its_own_channel() {
+        let mut b = BatchCore::new(BatchConfig {
+            scenarios: vec!["circle".into()],
+            agents: 8,
+            n_envs: 2,
+            channels: vec!["ideal".into(), "disk:3".into()],
+            ..cfg(0)
+        })
+        .unwrap();
+        let n = b.n_rows();
+        let mut o = ObsArrays::new(n);
+        b.write_obs(o.out()).unwrap();
+        let heard = |row: usize| {
+            let c = o.nbr_count[row] as usize;
+            let d = &o.nbr_delivered[row * MAX_NEIGHBORS..(row + 1) * MAX_NEIGHBORS];
+            assert!(
+                d[c..].iter().all(|h| !h),
+                "nothing heard past the neighbour count"
+            );
+            (c, d[..c].iter().filter(|&&h| h).count())
+        };
+        // Environment 0 (ideal) hears every neighbour; environment 1 only those within 3 m.
+        for row in 0..8 {
+            let (c, h) = heard(row);
+            assert_eq!(h, c, "row {row}");
+        }
+        let (c, h) = (8..16)
+            .map(heard)
+            .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+        assert!(h < c, "{h} of {c} heard within 3 m");
+        for row in 8..16 {
+            let obs = b.observation(row);
+            let p = obs.ego.position;
+            for (k, nb) in obs.neighbors().iter().enumerate() {
+                let d = f64::from(nb.position[0] - p[0]).hypot(f64::from(nb.position[1] - p[1]));
+                assert_eq!(o.nbr_delivered[row * MAX_NEIGHBORS + k], d <= 3.0);
+            }
+        }
+        assert!(o.link_budget.iter().all(|&b| b == i32::MAX));
+        let bad = BatchCore::new(BatchConfig {
+            channels: vec!["disk:0".into()],
+            ..cfg(0)
+        });
+        assert_eq!(
+            bad.err().unwrap(),
+            "channels: disk:0: range_m = 0: must be finite and > 0"
+        );
     }
 
     /// Drives a batch with a fixed action pattern and returns every array it produced.

@@ -64,6 +64,8 @@ mod python {
         d.set_item("nbr_count", array1(py, o.nbr_count))?;
         d.set_item("status", array1(py, o.status))?;
         d.set_item("tick", array1(py, o.tick))?;
+        d.set_item("nbr_delivered", array2(py, o.nbr_delivered, MAX_NEIGHBORS)?)?;
+        d.set_item("link_budget", array1(py, o.link_budget))?;
         Ok(())
     }
 
@@ -92,8 +94,9 @@ mod python {
 
     /// A batch of `n_envs` environments with `agents` robots each.
     ///
-    /// Row `r = env * agents + agent`. Environment `e` runs `scenarios[e % len(scenarios)]`;
-    /// its episode `k` uses scenario seed `seed + e + k * n_envs`. An environment whose agents
+    /// Row `r = env * agents + agent`. Environment `e` runs `scenarios[e % len(scenarios)]`
+    /// under `channels[e % len(channels)]` (a preset, `drop:P`, `disk:M` or a TOML file;
+    /// none: ideal); its episode `k` uses scenario (and channel) seed `seed + e + k * n_envs`. An environment whose agents
     /// are all final restarts by itself inside `step` with its next seed (`env_reset`).
     #[pyclass(module = "murmur_sim")]
     pub struct BatchEnv {
@@ -105,7 +108,8 @@ mod python {
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new()))]
+        #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
             n_envs: usize,
@@ -114,6 +118,7 @@ mod python {
             max_ticks: Option<u32>,
             radius: Option<f64>,
             speed: Option<f64>,
+            channels: Vec<String>,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -123,6 +128,7 @@ mod python {
                 max_ticks,
                 radius,
                 speed,
+                channels,
             })
             .map_err(err)?;
             Ok(Self {
@@ -176,7 +182,10 @@ mod python {
         /// The current observation of every row: `features` f32 [n_rows, 1167],
         /// `nbr_rows` i64 [n_rows, 32] (row of each observed neighbour, nearest first, −1
         /// padded), `nbr_count` i32 [n_rows], `status` i32 [n_rows] (0 active, 1 arrived,
-        /// 2 collided, 3 timed out), `tick` i32 [n_rows] (0 = first tick of an episode).
+        /// 2 collided, 3 timed out), `tick` i32 [n_rows] (0 = first tick of an episode),
+        /// `nbr_delivered` bool [n_rows, 32] (a request to that slot's neighbour would be
+        /// answered in time through the channel) and `link_budget` i32 [n_rows] (most requests
+        /// the row may send; the first chosen slots go out; 2^31 − 1 = no cap).
         fn observe<'py>(&mut self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
             let n = self.core.n_rows();
             let core = &mut self.core;

@@ -163,3 +163,34 @@ def test_teacher_targets_are_distributions_whose_argmax_is_the_label():
     fresh = murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, seed=0)
     with pytest.raises(ValueError, match="switch_distance = -1"):
         fresh.teacher_targets(switch_distance=-1.0)
+
+
+def test_channels_decide_what_each_environment_hears():
+    """Environment e hears through channels[e % len]: the ideal one every neighbour, drop:0.5
+    about half of them; nothing past the neighbour count; no budget without a bandwidth."""
+    env = murmur_sim.BatchEnv(["circle"], n_envs=2, agents=16, seed=3, channels=["ideal", "drop:0.5"])
+    heard, seen = np.zeros(2), np.zeros(2)
+    o = env.reset()
+    for t in range(20):
+        for e in range(2):
+            rows = slice(e * 16, (e + 1) * 16)
+            count, d = o["nbr_count"][rows], o["nbr_delivered"][rows]
+            assert not any(d[r, c:].any() for r, c in enumerate(count))
+            heard[e] += d.sum()
+            seen[e] += count.sum()
+        assert np.all(o["link_budget"] == 2**31 - 1)
+        o = env.step(np.full(env.n_rows, 22), np.zeros(env.n_rows, dtype=np.int64))
+    assert heard[0] == seen[0]
+    assert 0.45 < heard[1] / seen[1] < 0.55, heard[1] / seen[1]
+    budget = murmur_sim.BatchEnv(["circle"], n_envs=1, agents=4, seed=0, channels=["wifi-indoor"])
+    assert np.all(budget.reset()["link_budget"] == 20)
+    with pytest.raises(ValueError, match="channels: drop:2: loss = 2"):
+        murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, channels=["drop:2"])
+
+
+def test_the_budget_lets_out_the_first_chosen_links():
+    from train import within_budget
+    import torch
+    links = torch.tensor([[True, False, True, True], [False, True, True, False]])
+    got = within_budget(links, torch.tensor([2, 0]))
+    assert got.tolist() == [[True, False, True, False], [False, False, False, False]]
