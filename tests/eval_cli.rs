@@ -91,7 +91,15 @@ fn bad_scenario_files_exit_2_naming_field_and_value() {
 fn too_many_agents_and_bad_flags_exit_2() {
     let dir = scratch("bad-flags");
     let out = dir.to_str().unwrap();
-    let cases: [(&[&str], &str); 6] = [
+    let bad_channel = dir.join("radio.toml");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(
+        &bad_channel,
+        "model = \"log-distance\"\n[path_loss]\nexponent = -2\n",
+    )
+    .unwrap();
+    let bad_channel = bad_channel.to_str().unwrap();
+    let cases: [(&[&str], &str); 9] = [
         (
             &["--scenario", "circle", "--agents", "129"],
             "protocol carries at most 128",
@@ -107,6 +115,18 @@ fn too_many_agents_and_bad_flags_exit_2() {
         ),
         (&["--scenario", "circle", "--seeds", "0"], "--seeds = 0"),
         (&["--suite", "nope"], "--suite = nope"),
+        (
+            &["--scenario", "circle", "--channel", "drop:1.2"],
+            "--channel = drop:1.2: loss = 1.2: must be a probability in [0, 1]",
+        ),
+        (
+            &["--scenario", "circle", "--channel", bad_channel],
+            "path_loss.exponent = -2: must be finite and >= 0",
+        ),
+        (
+            &["--suite", "robustness", "--channel", "lossy"],
+            "not allowed with --suite robustness",
+        ),
     ];
     for (args, expected) in cases {
         let mut all = vec!["eval", "--out", out];

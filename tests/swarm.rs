@@ -587,6 +587,14 @@ fn g_second_publisher_on_an_action_service_is_refused() {
 fn h_bad_input_exits_2_naming_the_field_and_spawns_nothing() {
     let cases: &[(&[&str], &str)] = &[
         (&["--drop-replies", "1.5"], "--drop-replies = 1.5"),
+        (
+            &["--channel", "disk:-1"],
+            "--channel = disk:-1: range_m = -1",
+        ),
+        (
+            &["--channel", "/nonexistent/radio.toml"],
+            "/nonexistent/radio.toml",
+        ),
         (&["--kill-agent", "9@3"], "--kill-agent = 9@3"),
         (&["--kill-agent", "x"], "--kill-agent = x"),
         (&["--dt-ms", "0"], "--dt-ms = 0"),
