@@ -858,3 +858,62 @@ mod tests {
         }
     }
 }
+
+/// The wire types: plain `#[repr(C)]` data without padding (the size asserts above), for which
+/// every bit pattern is a valid value (enums travel as `u32`). That is what lets a transport
+/// without shared memory (Zenoh between hosts, architecture §14) carry exactly the bytes
+/// iceoryx2 shares, and read them back without a parser.
+///
+/// # Safety
+/// Implement only for such types.
+pub unsafe trait Plain: Copy + 'static {}
+
+unsafe impl Plain for Observation {}
+unsafe impl Plain for Action {}
+unsafe impl Plain for MsgRequest {}
+unsafe impl Plain for MsgReply {}
+unsafe impl Plain for Control {}
+
+/// The bytes of `v`, as they sit in shared memory.
+pub fn to_bytes<T: Plain>(v: &T) -> &[u8] {
+    // SAFETY: `T: Plain` has no padding, so every byte is initialised.
+    unsafe { std::slice::from_raw_parts((v as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
+}
+
+/// A value of `T` from exactly `size_of::<T>()` bytes (any alignment); `None` for another
+/// length. The caller still validates the value (version, counts, finiteness).
+pub fn from_bytes<T: Plain>(b: &[u8]) -> Option<T> {
+    if b.len() != std::mem::size_of::<T>() {
+        return None;
+    }
+    // SAFETY: the length matches and every bit pattern is a valid `T` (`Plain`).
+    Some(unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) })
+}
+
+#[cfg(test)]
+mod bytes_tests {
+    use super::*;
+
+    #[test]
+    fn wire_values_round_trip_through_bytes() {
+        let mut a = Action::new(7, 3, 22, 1.0, -0.25);
+        a.rtt_us[4] = 99;
+        let b = to_bytes(&a).to_vec();
+        assert_eq!(b.len(), std::mem::size_of::<Action>());
+        assert_eq!(from_bytes::<Action>(&b), Some(a));
+        assert_eq!(
+            from_bytes::<Action>(&b[1..]),
+            None,
+            "a short sample is refused"
+        );
+        let r = MsgRequest {
+            version: PROTOCOL_VERSION,
+            requester: 2,
+            tick: 9,
+        };
+        assert_eq!(from_bytes::<MsgRequest>(to_bytes(&r)), Some(r));
+        let mut o = Observation::default();
+        o.links[3] = LinkState::delivered(1234);
+        assert_eq!(from_bytes::<Observation>(to_bytes(&o)), Some(o));
+    }
+}

@@ -2,33 +2,34 @@
 //! [`exchange`], serves its own message at any time from a second thread, asks its chosen peers
 //! for theirs in parallel with a deadline, and publishes its action.
 //!
-//! It never busy-polls: the decision loop blocks on a WaitSet (observation and control
-//! events), the fan-out waits on its `replies` event with the remaining deadline, and the
-//! server blocks on its request event. Whenever 250 ms pass without an observation it checks
+//! The tick logic is written once over the transport seam of [`transport`] (iceoryx2 here,
+//! [`iox`]). It never busy-polls: the decision loop blocks on its observation event (which the
+//! world also rings for control samples), the fan-out on its replies event with the remaining
+//! deadline, and the server on its request event. Whenever 250 ms pass without an observation it checks
 //! that the world's node is alive and that its parent has not changed, and exits otherwise,
 //! so a SIGKILLed world leaves no agents behind.
 
+mod iox;
 mod sched;
 mod server;
+pub mod transport;
 
 use crate::comm::{Ask, MessageBoard, Settled, Tally, exchange, settle};
 use crate::make_policy;
 use crate::policy::{PolicyError, Reply};
-use anyhow::{Context, Result, anyhow, bail};
-use iceoryx2::identifiers::UniqueNodeId;
-use iceoryx2::port::client::Client;
-use iceoryx2::prelude::*;
-use murmur_protocol::ipc::{IpcError, config, node, node_alive, quiet_logs, service_name, waitset};
+use anyhow::{Result, anyhow, bail};
+use murmur_protocol::ipc::quiet_logs;
 use murmur_protocol::{
-    Action, AgentStatus, CommMode, Control, ControlKind, MAX_NEIGHBORS, MsgReply, MsgRequest,
-    Observation, PROTOCOL_VERSION, PolicyKind, READY_TICK, REPLY_MESSAGE, RunId, SchedClass,
-    SchedPolicy, TickMode,
+    Action, AgentStatus, CommMode, ControlKind, MAX_NEIGHBORS, MsgRequest, Observation,
+    PROTOCOL_VERSION, PolicyKind, READY_TICK, REPLY_MESSAGE, RunId, SchedClass, SchedPolicy,
+    TickMode,
 };
 use server::ServerStats;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use transport::{AgentPorts, RequestServer};
 
 /// Most ticks an observation may run ahead of the agent's last one (100 s of a 0.1 s cycle).
 const MAX_TICK_JUMP: u32 = 1000;
@@ -105,176 +106,66 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
     })
 }
 
-type Svc = ipc::Service;
-type Listener = iceoryx2::port::listener::Listener<Svc>;
-
-/// A peer's message service as seen by a requester: the client and the event that wakes the
-/// peer's server.
-struct Peer {
-    client: Client<Svc, MsgRequest, (), MsgReply, ()>,
-    wake: iceoryx2::port::notifier::Notifier<Svc>,
-    /// The tick of the latest request to it (ports idle for [`IDLE_TICKS`] are closed).
-    last_used: u32,
-}
-
-/// The ports an agent shares with the world: its observations and the control channel in, its
-/// actions out, and the event its peers' replies wake it on.
-struct WorldPorts {
-    obs_svc: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Observation, ()>,
-    obs: iceoryx2::port::subscriber::Subscriber<Svc, Observation, ()>,
-    obs_event: Listener,
-    action: iceoryx2::port::publisher::Publisher<Svc, Action, ()>,
-    world_wake: iceoryx2::port::notifier::Notifier<Svc>,
-    control: iceoryx2::port::subscriber::Subscriber<Svc, Control, ()>,
-    control_event: Listener,
-    replies: Listener,
-}
-
-fn ipc<E: std::error::Error + Clone + Send + Sync + 'static>(what: &str, e: &E) -> IpcError {
-    IpcError::new(what, e.clone())
-}
-
-impl WorldPorts {
-    /// Opens them, waiting at most `wait` for the world's services to appear.
-    fn open(node: &Node<Svc>, s: &Settings, wait: Duration) -> Result<WorldPorts> {
-        let obs_name = service_name(&s.run.obs(s.id))?;
-        let obs_svc = open_world_service(wait, "observation service", || {
-            node.service_builder(&obs_name)
-                .publish_subscribe::<Observation>()
-                .open()
-        })?;
-        let obs = obs_svc
-            .subscriber_builder()
-            .create()
-            .map_err(|e| ipc("observation subscriber", &e))?;
-        let obs_event = open_world_service(wait, "observation event", || {
-            node.service_builder(&obs_name).event().open()
-        })?
-        .listener_builder()
-        .create()
-        .map_err(|e| ipc("observation listener", &e))?;
-        let action_name = service_name(&s.run.action(s.id))?;
-        let action = open_world_service(wait, "action service", || {
-            node.service_builder(&action_name)
-                .publish_subscribe::<Action>()
-                .open()
-        })?
-        .publisher_builder()
-        .create()
-        .map_err(|e| {
-            ipc(
-                "action publisher (is another process publishing for this agent?)",
-                &e,
-            )
-        })?;
-        let ready_name = service_name(&s.run.actions_ready())?;
-        let world_wake = open_world_service(wait, "world/actions event", || {
-            node.service_builder(&ready_name).event().open()
-        })?
-        .notifier_builder()
-        .create()
-        .map_err(|e| ipc("world/actions notifier", &e))?;
-        let control_name = service_name(&s.run.control())?;
-        let control = open_world_service(wait, "control service", || {
-            node.service_builder(&control_name)
-                .publish_subscribe::<Control>()
-                .open()
-        })?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| ipc("control subscriber", &e))?;
-        let control_event = open_world_service(wait, "control event", || {
-            node.service_builder(&control_name).event().open()
-        })?
-        .listener_builder()
-        .create()
-        .map_err(|e| ipc("control listener", &e))?;
-        // Replies wake us here; created before any request goes out.
-        let replies = node
-            .service_builder(&service_name(&s.run.replies(s.id))?)
-            .event()
-            .open_or_create()
-            .map_err(|e| ipc("opening replies event", &e))?
-            .listener_builder()
-            .create()
-            .map_err(|e| ipc("replies listener", &e))?;
-        Ok(WorldPorts {
-            obs_svc,
-            obs,
-            obs_event,
-            action,
-            world_wake,
-            control,
-            control_event,
-            replies,
-        })
-    }
-
-    /// The world is whoever publishes our observations.
-    fn world_node(&self) -> Result<UniqueNodeId> {
-        let mut world = None;
-        self.obs_svc.dynamic_config().list_publishers(|p| {
-            world = Some(p.node_id);
-            CallbackProgression::Stop
-        });
-        world.context(
-            "no world publishes this agent's observations (is the world running with this run id?)",
-        )
-    }
-
-    fn publish(&self, a: Action) -> Result<()> {
-        self.action
-            .send_copy(a)
-            .map_err(|e| ipc("publishing action", &e))?;
-        self.world_wake
-            .notify()
-            .map_err(|e| ipc("notifying world", &e))?;
-        Ok(())
-    }
-}
-
 /// Runs the agent until the world says stop or is gone; returns why it stopped.
 pub fn run(args: &AgentArgs) -> Result<&'static str> {
-    let mut s = validate(args)?;
-    // Loaded before anything is announced: a missing runtime or model, or one that breaks the
-    // contract, is refused in the ready sample, naming what was expected, and the world ends
-    // the run before its first tick.
-    let policy = make_policy(s.kind, s.id, s.model.as_deref());
+    let s = validate(args)?;
+    let (run, id, agents) = (s.run.clone(), s.id, s.agents);
     quiet_logs();
     murmur_protocol::ipc::ensure_fd_limit(
         murmur_protocol::ipc::fds_needed_by_agent(s.agents),
         &format!("an agent of a {}-agent swarm", s.agents),
     )
     .map_err(anyhow::Error::msg)?;
-    let cfg = config(s.agents);
-    let node = node(&format!("agent-{}", s.id), &cfg)?;
-    let policy = match policy {
+    run_over(s, |wait| iox::IoxPorts::open(&run, id, agents, wait), {
+        let run = run.clone();
+        move || iox::IoxServer::open(&run, id, agents)
+    })
+}
+
+/// [`run`] over a transport: `open(wait)` opens the ports to the world and the peers
+/// (waiting at most `wait` for the world), `open_server` the message service (on the server
+/// thread).
+fn run_over<P: AgentPorts, S: RequestServer>(
+    mut s: Settings,
+    open: impl Fn(Duration) -> Result<P>,
+    open_server: impl FnOnce() -> Result<S> + Send + 'static,
+) -> Result<&'static str> {
+    // Loaded before anything is announced: a missing runtime or model, or one that breaks the
+    // contract, is refused in the ready sample, naming what was expected, and the world ends
+    // the run before its first tick.
+    let policy = match make_policy(s.kind, s.id, s.model.as_deref()) {
         Ok(p) => p,
         Err(e) => {
             // Tell the world if there is one (a spawned agent's world always is); an agent
             // started by hand before its world just says it here.
-            if let Ok(ports) = WorldPorts::open(&node, &s, REFUSAL_WAIT) {
-                ports.publish(Action::ready_refused(s.id, &e.to_string()))?;
+            if let Ok(mut ports) = open(REFUSAL_WAIT) {
+                ports.publish(&Action::ready_refused(s.id, &e.to_string()))?;
             }
             return Err(PolicyDidNotLoad(e).into());
         }
     };
-    let ports = WorldPorts::open(&node, &s, WORLD_WAIT)?;
-    let world = ports.world_node()?;
+    let mut ports = open(WORLD_WAIT)?;
+    if !ports.world_alive() {
+        bail!(
+            "no world publishes this agent's observations (is the world running with this run id?)"
+        );
+    }
 
     // The message server runs beside the decision loop, answering at any time.
     let slots = Arc::new(Mutex::new(MessageBoard::new(1)));
     let stats = Arc::new(ServerStats::default());
     let stop = Arc::new(AtomicBool::new(false));
-    let (server, server_sched) = server::spawn(server::ServerConfig {
-        run: s.run.clone(),
-        id: s.id,
-        agents: s.agents,
-        slots: slots.clone(),
-        stats: stats.clone(),
-        stop: stop.clone(),
-        sched: s.sched,
-    })?;
+    let (server, server_sched) = server::spawn(
+        server::ServerConfig {
+            id: s.id,
+            agents: s.agents,
+            slots: slots.clone(),
+            stats: stats.clone(),
+            stop: stop.clone(),
+            sched: s.sched,
+        },
+        open_server,
+    )?;
     // Whether the reply wait can be boosted is tried once, here: where it is not allowed,
     // every tick would otherwise repeat a failing system call on the request path.
     let boosted = sched::Boost::new(s.sched).raised();
@@ -288,12 +179,12 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
     } else {
         SchedClass::Normal as u16
     };
-    ports.publish(ready)?;
+    ports.publish(&ready)?;
     let mut agent = Agent {
         gone: vec![false; s.agents],
         s,
         policy,
-        peers: HashMap::new(),
+        last_asked: HashMap::new(),
         last_tick: None,
         refused_obs: 0,
         refused_total: 0,
@@ -301,8 +192,7 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         stats,
     };
     let parent = unsafe { libc::getppid() };
-    let alive = || node_alive(&cfg, world) && unsafe { libc::getppid() } == parent;
-    let result = agent.run_ticks(&node, &ports, alive);
+    let result = agent.run_ticks(&mut ports, parent);
     stop.store(true, Ordering::Relaxed);
     let _ = server.join();
     result
@@ -312,7 +202,8 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
 struct Agent {
     s: Settings,
     policy: Box<dyn crate::Policy + Send>,
-    peers: HashMap<u32, Peer>,
+    /// The tick each peer was last asked at (ports idle for [`IDLE_TICKS`] are closed).
+    last_asked: HashMap<u32, u32>,
     /// Peers the world said are gone (Control{PeersGone}): never asked again.
     gone: Vec<bool>,
     last_tick: Option<u32>,
@@ -326,59 +217,36 @@ struct Agent {
 
 impl Agent {
     /// The decision loop: blocks on observations and control, decides, acts; checks that the
-    /// world is `alive` whenever no observation came for [`LIVENESS_CHECK`].
-    fn run_ticks(
-        &mut self,
-        node: &Node<Svc>,
-        ports: &WorldPorts,
-        alive: impl Fn() -> bool,
-    ) -> Result<&'static str> {
-        let replies_ws = waitset()?;
-        let _replies_guard = replies_ws
-            .attach_notification(&ports.replies)
-            .map_err(|e| ipc("attaching replies", &e))?;
-        let ws = waitset()?;
-        let obs_guard = ws
-            .attach_deadline(&ports.obs_event, LIVENESS_CHECK)
-            .map_err(|e| ipc("attaching observations", &e))?;
-        let _control_guard = ws
-            .attach_notification(&ports.control_event)
-            .map_err(|e| ipc("attaching control", &e))?;
+    /// world is alive (and our parent the same) whenever no observation came for
+    /// [`LIVENESS_CHECK`].
+    fn run_ticks<P: AgentPorts>(&mut self, ports: &mut P, parent: i32) -> Result<&'static str> {
         loop {
-            let mut check_liveness = false;
-            ws.wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_missed_deadline(&obs_guard) {
-                        check_liveness = true;
-                    }
-                    CallbackProgression::Continue
-                },
-                LIVENESS_CHECK,
-            )
-            .map_err(|e| ipc("waiting for observations", &e))?;
-            let _ = ports.obs_event.try_wait(|_| {});
-            let _ = ports.control_event.try_wait(|_| {});
+            let woken = ports.wait_world(LIVENESS_CHECK)?;
             if let Some(end) = self.read_control(ports)? {
                 return end;
             }
             match self.next_observation(ports)? {
                 Some(obs) => {
-                    let action = self.decide(node, &replies_ws, &ports.replies, &obs)?;
-                    ports.publish(action)?;
+                    let action = self.decide(ports, &obs)?;
+                    ports.publish(&action)?;
                 }
-                None if check_liveness && !alive() => return Ok("world gone"),
+                None if !woken && !self.world_is_there(ports, parent) => return Ok("world gone"),
                 None => {}
             }
         }
     }
 
+    /// The world is alive and our parent the same (a SIGKILLed world leaves no agents behind).
+    fn world_is_there<P: AgentPorts>(&self, ports: &mut P, parent: i32) -> bool {
+        ports.world_alive() && unsafe { libc::getppid() } == parent
+    }
+
     /// Applies the world's control samples; `Some` when the agent must stop (and how).
-    fn read_control(&mut self, ports: &WorldPorts) -> Result<Option<Result<&'static str>>> {
-        while let Some(c) = ports
-            .control
-            .receive()
-            .map_err(|e| ipc("receiving control", &e))?
-        {
+    fn read_control<P: AgentPorts>(
+        &mut self,
+        ports: &mut P,
+    ) -> Result<Option<Result<&'static str>>> {
+        while let Some(c) = ports.recv_control()? {
             if c.version != PROTOCOL_VERSION {
                 return Ok(Some(Err(anyhow!(
                     "control: protocol version {} from the world, this agent speaks {PROTOCOL_VERSION}",
@@ -393,7 +261,7 @@ impl Agent {
                     *g = c.is_gone(j as u32);
                 }
                 // Their ports are of no more use; dropping them frees the descriptors.
-                self.peers.retain(|&j, _| !c.is_gone(j));
+                ports.retain_peers(&mut |j| !c.is_gone(j));
             }
         }
         Ok(None)
@@ -403,15 +271,11 @@ impl Agent {
     /// tick than the last, and for an active robot. Refused ones are counted and dropped: a
     /// bad sample (another process on the same service) must neither end this agent nor be
     /// decided on.
-    fn next_observation(&mut self, ports: &WorldPorts) -> Result<Option<Observation>> {
+    fn next_observation<P: AgentPorts>(&mut self, ports: &mut P) -> Result<Option<Observation>> {
         // Newest only: an older one would be a tick the world has moved past.
         let mut newest: Option<Observation> = None;
-        while let Some(sample) = ports
-            .obs
-            .receive()
-            .map_err(|e| ipc("receiving observation", &e))?
-        {
-            newest = Some(*sample);
+        while let Some(sample) = ports.recv_observation()? {
+            newest = Some(sample);
         }
         let Some(obs) = newest else { return Ok(None) };
         // Near the current tick too: the world advances one tick at a time, and even a
@@ -444,29 +308,21 @@ impl Agent {
     }
 
     /// One tick: plan, fetch the chosen peers' messages, act; the action with every counter.
-    fn decide(
-        &mut self,
-        node: &Node<Svc>,
-        replies_ws: &WaitSet<Svc>,
-        replies: &Listener,
-        obs: &Observation,
-    ) -> Result<Action> {
+    fn decide<P: AgentPorts>(&mut self, ports: &mut P, obs: &Observation) -> Result<Action> {
         let started = Instant::now();
         let mut waited = Duration::ZERO;
         let mut rtts: Vec<u32> = Vec::new();
         let mut fetched = Fetched::default();
-        let (s, peers, gone) = (&self.s, &mut self.peers, &self.gone);
+        let (s, last_asked, gone) = (&self.s, &mut self.last_asked, &self.gone);
         let mut planned = None;
         let done = exchange(self.policy.as_mut(), obs, s.comm, |asks| {
             let t = Instant::now();
             planned = Some(t);
             let got = fetch(
-                node,
+                ports,
                 s,
-                peers,
+                last_asked,
                 gone,
-                replies_ws,
-                replies,
                 asks,
                 obs.tick,
                 &mut rtts,
@@ -507,8 +363,10 @@ impl Agent {
         action.requests_refused = refused;
         action.observations_refused = std::mem::take(&mut self.refused_obs);
         // Between ticks, off the request path: close the ports of peers not asked lately.
-        self.peers
-            .retain(|_, p| obs.tick.saturating_sub(p.last_used) <= IDLE_TICKS);
+        self.last_asked
+            .retain(|_, &mut t| obs.tick.saturating_sub(t) <= IDLE_TICKS);
+        let asked = &self.last_asked;
+        ports.retain_peers(&mut |j| asked.contains_key(&j));
         Ok(action)
     }
 }
@@ -523,29 +381,6 @@ struct Fetched {
     gone: u16,
     /// A reply came but failed [`MsgReply::check`] (counted as timed out too).
     invalid: u16,
-}
-
-/// Opens a service the world owns, waiting for it to appear (an agent started by hand may come
-/// up before the world). Creating it here instead would give it our limits, not the world's.
-fn open_world_service<T, E: std::error::Error + Send + Sync + 'static>(
-    wait: Duration,
-    what: &str,
-    mut open: impl FnMut() -> Result<T, E>,
-) -> Result<T> {
-    let deadline = Instant::now() + wait;
-    loop {
-        match open() {
-            Ok(v) => return Ok(v),
-            Err(e) if Instant::now() >= deadline => {
-                return Err(IpcError::new(
-                    format!("opening {what} (is the world running with this run id?)"),
-                    e,
-                )
-                .into());
-            }
-            Err(_) => std::thread::sleep(Duration::from_millis(20)),
-        }
-    }
 }
 
 /// How long an agent waits for the world's services to exist.
@@ -567,13 +402,11 @@ fn micros(d: Duration) -> u32 {
 /// the requester lives with the verdict as on a real radio: a reply is held until the channel's
 /// delay has passed since its request, and a lost or late one is waited for until the deadline.
 #[allow(clippy::too_many_arguments)]
-fn fetch(
-    node: &Node<Svc>,
+fn fetch<P: AgentPorts>(
+    ports: &mut P,
     s: &Settings,
-    peers: &mut HashMap<u32, Peer>,
+    last_asked: &mut HashMap<u32, u32>,
     gone: &[bool],
-    ws: &WaitSet<Svc>,
-    wake: &iceoryx2::port::listener::Listener<Svc>,
     asks: &[Ask],
     tick: u32,
     rtts: &mut Vec<u32>,
@@ -600,11 +433,7 @@ fn fetch(
             wait_out |= realtime;
             continue;
         }
-        let peer = match peers.entry(j) {
-            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-            std::collections::hash_map::Entry::Vacant(e) => e.insert(open_peer(node, s, j)?),
-        };
-        peer.last_used = tick;
+        last_asked.insert(j, tick);
         let sent = Instant::now();
         let due = if realtime {
             sent + Duration::from_micros(u64::from(ask.link.delay_us))
@@ -616,41 +445,39 @@ fn fetch(
             requester: s.id,
             tick,
         };
-        match peer.client.send_copy(request) {
-            Ok(p) => {
-                let _ = peer.wake.notify();
-                pending.push(Some((j, p, sent, due)));
-            }
+        match ports.ask(j, &request)? {
+            Some(p) => pending.push(Some((j, p, sent, due))),
             // A peer whose service is full or gone counts as gone.
-            Err(_) => outcome.gone += 1,
+            None => outcome.gone += 1,
         }
     }
     let mut got = Vec::new();
     // Replies in before their channel delay passed: (due, sent, reply, valid).
-    let mut held: Vec<(Instant, Instant, MsgReply, u32)> = Vec::new();
+    let mut held: Vec<(Instant, Instant, murmur_protocol::MsgReply, u32)> = Vec::new();
     let spin_until = Instant::now() + s.spin;
-    let mut accept = |r: &MsgReply, valid: u32, sent: Instant, outcome: &mut Fetched| {
-        rtts.push(micros(sent.elapsed()));
-        outcome.tally.count(Settled::Answered);
-        if valid == REPLY_MESSAGE {
-            got.push(Reply {
-                sender: r.sender,
-                tick: r.tick,
-                message: r.message,
-            });
-        }
-    };
+    let mut accept =
+        |r: &murmur_protocol::MsgReply, valid: u32, sent: Instant, outcome: &mut Fetched| {
+            rtts.push(micros(sent.elapsed()));
+            outcome.tally.count(Settled::Answered);
+            if valid == REPLY_MESSAGE {
+                got.push(Reply {
+                    sender: r.sender,
+                    tick: r.tick,
+                    message: r.message,
+                });
+            }
+        };
     loop {
         let now = Instant::now();
         for slot in pending.iter_mut() {
             if let Some((j, p, sent, due)) = slot
-                && let Ok(Some(r)) = p.receive()
+                && let Some(r) = ports.try_reply(p)?
             {
                 // Checked before anything is taken from it: a garbage reply counts as no
                 // reply (timed out) and as invalid, and never reaches the policy.
                 match r.check(*j, tick) {
                     Ok(valid) if *due <= now => accept(&r, valid, *sent, outcome),
-                    Ok(valid) => held.push((*due, *sent, *r, valid)),
+                    Ok(valid) => held.push((*due, *sent, r, valid)),
                     Err(_) => outcome.invalid += 1,
                 }
                 *slot = None;
@@ -672,41 +499,11 @@ fn fetch(
             continue;
         }
         let until = held.iter().map(|h| h.0).fold(deadline, Instant::min);
-        ws.wait_and_process_once_with_timeout(
-            |_| CallbackProgression::Continue,
-            until.saturating_duration_since(now),
-        )
-        .map_err(|e| IpcError::new("waiting for replies", e))?;
-        let _ = wake.try_wait(|_| {});
+        ports.wait_replies(until.saturating_duration_since(now))?;
     }
     // Held past the deadline: the channel made them late.
     for _ in &held {
         outcome.tally.count(Settled::Late);
     }
     Ok(got)
-}
-
-fn open_peer(node: &Node<Svc>, s: &Settings, j: u32) -> Result<Peer> {
-    let name = service_name(&s.run.msg(j))?;
-    let client = node
-        .service_builder(&name)
-        .request_response::<MsgRequest, MsgReply>()
-        .open_or_create()
-        .map_err(|e| IpcError::new(format!("opening message service of agent {j}"), e))?
-        .client_builder()
-        .create()
-        .map_err(|e| IpcError::new(format!("client for agent {j}"), e))?;
-    let wake = node
-        .service_builder(&name)
-        .event()
-        .open_or_create()
-        .map_err(|e| IpcError::new(format!("opening request event of agent {j}"), e))?
-        .notifier_builder()
-        .create()
-        .map_err(|e| IpcError::new(format!("notifier for agent {j}"), e))?;
-    Ok(Peer {
-        client,
-        wake,
-        last_used: 0,
-    })
 }

@@ -240,6 +240,10 @@ impl Ports {
             eprintln!("murmur-world: publishing Control{{Shutdown}}: {e:?}");
         }
         let _ = self.control_wake.notify();
+        // An agent blocks on its observation event, so that is where it is woken to read it.
+        for w in &self.obs_wake {
+            let _ = w.notify();
+        }
     }
 
     /// Publishes `Control{PeersGone}` with every agent whose process is not live, so that the

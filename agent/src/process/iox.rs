@@ -1,0 +1,370 @@
+//! The agent's ports over iceoryx2 shared memory (one host; the default transport).
+//!
+//! Observations, actions and control are publish-subscribe services the world creates; the
+//! request path is iceoryx2 request-response, with event services beside it because its
+//! responses have no wake-up of their own (0.10). Nobody busy-polls: the agent blocks on its
+//! observation event (the world also rings it for control samples) and, while it waits for
+//! replies, on its replies event.
+
+use super::transport::{AgentPorts, RequestServer};
+use anyhow::{Context, Result};
+use iceoryx2::identifiers::UniqueNodeId;
+use iceoryx2::port::client::Client;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::server::Server;
+use iceoryx2::prelude::*;
+use murmur_protocol::ipc::{IpcError, config, node, node_alive, service_name};
+use murmur_protocol::{Action, Control, MsgReply, MsgRequest, Observation, RunId};
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+type Svc = ipc::Service;
+type PendingResponse =
+    iceoryx2::pending_response::PendingResponse<Svc, MsgRequest, (), MsgReply, ()>;
+
+fn ipc<E: std::error::Error + Clone + Send + Sync + 'static>(what: &str, e: &E) -> IpcError {
+    IpcError::new(what, e.clone())
+}
+
+/// A peer's message service as seen by a requester: the client and the event that wakes the
+/// peer's server.
+struct Peer {
+    client: Client<Svc, MsgRequest, (), MsgReply, ()>,
+    wake: Notifier<Svc>,
+}
+
+/// One agent's iceoryx2 node and ports.
+pub struct IoxPorts {
+    run: RunId,
+    agents: usize,
+    node: Node<Svc>,
+    obs_svc: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Observation, ()>,
+    obs: iceoryx2::port::subscriber::Subscriber<Svc, Observation, ()>,
+    obs_event: Listener<Svc>,
+    action: iceoryx2::port::publisher::Publisher<Svc, Action, ()>,
+    world_wake: Notifier<Svc>,
+    control: iceoryx2::port::subscriber::Subscriber<Svc, Control, ()>,
+    control_event: Listener<Svc>,
+    replies: Listener<Svc>,
+    peers: HashMap<u32, Peer>,
+    /// The world's node, once known (the publisher of our observations).
+    world: Option<UniqueNodeId>,
+}
+
+/// Opens a service the world owns, waiting for it to appear (an agent started by hand may come
+/// up before the world). Creating it here instead would give it our limits, not the world's.
+fn open_world_service<T, E: std::error::Error + Send + Sync + 'static>(
+    wait: Duration,
+    what: &str,
+    mut open: impl FnMut() -> Result<T, E>,
+) -> Result<T> {
+    let deadline = Instant::now() + wait;
+    loop {
+        match open() {
+            Ok(v) => return Ok(v),
+            Err(e) if Instant::now() >= deadline => {
+                return Err(IpcError::new(
+                    format!("opening {what} (is the world running with this run id?)"),
+                    e,
+                )
+                .into());
+            }
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+}
+
+impl IoxPorts {
+    /// Opens agent `id`'s ports of run `run`, waiting at most `wait` for the world's services.
+    pub fn open(run: &RunId, id: u32, agents: usize, wait: Duration) -> Result<IoxPorts> {
+        let node = node(&format!("agent-{id}"), &config(agents))?;
+        let obs_name = service_name(&run.obs(id))?;
+        let obs_svc = open_world_service(wait, "observation service", || {
+            node.service_builder(&obs_name)
+                .publish_subscribe::<Observation>()
+                .open()
+        })?;
+        let obs = obs_svc
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc("observation subscriber", &e))?;
+        let obs_event = open_world_service(wait, "observation event", || {
+            node.service_builder(&obs_name).event().open()
+        })?
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("observation listener", &e))?;
+        let action_name = service_name(&run.action(id))?;
+        let action = open_world_service(wait, "action service", || {
+            node.service_builder(&action_name)
+                .publish_subscribe::<Action>()
+                .open()
+        })?
+        .publisher_builder()
+        .create()
+        .map_err(|e| {
+            ipc(
+                "action publisher (is another process publishing for this agent?)",
+                &e,
+            )
+        })?;
+        let ready_name = service_name(&run.actions_ready())?;
+        let world_wake = open_world_service(wait, "world/actions event", || {
+            node.service_builder(&ready_name).event().open()
+        })?
+        .notifier_builder()
+        .create()
+        .map_err(|e| ipc("world/actions notifier", &e))?;
+        let control_name = service_name(&run.control())?;
+        let control = open_world_service(wait, "control service", || {
+            node.service_builder(&control_name)
+                .publish_subscribe::<Control>()
+                .open()
+        })?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| ipc("control subscriber", &e))?;
+        let control_event = open_world_service(wait, "control event", || {
+            node.service_builder(&control_name).event().open()
+        })?
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc("control listener", &e))?;
+        // Replies wake us here; created before any request goes out.
+        let replies = node
+            .service_builder(&service_name(&run.replies(id))?)
+            .event()
+            .open_or_create()
+            .map_err(|e| ipc("opening replies event", &e))?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc("replies listener", &e))?;
+        let mut p = IoxPorts {
+            run: run.clone(),
+            agents,
+            node,
+            obs_svc,
+            obs,
+            obs_event,
+            action,
+            world_wake,
+            control,
+            control_event,
+            replies,
+            peers: HashMap::new(),
+            world: None,
+        };
+        p.world = p.publisher_of_observations();
+        Ok(p)
+    }
+
+    /// The world is whoever publishes our observations.
+    fn publisher_of_observations(&self) -> Option<UniqueNodeId> {
+        let mut world = None;
+        self.obs_svc.dynamic_config().list_publishers(|p| {
+            world = Some(p.node_id);
+            CallbackProgression::Stop
+        });
+        world
+    }
+
+    fn open_peer(&self, j: u32) -> Result<Peer> {
+        let name = service_name(&self.run.msg(j))?;
+        let client = self
+            .node
+            .service_builder(&name)
+            .request_response::<MsgRequest, MsgReply>()
+            .open_or_create()
+            .map_err(|e| IpcError::new(format!("opening message service of agent {j}"), e))?
+            .client_builder()
+            .create()
+            .map_err(|e| IpcError::new(format!("client for agent {j}"), e))?;
+        let wake = self
+            .node
+            .service_builder(&name)
+            .event()
+            .open_or_create()
+            .map_err(|e| IpcError::new(format!("opening request event of agent {j}"), e))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| IpcError::new(format!("notifier for agent {j}"), e))?;
+        Ok(Peer { client, wake })
+    }
+}
+
+impl AgentPorts for IoxPorts {
+    type Pending = PendingResponse;
+
+    fn wait_world(&mut self, timeout: Duration) -> Result<bool> {
+        let mut woken = false;
+        self.obs_event
+            .timed_wait(|_| woken = true, timeout)
+            .map_err(|e| ipc("waiting for observations", &e))?;
+        let _ = self.control_event.try_wait(|_| woken = true);
+        Ok(woken)
+    }
+
+    fn recv_control(&mut self) -> Result<Option<Control>> {
+        Ok(self
+            .control
+            .receive()
+            .map_err(|e| ipc("receiving control", &e))?
+            .map(|s| *s))
+    }
+
+    fn recv_observation(&mut self) -> Result<Option<Observation>> {
+        Ok(self
+            .obs
+            .receive()
+            .map_err(|e| ipc("receiving observation", &e))?
+            .map(|s| *s))
+    }
+
+    fn publish(&mut self, a: &Action) -> Result<()> {
+        self.action
+            .send_copy(*a)
+            .map_err(|e| ipc("publishing action", &e))?;
+        self.world_wake
+            .notify()
+            .map_err(|e| ipc("notifying world", &e))?;
+        Ok(())
+    }
+
+    fn world_alive(&mut self) -> bool {
+        if self.world.is_none() {
+            self.world = self.publisher_of_observations();
+        }
+        self.world
+            .is_some_and(|w| node_alive(&config(self.agents), w))
+    }
+
+    fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<PendingResponse>> {
+        if !self.peers.contains_key(&peer) {
+            let p = self.open_peer(peer)?;
+            self.peers.insert(peer, p);
+        }
+        let p = self.peers.get(&peer).context("peer just opened")?;
+        match p.client.send_copy(*req) {
+            Ok(pending) => {
+                let _ = p.wake.notify();
+                Ok(Some(pending))
+            }
+            // A peer whose service is full or gone.
+            Err(_) => Ok(None),
+        }
+    }
+
+    fn try_reply(&mut self, p: &mut PendingResponse) -> Result<Option<MsgReply>> {
+        Ok(p.receive().ok().flatten().map(|r| *r))
+    }
+
+    fn wait_replies(&mut self, timeout: Duration) -> Result<()> {
+        self.replies
+            .timed_wait(|_| {}, timeout)
+            .map_err(|e| ipc("waiting for replies", &e))?;
+        Ok(())
+    }
+
+    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) {
+        self.peers.retain(|&j, _| keep(j));
+    }
+}
+
+/// An agent's message server over iceoryx2: the request-response server, the event its
+/// requesters ring, and a notifier per requester to wake it when its reply is in.
+pub struct IoxServer {
+    run: RunId,
+    id: u32,
+    node: Node<Svc>,
+    server: Server<Svc, MsgRequest, (), MsgReply, ()>,
+    requests: Listener<Svc>,
+    wake_requester: HashMap<u32, Notifier<Svc>>,
+}
+
+impl IoxServer {
+    /// Agent `id`'s message service (created if it does not exist yet). Every possible
+    /// requester's wake-up is opened now: opened on a first request instead, it delayed that
+    /// reply by the open, and with 50 agents about 2 % of all requests were first ones, enough
+    /// to set the p99. One that cannot be opened now is opened on its first request.
+    pub fn open(run: &RunId, id: u32, agents: usize) -> Result<IoxServer> {
+        let node = node(&format!("agent-{id}-server"), &config(agents))?;
+        let name = service_name(&run.msg(id))?;
+        let server = node
+            .service_builder(&name)
+            .request_response::<MsgRequest, MsgReply>()
+            .open_or_create()
+            .map_err(|e| IpcError::new("opening own message service", e))?
+            .server_builder()
+            .create()
+            .map_err(|e| IpcError::new("message server", e))?;
+        let requests = node
+            .service_builder(&name)
+            .event()
+            .open_or_create()
+            .map_err(|e| IpcError::new("opening own request event", e))?
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::new("request listener", e))?;
+        let mut s = IoxServer {
+            run: run.clone(),
+            id,
+            node,
+            server,
+            requests,
+            wake_requester: HashMap::new(),
+        };
+        for r in (0..agents as u32).filter(|&r| r != id) {
+            if let Ok(n) = s.open_wake(r) {
+                s.wake_requester.insert(r, n);
+            }
+        }
+        Ok(s)
+    }
+
+    fn open_wake(&self, requester: u32) -> Result<Notifier<Svc>> {
+        Ok(self
+            .node
+            .service_builder(&service_name(&self.run.replies(requester))?)
+            .event()
+            .open_or_create()
+            .map_err(|e| IpcError::new(format!("opening replies event of agent {requester}"), e))?
+            .notifier_builder()
+            .create()
+            .map_err(|e| IpcError::new(format!("notifier for agent {requester}"), e))?)
+    }
+}
+
+impl RequestServer for IoxServer {
+    fn serve(
+        &mut self,
+        timeout: Duration,
+        answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
+    ) -> Result<usize> {
+        self.requests
+            .timed_wait(|_| {}, timeout)
+            .map_err(|e| IpcError::new(format!("agent {}: waiting for requests", self.id), e))?;
+        let mut served = 0;
+        while let Some(req) = self
+            .server
+            .receive()
+            .map_err(|e| IpcError::new("receiving request", e))?
+        {
+            let Some(reply) = answer(&req) else { continue };
+            let requester = req.requester;
+            if req.send_copy(reply).is_ok() {
+                served += 1;
+            }
+            drop(req);
+            if !self.wake_requester.contains_key(&requester)
+                && let Ok(n) = self.open_wake(requester)
+            {
+                self.wake_requester.insert(requester, n);
+            }
+            if let Some(n) = self.wake_requester.get(&requester) {
+                let _ = n.notify();
+            }
+        }
+        Ok(served)
+    }
+}
