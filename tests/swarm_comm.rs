@@ -250,6 +250,48 @@ fn a_lossy_delayed_budgeted_channel_gives_the_same_run_in_lockstep_and_in_proces
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Over Zenoh (the world a router on loopback TCP, every agent a client) a lockstep swarm
+/// makes exactly the moves of the in-process runner, as over iceoryx2: the transport changes
+/// how the bytes travel, not what they say.
+#[test]
+fn a_lockstep_swarm_over_zenoh_equals_the_in_process_runner() {
+    use murmur::eval::{PolicySpec, run_one};
+    use murmur_agent::{CommMode, PolicyKind};
+    use murmur_world::swarm::recording;
+
+    let scenario = circle6();
+    for kind in [PolicyKind::OrcaIntent, PolicyKind::Learned] {
+        let (s, out) = swarm_at(
+            &format!("zenoh-{kind}"),
+            &[
+                "--policy",
+                kind.name(),
+                "--comm",
+                "broadcast",
+                "--transport",
+                "zenoh",
+            ],
+        );
+        let spec = PolicySpec {
+            kind,
+            comm: CommMode::Broadcast,
+        };
+        let (expected, _) =
+            run_one(&scenario, &murmur_world::Channel::default(), spec, None).expect("in-process");
+        let rec = recording::read(&out.join("recording.bin")).expect("recording.bin");
+        let got = rec.trajectory();
+        assert_eq!(
+            got.positions, expected.trajectory.positions,
+            "{kind}: positions"
+        );
+        assert_eq!(got.final_status, expected.trajectory.final_status);
+        let r = &s.requests;
+        assert_eq!(r.sent, expected.outcome.requests_sent, "{kind}");
+        assert!(r.sent > 0 && r.answered == r.sent, "{kind}: {r:?}");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
 /// In realtime the channel's delay is real time: a reply is held until its delay has passed
 /// since the request (so every round trip is at least that long), and one delayed past the
 /// deadline is waited for until the deadline and counted late, not timed out.

@@ -3,7 +3,7 @@
 //! `murmur-agent` with [`AgentArgs::to_argv`]; the agent parses the same struct with clap.
 
 use crate::argv::Argv;
-use crate::{CommMode, PolicyKind, SchedPolicy, TickMode};
+use crate::{CommMode, PolicyKind, SchedPolicy, TickMode, Transport};
 use std::ffi::OsString;
 use std::path::PathBuf;
 
@@ -59,6 +59,13 @@ pub struct AgentArgs {
     /// steals the time the peers need to answer).
     #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
     pub spin_us: u64,
+    /// What carries the samples: iceoryx2 (shared memory, this host) or zenoh (the network).
+    #[cfg_attr(feature = "cli", arg(long, default_value_t))]
+    pub transport: Transport,
+    /// With `--transport zenoh`: the world's endpoints to connect to (repeatable), e.g.
+    /// tcp/198.18.0.1:7447.
+    #[cfg_attr(feature = "cli", arg(long = "zenoh-connect", value_name = "ENDPOINT"))]
+    pub zenoh_connect: Vec<String>,
 }
 
 /// Longest reply poll before blocking (`--spin-us`), microseconds: beyond a few ms spinning
@@ -80,6 +87,8 @@ impl AgentArgs {
             .flag("--mode", self.mode)
             .flag("--sched", self.sched)
             .flag("--spin-us", self.spin_us)
+            .flag("--transport", self.transport)
+            .each("--zenoh-connect", self.zenoh_connect.iter())
             .into_vec()
     }
 }
@@ -102,6 +111,8 @@ mod tests {
             mode: TickMode::Realtime,
             sched: SchedPolicy::Default,
             spin_us: 50,
+            transport: Transport::Zenoh,
+            zenoh_connect: vec!["tcp/198.18.0.1:7447".into(), "tcp/[fd00::1]:7447".into()],
         };
         let mut argv = vec![OsString::from("murmur-agent")];
         argv.extend(a.to_argv());

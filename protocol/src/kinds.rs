@@ -95,6 +95,20 @@ impl PolicyKind {
 }
 
 /// Whom an agent asks for messages.
+/// What carries a swarm's samples (architecture §14): iceoryx2 shared memory on one host, or
+/// Zenoh over the network between hosts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum Transport {
+    #[default]
+    Iceoryx2,
+    Zenoh,
+}
+
+named_kind!(Transport, "transport", [
+    Iceoryx2 => "iceoryx2",
+    Zenoh => "zenoh",
+]);
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum CommMode {
     /// The policy's link head chooses (the paper's method).

@@ -41,15 +41,17 @@ pub mod ipc;
 pub mod kinds;
 pub mod names;
 pub mod wire;
+#[cfg(feature = "zenoh")]
+pub mod zenoh_link;
 
 pub use actions::{ACTIONS, ActionSpec, NUM_ACTIONS, SPEED_FACTORS, TURN_ANGLES};
-pub use kinds::{CommMode, PolicyKind, SchedClass, SchedPolicy, TickMode, UnknownName};
+pub use kinds::{CommMode, PolicyKind, SchedClass, SchedPolicy, TickMode, Transport, UnknownName};
 pub use names::{RunId, RunIdError};
 pub use wire::{
     Action, ActionError, AgentStatus, Control, ControlKind, EgoState, LinkFate, LinkState,
     MAX_MESSAGE_ABS, MAX_OBSERVED_TICK, MsgReply, MsgRequest, Neighbor, Observation,
-    ObservationError, READY_TICK, REFUSAL_LEN, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
-    UNLIMITED_LINKS,
+    ObservationError, Plain, READY_TICK, REFUSAL_LEN, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
+    UNLIMITED_LINKS, from_bytes, to_bytes,
 };
 
 /// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here

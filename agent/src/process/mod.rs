@@ -13,6 +13,7 @@ mod iox;
 mod sched;
 mod server;
 pub mod transport;
+mod zenoh;
 
 use crate::comm::{Ask, MessageBoard, Settled, Tally, exchange, settle};
 use crate::make_policy;
@@ -22,7 +23,7 @@ use murmur_protocol::ipc::quiet_logs;
 use murmur_protocol::{
     Action, AgentStatus, CommMode, ControlKind, MAX_NEIGHBORS, MsgRequest, Observation,
     PROTOCOL_VERSION, PolicyKind, READY_TICK, REPLY_MESSAGE, RunId, SchedClass, SchedPolicy,
-    TickMode,
+    TickMode, Transport,
 };
 use server::ServerStats;
 use std::collections::HashMap;
@@ -116,10 +117,29 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         &format!("an agent of a {}-agent swarm", s.agents),
     )
     .map_err(anyhow::Error::msg)?;
-    run_over(s, |wait| iox::IoxPorts::open(&run, id, agents, wait), {
-        let run = run.clone();
-        move || iox::IoxServer::open(&run, id, agents)
-    })
+    match args.transport {
+        Transport::Iceoryx2 => run_over(s, |wait| iox::IoxPorts::open(&run, id, agents, wait), {
+            let run = run.clone();
+            move || iox::IoxServer::open(&run, id, agents)
+        }),
+        Transport::Zenoh => {
+            // One session for the ports and the server (its queryable is declared from the
+            // server thread). A refusal publishes through it too.
+            let (ports, session) =
+                zenoh::ZenohPorts::open(&run, id, &args.zenoh_connect, WORLD_WAIT)?;
+            let ports = std::cell::RefCell::new(Some(ports));
+            run_over(
+                s,
+                move |_| {
+                    ports
+                        .borrow_mut()
+                        .take()
+                        .ok_or_else(|| anyhow!("the Zenoh ports were opened once already"))
+                },
+                move || zenoh::ZenohServer::open(&session, &run, id),
+            )
+        }
+    }
 }
 
 /// [`run`] over a transport: `open(wait)` opens the ports to the world and the peers

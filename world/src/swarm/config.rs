@@ -7,7 +7,7 @@ use crate::channel::{ChannelConfig, Model};
 use crate::scenario::{Scenario, ScenarioArgs, ScenarioOptions, resolve};
 use murmur_protocol::agent_cli::{AgentArgs, MAX_SPIN_US};
 use murmur_protocol::argv::Argv;
-use murmur_protocol::{CommMode, MAX_TICKS, PolicyKind, RunId, SchedPolicy, TickMode};
+use murmur_protocol::{CommMode, MAX_TICKS, PolicyKind, RunId, SchedPolicy, TickMode, Transport};
 use std::ffi::OsString;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -84,6 +84,14 @@ pub struct RunArgs {
     /// Seconds to wait for every agent's READY (and, in lockstep, for any one action).
     #[arg(long, default_value_t = 20.0)]
     pub ready_timeout_s: f64,
+    /// What carries the samples: iceoryx2 (shared memory, one host) or zenoh (TCP between
+    /// hosts; the world is the router, agents connect to it).
+    #[arg(long, default_value_t)]
+    pub transport: Transport,
+    /// With --transport zenoh: where the world listens (repeatable; default
+    /// tcp/127.0.0.1:0, port 0 = a free one). Agents on other hosts connect here.
+    #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
+    pub zenoh_listen: Vec<String>,
 }
 
 /// A fault to inject: SIGKILL agent `agent` at the start of tick `tick`.
@@ -123,6 +131,9 @@ pub struct RunConfig {
     pub reply_delay_ms: Option<u64>,
     pub kills: Vec<Kill>,
     pub ready_timeout: Duration,
+    pub transport: Transport,
+    /// `--zenoh-listen` with free ports chosen for `:0` (empty with iceoryx2).
+    pub zenoh_listen: Vec<String>,
 }
 
 /// Longest delay or deadline a flag may ask for, ms: anything longer is a typo, not a setup.
@@ -200,6 +211,7 @@ impl RunConfig {
         check_timing(&a)?;
         check_faults(&a)?;
         let channel = channel_with_faults(&a)?;
+        let zenoh_listen = zenoh_endpoints(&a)?;
         let kills = parse_kills(&a.kill_agent, agents, a.no_spawn)?;
         let run_id = RunId::new(a.run_id.as_deref().unwrap_or(&default_run_id()))
             .map_err(|e| BadInput(format!("--run-id: {e}")))?;
@@ -237,6 +249,8 @@ impl RunConfig {
             reply_delay_ms: a.reply_delay_ms,
             kills,
             ready_timeout: Duration::from_secs_f64(a.ready_timeout_s),
+            transport: a.transport,
+            zenoh_listen,
         })
     }
 
@@ -267,6 +281,8 @@ impl RunConfig {
                 self.kills.iter().map(|k| format!("{}@{}", k.agent, k.tick)),
             )
             .flag("--ready-timeout-s", self.ready_timeout.as_secs_f64())
+            .flag("--transport", self.transport)
+            .each("--zenoh-listen", self.zenoh_listen.iter())
             .into_vec()
     }
 
@@ -283,6 +299,47 @@ impl RunConfig {
             mode: self.mode,
             sched: self.sched,
             spin_us: self.spin_us,
+            transport: self.transport,
+            zenoh_connect: self.zenoh_listen.iter().map(|e| connectable(e)).collect(),
+        }
+    }
+}
+
+/// Where a local agent connects to reach a world listening on `endpoint`: the same, with a
+/// wildcard address replaced by loopback.
+fn connectable(endpoint: &str) -> String {
+    endpoint
+        .replacen("tcp/0.0.0.0:", "tcp/127.0.0.1:", 1)
+        .replacen("tcp/[::]:", "tcp/[::1]:", 1)
+}
+
+/// `--zenoh-listen` checked and with free ports chosen (the agents are told the port before
+/// the world listens); refused with iceoryx2, where it would mean nothing.
+fn zenoh_endpoints(a: &RunArgs) -> Result<Vec<String>, BadInput> {
+    match a.transport {
+        Transport::Iceoryx2 if !a.zenoh_listen.is_empty() => Err(BadInput(format!(
+            "--zenoh-listen = {}: only with --transport zenoh",
+            a.zenoh_listen[0]
+        ))),
+        Transport::Iceoryx2 => Ok(Vec::new()),
+        Transport::Zenoh => {
+            let given = if a.zenoh_listen.is_empty() {
+                vec!["tcp/127.0.0.1:0".to_string()]
+            } else {
+                a.zenoh_listen.clone()
+            };
+            given
+                .iter()
+                .map(|e| {
+                    if !e.starts_with("tcp/") {
+                        return Err(BadInput(format!(
+                            "--zenoh-listen = {e}: expected tcp/HOST:PORT (murmur builds Zenoh with TCP only)"
+                        )));
+                    }
+                    murmur_protocol::zenoh_link::resolve_port(e)
+                        .map_err(|why| BadInput(format!("--zenoh-listen = {why}")))
+                })
+                .collect()
         }
     }
 }

@@ -14,6 +14,7 @@ pub mod ports;
 pub mod recording;
 pub mod stats;
 pub mod supervise;
+pub mod zenoh;
 
 pub use config::{BadInput, Kill, RunArgs, RunConfig};
 pub use recording::{Frame, Recording};
@@ -25,6 +26,7 @@ use children::AgentChild;
 pub use iox::{remove_dead_nodes, services_of_run};
 use murmur_protocol::{
     Action, AgentStatus, Control, ControlKind, DT, PROTOCOL_VERSION, READY_TICK, TickMode,
+    Transport,
 };
 use ports::WorldPorts;
 use stats::{Cpu, Stats, Summary};
@@ -72,8 +74,24 @@ pub fn run(cfg: &RunConfig, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
     murmur_protocol::ipc::quiet_logs();
     std::fs::create_dir_all(&cfg.out)
         .with_context(|| format!("creating output directory {}", cfg.out.display()))?;
-    let mut ports = iox::IoxWorld::create(&cfg.run_id, cfg.agents)?;
-    run_over(cfg, &stop, &mut ports, started)
+    match cfg.transport {
+        Transport::Iceoryx2 => {
+            let mut ports = iox::IoxWorld::create(&cfg.run_id, cfg.agents)?;
+            run_over(cfg, &stop, &mut ports, started)
+        }
+        Transport::Zenoh => {
+            let mut ports = zenoh::ZenohWorld::create(&cfg.run_id, cfg.agents, &cfg.zenoh_listen)?;
+            eprintln!(
+                "murmur-world: run `{}` listening on {} (agents elsewhere: murmur-agent --run-id {} \
+                 --agents {} --transport zenoh --zenoh-connect ENDPOINT --id I ...)",
+                cfg.run_id,
+                cfg.zenoh_listen.join(", "),
+                cfg.run_id,
+                cfg.agents
+            );
+            run_over(cfg, &stop, &mut ports, started)
+        }
+    }
 }
 
 /// [`run`] over a transport's ports.

@@ -1,0 +1,335 @@
+//! The agent's ports over Zenoh (between hosts; `--transport zenoh`, architecture §14).
+//!
+//! The agent is a Zenoh client of the world's router. Its observation and the control key are
+//! subscriptions whose callbacks feed one channel, so one blocking receive waits for either
+//! (as the iceoryx2 agent blocks on one event); its action is a publication; its requests are
+//! queries on each peer's message key (a querier per peer, opened on first use), whose replies
+//! arrive through one channel too. Its message server is a queryable on its own key, read by
+//! the server thread. The payloads are the `#[repr(C)]` bytes of the iceoryx2 samples.
+
+use super::transport::{AgentPorts, RequestServer};
+use anyhow::{Result, anyhow, bail};
+use murmur_protocol::zenoh_link::zenoh::Session;
+use murmur_protocol::zenoh_link::zenoh::Wait;
+use murmur_protocol::zenoh_link::zenoh::handlers::FifoChannelHandler;
+use murmur_protocol::zenoh_link::zenoh::liveliness::LivelinessToken;
+use murmur_protocol::zenoh_link::zenoh::pubsub::{Publisher, Subscriber};
+use murmur_protocol::zenoh_link::zenoh::qos::CongestionControl;
+use murmur_protocol::zenoh_link::zenoh::query::{
+    ConsolidationMode, Querier, Query, QueryTarget, Queryable,
+};
+use murmur_protocol::zenoh_link::zenoh::sample::SampleKind;
+use murmur_protocol::zenoh_link::{Role, ZenohError, agent_token, open, world_token};
+use murmur_protocol::{
+    Action, Control, MsgReply, MsgRequest, Observation, RunId, from_bytes, to_bytes,
+};
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, mpsc};
+use std::time::{Duration, Instant};
+
+/// What the world sent, in the order it came.
+enum Inbound {
+    Observation(Vec<u8>),
+    Control(Vec<u8>),
+}
+
+fn z(what: &str) -> impl FnOnce(murmur_protocol::zenoh_link::zenoh::Error) -> anyhow::Error + '_ {
+    move |e| ZenohError::new(what, e).into()
+}
+
+/// One agent's Zenoh session and ports.
+pub struct ZenohPorts {
+    session: Session,
+    run: RunId,
+    inbox: mpsc::Receiver<Inbound>,
+    observations: VecDeque<Vec<u8>>,
+    controls: VecDeque<Vec<u8>>,
+    _obs: Subscriber<()>,
+    _control: Subscriber<()>,
+    action: Publisher<'static>,
+    _token: LivelinessToken,
+    world: Arc<AtomicBool>,
+    _world_watch: Subscriber<()>,
+    queriers: HashMap<u32, Querier<'static>>,
+    replies_tx: mpsc::Sender<(u64, Vec<u8>)>,
+    replies: mpsc::Receiver<(u64, Vec<u8>)>,
+    arrived: HashMap<u64, Vec<u8>>,
+    next_request: u64,
+}
+
+impl ZenohPorts {
+    /// Connects agent `id` of run `run` to the world at `connect`, waiting at most `wait` for
+    /// the world to be there.
+    pub fn open(
+        run: &RunId,
+        id: u32,
+        connect: &[String],
+        wait: Duration,
+    ) -> Result<(ZenohPorts, Session)> {
+        if connect.is_empty() {
+            bail!("--transport zenoh needs --zenoh-connect ENDPOINT (the world's --zenoh-listen)");
+        }
+        let until = Instant::now() + wait;
+        let session = open(
+            &Role::Client {
+                connect: connect.to_vec(),
+            },
+            wait,
+        )?;
+        let world = Arc::new(AtomicBool::new(false));
+        let w = world.clone();
+        let world_watch = session
+            .liveliness()
+            .declare_subscriber(world_token(run))
+            .history(true)
+            .callback(move |s| w.store(s.kind() == SampleKind::Put, Ordering::SeqCst))
+            .wait()
+            .map_err(z("watching the world's liveliness"))?;
+        let (tx, inbox) = mpsc::channel();
+        let t = tx.clone();
+        let obs = session
+            .declare_subscriber(run.obs(id))
+            .callback(move |s| {
+                let _ = t.send(Inbound::Observation(s.payload().to_bytes().into_owned()));
+            })
+            .wait()
+            .map_err(z("subscribing to the observations"))?;
+        let control = session
+            .declare_subscriber(run.control())
+            .callback(move |s| {
+                let _ = tx.send(Inbound::Control(s.payload().to_bytes().into_owned()));
+            })
+            .wait()
+            .map_err(z("subscribing to control"))?;
+        let action = session
+            .declare_publisher(run.action(id))
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(z("declaring the action publisher"))?;
+        let token = session
+            .liveliness()
+            .declare_token(agent_token(run, id))
+            .wait()
+            .map_err(z("declaring this agent's liveliness"))?;
+        while !world.load(Ordering::SeqCst) {
+            if Instant::now() >= until {
+                bail!(
+                    "no world of run `{run}` at {} within {:.0} s (is it running with \
+                     --transport zenoh and this run id?)",
+                    connect.join(", "),
+                    wait.as_secs_f64()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let (replies_tx, replies) = mpsc::channel();
+        Ok((
+            ZenohPorts {
+                session: session.clone(),
+                run: run.clone(),
+                inbox,
+                observations: VecDeque::new(),
+                controls: VecDeque::new(),
+                _obs: obs,
+                _control: control,
+                action,
+                _token: token,
+                world,
+                _world_watch: world_watch,
+                queriers: HashMap::new(),
+                replies_tx,
+                replies,
+                arrived: HashMap::new(),
+                next_request: 0,
+            },
+            session,
+        ))
+    }
+
+    fn stash(&mut self, m: Inbound) {
+        match m {
+            Inbound::Observation(b) => self.observations.push_back(b),
+            Inbound::Control(b) => self.controls.push_back(b),
+        }
+    }
+
+    fn drain_inbox(&mut self) {
+        while let Ok(m) = self.inbox.try_recv() {
+            self.stash(m);
+        }
+    }
+
+    fn drain_replies(&mut self) {
+        while let Ok((seq, b)) = self.replies.try_recv() {
+            self.arrived.insert(seq, b);
+        }
+    }
+}
+
+impl AgentPorts for ZenohPorts {
+    type Pending = u64;
+
+    fn wait_world(&mut self, timeout: Duration) -> Result<bool> {
+        self.drain_inbox();
+        if !self.observations.is_empty() || !self.controls.is_empty() {
+            return Ok(true);
+        }
+        match self.inbox.recv_timeout(timeout) {
+            Ok(m) => {
+                self.stash(m);
+                self.drain_inbox();
+                Ok(true)
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => Ok(false),
+            Err(mpsc::RecvTimeoutError::Disconnected) => Err(anyhow!("zenoh: session closed")),
+        }
+    }
+
+    fn recv_control(&mut self) -> Result<Option<Control>> {
+        self.drain_inbox();
+        Ok(self.controls.pop_front().map(|b| decode_control(&b)))
+    }
+
+    fn recv_observation(&mut self) -> Result<Option<Observation>> {
+        self.drain_inbox();
+        Ok(self
+            .observations
+            .pop_front()
+            .map(|b| decode_observation(&b)))
+    }
+
+    fn publish(&mut self, a: &Action) -> Result<()> {
+        self.action
+            .put(to_bytes(a).to_vec())
+            .wait()
+            .map_err(z("publishing the action"))
+    }
+
+    fn world_alive(&mut self) -> bool {
+        self.world.load(Ordering::SeqCst)
+    }
+
+    fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<u64>> {
+        if !self.queriers.contains_key(&peer) {
+            let q = self
+                .session
+                .declare_querier(self.run.msg(peer))
+                .target(QueryTarget::All)
+                .consolidation(ConsolidationMode::None)
+                .express(true)
+                .wait()
+                .map_err(z("declaring a querier"))?;
+            self.queriers.insert(peer, q);
+        }
+        let seq = self.next_request;
+        self.next_request += 1;
+        let tx = self.replies_tx.clone();
+        let sent = self.queriers[&peer]
+            .get()
+            .payload(to_bytes(req).to_vec())
+            .callback(move |reply| {
+                if let Ok(s) = reply.result() {
+                    let _ = tx.send((seq, s.payload().to_bytes().into_owned()));
+                }
+            })
+            .wait();
+        Ok(sent.is_ok().then_some(seq))
+    }
+
+    fn try_reply(&mut self, p: &mut u64) -> Result<Option<MsgReply>> {
+        self.drain_replies();
+        Ok(self.arrived.remove(p).map(|b| decode_reply(&b)))
+    }
+
+    fn wait_replies(&mut self, timeout: Duration) -> Result<()> {
+        if let Ok((seq, b)) = self.replies.recv_timeout(timeout) {
+            self.arrived.insert(seq, b);
+        }
+        Ok(())
+    }
+
+    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) {
+        self.queriers.retain(|&j, _| keep(j));
+        // Replies of earlier ticks nobody reads any more.
+        self.arrived.clear();
+    }
+}
+
+/// A sample of the wrong length becomes a value every check refuses (version 0), so that it
+/// is counted as refused like any other garbage instead of silently vanishing.
+fn decode_observation(b: &[u8]) -> Observation {
+    from_bytes(b).unwrap_or(Observation {
+        version: 0,
+        ..Observation::default()
+    })
+}
+
+fn decode_control(b: &[u8]) -> Control {
+    from_bytes(b).unwrap_or(Control {
+        version: 0,
+        ..Control::default()
+    })
+}
+
+fn decode_reply(b: &[u8]) -> MsgReply {
+    from_bytes(b).unwrap_or(MsgReply {
+        version: 0,
+        ..MsgReply::default()
+    })
+}
+
+fn decode_request(b: &[u8]) -> Option<MsgRequest> {
+    from_bytes(b)
+}
+
+/// An agent's message server over Zenoh: a queryable on its message key, read by the server
+/// thread.
+pub struct ZenohServer {
+    queryable: Queryable<FifoChannelHandler<Query>>,
+}
+
+impl ZenohServer {
+    pub fn open(session: &Session, run: &RunId, id: u32) -> Result<ZenohServer> {
+        let queryable = session
+            .declare_queryable(run.msg(id))
+            .wait()
+            .map_err(z("declaring the message queryable"))?;
+        Ok(ZenohServer { queryable })
+    }
+
+    fn answer_one(query: &Query, answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>) -> bool {
+        let Some(req) = query.payload().and_then(|p| decode_request(&p.to_bytes())) else {
+            return false;
+        };
+        let Some(reply) = answer(&req) else {
+            return false;
+        };
+        query
+            .reply(query.key_expr().clone(), to_bytes(&reply).to_vec())
+            .express(true)
+            .wait()
+            .is_ok()
+    }
+}
+
+impl RequestServer for ZenohServer {
+    fn serve(
+        &mut self,
+        timeout: Duration,
+        answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
+    ) -> Result<usize> {
+        let mut served = 0;
+        let first = self
+            .queryable
+            .recv_timeout(timeout)
+            .map_err(|e| anyhow!("zenoh: receiving a request: {e}"))?;
+        let Some(q) = first else { return Ok(0) };
+        served += usize::from(Self::answer_one(&q, answer));
+        while let Ok(Some(q)) = self.queryable.try_recv() {
+            served += usize::from(Self::answer_one(&q, answer));
+        }
+        Ok(served)
+    }
+}
