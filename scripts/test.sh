@@ -14,6 +14,14 @@ export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 echo "== ONNX Runtime library (from PyPI's onnxruntime wheel, cached outside the repo)"
 MURMUR_ORT_DYLIB=$(scripts/setup_ort.sh)
 export MURMUR_ORT_DYLIB
+echo "== network tools for the cross-host tests (iproute2 and nftables, from Debian)"
+if ! command -v nft >/dev/null || ! command -v ip >/dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get install -y -q iproute2 nftables >/dev/null || { apt-get update -q >/dev/null && apt-get install -y -q iproute2 nftables >/dev/null; }
+  else
+    echo "tests/swarm_hosts.rs needs ip and nft (root: apt-get install iproute2 nftables)" >&2
+  fi
+fi
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy -D warnings (default members; the transport bench and the Python binding build on their own)"

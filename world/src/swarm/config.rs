@@ -65,6 +65,10 @@ pub struct RunArgs {
     /// Spawn no agents: wait for agents started by hand (start the world first).
     #[arg(long)]
     pub no_spawn: bool,
+    /// Agents not to spawn, started elsewhere (another host, with --transport zenoh), e.g.
+    /// 4-7 or 2,5: the world spawns the others and waits for these as for --no-spawn.
+    #[arg(long, value_name = "IDS")]
+    pub remote_agents: Option<String>,
     /// The agent executable (default: murmur-agent next to this executable).
     #[arg(long)]
     pub agent_bin: Option<PathBuf>,
@@ -124,6 +128,8 @@ pub struct RunConfig {
     pub comm_deadline_ms: u64,
     /// The agent executable, or `None` with `--no-spawn`.
     pub agent_bin: Option<PathBuf>,
+    /// Per agent: started elsewhere (`--remote-agents`, or all with `--no-spawn`), not spawned.
+    pub remote: Vec<bool>,
     /// `--channel` as given, and the channel it resolved to with the fault flags applied.
     pub channel_arg: String,
     pub channel: ChannelConfig,
@@ -212,7 +218,8 @@ impl RunConfig {
         check_faults(&a)?;
         let channel = channel_with_faults(&a)?;
         let zenoh_listen = zenoh_endpoints(&a)?;
-        let kills = parse_kills(&a.kill_agent, agents, a.no_spawn)?;
+        let remote = parse_remote(a.remote_agents.as_deref(), agents, a.no_spawn)?;
+        let kills = parse_kills(&a.kill_agent, agents, &remote)?;
         let run_id = RunId::new(a.run_id.as_deref().unwrap_or(&default_run_id()))
             .map_err(|e| BadInput(format!("--run-id: {e}")))?;
         let agent_bin = agent_bin(a.no_spawn, a.agent_bin)?;
@@ -243,6 +250,7 @@ impl RunConfig {
             dt: Duration::from_millis(a.dt_ms),
             comm_deadline_ms: a.comm_deadline_ms,
             agent_bin,
+            remote,
             channel_arg: a.channel,
             channel,
             drop_replies: a.drop_replies,
@@ -273,6 +281,16 @@ impl RunConfig {
             .flag("--comm-deadline-ms", self.comm_deadline_ms)
             .opt_path("--agent-bin", self.agent_bin.as_deref())
             .switch("--no-spawn", self.agent_bin.is_none())
+            .opt(
+                "--remote-agents",
+                (self.agent_bin.is_some() && self.remote.iter().any(|&r| r)).then(|| {
+                    let ids: Vec<String> = (0..self.agents)
+                        .filter(|&i| self.remote[i])
+                        .map(|i| i.to_string())
+                        .collect();
+                    ids.join(",")
+                }),
+            )
             .flag("--channel", &self.channel_arg)
             .opt("--drop-replies", self.drop_replies)
             .opt("--reply-delay-ms", self.reply_delay_ms)
@@ -415,7 +433,31 @@ fn channel_with_faults(a: &RunArgs) -> Result<ChannelConfig, BadInput> {
     Ok(c)
 }
 
-fn parse_kills(specs: &[String], agents: usize, no_spawn: bool) -> Result<Vec<Kill>, BadInput> {
+/// `--remote-agents` as one flag per agent: `A-B` ranges and single ids, comma separated.
+fn parse_remote(spec: Option<&str>, agents: usize, no_spawn: bool) -> Result<Vec<bool>, BadInput> {
+    let mut remote = vec![no_spawn; agents];
+    let Some(spec) = spec else { return Ok(remote) };
+    let bad = |why: String| BadInput(format!("--remote-agents = {spec}: {why}"));
+    for part in spec.split(',').map(str::trim) {
+        let (lo, hi) = match part.split_once('-') {
+            Some((a, b)) => (a.trim(), b.trim()),
+            None => (part, part),
+        };
+        let (Ok(lo), Ok(hi)) = (lo.parse::<usize>(), hi.parse::<usize>()) else {
+            return Err(bad(format!("`{part}` is not an id or a range A-B")));
+        };
+        if lo > hi || hi >= agents {
+            return Err(bad(format!(
+                "`{part}` is outside the swarm's ids 0..{}",
+                agents - 1
+            )));
+        }
+        remote[lo..=hi].iter_mut().for_each(|r| *r = true);
+    }
+    Ok(remote)
+}
+
+fn parse_kills(specs: &[String], agents: usize, remote: &[bool]) -> Result<Vec<Kill>, BadInput> {
     let mut kills = Vec::new();
     for s in specs {
         let k = parse_kill(s, agents)?;
@@ -427,11 +469,12 @@ fn parse_kills(specs: &[String], agents: usize, no_spawn: bool) -> Result<Vec<Ki
         }
         kills.push(k);
     }
-    if no_spawn && !kills.is_empty() {
-        return Err(BadInput(
-            "--kill-agent: not possible with --no-spawn (the world kills only agents it spawned)"
-                .into(),
-        ));
+    if let Some(k) = kills.iter().find(|k| remote[k.agent as usize]) {
+        return Err(BadInput(format!(
+            "--kill-agent = {}@{}: agent {} is not spawned by this world (--no-spawn or \
+             --remote-agents); the world kills only agents it spawned",
+            k.agent, k.tick, k.agent
+        )));
     }
     Ok(kills)
 }
@@ -571,6 +614,32 @@ mod tests {
         let c = RunConfig::parse_and_validate(Cli::try_parse_from(&argv).unwrap().args).unwrap();
         assert_eq!(c.kills, vec![Kill { agent: 3, tick: 20 }]);
         assert!(err(&["--kill-agent", "1@2"]).contains("--no-spawn"));
+        let mut argv = vec!["t", "--scenario", "circle", "--agents", "4"];
+        argv.extend(["--agent-bin", "/bin/true", "--remote-agents", "2-3"]);
+        let c = RunConfig::parse_and_validate(Cli::try_parse_from(&argv).unwrap().args).unwrap();
+        assert_eq!(c.remote, vec![false, false, true, true]);
+        let flags: Vec<String> = c
+            .to_args()
+            .iter()
+            .map(|a| a.to_string_lossy().into())
+            .collect();
+        assert!(
+            flags.windows(2).any(|w| w == ["--remote-agents", "2,3"]),
+            "{flags:?}"
+        );
+        argv.extend(["--kill-agent", "3@5"]);
+        let e = RunConfig::parse_and_validate(Cli::try_parse_from(&argv).unwrap().args)
+            .unwrap_err()
+            .0;
+        assert!(e.contains("agent 3 is not spawned by this world"), "{e}");
+        for bad in ["4", "1-x", "3-2"] {
+            let mut argv = vec!["t", "--scenario", "circle", "--agents", "4", "--no-spawn"];
+            argv.extend(["--remote-agents", bad]);
+            let e = RunConfig::parse_and_validate(Cli::try_parse_from(&argv).unwrap().args)
+                .unwrap_err()
+                .0;
+            assert!(e.starts_with(&format!("--remote-agents = {bad}: ")), "{e}");
+        }
     }
 
     #[test]

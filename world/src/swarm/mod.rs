@@ -270,17 +270,17 @@ impl<P: WorldPorts> Exchange<'_, P> {
         }
         self.last_poll = Instant::now();
         let mut dead = vec![];
-        if self.cfg.agent_bin.is_some() {
-            for c in kids.iter_mut() {
-                if self.live[c.id] && !c.poll() {
-                    dead.push(c.id);
-                }
+        for c in kids.iter_mut() {
+            if self.live[c.id] && !c.poll() {
+                dead.push(c.id);
             }
-        } else if self.last_node_check.elapsed() >= NODE_CHECK {
-            // Hand-started agents: their nodes' liveness (a directory scan, hence rarer).
+        }
+        if self.last_node_check.elapsed() >= NODE_CHECK {
+            // Agents started elsewhere: their nodes' (sessions') liveness (for iceoryx2 a
+            // directory scan, hence rarer).
             self.last_node_check = Instant::now();
             for i in 0..self.cfg.agents {
-                if self.live[i] && self.ports.agent_gone(i) {
+                if self.cfg.remote[i] && self.live[i] && self.ports.agent_gone(i) {
                     dead.push(i);
                 }
             }
@@ -305,7 +305,20 @@ impl<P: WorldPorts> Exchange<'_, P> {
             );
             return Ok(());
         };
-        for i in 0..self.cfg.agents {
+        let remote: Vec<String> = (0..self.cfg.agents)
+            .filter(|&i| self.cfg.remote[i])
+            .map(|i| i.to_string())
+            .collect();
+        if !remote.is_empty() {
+            eprintln!(
+                "murmur-world: --remote-agents: waiting {:.0} s for agents {} of run `{}` \
+                 started elsewhere",
+                self.cfg.ready_timeout.as_secs_f64(),
+                remote.join(", "),
+                self.cfg.run_id
+            );
+        }
+        for i in (0..self.cfg.agents).filter(|&i| !self.cfg.remote[i]) {
             let log = self.cfg.out.join(format!("agent-{i}.log"));
             kids.push(AgentChild::spawn(
                 i,
@@ -328,7 +341,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
                     Received::Ready(a) => {
                         ready[i] = true;
                         ex.stats.add_ready(&a);
-                        if ex.cfg.agent_bin.is_none() {
+                        if ex.cfg.remote[i] {
                             ex.ports.note_ready(i);
                         }
                     }
