@@ -1,11 +1,13 @@
 //! Swarm scaling: the real multi-process swarm (one murmur-world, N murmur-agent processes,
-//! iceoryx2) in realtime on the circle scenario, for N = 4 … 64 agents, orca-intent with
+//! iceoryx2, and with `--transports iceoryx2,zenoh` also Zenoh over loopback TCP, the world
+//! its router) in realtime on the circle scenario, for N = 4 … 64 agents, orca-intent with
 //! selective and with broadcast messaging. Per run: request round-trip percentiles, deadline
 //! misses, CPU per agent process, bytes per tick (observations, requests, replies). Writes
 //! swarm_scaling.csv, swarm_scaling.md and swarm_scaling.png.
 //!
 //!     cargo build --release --bins && \
-//!     cargo bench --bench swarm_scaling -- [--agents 4,8,16,32,64] [--seed 1] [--out DIR]
+//!     cargo bench --bench swarm_scaling -- [--agents 4,8,16,32,64] [--seed 1] [--out DIR] \
+//!         [--transports iceoryx2,zenoh]
 //!
 //! (`scripts/bench.sh` does both.) Each run takes up to 500 ticks × 100 ms of wall clock; the
 //! two comm modes alternate for each N so that machine load falls on both alike.
@@ -21,6 +23,7 @@ use std::process::Command;
 struct Run {
     agents: usize,
     comm: String,
+    transport: String,
     ticks: u64,
     sr: f64,
     ncr: f64,
@@ -39,13 +42,14 @@ fn need<T>(v: Option<T>, key: &str) -> Result<T> {
     v.with_context(|| format!("summary.json: `{key}` is null"))
 }
 
-fn parse_run(agents: usize, comm: &str, s: &Summary) -> Result<Run> {
+fn parse_run(agents: usize, comm: &str, transport: &str, s: &Summary) -> Result<Run> {
     let l = &s.latency_us;
     let cpu = need(s.cpu, "cpu")?.per_agent_share;
     let b = &s.bytes_per_tick;
     Ok(Run {
         agents,
         comm: comm.to_string(),
+        transport: transport.to_string(),
         ticks: u64::from(s.ticks),
         sr: s.scores.sr,
         ncr: s.scores.ncr.unwrap_or(0.0),
@@ -81,9 +85,32 @@ fn world_bin() -> Result<PathBuf> {
     Ok(p)
 }
 
-fn run_one(world: &Path, agents: usize, comm: &str, seed: u64, out: &Path) -> Result<Run> {
-    let dir = out.join("runs").join(format!("n{agents}-{comm}"));
-    let run_id = format!("bench-scaling-{}-{agents}-{comm}", std::process::id());
+impl Run {
+    /// The series the run belongs to in the figure.
+    fn series(&self) -> String {
+        if self.transport == "iceoryx2" {
+            self.comm.clone()
+        } else {
+            format!("{} {}", self.comm, self.transport)
+        }
+    }
+}
+
+fn run_one(
+    world: &Path,
+    agents: usize,
+    comm: &str,
+    transport: &str,
+    seed: u64,
+    out: &Path,
+) -> Result<Run> {
+    let dir = out
+        .join("runs")
+        .join(format!("n{agents}-{comm}-{transport}"));
+    let run_id = format!(
+        "bench-scaling-{}-{agents}-{comm}-{transport}",
+        std::process::id()
+    );
     let o = Command::new(world)
         .args(["--scenario", "circle", "--agents", &agents.to_string()])
         .args([
@@ -93,6 +120,8 @@ fn run_one(world: &Path, agents: usize, comm: &str, seed: u64, out: &Path) -> Re
             comm,
             "--mode",
             "realtime",
+            "--transport",
+            transport,
         ])
         .args(["--seed", &seed.to_string(), "--run-id", &run_id, "--out"])
         .arg(&dir)
@@ -100,7 +129,7 @@ fn run_one(world: &Path, agents: usize, comm: &str, seed: u64, out: &Path) -> Re
         .with_context(|| format!("spawning {}", world.display()))?;
     if !o.status.success() {
         bail!(
-            "murmur-world with {agents} agents, {comm}: {}\n{}",
+            "murmur-world with {agents} agents, {comm}, {transport}: {}\n{}",
             o.status,
             String::from_utf8_lossy(&o.stderr)
         );
@@ -110,13 +139,14 @@ fn run_one(world: &Path, agents: usize, comm: &str, seed: u64, out: &Path) -> Re
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let summary: Summary =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    parse_run(agents, comm, &summary)
+    parse_run(agents, comm, transport, &summary)
 }
 
 fn main() -> Result<()> {
     let mut counts = vec![4usize, 8, 16, 32, 64];
     let mut seed = 1u64;
     let mut out = PathBuf::from("benches/results/scaling");
+    let mut transports = vec!["iceoryx2".to_string()];
     // `cargo bench` passes --bench; `cargo test --all-targets` runs bench targets without it,
     // and a whole realtime sweep (minutes) has no place in the test suite: check the report
     // path on canned figures instead.
@@ -136,8 +166,24 @@ fn main() -> Result<()> {
             }
             "--seed" => seed = args.next().context("--seed S")?.parse()?,
             "--out" => out = args.next().context("--out DIR")?.into(),
+            "--transports" => {
+                transports = args
+                    .next()
+                    .context("--transports iceoryx2,zenoh")?
+                    .split(',')
+                    .map(|t| t.trim().to_string())
+                    .collect();
+                if let Some(t) = transports
+                    .iter()
+                    .find(|t| t.parse::<murmur_protocol::Transport>().is_err())
+                {
+                    bail!("--transports: unknown transport {t:?} (iceoryx2, zenoh)");
+                }
+            }
             "--bench" => {}
-            other => bail!("unknown argument {other:?} (expected --agents, --seed, --out)"),
+            other => {
+                bail!("unknown argument {other:?} (expected --agents, --seed, --out, --transports)")
+            }
         }
     }
     if let Some(&n) = counts
@@ -152,28 +198,32 @@ fn main() -> Result<()> {
     let world = world_bin()?;
     std::fs::create_dir_all(&out)?;
     let mut runs = Vec::new();
+    // Transports and comm modes alternate for each N, so that machine load falls on all alike.
     for &n in &counts {
         for comm in ["selective", "broadcast"] {
-            eprintln!("swarm_scaling: {n} agents, {comm} …");
-            let r = run_one(&world, n, comm, seed, &out)?;
-            eprintln!(
-                "  {} ticks in {:.1} s, RTT p50 {} µs p99 {} µs, {} misses",
-                r.ticks, r.wall_s, r.rtt[0], r.rtt[2], r.deadline_misses
-            );
-            runs.push(r);
+            for t in &transports {
+                eprintln!("swarm_scaling: {n} agents, {comm}, {t} …");
+                let r = run_one(&world, n, comm, t, seed, &out)?;
+                eprintln!(
+                    "  {} ticks in {:.1} s, RTT p50 {} µs p99 {} µs, {} misses",
+                    r.ticks, r.wall_s, r.rtt[0], r.rtt[2], r.deadline_misses
+                );
+                runs.push(r);
+            }
         }
     }
     let mut csv = String::from(
-        "agents,comm,ticks,sr,ncr,rtt_p50_us,rtt_p90_us,rtt_p99_us,rtt_p999_us,rtt_max_us,requests,timed_out,deadline_misses,cpu_share_mean,cpu_share_max,bytes_obs,bytes_requests,bytes_replies,bytes_total,wall_s\n",
+        "agents,comm,transport,ticks,sr,ncr,rtt_p50_us,rtt_p90_us,rtt_p99_us,rtt_p999_us,rtt_max_us,requests,timed_out,deadline_misses,cpu_share_mean,cpu_share_max,bytes_obs,bytes_requests,bytes_replies,bytes_total,wall_s\n",
     );
     let mut md = String::from(
-        "| agents | comm | ticks | NCR | RTT p50 / p90 / p99 / p99.9 µs | timed out | deadline misses | CPU per agent (mean / max, % of a core) | KB per tick (obs + req + rep = total) |\n|---:|---|---:|---:|---|---:|---:|---|---|\n",
+        "| agents | comm | transport | ticks | NCR | RTT p50 / p90 / p99 / p99.9 µs | timed out | deadline misses | CPU per agent (mean / max, % of a core) | KB per tick (obs + req + rep = total) |\n|---:|---|---|---:|---:|---|---:|---:|---|---|\n",
     );
     for r in &runs {
         csv += &format!(
-            "{},{},{},{:.3},{:.4},{},{},{},{},{},{},{},{},{:.5},{:.5},{:.1},{:.1},{:.1},{:.1},{:.2}\n",
+            "{},{},{},{},{:.3},{:.4},{},{},{},{},{},{},{},{},{:.5},{:.5},{:.1},{:.1},{:.1},{:.1},{:.2}\n",
             r.agents,
             r.comm,
+            r.transport,
             r.ticks,
             r.sr,
             r.ncr,
@@ -194,9 +244,10 @@ fn main() -> Result<()> {
             r.wall_s
         );
         md += &format!(
-            "| {} | {} | {} | {:.3} | {} / {} / {} / {} | {} of {} | {} | {:.2} / {:.2} | {:.1} + {:.1} + {:.1} = {:.1} |\n",
+            "| {} | {} | {} | {} | {:.3} | {} / {} / {} / {} | {} of {} | {} | {:.2} / {:.2} | {:.1} + {:.1} + {:.1} = {:.1} |\n",
             r.agents,
             r.comm,
+            r.transport,
             r.ticks,
             r.ncr,
             r.rtt[0],
@@ -263,19 +314,21 @@ fn smoke() -> Result<()> {
     let mut runs = Vec::new();
     for n in [4, 8] {
         for comm in ["selective", "broadcast"] {
-            runs.push(parse_run(n, comm, &summary)?);
+            for t in ["iceoryx2", "zenoh"] {
+                runs.push(parse_run(n, comm, t, &summary)?);
+            }
         }
     }
     let no_latency = Summary {
         latency_us: Latency::default(),
         ..summary.clone()
     };
-    if parse_run(4, "selective", &no_latency).is_ok() {
+    if parse_run(4, "selective", "iceoryx2", &no_latency).is_ok() {
         bail!("a summary without latency must be refused");
     }
     // What the world writes is what the report reads.
     let text = serde_json::to_string(&summary)?;
-    parse_run(4, "selective", &serde_json::from_str(&text)?)?;
+    parse_run(4, "selective", "iceoryx2", &serde_json::from_str(&text)?)?;
     let path = std::env::temp_dir().join(format!("murmur-scaling-{}.png", std::process::id()));
     png(&runs, &path)?;
     let size = std::fs::metadata(&path)?.len();
@@ -297,7 +350,13 @@ fn png(runs: &[Run], path: &Path) -> Result<()> {
     let panels = root.split_evenly((1, 2));
     let nmax = runs.iter().map(|r| r.agents).max().unwrap_or(64) as f64 * 1.3;
     let nmin = runs.iter().map(|r| r.agents).min().unwrap_or(4) as f64 / 1.3;
-    let modes = [("selective", BLUE), ("broadcast", RED)];
+    let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK];
+    let mut modes: Vec<(String, RGBColor)> = Vec::new();
+    for r in runs {
+        if !modes.iter().any(|(m, _)| *m == r.series()) {
+            modes.push((r.series(), palette[modes.len() % palette.len()]));
+        }
+    }
     type Panel = (&'static str, &'static str, fn(&Run) -> Vec<(String, f64)>);
     let specs: [Panel; 2] = [
         ("Request round trip", "µs", |r| {
@@ -335,8 +394,9 @@ fn png(runs: &[Run], path: &Path) -> Result<()> {
                 .y_label_formatter(&|y| format!("{y:.0}"))
                 .draw()?;
         }
-        for (mode, colour) in modes {
-            let pts: Vec<&Run> = runs.iter().filter(|r| r.comm == mode).collect();
+        for (mode, colour) in &modes {
+            let colour = *colour;
+            let pts: Vec<&Run> = runs.iter().filter(|r| r.series() == *mode).collect();
             let series = pts.first().map_or(0, |r| values(r).len());
             for k in 0..series {
                 let line: Vec<(f64, f64)> = pts
