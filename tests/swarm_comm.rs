@@ -35,6 +35,38 @@ fn circle6() -> murmur_world::Scenario {
     .expect("circle resolves")
 }
 
+/// Asserts that the swarm whose output is `out` made exactly the moves of the in-process
+/// runner (`murmur eval`'s) for `kind` with `comm` under `channel`, tick for tick; returns the
+/// in-process episode for its counts.
+fn same_moves_as_in_process(
+    out: &Path,
+    kind: murmur_agent::PolicyKind,
+    comm: murmur_agent::CommMode,
+    channel: &murmur_world::Channel,
+) -> murmur_world::EpisodeResult {
+    use murmur::eval::{PolicySpec, run_one};
+    let spec = PolicySpec { kind, comm };
+    let (expected, _) = run_one(&circle6(), channel, spec, None).expect("in-process episode");
+    let rec = murmur_world::swarm::recording::read(&out.join("recording.bin"))
+        .expect("recording.bin");
+    let got = rec.trajectory();
+    assert_eq!(
+        got.positions.len(),
+        expected.trajectory.positions.len(),
+        "{kind} {comm}: episode length differs"
+    );
+    for (t, (a, b)) in got
+        .positions
+        .iter()
+        .zip(&expected.trajectory.positions)
+        .enumerate()
+    {
+        assert_eq!(a, b, "{kind} {comm}: positions differ at tick {t}");
+    }
+    assert_eq!(got.final_status, expected.trajectory.final_status);
+    expected
+}
+
 fn swarm(tag: &str, extra: &[&str]) -> Summary {
     swarm_at(tag, extra).0
 }
@@ -173,9 +205,7 @@ fn dropped_replies_are_counted_and_the_swarm_finishes() {
 /// world's, so both runtimes enact the same ones, move for move and count for count.
 #[test]
 fn a_lossy_delayed_budgeted_channel_gives_the_same_run_in_lockstep_and_in_process() {
-    use murmur::eval::{PolicySpec, run_one};
     use murmur_agent::{CommMode, PolicyKind};
-    use murmur_world::swarm::recording;
     use murmur_world::{Channel, ChannelConfig};
 
     let dir = std::env::temp_dir().join(format!("murmur-channel-{}", std::process::id()));
@@ -194,7 +224,6 @@ fn a_lossy_delayed_budgeted_channel_gives_the_same_run_in_lockstep_and_in_proces
         ChannelConfig::resolve(file).expect("channel file parses"),
         3,
     );
-    let scenario = circle6();
     for kind in [PolicyKind::OrcaIntent, PolicyKind::Learned] {
         let (s, out) = swarm_at(
             &format!("harsh-{kind}"),
@@ -207,18 +236,7 @@ fn a_lossy_delayed_budgeted_channel_gives_the_same_run_in_lockstep_and_in_proces
                 file,
             ],
         );
-        let spec = PolicySpec {
-            kind,
-            comm: CommMode::Broadcast,
-        };
-        let (expected, _) = run_one(&scenario, &channel, spec, None).expect("in-process episode");
-        let rec = recording::read(&out.join("recording.bin")).expect("recording.bin");
-        let got = rec.trajectory();
-        assert_eq!(
-            got.positions, expected.trajectory.positions,
-            "{kind}: positions"
-        );
-        assert_eq!(got.final_status, expected.trajectory.final_status);
+        let expected = same_moves_as_in_process(&out, kind, CommMode::Broadcast, &channel);
         let (r, l) = (&s.requests, &expected.outcome.links);
         assert_eq!(
             (
@@ -255,11 +273,8 @@ fn a_lossy_delayed_budgeted_channel_gives_the_same_run_in_lockstep_and_in_proces
 /// how the bytes travel, not what they say.
 #[test]
 fn a_lockstep_swarm_over_zenoh_equals_the_in_process_runner() {
-    use murmur::eval::{PolicySpec, run_one};
     use murmur_agent::{CommMode, PolicyKind};
-    use murmur_world::swarm::recording;
 
-    let scenario = circle6();
     for kind in [PolicyKind::OrcaIntent, PolicyKind::Learned] {
         let (s, out) = swarm_at(
             &format!("zenoh-{kind}"),
@@ -272,19 +287,8 @@ fn a_lockstep_swarm_over_zenoh_equals_the_in_process_runner() {
                 "zenoh",
             ],
         );
-        let spec = PolicySpec {
-            kind,
-            comm: CommMode::Broadcast,
-        };
-        let (expected, _) =
-            run_one(&scenario, &murmur_world::Channel::default(), spec, None).expect("in-process");
-        let rec = recording::read(&out.join("recording.bin")).expect("recording.bin");
-        let got = rec.trajectory();
-        assert_eq!(
-            got.positions, expected.trajectory.positions,
-            "{kind}: positions"
-        );
-        assert_eq!(got.final_status, expected.trajectory.final_status);
+        let channel = murmur_world::Channel::default();
+        let expected = same_moves_as_in_process(&out, kind, CommMode::Broadcast, &channel);
         let r = &s.requests;
         assert_eq!(r.sent, expected.outcome.requests_sent, "{kind}");
         assert!(r.sent > 0 && r.answered == r.sent, "{kind}: {r:?}");
@@ -336,38 +340,15 @@ fn realtime_replies_take_the_channels_delay() {
 /// asks for exactly as many messages.
 #[test]
 fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
-    use murmur::eval::{PolicySpec, run_one};
     use murmur_agent::{CommMode, PolicyKind};
-    use murmur_world::swarm::recording;
 
-    let scenario = circle6();
     for comm in [CommMode::Selective, CommMode::Broadcast] {
         let (s, out) = swarm_at(
             &format!("learned-{comm}"),
             &["--policy", "learned", "--comm", comm.name()],
         );
-        let spec = PolicySpec {
-            kind: PolicyKind::Learned,
-            comm,
-        };
-        let (expected, _) = run_one(&scenario, &murmur_world::Channel::default(), spec, None)
-            .expect("in-process learned episode");
-        let rec = recording::read(&out.join("recording.bin")).expect("recording.bin");
-        let got = rec.trajectory();
-        assert_eq!(
-            got.positions.len(),
-            expected.trajectory.positions.len(),
-            "{comm}: episode length differs"
-        );
-        for (t, (a, b)) in got
-            .positions
-            .iter()
-            .zip(&expected.trajectory.positions)
-            .enumerate()
-        {
-            assert_eq!(a, b, "{comm}: positions differ at tick {t}");
-        }
-        assert_eq!(got.final_status, expected.trajectory.final_status);
+        let channel = murmur_world::Channel::default();
+        let expected = same_moves_as_in_process(&out, PolicyKind::Learned, comm, &channel);
         let sent = s.requests.sent;
         assert_eq!(
             sent, expected.outcome.requests_sent,
