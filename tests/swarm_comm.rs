@@ -47,8 +47,8 @@ fn same_moves_as_in_process(
     use murmur::eval::{PolicySpec, run_one};
     let spec = PolicySpec { kind, comm };
     let (expected, _) = run_one(&circle6(), channel, spec, None).expect("in-process episode");
-    let rec = murmur_world::swarm::recording::read(&out.join("recording.bin"))
-        .expect("recording.bin");
+    let rec =
+        murmur_world::swarm::recording::read(&out.join("recording.bin")).expect("recording.bin");
     let got = rec.trajectory();
     assert_eq!(
         got.positions.len(),

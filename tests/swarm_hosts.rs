@@ -307,8 +307,8 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
     let _ = std::fs::remove_dir_all(&s.out);
 }
 
-/// A remote agent that dies (SIGKILL in its namespace) is counted as crashed, a local one
-/// killed by the world's --kill-agent too, and the run finishes.
+/// A remote agent that dies (SIGKILL in its namespace) is counted as crashed, and so are a
+/// local and a remote one killed by the world's --kill-agent; the run finishes.
 #[test]
 fn killed_agents_across_hosts_are_crashed_and_the_run_finishes() {
     let mut h = Hosts::new("k", 20);
@@ -328,6 +328,8 @@ fn killed_agents_across_hosts_are_crashed_and_the_run_finishes() {
             "50",
             "--kill-agent",
             "1@15",
+            "--kill-agent",
+            "4@20",
         ],
     );
     for (id, side) in [(4, "b"), (5, "b")] {
@@ -341,17 +343,27 @@ fn killed_agents_across_hosts_are_crashed_and_the_run_finishes() {
     let (code, summary) = finish(&s, world, Duration::from_secs(120));
     assert_eq!(code, Some(0), "world failed:\n{}", world_log(&s));
     let summary = summary.expect("summary.json");
-    assert_eq!(summary.faults.agents_killed, 1, "the local --kill-agent");
+    assert_eq!(summary.faults.agents_killed, 2, "the two --kill-agent");
     assert!(
-        summary.faults.agents_crashed >= 2,
-        "local kill and remote death both crashed: {:?}",
+        summary.faults.agents_crashed >= 3,
+        "two kills and a remote death, all crashed: {:?}",
         summary.faults
     );
     assert!(
-        summary.scores.crashed >= 2.0 / 6.0 - 1e-9,
+        summary.scores.crashed >= 3.0 / 6.0 - 1e-9,
         "{}",
         summary.scores.crashed
     );
+    // Agent 4 obeyed its kill: its process is gone (it was told, not signalled).
+    let agent4 = &mut h.children[0];
+    let until = Instant::now() + Duration::from_secs(10);
+    while agent4.try_wait().expect("agent 4").is_none() {
+        assert!(
+            Instant::now() < until,
+            "remote agent 4 still runs after its kill"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let _ = std::fs::remove_dir_all(&s.out);
 }
 

@@ -622,6 +622,9 @@ pub enum ControlKind {
     /// The agents in [`Control::gone`] are gone (crashed or killed): requests to them would
     /// only wait out the deadline. Published whenever that set grows, always the whole set.
     PeersGone = 2,
+    /// The agents in [`Control::gone`] must die at once, as if SIGKILLed (`--kill-agent` of an
+    /// agent the world did not spawn, e.g. on another host): fault injection across hosts.
+    Kill = 3,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]

@@ -276,6 +276,14 @@ impl Agent {
             if c.kind == ControlKind::Shutdown as u32 {
                 return Ok(Some(Ok("shutdown")));
             }
+            if c.kind == ControlKind::Kill as u32 && c.is_gone(self.s.id) {
+                // Fault injection: die as a SIGKILLed process would, with no goodbye.
+                eprintln!(
+                    "murmur-agent {}: killed by the world (--kill-agent)",
+                    self.s.id
+                );
+                unsafe { libc::kill(libc::getpid(), libc::SIGKILL) };
+            }
             if c.kind == ControlKind::PeersGone as u32 {
                 for (j, g) in self.gone.iter_mut().enumerate() {
                     *g = c.is_gone(j as u32);

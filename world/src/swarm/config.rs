@@ -219,7 +219,7 @@ impl RunConfig {
         let channel = channel_with_faults(&a)?;
         let zenoh_listen = zenoh_endpoints(&a)?;
         let remote = parse_remote(a.remote_agents.as_deref(), agents, a.no_spawn)?;
-        let kills = parse_kills(&a.kill_agent, agents, &remote)?;
+        let kills = parse_kills(&a.kill_agent, agents, &remote, a.transport)?;
         let run_id = RunId::new(a.run_id.as_deref().unwrap_or(&default_run_id()))
             .map_err(|e| BadInput(format!("--run-id: {e}")))?;
         let agent_bin = agent_bin(a.no_spawn, a.agent_bin)?;
@@ -457,7 +457,15 @@ fn parse_remote(spec: Option<&str>, agents: usize, no_spawn: bool) -> Result<Vec
     Ok(remote)
 }
 
-fn parse_kills(specs: &[String], agents: usize, remote: &[bool]) -> Result<Vec<Kill>, BadInput> {
+/// `--kill-agent` specs, checked. An agent the world does not spawn can only be killed where a
+/// control sample reaches it (`transport`): agents started by hand on this host over iceoryx2
+/// are the user's to kill.
+fn parse_kills(
+    specs: &[String],
+    agents: usize,
+    remote: &[bool],
+    transport: Transport,
+) -> Result<Vec<Kill>, BadInput> {
     let mut kills = Vec::new();
     for s in specs {
         let k = parse_kill(s, agents)?;
@@ -469,10 +477,13 @@ fn parse_kills(specs: &[String], agents: usize, remote: &[bool]) -> Result<Vec<K
         }
         kills.push(k);
     }
-    if let Some(k) = kills.iter().find(|k| remote[k.agent as usize]) {
+    if transport == Transport::Iceoryx2
+        && let Some(k) = kills.iter().find(|k| remote[k.agent as usize])
+    {
         return Err(BadInput(format!(
             "--kill-agent = {}@{}: agent {} is not spawned by this world (--no-spawn or \
-             --remote-agents); the world kills only agents it spawned",
+             --remote-agents); over iceoryx2 the world kills only agents it spawned \
+             (with --transport zenoh it tells them to die)",
             k.agent, k.tick, k.agent
         )));
     }

@@ -604,6 +604,18 @@ impl<P: WorldPorts> Exchange<'_, P> {
     fn kill(&mut self, kids: &mut [AgentChild], world: &mut World, i: usize) {
         if let Some(c) = kids.iter_mut().find(|c| c.id == i) {
             c.kill();
+        } else {
+            // Not our child (started elsewhere): told to die by a control sample.
+            let mut c = Control {
+                version: PROTOCOL_VERSION,
+                kind: ControlKind::Kill as u32,
+                tick: world.tick,
+                ..Control::default()
+            };
+            c.set_gone(i as u32);
+            if let Err(e) = self.ports.control(&c) {
+                eprintln!("murmur-world: telling agent {i} to die: {e:#}");
+            }
         }
         self.live[i] = false;
         self.died += 1;
