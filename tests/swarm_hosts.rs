@@ -237,8 +237,9 @@ fn world_log(s: &Swarm) -> String {
     std::fs::read_to_string(s.out.join("world.log")).unwrap_or_default()
 }
 
-/// Lockstep across three hosts, through a lossy channel, equals the in-process runner
-/// tick for tick, and loses exactly the same requests.
+/// Lockstep across three hosts, through the `lossy` channel (a 6 m range, 20 % loss, 5-25 ms
+/// delays), equals the in-process runner tick for tick, and loses, cuts and delays exactly the
+/// same requests.
 #[test]
 fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
     use murmur::eval::{PolicySpec, run_one};
@@ -258,8 +259,8 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
             "orca-intent",
             "--comm",
             "broadcast",
-            "--drop-replies",
-            "0.3",
+            "--channel",
+            "lossy",
         ],
     );
     for (id, side) in [(2, "a"), (3, "a"), (4, "b"), (5, "b")] {
@@ -284,7 +285,7 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
         },
     )
     .expect("circle");
-    let channel = Channel::new(ChannelConfig::resolve("drop:0.3").expect("drop"), 3);
+    let channel = Channel::new(ChannelConfig::resolve("lossy").expect("lossy"), 3);
     let spec = PolicySpec {
         kind: PolicyKind::OrcaIntent,
         comm: CommMode::Broadcast,
@@ -295,14 +296,26 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
     assert_eq!(got.positions, expected.trajectory.positions, "positions");
     assert_eq!(got.final_status, expected.trajectory.final_status);
     let r = &summary.requests;
+    let l = &expected.outcome.links;
     assert_eq!(
-        (r.sent, r.lost),
-        (expected.outcome.links.sent, expected.outcome.links.lost)
+        (r.sent, r.answered, r.out_of_range, r.lost, r.late),
+        (l.sent, l.answered, l.out_of_range, l.lost, l.late),
+        "counts by cause"
     );
-    assert!(r.lost > 0 && r.timed_out == 0 && r.gone == 0, "{r:?}");
+    assert!(
+        r.lost > 0 && r.late > 0 && r.timed_out == 0 && r.gone == 0,
+        "{r:?}"
+    );
     eprintln!(
-        "across namespaces: {} ticks, RTT p50/p99 {:?}/{:?} µs, {} requests ({} lost by the channel)",
-        summary.ticks, summary.latency_us.p50, summary.latency_us.p99, r.sent, r.lost
+        "across namespaces: {} ticks, RTT p50/p99 {:?}/{:?} µs, {} requests: {} answered, {} out of range, {} lost, {} late",
+        summary.ticks,
+        summary.latency_us.p50,
+        summary.latency_us.p99,
+        r.sent,
+        r.answered,
+        r.out_of_range,
+        r.lost,
+        r.late
     );
     let _ = std::fs::remove_dir_all(&s.out);
 }
