@@ -106,7 +106,7 @@ impl Row {
             requests: Requests {
                 sent: episodes.iter().map(|e| e.outcome.requests_sent).sum(),
                 answered: l.answered,
-                dropped: l.out_of_range + l.lost + l.late,
+                dropped: l.dropped(),
                 timed_out: 0,
                 out_of_range: l.out_of_range,
                 lost: l.lost,

@@ -51,7 +51,7 @@ pub use wire::{
     Action, ActionError, AgentStatus, Control, ControlKind, EgoState, LinkFate, LinkState,
     MAX_MESSAGE_ABS, MAX_OBSERVED_TICK, MsgReply, MsgRequest, Neighbor, Observation,
     ObservationError, Plain, READY_TICK, REFUSAL_LEN, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
-    UNLIMITED_LINKS, from_bytes, to_bytes,
+    UNLIMITED_LINKS, from_bytes, from_bytes_or_refused, to_bytes,
 };
 
 /// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here

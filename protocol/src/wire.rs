@@ -893,6 +893,16 @@ pub fn from_bytes<T: Plain>(b: &[u8]) -> Option<T> {
     Some(unsafe { std::ptr::read_unaligned(b.as_ptr().cast::<T>()) })
 }
 
+/// [`from_bytes`] for a sample off the network: one of the wrong length becomes the all-zero
+/// value, whose version 0 every receiver's check refuses, so that garbage is counted as refused
+/// like any other bad sample instead of vanishing.
+pub fn from_bytes_or_refused<T: Plain>(b: &[u8]) -> T {
+    from_bytes(b).unwrap_or_else(|| {
+        // SAFETY: every bit pattern, all zeros included, is a valid `T` (`Plain`).
+        unsafe { std::mem::zeroed() }
+    })
+}
+
 #[cfg(test)]
 mod bytes_tests {
     use super::*;

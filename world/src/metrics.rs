@@ -50,6 +50,11 @@ impl LinkCounts {
         self.over_budget += u64::from(a.requests_over_budget);
     }
 
+    /// What the channel took: `out_of_range + lost + late` (summary.json's `requests.dropped`).
+    pub fn dropped(&self) -> u64 {
+        self.out_of_range + self.lost + self.late
+    }
+
     pub fn merge(&mut self, o: &LinkCounts) {
         self.sent += o.sent;
         self.answered += o.answered;

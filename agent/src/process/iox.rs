@@ -37,7 +37,8 @@ struct Peer {
 /// One agent's iceoryx2 node and ports.
 pub struct IoxPorts {
     run: RunId,
-    agents: usize,
+    /// The swarm's iceoryx2 configuration (for the world's liveness, without rebuilding it).
+    cfg: iceoryx2::config::Config,
     node: Node<Svc>,
     obs_svc: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, Observation, ()>,
     obs: iceoryx2::port::subscriber::Subscriber<Svc, Observation, ()>,
@@ -78,7 +79,8 @@ fn open_world_service<T, E: std::error::Error + Send + Sync + 'static>(
 impl IoxPorts {
     /// Opens agent `id`'s ports of run `run`, waiting at most `wait` for the world's services.
     pub fn open(run: &RunId, id: u32, agents: usize, wait: Duration) -> Result<IoxPorts> {
-        let node = node(&format!("agent-{id}"), &config(agents))?;
+        let cfg = config(agents);
+        let node = node(&format!("agent-{id}"), &cfg)?;
         let obs_name = service_name(&run.obs(id))?;
         let obs_svc = open_world_service(wait, "observation service", || {
             node.service_builder(&obs_name)
@@ -142,7 +144,7 @@ impl IoxPorts {
             .map_err(|e| ipc("replies listener", &e))?;
         let mut p = IoxPorts {
             run: run.clone(),
-            agents,
+            cfg,
             node,
             obs_svc,
             obs,
@@ -235,8 +237,7 @@ impl AgentPorts for IoxPorts {
         if self.world.is_none() {
             self.world = self.publisher_of_observations();
         }
-        self.world
-            .is_some_and(|w| node_alive(&config(self.agents), w))
+        self.world.is_some_and(|w| node_alive(&self.cfg, w))
     }
 
     fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<PendingResponse>> {

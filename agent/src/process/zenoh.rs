@@ -21,7 +21,8 @@ use murmur_protocol::zenoh_link::zenoh::query::{
 use murmur_protocol::zenoh_link::zenoh::sample::SampleKind;
 use murmur_protocol::zenoh_link::{Role, ZenohError, agent_token, open, world_token};
 use murmur_protocol::{
-    Action, Control, MsgReply, MsgRequest, Observation, RunId, from_bytes, to_bytes,
+    Action, Control, MsgReply, MsgRequest, Observation, RunId, from_bytes, from_bytes_or_refused,
+    to_bytes,
 };
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -189,7 +190,7 @@ impl AgentPorts for ZenohPorts {
 
     fn recv_control(&mut self) -> Result<Option<Control>> {
         self.drain_inbox();
-        Ok(self.controls.pop_front().map(|b| decode_control(&b)))
+        Ok(self.controls.pop_front().map(|b| from_bytes_or_refused(&b)))
     }
 
     fn recv_observation(&mut self) -> Result<Option<Observation>> {
@@ -197,7 +198,7 @@ impl AgentPorts for ZenohPorts {
         Ok(self
             .observations
             .pop_front()
-            .map(|b| decode_observation(&b)))
+            .map(|b| from_bytes_or_refused(&b)))
     }
 
     fn publish(&mut self, a: &Action) -> Result<()> {
@@ -240,7 +241,7 @@ impl AgentPorts for ZenohPorts {
 
     fn try_reply(&mut self, p: &mut u64) -> Result<Option<MsgReply>> {
         self.drain_replies();
-        Ok(self.arrived.remove(p).map(|b| decode_reply(&b)))
+        Ok(self.arrived.remove(p).map(|b| from_bytes_or_refused(&b)))
     }
 
     fn wait_replies(&mut self, timeout: Duration) -> Result<()> {
@@ -255,33 +256,6 @@ impl AgentPorts for ZenohPorts {
         // Replies of earlier ticks nobody reads any more.
         self.arrived.clear();
     }
-}
-
-/// A sample of the wrong length becomes a value every check refuses (version 0), so that it
-/// is counted as refused like any other garbage instead of silently vanishing.
-fn decode_observation(b: &[u8]) -> Observation {
-    from_bytes(b).unwrap_or(Observation {
-        version: 0,
-        ..Observation::default()
-    })
-}
-
-fn decode_control(b: &[u8]) -> Control {
-    from_bytes(b).unwrap_or(Control {
-        version: 0,
-        ..Control::default()
-    })
-}
-
-fn decode_reply(b: &[u8]) -> MsgReply {
-    from_bytes(b).unwrap_or(MsgReply {
-        version: 0,
-        ..MsgReply::default()
-    })
-}
-
-fn decode_request(b: &[u8]) -> Option<MsgRequest> {
-    from_bytes(b)
 }
 
 /// An agent's message server over Zenoh: a queryable on its message key, read by the server
@@ -300,7 +274,10 @@ impl ZenohServer {
     }
 
     fn answer_one(query: &Query, answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>) -> bool {
-        let Some(req) = query.payload().and_then(|p| decode_request(&p.to_bytes())) else {
+        let Some(req) = query
+            .payload()
+            .and_then(|p| from_bytes::<MsgRequest>(&p.to_bytes()))
+        else {
             return false;
         };
         let Some(reply) = answer(&req) else {

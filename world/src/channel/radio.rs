@@ -2,7 +2,7 @@
 //! error, delay distributions. Each takes numbers and returns numbers, so each is tested against
 //! values worked out by hand.
 
-use std::f64::consts::{LN_2, TAU};
+use std::f64::consts::TAU;
 
 /// What a draw is for: each gets its own independent stream for the same link and tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,39 +101,37 @@ pub fn delay_ms(base_ms: f64, jitter: Jitter, jitter_ms: f64, u1: f64, u2: f64) 
             }
 }
 
-/// The delay that a fraction `q` of exchanges stay under, ms (the distributions' quantiles,
-/// for documentation and tests; the normal's is approximate).
-pub fn delay_quantile_ms(base_ms: f64, jitter: Jitter, jitter_ms: f64, q: f64) -> f64 {
-    base_ms
-        + jitter_ms
-            * match jitter {
-                Jitter::None => 0.0,
-                Jitter::Uniform => q,
-                Jitter::Normal => half_normal_quantile(q),
-                Jitter::Exponential => -(1.0 - q).ln(),
-            }
-}
-
-/// Quantile of |N(0, 1)| by bisection on its CDF `1 − erfc(x / √2)`.
-fn half_normal_quantile(q: f64) -> f64 {
-    let (mut lo, mut hi) = (0.0, 40.0);
-    for _ in 0..200 {
-        let mid = 0.5 * (lo + hi);
-        if 1.0 - erfc(mid / std::f64::consts::SQRT_2) < q {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    0.5 * (lo + hi)
-}
-
-/// The exponential's median over its mean, ln 2 (documented next to the presets).
-pub const EXPONENTIAL_MEDIAN: f64 = LN_2;
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::LN_2;
+
+    /// The delay that a fraction `q` of exchanges stay under, ms (the distributions' quantiles,
+    /// for documentation and tests; the normal's is approximate).
+    fn delay_quantile_ms(base_ms: f64, jitter: Jitter, jitter_ms: f64, q: f64) -> f64 {
+        base_ms
+            + jitter_ms
+                * match jitter {
+                    Jitter::None => 0.0,
+                    Jitter::Uniform => q,
+                    Jitter::Normal => half_normal_quantile(q),
+                    Jitter::Exponential => -(1.0 - q).ln(),
+                }
+    }
+
+    /// Quantile of |N(0, 1)| by bisection on its CDF `1 − erfc(x / √2)`.
+    fn half_normal_quantile(q: f64) -> f64 {
+        let (mut lo, mut hi) = (0.0, 40.0);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if 1.0 - erfc(mid / std::f64::consts::SQRT_2) < q {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    }
 
     #[test]
     fn draws_are_reproducible_independent_and_uniform() {
@@ -206,9 +204,7 @@ mod tests {
             (delay_ms(1.0, Jitter::Exponential, 4.0, 0.5, 0.0) - (1.0 + 4.0 * LN_2)).abs() < 1e-12
         );
         assert!(
-            (delay_quantile_ms(1.0, Jitter::Exponential, 4.0, 0.5)
-                - (1.0 + 4.0 * EXPONENTIAL_MEDIAN))
-                .abs()
+            (delay_quantile_ms(1.0, Jitter::Exponential, 4.0, 0.5) - (1.0 + 4.0 * LN_2)).abs()
                 < 1e-12
         );
         // 0.6745 is the half-normal's median, 1.96 its 95 % point.

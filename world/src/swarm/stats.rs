@@ -342,7 +342,7 @@ pub fn summary(
         requests: Requests {
             sent: stats.links.sent,
             answered: stats.links.answered,
-            dropped: stats.links.out_of_range + stats.links.lost + stats.links.late,
+            dropped: stats.links.dropped(),
             timed_out: stats.requests_timed_out,
             gone: stats.requests_gone,
             out_of_range: stats.links.out_of_range,

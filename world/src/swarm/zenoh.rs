@@ -19,7 +19,7 @@ use murmur_protocol::zenoh_link::zenoh::pubsub::{Publisher, Subscriber};
 use murmur_protocol::zenoh_link::zenoh::qos::CongestionControl;
 use murmur_protocol::zenoh_link::zenoh::sample::SampleKind;
 use murmur_protocol::zenoh_link::{Role, ZenohError, agent_in_key, open, world_token};
-use murmur_protocol::{Action, Control, Observation, RunId, from_bytes, to_bytes};
+use murmur_protocol::{Action, Control, Observation, RunId, from_bytes_or_refused, to_bytes};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, mpsc};
@@ -151,12 +151,9 @@ impl WorldPorts for ZenohWorld {
     fn recv_action(&mut self, i: usize) -> Result<Option<Action>> {
         self.drain();
         // A sample of the wrong length is refused by the caller's check (version 0).
-        Ok(self.queued[i].pop_front().map(|b| {
-            from_bytes(&b).unwrap_or(Action {
-                version: 0,
-                ..Action::new(0, i as u32, -1, 0.0, 0.0)
-            })
-        }))
+        Ok(self.queued[i]
+            .pop_front()
+            .map(|b| from_bytes_or_refused(&b)))
     }
 
     fn wait(&mut self, timeout: Duration) -> Result<()> {
