@@ -235,6 +235,8 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "cycle_share_p99",
     "cpu",
     "wall_s",
+    "startup_s",
+    "ticking_s",
     "refused",
     "sched",
     "phases_us",

@@ -103,11 +103,16 @@ impl PolicyFactory {
                 )?));
                 Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::new(id, shared.clone()))))
             }
-            PolicyKind::Teacher => {
+            PolicyKind::Teacher | PolicyKind::TeacherOrca => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(
                     &ga3c::default_model(),
                 )?));
-                Box::new(move |id| Ok(Box::new(teacher::Teacher::new(id, shared.clone()))))
+                let options = if kind == PolicyKind::TeacherOrca {
+                    teacher::TeacherOptions::orca_unless_slow()
+                } else {
+                    teacher::TeacherOptions::default()
+                };
+                Box::new(move |id| Ok(Box::new(teacher::Teacher::new(id, shared.clone(), options))))
             }
             PolicyKind::Learned => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(

@@ -33,19 +33,70 @@ pub const STAND_STILL: u8 = 4;
 /// constrain ORCA either, so there the crowd-savvy network may lead.
 pub const SWITCH_DISTANCE: f64 = 1.0;
 
-/// The teacher's one parameter.
+/// Default [`Crowd::OrcaUnlessSlow`] threshold: ORCA leads while its command makes at least
+/// this fraction of v_pref of progress toward the goal.
+pub const MIN_PROGRESS: f64 = 0.5;
+
+/// Who leads in open space (no obstacle within the switch distance).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Crowd {
+    /// GA3C-CADRL always (`--policy teacher`): it crosses dense crowds, with long detours
+    /// (path ratio 1.3 to 2.4 on the paper suite).
+    Ga3c,
+    /// ORCA while its command, mapped to the 27 actions, makes at least `min_progress` × v_pref
+    /// of progress toward the goal; GA3C-CADRL where ORCA slows or turns away (`--policy
+    /// teacher-orca`). ORCA's paths are short (1.0 to 1.1) but it deadlocks in symmetric
+    /// crowds, and a deadlock is exactly ORCA making no progress, so the network takes over
+    /// there and hands back once the way is open. Needs no memory: the test is on this tick's
+    /// command alone.
+    OrcaUnlessSlow { min_progress: f64 },
+}
+
+/// The teacher's parameters.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TeacherOptions {
     /// Follow ORCA when an obstacle is closer than this (metres from the robot's edge).
     pub switch_distance: f64,
+    /// Who leads in open space.
+    pub crowd: Crowd,
 }
 
 impl Default for TeacherOptions {
     fn default() -> Self {
         Self {
             switch_distance: SWITCH_DISTANCE,
+            crowd: Crowd::Ga3c,
         }
     }
+}
+
+impl TeacherOptions {
+    /// The options of `--policy teacher-orca`.
+    pub fn orca_unless_slow() -> Self {
+        Self {
+            crowd: Crowd::OrcaUnlessSlow {
+                min_progress: MIN_PROGRESS,
+            },
+            ..Self::default()
+        }
+    }
+}
+
+/// Progress toward the goal of taking action `k`, as a fraction of v_pref: the component of
+/// the action's velocity along the direction to the goal (1 = full speed straight at it, ≤ 0 =
+/// standing still or moving away). 0 when the agent is on its goal.
+pub fn progress(obs: &Observation, k: u8) -> f64 {
+    let e = &obs.ego;
+    let v = action_velocity(k, e.heading, e.v_pref);
+    let g = [
+        f64::from(e.goal[0] - e.position[0]),
+        f64::from(e.goal[1] - e.position[1]),
+    ];
+    let d = g[0].hypot(g[1]);
+    if d < 1e-9 || e.v_pref <= 0.0 {
+        return 0.0;
+    }
+    (f64::from(v[0]) * g[0] + f64::from(v[1]) * g[1]) / (d * f64::from(e.v_pref))
 }
 
 /// The nearest of the 27 actions to a continuous command: nearest speed factor, then nearest
@@ -125,6 +176,26 @@ pub fn with_intents(obs: &Observation, intent: impl Fn(u32) -> Option<[f32; 2]>)
     o
 }
 
+/// ORCA's action when ORCA leads for `obs` (near an obstacle; or, with
+/// [`Crowd::OrcaUnlessSlow`], wherever its action makes enough progress), `None` when
+/// GA3C-CADRL does.
+fn orca_leads(
+    orca: &mut Orca,
+    obs: &Observation,
+    options: &TeacherOptions,
+) -> Result<Option<u8>, PolicyError> {
+    if near_obstacle(obs, options) {
+        return Ok(Some(orca_label(orca, obs)?));
+    }
+    match options.crowd {
+        Crowd::Ga3c => Ok(None),
+        Crowd::OrcaUnlessSlow { min_progress } => {
+            let a = orca_label(orca, obs)?;
+            Ok((progress(obs, a) >= min_progress).then_some(a))
+        }
+    }
+}
+
 /// ORCA's command for `obs`, as one of the 27 actions (stand still when ORCA has none).
 fn orca_label(orca: &mut Orca, obs: &Observation) -> Result<u8, PolicyError> {
     Ok(match orca.velocity(obs)? {
@@ -189,12 +260,12 @@ impl TeacherBatch {
             if is_finished(obs) {
                 continue;
             }
-            if near_obstacle(obs, &self.options) {
-                let id = obs.agent_id as usize;
-                while self.orcas.len() <= id {
-                    self.orcas.push(Orca::new(self.orcas.len() as u32));
-                }
-                targets[k] = one_hot(orca_label(&mut self.orcas[id], obs)?);
+            let id = obs.agent_id as usize;
+            while self.orcas.len() <= id {
+                self.orcas.push(Orca::new(self.orcas.len() as u32));
+            }
+            if let Some(a) = orca_leads(&mut self.orcas[id], obs, &self.options)? {
+                targets[k] = one_hot(a);
             } else {
                 to_network.push(k);
                 self.inputs.extend_from_slice(&ga3c::network_input(obs));
@@ -223,12 +294,12 @@ pub struct Teacher {
 }
 
 impl Teacher {
-    pub fn new(agent_id: u32, network: Arc<Mutex<Ga3cNetwork>>) -> Self {
+    pub fn new(agent_id: u32, network: Arc<Mutex<Ga3cNetwork>>, options: TeacherOptions) -> Self {
         Self {
             agent_id,
             network,
             orca: Orca::new(agent_id),
-            options: TeacherOptions::default(),
+            options,
         }
     }
 
@@ -238,8 +309,8 @@ impl Teacher {
         if is_finished(obs) {
             return Ok(STAND_STILL);
         }
-        if near_obstacle(obs, &self.options) {
-            return orca_label(&mut self.orca, obs);
+        if let Some(a) = orca_leads(&mut self.orca, obs, &self.options)? {
+            return Ok(a);
         }
         let x: [f32; INPUT_LEN] = ga3c::network_input(obs);
         let p = self
@@ -253,7 +324,10 @@ impl Teacher {
 
 impl Policy for Teacher {
     fn name(&self) -> &str {
-        "teacher"
+        match self.options.crowd {
+            Crowd::Ga3c => "teacher",
+            Crowd::OrcaUnlessSlow { .. } => "teacher-orca",
+        }
     }
 
     fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {
@@ -313,6 +387,30 @@ mod tests {
         assert_eq!(p.neighbors[0].velocity, v);
         assert_eq!(p.neighbors[1].velocity, [0.0, 0.5]);
         assert_eq!(action_velocity(STAND_STILL, 1.0, 1.0), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn progress_is_the_actions_velocity_along_the_goal_direction() {
+        let mut o = Observation::default();
+        o.ego.position = [1.0, 1.0];
+        o.ego.goal = [1.0, 5.0];
+        o.ego.heading = std::f32::consts::FRAC_PI_2;
+        o.ego.v_pref = 2.0;
+        // Full speed straight on (heading +y, the goal's way): 1.
+        assert!((progress(&o, 22) - 1.0).abs() < 1e-6);
+        // Standing still: 0. Half speed with the largest left turn (π/6 off the goal line).
+        assert_eq!(progress(&o, STAND_STILL), 0.0);
+        let k = (0..NUM_ACTIONS as u8)
+            .find(|&k| {
+                ACTIONS[k as usize].speed_factor == 0.5 && ACTIONS[k as usize].turn == PI / 6.0
+            })
+            .unwrap();
+        assert!((progress(&o, k) - 0.5 * (PI / 6.0).cos()).abs() < 1e-6);
+        // Heading away from the goal: negative. On the goal: 0.
+        o.ego.heading = -std::f32::consts::FRAC_PI_2;
+        assert!((progress(&o, 22) + 1.0).abs() < 1e-6);
+        o.ego.goal = o.ego.position;
+        assert_eq!(progress(&o, 22), 0.0);
     }
 
     #[test]

@@ -415,8 +415,10 @@ def encode_window(net: Net, X: torch.Tensor, k: int):
             nbr.reshape(T + 1, n, k, OBS_LEN)[1:].reshape(T * n, k, OBS_LEN), mask.reshape(T + 1, n, k)[1:].reshape(T * n, k))
 
 
-def rollout(net: Net, g: dict, T: int) -> dict:
-    """T ticks of group g with the stochastic policy (moves and links sampled)."""
+def rollout(net: Net, g: dict, T: int, prof: dict | None = None) -> dict:
+    """T ticks of group g with the stochastic policy (moves and links sampled). With `prof`,
+    adds the seconds spent in the simulator (`env.step`: physics, sensing, features, reward,
+    all in Rust) to prof["sim"]."""
     env, obs, N = g["env"], g["obs"], g["env"].n_rows
     R = dict(tick_buffers(g, T), ACT=torch.zeros(T, N, dtype=torch.long),
              LINKS=torch.zeros(T, N, MAX_NEIGHBORS, dtype=torch.bool), LOGP=torch.zeros(T, N), VAL=torch.zeros(T, N),
@@ -445,7 +447,10 @@ def rollout(net: Net, g: dict, T: int) -> dict:
         n_links = links.sum(1)
         links_sent += int(n_links.sum())
         links_possible += int(valid.sum())
+        t_sim = time.perf_counter()
         obs = env.step(a.numpy().astype(np.int64), n_links.numpy().astype(np.int64))
+        if prof is not None:
+            prof["sim"] = prof.get("sim", 0.0) + time.perf_counter() - t_sim
         R["REW"][t] = torch.from_numpy(obs["reward"])
         R["DONE"][t] = torch.from_numpy(obs["done"])
         R["TRUNC"][t] = torch.from_numpy(obs["done"] & (obs["outcome"] == 3))
@@ -548,6 +553,17 @@ def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, ref_net, kl_coef
                 ref_kl=ref_kl.item())
 
 
+def reference_net(args: Args, net: Net) -> Net | None:
+    """The warm start the KL term holds the policy near: a frozen copy of the weights `net`
+    begins from (None without --kl-coef)."""
+    if args.kl_coef <= 0:
+        return None
+    ref_net = Net(SIZES[args.size])
+    ref_net.load_state_dict(net.state_dict())
+    ref_net.requires_grad_(False)
+    return ref_net
+
+
 def schedule(args: Args, st: dict, opt) -> tuple[float, bool]:
     """This update's learning rate (set in `opt`, with --anneal-lr), KL weight and whether it
     is in the critic warm-up. The KL decay and the warm-up count from the first update of this
@@ -561,10 +577,16 @@ def schedule(args: Args, st: dict, opt) -> tuple[float, bool]:
 
 
 def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, ref_net, kl_coef: float,
-               warmup: bool) -> dict:
+               warmup: bool, prof: dict | None = None) -> dict:
     """`epochs` passes over minibatches of whole environments of one group over the whole
     rollout (the messages of t-1 are recomputed inside the minibatch), in random order across
-    groups; stops early past --target-kl. Returns each loss term of every minibatch."""
+    groups; stops early past --target-kl. Returns each loss term of every minibatch. With
+    `prof`, adds the seconds of the loss's forward pass, the backward pass and the optimiser
+    step to prof["forward"], prof["backward"], prof["step"]."""
+    clock = time.perf_counter
+    if prof is not None:
+        for key in ("forward", "backward", "step"):
+            prof.setdefault(key, 0.0)
     stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[], ref_kl=[])
     step_opt = critic_opt if warmup else opt
     for _ in range(args.epochs):
@@ -576,11 +598,18 @@ def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, ref_net
             batches += [(gi, perm[i:i + mb_envs]) for i in range(0, n_envs, mb_envs)]
         random.shuffle(batches)
         for gi, envs in batches:
+            t0 = clock()
             out = ppo_loss(net, rolls[gi], envs, args, ref_net, kl_coef, warmup)
+            t1 = clock()
             step_opt.zero_grad()
             out["loss"].backward()
+            t2 = clock()
             torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
             step_opt.step()
+            if prof is not None:
+                prof["forward"] += t1 - t0
+                prof["backward"] += t2 - t1
+                prof["step"] += clock() - t2
             for key in stats:
                 stats[key].append(out[key])
             if args.target_kl and out["kl"] > args.target_kl and not warmup:
@@ -646,12 +675,7 @@ def main(argv=None):
     # During the critic warm-up only the critic's layers step (a fresh optimiser: the shared
     # one's moments would move the policy even with zero gradients).
     critic_opt = torch.optim.Adam(net.critic.parameters(), lr=args.lr, eps=1e-5)
-    # The warm start the KL term holds the policy near (a frozen copy of the weights it began from).
-    ref_net = None
-    if args.kl_coef > 0:
-        ref_net = Net(SIZES[args.size])
-        ref_net.load_state_dict(net.state_dict())
-        ref_net.requires_grad_(False)
+    ref_net = reference_net(args, net)
 
     def checkpoint() -> Path:
         return save_run(run_dir, net, opt, st, window, dataclasses.asdict(args), args.size, args.keep_ckpts)

@@ -80,12 +80,36 @@ pub fn max_nodes(agents: usize) -> usize {
     2 * agents + 4
 }
 
+/// Where murmur's iceoryx2 nodes and services keep their files (node details, service static
+/// configs, the monitoring tokens), when `/dev/shm` exists: a tmpfs, as the shared memory
+/// itself. iceoryx2's default, `/tmp/iceoryx2/`, is on whatever disk holds `/tmp`, and every
+/// port it opens creates, writes, syncs and deletes files there. Measured on this project's
+/// 2-core machine (ext4 `/tmp`, 50 nodes): opening an event service 573 → 295 µs, a notifier
+/// 253 → 36 µs, an event service with a listener 867 → 192 µs; a 50-agent lockstep swarm's
+/// start-up, which opens about 2 500 ports, took 5.0 s before.
+pub const ROOT_PATH: &str = "/dev/shm/iceoryx2/";
+
 /// A configuration whose defaults fit a swarm of `agents` (iceoryx2's defaults, 8 clients and
-/// 20 nodes per service, are too few for 64 agents). Passing it explicitly also avoids the
-/// config-file lookup and its warning.
+/// 20 nodes per service, are too few for 64 agents), with its files under [`ROOT_PATH`].
+/// Passing it explicitly also avoids the config-file lookup and its warning. Every murmur
+/// process must use it: processes with other root paths do not see each other.
 pub fn config(agents: usize) -> Config {
     let n = max_nodes(agents);
     let mut cfg = Config::default();
+    if std::path::Path::new("/dev/shm").is_dir()
+        && let Ok(root) = iceoryx2::prelude::Path::new(ROOT_PATH.as_bytes())
+    {
+        cfg.global.set_root_path(&root);
+    }
+    // iceoryx2 scans every node attached to a service whenever a process opens it (and every
+    // node of the machine whenever one is created or dropped) to clean up after dead ones:
+    // each node's state costs a file open and a TOML parse, so with the ~100 nodes of a
+    // 50-agent swarm one open cost O(n) and the swarm's start-up O(n³) (measured: 3.4 s at 50
+    // agents, 0.9 s at 32). The world cleans up instead: once before the run, once per agent
+    // it finds dead, and at the end (`murmur_world::swarm::remove_dead_nodes`).
+    cfg.global.service.cleanup_dead_nodes_on_open = false;
+    cfg.global.node.cleanup_dead_nodes_on_creation = false;
+    cfg.global.node.cleanup_dead_nodes_on_destruction = false;
     cfg.defaults.publish_subscribe.max_nodes = n;
     cfg.defaults.publish_subscribe.max_subscribers = 4;
     cfg.defaults.publish_subscribe.max_publishers = 2;

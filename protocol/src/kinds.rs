@@ -75,6 +75,9 @@ pub enum PolicyKind {
     /// The imitation teacher: GA3C-CADRL in open space, ORCA near obstacles, always one of
     /// the 27 actions.
     Teacher,
+    /// The teacher with ORCA leading in open space too, GA3C-CADRL only where ORCA makes too
+    /// little progress toward the goal (its deadlocks).
+    TeacherOrca,
 }
 
 named_kind!(PolicyKind, "policy", [
@@ -84,6 +87,7 @@ named_kind!(PolicyKind, "policy", [
     Ga3cCadrl => "ga3c-cadrl",
     Learned => "learned",
     Teacher => "teacher",
+    TeacherOrca => "teacher-orca",
 ]);
 
 impl PolicyKind {
@@ -210,7 +214,7 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "unknown policy \"orcaa\"; valid: orca, orca-intent, go-straight, ga3c-cadrl, \
-             learned, teacher"
+             learned, teacher, teacher-orca"
         );
         let e = "sometimes".parse::<CommMode>().unwrap_err();
         assert_eq!(

@@ -298,6 +298,10 @@ impl WorldPorts for IoxWorld {
     fn agent_gone(&mut self, i: usize) -> bool {
         self.nodes[i].is_some_and(|id| !mipc::node_alive(&self.icfg, id))
     }
+
+    fn agents_died(&mut self) {
+        remove_dead_nodes(&self.icfg);
+    }
 }
 
 /// Removes what dead iceoryx2 nodes (of any run: a crashed world, SIGKILLed agents) left

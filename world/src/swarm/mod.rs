@@ -289,6 +289,9 @@ impl<P: WorldPorts> Exchange<'_, P> {
             self.live[i] = false;
             self.died += 1;
         }
+        if !dead.is_empty() {
+            self.ports.agents_died();
+        }
         dead
     }
 
@@ -409,8 +412,11 @@ impl<P: WorldPorts> Exchange<'_, P> {
 
     /// The whole episode; returns the final world and one frame per tick.
     fn episode(&mut self, kids: &mut Vec<AgentChild>) -> Result<(World, Vec<Frame>)> {
+        let started = Instant::now();
         self.spawn(kids)?;
         self.await_ready(kids)?;
+        self.stats.startup_s = started.elapsed().as_secs_f64();
+        let ticking = Instant::now();
 
         let mut world = World::new(&self.cfg.scenario)
             .with_channel(crate::Channel::new(self.cfg.channel.clone(), self.cfg.seed));
@@ -437,6 +443,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
                 cycle_start = next;
             }
         }
+        self.stats.ticking_s = ticking.elapsed().as_secs_f64();
         // Actions still in flight at the end are late too.
         self.drain_late()?;
         Ok((world, frames))

@@ -27,4 +27,9 @@ pub trait WorldPorts {
     /// Whether agent `i`, started by hand (`--no-spawn`), is known to be gone (its node dead,
     /// its session closed). Spawned agents are watched as processes instead.
     fn agent_gone(&mut self, i: usize) -> bool;
+    /// Agents died: free what they left in the transport, so that their stale ports do not
+    /// take the slots of live ones. The world does this once per death instead of every
+    /// process scanning for dead peers whenever it opens a port (iceoryx2's default, which
+    /// murmur turns off: `murmur_protocol::ipc::config`).
+    fn agents_died(&mut self);
 }

@@ -49,6 +49,10 @@ pub struct Stats {
     pub deadline_misses: u64,
     pub late_actions: u64,
     pub agents_killed: u64,
+    /// Where the wall time went: spawning the agents until every one is READY, and the ticks
+    /// themselves (first publish to the last step), seconds.
+    pub startup_s: f64,
+    pub ticking_s: f64,
     /// Agents by the scheduling class their message server got, and their decision thread
     /// while waiting for replies (from the ready samples).
     pub server_sched: BTreeMap<&'static str, u64>,
@@ -78,6 +82,8 @@ impl Default for Stats {
             deadline_misses: 0,
             late_actions: 0,
             agents_killed: 0,
+            startup_s: 0.0,
+            ticking_s: 0.0,
             server_sched: Default::default(),
             requester_sched: Default::default(),
         }
@@ -312,6 +318,10 @@ pub struct Summary {
     /// `null` with `--no-spawn` (the agents are not our children).
     pub cpu: Option<AgentCpu>,
     pub wall_s: f64,
+    /// The part of `wall_s` until every agent was READY (spawning, opening ports), and the
+    /// part spent ticking; the rest is shutdown and writing.
+    pub startup_s: f64,
+    pub ticking_s: f64,
     pub faults: Faults,
 }
 
@@ -397,6 +407,8 @@ pub fn summary(
             per_agent_share: MeanMax::of(&c.shares),
         }),
         wall_s,
+        startup_s: stats.startup_s,
+        ticking_s: stats.ticking_s,
         faults: Faults {
             agents_killed: stats.agents_killed,
             agents_crashed,
@@ -511,8 +523,10 @@ mod summary_tests {
         "sched",
         "seed",
         "sr",
+        "startup_s",
         "tg_agent",
         "tg_total",
+        "ticking_s",
         "ticks",
         "tr",
         "wall_s",

@@ -175,4 +175,7 @@ impl WorldPorts for ZenohWorld {
     fn agent_gone(&mut self, i: usize) -> bool {
         self.seen[i] && !self.alive[i].load(Ordering::SeqCst)
     }
+
+    /// A Zenoh session leaves nothing behind in the routers when it dies.
+    fn agents_died(&mut self) {}
 }
