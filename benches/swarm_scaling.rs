@@ -1,13 +1,14 @@
 //! Swarm scaling: the real multi-process swarm (one murmur-world, N murmur-agent processes,
 //! iceoryx2, and with `--transports iceoryx2,zenoh` also Zenoh over loopback TCP, the world
-//! its router) in realtime on the circle scenario, for N = 4 … 64 agents, orca-intent with
-//! selective and with broadcast messaging. Per run: request round-trip percentiles, deadline
+//! its router) in realtime on the circle scenario, for N = 4 … 64 agents, orca-intent (and
+//! with `--policies orca-intent,learned` the learned policy too) with selective and with
+//! broadcast messaging. Per run: request round-trip percentiles, deadline
 //! misses, CPU per agent process, bytes per tick (observations, requests, replies). Writes
 //! swarm_scaling.csv, swarm_scaling.md and swarm_scaling.png.
 //!
 //!     cargo build --release --bins && \
 //!     cargo bench --bench swarm_scaling -- [--agents 4,8,16,32,64] [--seed 1] [--out DIR] \
-//!         [--transports iceoryx2,zenoh]
+//!         [--transports iceoryx2,zenoh] [--policies orca-intent,learned]
 //!
 //! (`scripts/bench.sh` does both.) Each run takes up to 500 ticks × 100 ms of wall clock; the
 //! two comm modes alternate for each N so that machine load falls on both alike.
@@ -22,12 +23,15 @@ use std::process::Command;
 #[derive(Debug, Clone)]
 struct Run {
     agents: usize,
+    policy: String,
     comm: String,
     transport: String,
     ticks: u64,
     sr: f64,
     ncr: f64,
-    rtt: [f64; 5], // p50, p90, p99, p99.9, max (µs)
+    /// p50, p90, p99, p99.9, max (µs); `None` when nobody asked anyone (the learned policy's
+    /// own link choice may ask nobody).
+    rtt: Option<[f64; 5]>,
     requests: u64,
     timed_out: u64,
     deadline_misses: u64,
@@ -42,24 +46,30 @@ fn need<T>(v: Option<T>, key: &str) -> Result<T> {
     v.with_context(|| format!("summary.json: `{key}` is null"))
 }
 
-fn parse_run(agents: usize, comm: &str, transport: &str, s: &Summary) -> Result<Run> {
+fn parse_run(agents: usize, policy: &str, comm: &str, transport: &str, s: &Summary) -> Result<Run> {
     let l = &s.latency_us;
     let cpu = need(s.cpu, "cpu")?.per_agent_share;
     let b = &s.bytes_per_tick;
-    Ok(Run {
-        agents,
-        comm: comm.to_string(),
-        transport: transport.to_string(),
-        ticks: u64::from(s.ticks),
-        sr: s.scores.sr,
-        ncr: s.scores.ncr.unwrap_or(0.0),
-        rtt: [
+    let rtt = if s.requests.sent == 0 {
+        None
+    } else {
+        Some([
             need(l.p50, "latency_us.p50")? as f64,
             need(l.p90, "latency_us.p90")? as f64,
             need(l.p99, "latency_us.p99")? as f64,
             need(l.p999, "latency_us.p999")? as f64,
             need(l.max, "latency_us.max")? as f64,
-        ],
+        ])
+    };
+    Ok(Run {
+        agents,
+        policy: policy.to_string(),
+        comm: comm.to_string(),
+        transport: transport.to_string(),
+        ticks: u64::from(s.ticks),
+        sr: s.scores.sr,
+        ncr: s.scores.ncr.unwrap_or(0.0),
+        rtt,
         requests: s.requests.sent,
         timed_out: s.requests.timed_out,
         deadline_misses: s.deadline_misses,
@@ -88,17 +98,27 @@ fn world_bin() -> Result<PathBuf> {
 impl Run {
     /// The series the run belongs to in the figure.
     fn series(&self) -> String {
-        if self.transport == "iceoryx2" {
+        let mut name = if self.policy == "orca-intent" {
             self.comm.clone()
         } else {
-            format!("{} {}", self.comm, self.transport)
+            format!("{} {}", self.policy, self.comm)
+        };
+        if self.transport != "iceoryx2" {
+            name = format!("{name} {}", self.transport);
         }
+        name
+    }
+
+    /// One RTT figure for the table ("-" when nobody asked).
+    fn rtt_text(&self, k: usize) -> String {
+        self.rtt.map_or("-".to_string(), |r| format!("{}", r[k]))
     }
 }
 
 fn run_one(
     world: &Path,
     agents: usize,
+    policy: &str,
     comm: &str,
     transport: &str,
     seed: u64,
@@ -106,16 +126,19 @@ fn run_one(
 ) -> Result<Run> {
     let dir = out
         .join("runs")
-        .join(format!("n{agents}-{comm}-{transport}"));
+        .join(format!("n{agents}-{policy}-{comm}-{transport}"));
+    // Run ids have at most 48 characters: the comm mode and transport by their initials.
     let run_id = format!(
-        "bench-scaling-{}-{agents}-{comm}-{transport}",
-        std::process::id()
+        "scaling-{}-{agents}-{policy}-{}-{}",
+        std::process::id(),
+        &comm[..1],
+        &transport[..1]
     );
     let o = Command::new(world)
         .args(["--scenario", "circle", "--agents", &agents.to_string()])
         .args([
             "--policy",
-            "orca-intent",
+            policy,
             "--comm",
             comm,
             "--mode",
@@ -129,7 +152,7 @@ fn run_one(
         .with_context(|| format!("spawning {}", world.display()))?;
     if !o.status.success() {
         bail!(
-            "murmur-world with {agents} agents, {comm}, {transport}: {}\n{}",
+            "murmur-world with {agents} agents, {policy}, {comm}, {transport}: {}\n{}",
             o.status,
             String::from_utf8_lossy(&o.stderr)
         );
@@ -139,7 +162,7 @@ fn run_one(
         std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
     let summary: Summary =
         serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    parse_run(agents, comm, transport, &summary)
+    parse_run(agents, policy, comm, transport, &summary)
 }
 
 fn main() -> Result<()> {
@@ -147,6 +170,7 @@ fn main() -> Result<()> {
     let mut seed = 1u64;
     let mut out = PathBuf::from("benches/results/scaling");
     let mut transports = vec!["iceoryx2".to_string()];
+    let mut policies = vec!["orca-intent".to_string()];
     // `cargo bench` passes --bench; `cargo test --all-targets` runs bench targets without it,
     // and a whole realtime sweep (minutes) has no place in the test suite: check the report
     // path on canned figures instead.
@@ -180,9 +204,27 @@ fn main() -> Result<()> {
                     bail!("--transports: unknown transport {t:?} (iceoryx2, zenoh)");
                 }
             }
+            "--policies" => {
+                policies = args
+                    .next()
+                    .context("--policies orca-intent,learned")?
+                    .split(',')
+                    .map(|p| p.trim().to_string())
+                    .collect();
+                if let Some(p) = policies.iter().find(|p| {
+                    !p.parse::<murmur_protocol::PolicyKind>()
+                        .is_ok_and(|k| k.communicates())
+                }) {
+                    bail!(
+                        "--policies: {p:?} is not a policy that communicates (orca-intent, learned)"
+                    );
+                }
+            }
             "--bench" => {}
             other => {
-                bail!("unknown argument {other:?} (expected --agents, --seed, --out, --transports)")
+                bail!(
+                    "unknown argument {other:?} (expected --agents, --seed, --out, --transports, --policies)"
+                )
             }
         }
     }
@@ -198,40 +240,49 @@ fn main() -> Result<()> {
     let world = world_bin()?;
     std::fs::create_dir_all(&out)?;
     let mut runs = Vec::new();
-    // Transports and comm modes alternate for each N, so that machine load falls on all alike.
+    // Policies, transports and comm modes alternate for each N, so that machine load falls on
+    // all alike.
     for &n in &counts {
-        for comm in ["selective", "broadcast"] {
-            for t in &transports {
-                eprintln!("swarm_scaling: {n} agents, {comm}, {t} …");
-                let r = run_one(&world, n, comm, t, seed, &out)?;
-                eprintln!(
-                    "  {} ticks in {:.1} s, RTT p50 {} µs p99 {} µs, {} misses",
-                    r.ticks, r.wall_s, r.rtt[0], r.rtt[2], r.deadline_misses
-                );
-                runs.push(r);
+        for policy in &policies {
+            for comm in ["selective", "broadcast"] {
+                for t in &transports {
+                    eprintln!("swarm_scaling: {n} agents, {policy}, {comm}, {t} …");
+                    let r = run_one(&world, n, policy, comm, t, seed, &out)?;
+                    eprintln!(
+                        "  {} ticks in {:.1} s, RTT p50 {} µs p99 {} µs, {} misses",
+                        r.ticks,
+                        r.wall_s,
+                        r.rtt_text(0),
+                        r.rtt_text(2),
+                        r.deadline_misses
+                    );
+                    runs.push(r);
+                }
             }
         }
     }
     let mut csv = String::from(
-        "agents,comm,transport,ticks,sr,ncr,rtt_p50_us,rtt_p90_us,rtt_p99_us,rtt_p999_us,rtt_max_us,requests,timed_out,deadline_misses,cpu_share_mean,cpu_share_max,bytes_obs,bytes_requests,bytes_replies,bytes_total,wall_s\n",
+        "agents,policy,comm,transport,ticks,sr,ncr,rtt_p50_us,rtt_p90_us,rtt_p99_us,rtt_p999_us,rtt_max_us,requests,timed_out,deadline_misses,cpu_share_mean,cpu_share_max,bytes_obs,bytes_requests,bytes_replies,bytes_total,wall_s\n",
     );
     let mut md = String::from(
-        "| agents | comm | transport | ticks | NCR | RTT p50 / p90 / p99 / p99.9 µs | timed out | deadline misses | CPU per agent (mean / max, % of a core) | KB per tick (obs + req + rep = total) |\n|---:|---|---|---:|---:|---|---:|---:|---|---|\n",
+        "| agents | policy | comm | transport | ticks | NCR | RTT p50 / p90 / p99 / p99.9 µs | timed out | deadline misses | CPU per agent (mean / max, % of a core) | KB per tick (obs + req + rep = total) |\n|---:|---|---|---|---:|---:|---|---:|---:|---|---|\n",
     );
     for r in &runs {
+        let rtt_csv = |k| r.rtt.map_or(String::new(), |v| format!("{}", v[k]));
         csv += &format!(
-            "{},{},{},{},{:.3},{:.4},{},{},{},{},{},{},{},{},{:.5},{:.5},{:.1},{:.1},{:.1},{:.1},{:.2}\n",
+            "{},{},{},{},{},{:.3},{:.4},{},{},{},{},{},{},{},{},{:.5},{:.5},{:.1},{:.1},{:.1},{:.1},{:.2}\n",
             r.agents,
+            r.policy,
             r.comm,
             r.transport,
             r.ticks,
             r.sr,
             r.ncr,
-            r.rtt[0],
-            r.rtt[1],
-            r.rtt[2],
-            r.rtt[3],
-            r.rtt[4],
+            rtt_csv(0),
+            rtt_csv(1),
+            rtt_csv(2),
+            rtt_csv(3),
+            rtt_csv(4),
             r.requests,
             r.timed_out,
             r.deadline_misses,
@@ -244,16 +295,17 @@ fn main() -> Result<()> {
             r.wall_s
         );
         md += &format!(
-            "| {} | {} | {} | {} | {:.3} | {} / {} / {} / {} | {} of {} | {} | {:.2} / {:.2} | {:.1} + {:.1} + {:.1} = {:.1} |\n",
+            "| {} | {} | {} | {} | {} | {:.3} | {} / {} / {} / {} | {} of {} | {} | {:.2} / {:.2} | {:.1} + {:.1} + {:.1} = {:.1} |\n",
             r.agents,
+            r.policy,
             r.comm,
             r.transport,
             r.ticks,
             r.ncr,
-            r.rtt[0],
-            r.rtt[1],
-            r.rtt[2],
-            r.rtt[3],
+            r.rtt_text(0),
+            r.rtt_text(1),
+            r.rtt_text(2),
+            r.rtt_text(3),
             r.timed_out,
             r.requests,
             r.deadline_misses,
@@ -315,20 +367,37 @@ fn smoke() -> Result<()> {
     for n in [4, 8] {
         for comm in ["selective", "broadcast"] {
             for t in ["iceoryx2", "zenoh"] {
-                runs.push(parse_run(n, comm, t, &summary)?);
+                runs.push(parse_run(n, "orca-intent", comm, t, &summary)?);
             }
         }
     }
+    // A run in which nobody asked anyone has no round trip, and is no error.
+    let silent = Summary {
+        latency_us: Latency::default(),
+        requests: Requests::default(),
+        ..summary.clone()
+    };
+    let r = parse_run(4, "learned", "selective", "iceoryx2", &silent)?;
+    if r.rtt.is_some() || r.rtt_text(2) != "-" || r.series() != "learned selective" {
+        bail!("a run without requests must have no RTT: {r:?}");
+    }
+    runs.push(r);
     let no_latency = Summary {
         latency_us: Latency::default(),
         ..summary.clone()
     };
-    if parse_run(4, "selective", "iceoryx2", &no_latency).is_ok() {
+    if parse_run(4, "orca-intent", "selective", "iceoryx2", &no_latency).is_ok() {
         bail!("a summary without latency must be refused");
     }
     // What the world writes is what the report reads.
     let text = serde_json::to_string(&summary)?;
-    parse_run(4, "selective", "iceoryx2", &serde_json::from_str(&text)?)?;
+    parse_run(
+        4,
+        "orca-intent",
+        "selective",
+        "iceoryx2",
+        &serde_json::from_str(&text)?,
+    )?;
     let path = std::env::temp_dir().join(format!("murmur-scaling-{}.png", std::process::id()));
     png(&runs, &path)?;
     let size = std::fs::metadata(&path)?.len();
@@ -360,7 +429,8 @@ fn png(runs: &[Run], path: &Path) -> Result<()> {
     type Panel = (&'static str, &'static str, fn(&Run) -> Vec<(String, f64)>);
     let specs: [Panel; 2] = [
         ("Request round trip", "µs", |r| {
-            vec![("p50".into(), r.rtt[0]), ("p99".into(), r.rtt[2])]
+            r.rtt
+                .map_or(vec![], |v| vec![("p50".into(), v[0]), ("p99".into(), v[2])])
         }),
         ("Bytes per tick", "bytes", |r| {
             vec![
@@ -396,7 +466,11 @@ fn png(runs: &[Run], path: &Path) -> Result<()> {
         }
         for (mode, colour) in &modes {
             let colour = *colour;
-            let pts: Vec<&Run> = runs.iter().filter(|r| r.series() == *mode).collect();
+            // Runs without this panel's figures (no requests: no round trip) are left out.
+            let pts: Vec<&Run> = runs
+                .iter()
+                .filter(|r| r.series() == *mode && !values(r).is_empty())
+                .collect();
             let series = pts.first().map_or(0, |r| values(r).len());
             for k in 0..series {
                 let line: Vec<(f64, f64)> = pts

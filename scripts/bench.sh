@@ -7,7 +7,8 @@
 #                                     # murmur-transport-bench, e.g. --blocks 20
 #   scripts/bench.sh scaling [ARGS]   # the real swarm in realtime, circle, 4..64 agents,
 #                                     # orca-intent selective vs broadcast (~8 min); ARGS go to
-#                                     # benches/swarm_scaling.rs, e.g. --agents 4,16
+#                                     # benches/swarm_scaling.rs, e.g. --agents 4,16, or
+#                                     # --policies orca-intent,learned (~13 min)
 #   scripts/bench.sh latency [ARGS]   # per-agent decision latency of every policy (~1 min)
 #
 # CARGO_TARGET_DIR defaults to /work/target-transport (outside the repo, so these release builds

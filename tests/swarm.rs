@@ -762,7 +762,17 @@ fn j_garbage_requests_from_a_rogue_process_are_refused_and_cost_nothing() {
                 .is_ok_and(|c| String::from_utf8_lossy(&c).contains("--id\u{0}0\u{0}"))
         })
         .expect("agent 0's process");
-    let fds_before = fd_count(agent0);
+    // Agent 0 opens its peers' ports at start-up (realtime) after its server is up: measure
+    // once its descriptors have settled (unchanged over 0.3 s, bounded by 10 s).
+    let settle_until = Instant::now() + Duration::from_secs(10);
+    let mut fds_before = fd_count(agent0);
+    let mut unchanged = 0;
+    while unchanged < 3 && Instant::now() < settle_until {
+        std::thread::sleep(Duration::from_millis(100));
+        let n = fd_count(agent0);
+        unchanged = if n == fds_before { unchanged + 1 } else { 0 };
+        fds_before = n;
+    }
     let mut sent = 0u32;
     let mut max_fds = fds_before;
     let flood_until = Instant::now() + Duration::from_secs(3);

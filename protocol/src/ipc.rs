@@ -160,7 +160,8 @@ pub fn fds_needed_by_world(agents: usize) -> u64 {
 /// (release build, the peak over the whole episode): 1466 at 64 agents, reached once it has
 /// talked to every peer: about 400 of its own and 17 per peer (its client to the peer's
 /// message service, the peer's client to its own server, and the peer's wake-up event, which
-/// the server opens at start so that no first reply waits for it).
+/// the server opens at start so that no first reply waits for it). In realtime an agent opens
+/// its clients to every peer at start, so it reaches most of that before its first tick.
 pub fn fds_needed_by_agent(agents: usize) -> u64 {
     400 + 17 * agents as u64
 }

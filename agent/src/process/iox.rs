@@ -240,6 +240,17 @@ impl AgentPorts for IoxPorts {
         self.world.is_some_and(|w| node_alive(&self.cfg, w))
     }
 
+    fn open_peers(&mut self, peers: &[u32]) -> usize {
+        for &j in peers {
+            if !self.peers.contains_key(&j)
+                && let Ok(p) = self.open_peer(j)
+            {
+                self.peers.insert(j, p);
+            }
+        }
+        self.peers.len()
+    }
+
     fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<PendingResponse>> {
         if !self.peers.contains_key(&peer) {
             let p = self.open_peer(peer)?;

@@ -26,7 +26,6 @@ use murmur_protocol::{
     TickMode, Transport,
 };
 use server::ServerStats;
-use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -40,10 +39,6 @@ const LIVENESS_CHECK: Duration = Duration::from_millis(250);
 
 pub use murmur_protocol::agent_cli::AgentArgs;
 use murmur_protocol::agent_cli::MAX_SPIN_US;
-
-/// Ticks a peer's ports stay open without a request to it (5 s of 0.1 s ticks): ports cost
-/// file descriptors and shared memory, and neighbours change.
-const IDLE_TICKS: u32 = 50;
 
 /// Lower bound of the comm deadline in lockstep: only a stalled or dead peer reaches it.
 pub const LOCKSTEP_DEADLINE: Duration = Duration::from_secs(2);
@@ -192,6 +187,16 @@ fn run_over<P: AgentPorts, S: RequestServer>(
     if !boosted {
         s.sched = SchedPolicy::Default;
     }
+    // Realtime: every peer this agent may ask, opened now rather than on the first request to
+    // it. A first request that opens ports pays for it on the request path, and at tick 0
+    // every agent's first requests come at once: at 50-64 agents all of the orca-intent
+    // deadline misses were at tick 0, with first requests timing out (0 of either since).
+    // Lockstep has no deadline to miss, and there opening only the peers actually asked is
+    // less work than opening all of them (50 agents: start-up 0.6 s, against 3 s for all).
+    if s.mode == TickMode::Realtime && s.comm != CommMode::None && s.kind.communicates() {
+        let peers: Vec<u32> = (0..s.agents as u32).filter(|&j| j != s.id).collect();
+        ports.open_peers(&peers);
+    }
     let mut ready = Action::new(READY_TICK, s.id, -1, 0.0, 0.0);
     ready.server_sched = server_sched as u16;
     ready.requester_sched = if boosted {
@@ -204,7 +209,6 @@ fn run_over<P: AgentPorts, S: RequestServer>(
         gone: vec![false; s.agents],
         s,
         policy,
-        last_asked: HashMap::new(),
         last_tick: None,
         refused_obs: 0,
         refused_total: 0,
@@ -222,8 +226,6 @@ fn run_over<P: AgentPorts, S: RequestServer>(
 struct Agent {
     s: Settings,
     policy: Box<dyn crate::Policy + Send>,
-    /// The tick each peer was last asked at (ports idle for [`IDLE_TICKS`] are closed).
-    last_asked: HashMap<u32, u32>,
     /// Peers the world said are gone (Control{PeersGone}): never asked again.
     gone: Vec<bool>,
     last_tick: Option<u32>,
@@ -341,21 +343,12 @@ impl Agent {
         let mut waited = Duration::ZERO;
         let mut rtts: Vec<u32> = Vec::new();
         let mut fetched = Fetched::default();
-        let (s, last_asked, gone) = (&self.s, &mut self.last_asked, &self.gone);
+        let (s, gone) = (&self.s, &self.gone);
         let mut planned = None;
         let done = exchange(self.policy.as_mut(), obs, s.comm, |asks| {
             let t = Instant::now();
             planned = Some(t);
-            let got = fetch(
-                ports,
-                s,
-                last_asked,
-                gone,
-                asks,
-                obs.tick,
-                &mut rtts,
-                &mut fetched,
-            );
+            let got = fetch(ports, s, gone, asks, obs.tick, &mut rtts, &mut fetched);
             waited = t.elapsed();
             got.unwrap_or_default()
         })?;
@@ -390,11 +383,6 @@ impl Agent {
         action.replies_served = served;
         action.requests_refused = refused;
         action.observations_refused = std::mem::take(&mut self.refused_obs);
-        // Between ticks, off the request path: close the ports of peers not asked lately.
-        self.last_asked
-            .retain(|_, &mut t| obs.tick.saturating_sub(t) <= IDLE_TICKS);
-        let asked = &self.last_asked;
-        ports.retain_peers(&mut |j| asked.contains_key(&j));
         Ok(action)
     }
 }
@@ -433,7 +421,6 @@ fn micros(d: Duration) -> u32 {
 fn fetch<P: AgentPorts>(
     ports: &mut P,
     s: &Settings,
-    last_asked: &mut HashMap<u32, u32>,
     gone: &[bool],
     asks: &[Ask],
     tick: u32,
@@ -461,7 +448,6 @@ fn fetch<P: AgentPorts>(
             wait_out |= realtime;
             continue;
         }
-        last_asked.insert(j, tick);
         let sent = Instant::now();
         let due = if realtime {
             sent + Duration::from_micros(u64::from(ask.link.delay_us))

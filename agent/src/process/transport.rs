@@ -36,6 +36,10 @@ pub trait AgentPorts {
     fn try_reply(&mut self, p: &mut Self::Pending) -> Result<Option<MsgReply>>;
     /// Blocks until a reply may have come, or `timeout` passed.
     fn wait_replies(&mut self, timeout: Duration) -> Result<()>;
+    /// Opens the ports to `peers` ahead of any request to them, off the request path (at
+    /// start-up, before READY); returns how many are open afterwards. A port that cannot be
+    /// opened now is opened on its first request.
+    fn open_peers(&mut self, peers: &[u32]) -> usize;
     /// Closes the ports of every opened peer for which `keep` is false.
     fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool);
 }

@@ -167,6 +167,22 @@ impl ZenohPorts {
             self.arrived.insert(seq, b);
         }
     }
+
+    /// The querier of `peer`'s message key, declared on first use.
+    fn querier(&mut self, peer: u32) -> Result<()> {
+        if !self.queriers.contains_key(&peer) {
+            let q = self
+                .session
+                .declare_querier(self.run.msg(peer))
+                .target(QueryTarget::All)
+                .consolidation(ConsolidationMode::None)
+                .express(true)
+                .wait()
+                .map_err(z("declaring a querier"))?;
+            self.queriers.insert(peer, q);
+        }
+        Ok(())
+    }
 }
 
 impl AgentPorts for ZenohPorts {
@@ -212,18 +228,15 @@ impl AgentPorts for ZenohPorts {
         self.world.load(Ordering::SeqCst)
     }
 
-    fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<u64>> {
-        if !self.queriers.contains_key(&peer) {
-            let q = self
-                .session
-                .declare_querier(self.run.msg(peer))
-                .target(QueryTarget::All)
-                .consolidation(ConsolidationMode::None)
-                .express(true)
-                .wait()
-                .map_err(z("declaring a querier"))?;
-            self.queriers.insert(peer, q);
+    fn open_peers(&mut self, peers: &[u32]) -> usize {
+        for &j in peers {
+            let _ = self.querier(j);
         }
+        self.queriers.len()
+    }
+
+    fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<u64>> {
+        self.querier(peer)?;
         let seq = self.next_request;
         self.next_request += 1;
         let tx = self.replies_tx.clone();
