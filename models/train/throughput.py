@@ -6,7 +6,7 @@ weights (`--init-from`, so that episodes last as long as they do in training), a
 Markdown table: seconds per part and the agent-steps per second the iteration would reach if
 that part were all it did. Nothing is written and no optimiser state is kept.
 
-    .venv/bin/python models/train/throughput.py --init-from models/selcomm_small/checkpoint.pt \
+    ~/.cache/murmur/venv/bin/python models/train/throughput.py --init-from models/selcomm_small/checkpoint.pt \
         --groups "16:crossing+circle+sparse+free" --iterations 2
 
 Parts: `sim` = `BatchEnv.step` (physics, sensing, features, reward: Rust); `policy` = the
