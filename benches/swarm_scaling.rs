@@ -109,9 +109,10 @@ impl Run {
         name
     }
 
-    /// One RTT figure for the table ("-" when nobody asked).
-    fn rtt_text(&self, k: usize) -> String {
-        self.rtt.map_or("-".to_string(), |r| format!("{}", r[k]))
+    /// RTT figure `k` as text, `missing` when nobody asked ("-" in the table, empty in CSV).
+    fn rtt_or(&self, k: usize, missing: &str) -> String {
+        self.rtt
+            .map_or(missing.to_string(), |r| format!("{}", r[k]))
     }
 }
 
@@ -252,8 +253,8 @@ fn main() -> Result<()> {
                         "  {} ticks in {:.1} s, RTT p50 {} µs p99 {} µs, {} misses",
                         r.ticks,
                         r.wall_s,
-                        r.rtt_text(0),
-                        r.rtt_text(2),
+                        r.rtt_or(0, "-"),
+                        r.rtt_or(2, "-"),
                         r.deadline_misses
                     );
                     runs.push(r);
@@ -268,7 +269,6 @@ fn main() -> Result<()> {
         "| agents | policy | comm | transport | ticks | NCR | RTT p50 / p90 / p99 / p99.9 µs | timed out | deadline misses | CPU per agent (mean / max, % of a core) | KB per tick (obs + req + rep = total) |\n|---:|---|---|---|---:|---:|---|---:|---:|---|---|\n",
     );
     for r in &runs {
-        let rtt_csv = |k| r.rtt.map_or(String::new(), |v| format!("{}", v[k]));
         csv += &format!(
             "{},{},{},{},{},{:.3},{:.4},{},{},{},{},{},{},{},{},{:.5},{:.5},{:.1},{:.1},{:.1},{:.1},{:.2}\n",
             r.agents,
@@ -278,11 +278,11 @@ fn main() -> Result<()> {
             r.ticks,
             r.sr,
             r.ncr,
-            rtt_csv(0),
-            rtt_csv(1),
-            rtt_csv(2),
-            rtt_csv(3),
-            rtt_csv(4),
+            r.rtt_or(0, ""),
+            r.rtt_or(1, ""),
+            r.rtt_or(2, ""),
+            r.rtt_or(3, ""),
+            r.rtt_or(4, ""),
             r.requests,
             r.timed_out,
             r.deadline_misses,
@@ -302,10 +302,10 @@ fn main() -> Result<()> {
             r.transport,
             r.ticks,
             r.ncr,
-            r.rtt_text(0),
-            r.rtt_text(1),
-            r.rtt_text(2),
-            r.rtt_text(3),
+            r.rtt_or(0, "-"),
+            r.rtt_or(1, "-"),
+            r.rtt_or(2, "-"),
+            r.rtt_or(3, "-"),
             r.timed_out,
             r.requests,
             r.deadline_misses,
@@ -378,7 +378,7 @@ fn smoke() -> Result<()> {
         ..summary.clone()
     };
     let r = parse_run(4, "learned", "selective", "iceoryx2", &silent)?;
-    if r.rtt.is_some() || r.rtt_text(2) != "-" || r.series() != "learned selective" {
+    if r.rtt.is_some() || r.rtt_or(2, "-") != "-" || r.series() != "learned selective" {
         bail!("a run without requests must have no RTT: {r:?}");
     }
     runs.push(r);

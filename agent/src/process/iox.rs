@@ -240,7 +240,7 @@ impl AgentPorts for IoxPorts {
         self.world.is_some_and(|w| node_alive(&self.cfg, w))
     }
 
-    fn open_peers(&mut self, peers: &[u32]) -> usize {
+    fn open_peers(&mut self, peers: &[u32]) {
         for &j in peers {
             if !self.peers.contains_key(&j)
                 && let Ok(p) = self.open_peer(j)
@@ -248,7 +248,6 @@ impl AgentPorts for IoxPorts {
                 self.peers.insert(j, p);
             }
         }
-        self.peers.len()
     }
 
     fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<PendingResponse>> {

@@ -37,9 +37,9 @@ pub trait AgentPorts {
     /// Blocks until a reply may have come, or `timeout` passed.
     fn wait_replies(&mut self, timeout: Duration) -> Result<()>;
     /// Opens the ports to `peers` ahead of any request to them, off the request path (at
-    /// start-up, before READY); returns how many are open afterwards. A port that cannot be
-    /// opened now is opened on its first request.
-    fn open_peers(&mut self, peers: &[u32]) -> usize;
+    /// start-up, before READY). A port that cannot be opened now is opened on its first
+    /// request.
+    fn open_peers(&mut self, peers: &[u32]);
     /// Closes the ports of every opened peer for which `keep` is false.
     fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool);
 }

@@ -228,11 +228,10 @@ impl AgentPorts for ZenohPorts {
         self.world.load(Ordering::SeqCst)
     }
 
-    fn open_peers(&mut self, peers: &[u32]) -> usize {
+    fn open_peers(&mut self, peers: &[u32]) {
         for &j in peers {
             let _ = self.querier(j);
         }
-        self.queriers.len()
     }
 
     fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<u64>> {

@@ -262,6 +262,14 @@ impl RunConfig {
         })
     }
 
+    /// The ids of the agents started elsewhere (`--remote-agents`, or all with `--no-spawn`).
+    pub fn remote_ids(&self) -> Vec<String> {
+        (0..self.agents)
+            .filter(|&i| self.remote[i])
+            .map(|i| i.to_string())
+            .collect()
+    }
+
     /// The flags that reproduce this configuration exactly (defaults resolved: run id, output
     /// directory, agent executable), e.g. to hand it from `murmur run` to `murmur-world`.
     pub fn to_args(&self) -> Vec<OsString> {
@@ -283,13 +291,8 @@ impl RunConfig {
             .switch("--no-spawn", self.agent_bin.is_none())
             .opt(
                 "--remote-agents",
-                (self.agent_bin.is_some() && self.remote.iter().any(|&r| r)).then(|| {
-                    let ids: Vec<String> = (0..self.agents)
-                        .filter(|&i| self.remote[i])
-                        .map(|i| i.to_string())
-                        .collect();
-                    ids.join(",")
-                }),
+                (self.agent_bin.is_some() && self.remote.iter().any(|&r| r))
+                    .then(|| self.remote_ids().join(",")),
             )
             .flag("--channel", &self.channel_arg)
             .opt("--drop-replies", self.drop_replies)

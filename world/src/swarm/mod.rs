@@ -285,14 +285,20 @@ impl<P: WorldPorts> Exchange<'_, P> {
                 }
             }
         }
-        for &i in &dead {
+        self.mark_dead(&dead);
+        dead
+    }
+
+    /// Counts `dead` agents as gone, and frees what they left in the transport: the one place
+    /// a death is recorded, whether the world found it (`poll_agents`) or caused it (`kill`).
+    fn mark_dead(&mut self, dead: &[usize]) {
+        for &i in dead {
             self.live[i] = false;
             self.died += 1;
         }
         if !dead.is_empty() {
             self.ports.agents_died();
         }
-        dead
     }
 
     fn spawn(&mut self, kids: &mut Vec<AgentChild>) -> Result<()> {
@@ -308,10 +314,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
             );
             return Ok(());
         };
-        let remote: Vec<String> = (0..self.cfg.agents)
-            .filter(|&i| self.cfg.remote[i])
-            .map(|i| i.to_string())
-            .collect();
+        let remote = self.cfg.remote_ids();
         if !remote.is_empty() {
             eprintln!(
                 "murmur-world: --remote-agents: waiting {:.0} s for agents {} of run `{}` \
@@ -624,8 +627,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
                 eprintln!("murmur-world: telling agent {i} to die: {e:#}");
             }
         }
-        self.live[i] = false;
-        self.died += 1;
+        self.mark_dead(&[i]);
         world.mark_crashed(i);
     }
 }
