@@ -36,6 +36,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 FLAT_LEN = 1167
 EGO_LEN = 4
@@ -95,13 +96,40 @@ class Attention(nn.Module):
         qkv = self.qkv(x).reshape(b, s, 3, self.h, self.dh).permute(2, 0, 3, 1, 4)
         q, k, v = qkv[0], qkv[1], qkv[2]  # [B, h, S, dh]
         att = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(self.dh))
+        bias = self.score_bias(key_valid, key_bias)
+        if bias is not None:
+            att = att + bias
+        y = torch.matmul(torch.softmax(att, dim=-1), v)
+        return self.out(y.transpose(1, 2).reshape(b, s, self.h * self.dh))
+
+    @staticmethod
+    def score_bias(key_valid: torch.Tensor | None, key_bias: torch.Tensor | None) -> torch.Tensor | None:
+        """What every query adds to its score of each key [B, 1, 1, S]: -1e9 for an invalid key
+        (its weight is then exactly 0), plus the key bias. (Not F.scaled_dot_product_attention:
+        at these sizes its CPU kernel, backward included, was slower than the plain matmuls.)"""
+        bias = None
         if key_valid is not None:
-            att = att + (key_valid[:, None, None, :] - 1.0) * 1e9
+            bias = ((key_valid - 1.0) * 1e9)[:, None, None, :]
         if key_bias is not None:
-            att = att + key_bias[:, None, None, :]
-        att = torch.softmax(att, dim=-1)
-        y = torch.matmul(att, v).transpose(1, 2).reshape(b, s, self.h * self.dh)
-        return self.out(y)
+            bias = key_bias[:, None, None, :] if bias is None else bias + key_bias[:, None, None, :]
+        return bias
+
+    def first(self, x: torch.Tensor, key_valid: torch.Tensor | None = None,
+              key_bias: torch.Tensor | None = None) -> torch.Tensor:
+        """`forward(x, ...)[:, 0]` [B, d] with only the first query computed: a reader of one
+        token (the aggregator's null token) pays O(S) instead of O(S^2), and the query and
+        output projections of the other S - 1 tokens are never made."""
+        b, s = x.shape[0], x.shape[1]
+        d = self.h * self.dh
+        w, bias = self.qkv.weight, self.qkv.bias
+        q = F.linear(x[:, 0], w[:d], bias[:d]).reshape(b, self.h, 1, self.dh)
+        kv = F.linear(x, w[d:], bias[d:]).reshape(b, s, 2, self.h, self.dh).permute(2, 0, 3, 1, 4)
+        att = torch.matmul(q, kv[0].transpose(-1, -2)) * (1.0 / math.sqrt(self.dh))  # [B, h, 1, S]
+        bias = self.score_bias(key_valid, key_bias)
+        if bias is not None:
+            att = att + bias
+        y = torch.matmul(torch.softmax(att, dim=-1), kv[1])
+        return self.out(y.reshape(b, d))
 
 
 class Block(nn.Module):
@@ -116,6 +144,12 @@ class Block(nn.Module):
     def forward(self, x, key_valid=None, key_bias=None):
         x = x + self.attn(self.ln1(x), key_valid, key_bias)
         return x + self.mlp(self.ln2(x))
+
+    def first(self, x, key_valid=None, key_bias=None):
+        """`forward(x, ...)[:, 0]`: attention reads every token but the residual, the
+        layer norms and the MLP act per token, so only token 0's path is needed."""
+        x0 = x[:, 0] + self.attn.first(self.ln1(x), key_valid, key_bias)
+        return x0 + self.mlp(self.ln2(x0))
 
 
 def mlp(sizes, last_std=None):
@@ -211,27 +245,51 @@ class Net(nn.Module):
         e_obs, h_nbr = x[:, -1], x[:, :-1]
         enc = torch.cat([ego * self.ego_scale, e_obs, e_occ], dim=1)
         message = self.message(torch.cat([enc, ego_tok * self.obs_scale], dim=1))
-        link_in = torch.cat([h_nbr, e_occ.unsqueeze(1).expand(-1, h_nbr.shape[1], -1)], dim=2)
-        link_logits = self.link(link_in)
+        link_logits = self.link_logits(h_nbr, e_occ)
         return enc, message, link_logits, nbr, mask
 
+    def link_logits(self, h_nbr: torch.Tensor, e_occ: torch.Tensor) -> torch.Tensor:
+        """The link head on [h_nbr_k, e_occ] per slot [B, k, 2]. Its first layer is split by
+        input, so the e_occ half is computed once per row instead of once per slot (the
+        same function as `self.link` on the concatenation, without building it)."""
+        first, rest = self.link[0], self.link[1:]
+        d = h_nbr.shape[2]
+        w = first.weight
+        hidden = F.linear(h_nbr, w[:, :d]) + F.linear(e_occ, w[:, d:], first.bias).unsqueeze(1)
+        return rest(hidden)
+
     def aggregate(self, nbr: torch.Tensor, msgs: torch.Tensor, msg_mask: torch.Tensor,
-                  msg_bias: torch.Tensor | None = None) -> torch.Tensor:
+                  msg_bias: torch.Tensor | None = None, skip_silent: bool = False) -> torch.Tensor:
         """e_comm from [s_obs_j, m_j] of the neighbours with msg_mask 1 (nbr raw [B,K,7],
         msgs [B,K,32], msg_mask [B,K]); `msg_bias` [B,K] is an optional additive attention
-        bias per message (the relaxed link gate of imitate.py)."""
+        bias per message (the relaxed link gate of imitate.py). e_comm is the null token's
+        output, so only its query is computed (`Block.first`). With `skip_silent`, rows that
+        hear nobody share one evaluation of the null token alone (exact: masked keys weigh
+        exactly 0), which is most rows of a policy that seldom asks; training only, since
+        the data-dependent row split does not belong in the exported graph."""
+        if skip_silent:
+            heard = msg_mask.sum(dim=1) > 0
+            silent = self.agg_ln(self.agg_block.first(self.agg_null, torch.ones(1, 1, dtype=msg_mask.dtype,
+                                                                                 device=msg_mask.device)))
+            out = silent.expand(nbr.shape[0], -1)
+            if bool(heard.any()):
+                idx = heard.nonzero(as_tuple=True)[0]
+                b = None if msg_bias is None else msg_bias[idx]
+                out = out.index_put((idx,), self.aggregate(nbr[idx], msgs[idx], msg_mask[idx], b))
+            return out
         x = self.agg_in(torch.cat([nbr * self.obs_scale, msgs], dim=2))
         null = self.agg_null.expand(x.shape[0], -1, -1)
         x = torch.cat([null, x], dim=1)
         valid = torch.cat([torch.ones_like(msg_mask[:, :1]), msg_mask], dim=1)
         bias = None if msg_bias is None else torch.cat([torch.zeros_like(msg_bias[:, :1]), msg_bias], dim=1)
-        return self.agg_ln(self.agg_block(x, valid, bias))[:, 0]
+        return self.agg_ln(self.agg_block.first(x, valid, bias))
 
-    def actor_logits(self, enc, nbr, msgs, msg_mask, msg_bias=None):
-        return self.actor(torch.cat([enc, self.aggregate(nbr, msgs, msg_mask, msg_bias)], dim=1))
+    def actor_logits(self, enc, nbr, msgs, msg_mask, msg_bias=None, skip_silent: bool = False):
+        return self.actor(torch.cat([enc, self.aggregate(nbr, msgs, msg_mask, msg_bias, skip_silent)], dim=1))
 
-    def value(self, enc, nbr, msgs, all_mask):
-        return self.critic(torch.cat([enc, self.aggregate(nbr, msgs, all_mask)], dim=1)).squeeze(1)
+    def value(self, enc, nbr, msgs, all_mask, skip_silent: bool = False):
+        return self.critic(torch.cat([enc, self.aggregate(nbr, msgs, all_mask, skip_silent=skip_silent)],
+                                     dim=1)).squeeze(1)
 
 
 # ---- ONNX wrappers (the deployed contract, see export.py / MODEL.md) --------------------------

@@ -57,12 +57,12 @@ def main(argv=None) -> None:
     for it in range(iterations):
         prof: dict[str, float] = {}
         t0 = time.perf_counter()
-        rolls = [train.rollout(net, g, args.rollout, prof) for g in groups]
+        rolls = [train.rollout(net, g, args.rollout, prof, ref_net) for g in groups]
         t1 = time.perf_counter()
         for r in rolls:
             r["adv"], r["ret"] = train.gae(r, args.gamma, args.gae_lambda)
         t2 = time.perf_counter()
-        train.ppo_update(net, opt, critic_opt, rolls, args, ref_net, args.kl_coef, warmup=False, prof=prof)
+        train.ppo_update(net, opt, critic_opt, rolls, args, args.kl_coef, warmup=False, prof=prof)
         t3 = time.perf_counter()
         steps = int(sum(r["ACTIVE"].sum() for r in rolls))
         rows.append(dict(steps=steps, sim=prof["sim"], policy=(t1 - t0) - prof["sim"], gae=t2 - t1,

@@ -59,7 +59,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import murmur_sim  # noqa: E402
-from network import FLAT_LEN, MAX_NEIGHBORS, MSG_DIM, OBS_LEN, SIZES, Net, param_count  # noqa: E402
+from network import FLAT_LEN, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS, OBS_LEN, SIZES, Net, param_count  # noqa: E402
 import runs  # noqa: E402
 from plot import write_curves  # noqa: E402
 from runs import flag  # noqa: E402
@@ -415,15 +415,20 @@ def encode_window(net: Net, X: torch.Tensor, k: int):
             nbr.reshape(T + 1, n, k, OBS_LEN)[1:].reshape(T * n, k, OBS_LEN), mask.reshape(T + 1, n, k)[1:].reshape(T * n, k))
 
 
-def rollout(net: Net, g: dict, T: int, prof: dict | None = None) -> dict:
-    """T ticks of group g with the stochastic policy (moves and links sampled). With `prof`,
-    adds the seconds spent in the simulator (`env.step`: physics, sensing, features, reward,
-    all in Rust) to prof["sim"]."""
+def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | None = None) -> dict:
+    """T ticks of group g with the stochastic policy (moves and links sampled). Keeps what the
+    update needs besides the observations: every row's message of the tick before (PMSG, what
+    the critic hears) and, with `ref_net`, the warm start's move log-probabilities on the active
+    rows (REF_LP, computed once here rather than in every epoch). With `prof`, adds the seconds
+    spent in the simulator (`env.step`: physics, sensing, features, reward, all in Rust) to
+    prof["sim"]."""
     env, obs, N = g["env"], g["obs"], g["env"].n_rows
     R = dict(tick_buffers(g, T), ACT=torch.zeros(T, N, dtype=torch.long),
              LINKS=torch.zeros(T, N, MAX_NEIGHBORS, dtype=torch.bool), LOGP=torch.zeros(T, N), VAL=torch.zeros(T, N),
              REW=torch.zeros(T, N), DONE=torch.zeros(T, N, dtype=torch.bool), TRUNC=torch.zeros(T, N, dtype=torch.bool),
-             KMAX=torch.zeros(T, dtype=torch.long))
+             KMAX=torch.zeros(T, dtype=torch.long), PMSG=torch.zeros(T, N, MSG_DIM))
+    if ref_net is not None:
+        R["REF_LP"] = torch.zeros(T, N, NUM_ACTIONS)
     finished, links_sent, links_possible = [], 0, 0
     prev_msg = g["prev_msg"]
     for t in range(T):
@@ -435,12 +440,23 @@ def rollout(net: Net, g: dict, T: int, prof: dict | None = None) -> dict:
             valid = (mask > 0) & active[:, None]
             links = (torch.rand(N, k) < lp[..., 1].exp()) & valid
             m_nb, heard = neighbour_messages(prev_msg, nb, prev_ok, k, R["DELIV"][t])
-            logits = net.actor_logits(enc, nbr, m_nb, (within_budget(links, R["BUDGET"][t]) & heard).float())
-            dist = torch.distributions.Categorical(logits=logits)
-            a = dist.sample()
-            link_lp = torch.where(links, lp[..., 1], lp[..., 0]) * valid
-            R["LOGP"][t] = dist.log_prob(a) + link_lp.sum(1)
-            R["VAL"][t] = net.value(enc, nbr, m_nb, heard.float())
+            sent = (within_budget(links, R["BUDGET"][t]) & heard).float()
+            # Every row is encoded (finished agents keep serving their message), but only the
+            # active ones act: the moves, values and reference of the others are never read.
+            a = torch.zeros(N, dtype=torch.long)
+            idx = active.nonzero(as_tuple=True)[0]
+            if idx.numel():
+                e_i, nbr_i, m_i, s_i = enc[idx], nbr[idx], m_nb[idx], sent[idx]
+                dist = torch.distributions.Categorical(logits=net.actor_logits(e_i, nbr_i, m_i, s_i, skip_silent=True))
+                a[idx] = dist.sample()
+                link_lp = (torch.where(links, lp[..., 1], lp[..., 0]) * valid).sum(1)
+                R["LOGP"][t, idx] = dist.log_prob(a[idx]) + link_lp[idx]
+                R["VAL"][t, idx] = net.value(e_i, nbr_i, m_i, heard[idx].float(), skip_silent=True)
+                if ref_net is not None:
+                    r_enc, _, _, r_nbr, _ = ref_net.encode(flat[idx], k, skip_empty=True)
+                    R["REF_LP"][t, idx] = F.log_softmax(
+                        ref_net.actor_logits(r_enc, r_nbr, m_i, s_i, skip_silent=True), dim=-1)
+        R["PMSG"][t] = prev_msg
         prev_msg = msg
         R["ACT"][t] = a
         R["LINKS"][t, :, :k] = links
@@ -462,7 +478,7 @@ def rollout(net: Net, g: dict, T: int, prof: dict | None = None) -> dict:
         enc, _, _, nbr, _ = net.encode(torch.from_numpy(obs["features"]), k, skip_empty=True)
         m_nb, heard = neighbour_messages(prev_msg, nb, torch.from_numpy(obs["tick"] > 0), k,
                                          torch.from_numpy(obs["nbr_delivered"]))
-        R["next_value"] = net.value(enc, nbr, m_nb, heard.float())
+        R["next_value"] = net.value(enc, nbr, m_nb, heard.float(), skip_silent=True)
     # the last tick's features are the "tick before" of the next rollout
     g["obs"], g["prev_msg"], g["last_x"] = obs, prev_msg, R["X"][T].clone()
     R.update(n_envs=env.n_envs, agents=env.agents, finished=finished, links_sent=links_sent,
@@ -488,67 +504,71 @@ def gae(R: dict, gamma: float, lam: float):
     return adv, adv + R["VAL"]
 
 
-def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, ref_net, kl_coef: float, warmup: bool) -> dict:
-    """The PPO loss on the rows of environments `envs` of one group over the whole rollout
-    (messages of tick t-1 recomputed inside, so gradients reach the senders' message head),
-    plus `kl_coef` * KL(warm start || policy) on the move; with `warmup` only the critic learns."""
-    X, T = R["X"], R["REW"].shape[0]
-    N, A = R["REW"].shape[1], R["agents"]
+def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, kl_coef: float, warmup: bool) -> dict:
+    """The PPO loss on the active rows of environments `envs` of one group over the whole
+    rollout, plus `kl_coef` * KL(warm start || policy) on the move (from the rollout's REF_LP);
+    with `warmup` only the critic learns.
+
+    Only what the loss reads is encoded: each active row at its tick, and each sender an active
+    row heard over a link it chose, at the tick before (its message, recomputed here so that
+    the policy gradient reaches the sender's message head). Finished rows and unheard senders
+    cost nothing. The critic hears every neighbour, but with the messages the rollout recorded
+    (PMSG, no gradient): what a message says is trained by the receivers' policy, not by the
+    value fit. tests/test_train_loss.py checks this against the whole-window computation."""
+    T, N, A = R["REW"].shape[0], R["REW"].shape[1], R["agents"]
     rows = torch.arange(N).reshape(R["n_envs"], A)[envs].reshape(-1)
-    n = rows.numel()
-    lut = torch.full((N,), -1, dtype=torch.long)
-    lut[rows] = torch.arange(n)
+    ti, ri = R["ACTIVE"][:, rows].nonzero(as_tuple=True)  # the active (tick, row) pairs
+    ri = rows[ri]
     k = int(R["KMAX"].max())
-    enc, prev, link_logits, nbr, mask = encode_window(net, X[:, rows], k)
-    nbk = R["NB"][:, rows, :k]  # [T, n, k] rows of the group
-    local = torch.where(nbk >= 0, lut[nbk.clamp(min=0)], torch.zeros_like(nbk))
-    tix = torch.arange(T)[:, None, None].expand_as(local)
-    m_nb = prev[tix, local].reshape(T * n, k, MSG_DIM)
-    base = ((nbk >= 0) & R["PREV_OK"][:, rows, None] & R["DELIV"][:, rows, :k]).reshape(T * n, k)
-    links = R["LINKS"][:, rows, :k].reshape(T * n, k)
-    act = R["ACTIVE"][:, rows].reshape(-1)
-    sent = within_budget(links, R["BUDGET"][:, rows].reshape(-1))
-    logits = net.actor_logits(enc, nbr, m_nb, (sent & base).float())
+    nbk = R["NB"][ti, ri, :k]  # [m, k] the BatchEnv row in each neighbour slot, -1 = none
+    base = (nbk >= 0) & R["PREV_OK"][ti, ri, None] & R["DELIV"][ti, ri, :k]
+    links = R["LINKS"][ti, ri, :k]
+    sent = within_budget(links, R["BUDGET"][ti, ri]) & base
+    sm, sk = sent.nonzero(as_tuple=True)
+    # X[t + 1] holds tick t's observation, X[t] the tick before (whose messages tick t hears)
+    keys = torch.cat([(ti + 1) * N + ri, ti[sm] * N + nbk[sm, sk]])
+    uniq, inv = torch.unique(keys, return_inverse=True)
+    enc_u, msg_u, ll_u, nbr_u, mask_u = net.encode(R["X"].reshape(-1, FLAT_LEN)[uniq], k, skip_empty=True)
+    m = ti.numel()
+    own = inv[:m]
+    enc, link_logits, nbr, mask = enc_u[own], ll_u[own], nbr_u[own], mask_u[own]
+    m_nb = torch.zeros(m, k, MSG_DIM).index_put((sm, sk), msg_u[inv[m:]])
+    logits = net.actor_logits(enc, nbr, m_nb, sent.float(), skip_silent=True)
+    heard = R["PMSG"][ti[:, None], nbk.clamp(min=0)]  # [m, k, MSG_DIM] as recorded
     if warmup:
         # Only the critic's own layers learn: the encoder and the aggregator are the policy's too.
-        e_comm = net.aggregate(nbr, m_nb, base.float()).detach()
+        e_comm = net.aggregate(nbr, heard, base.float(), skip_silent=True).detach()
         values = net.critic(torch.cat([enc.detach(), e_comm], dim=1)).squeeze(1)
     else:
-        values = net.value(enc, nbr, m_nb, base.float())
-    dist = torch.distributions.Categorical(logits=logits)
+        values = net.value(enc, nbr, heard, base.float(), skip_silent=True)
+    move_lp = F.log_softmax(logits, dim=-1)  # no Categorical: it refuses a minibatch of 0 rows
     lp = F.log_softmax(link_logits, dim=-1)
-    valid = (mask > 0) & act[:, None]
+    valid = mask > 0
     link_lp = (torch.where(links, lp[..., 1], lp[..., 0]) * valid).sum(1)
-    newlogp = dist.log_prob(R["ACT"][:, rows].reshape(-1)) + link_lp
+    newlogp = move_lp.gather(1, R["ACT"][ti, ri][:, None]).squeeze(1) + link_lp
     link_ent = (-(lp.exp() * lp).sum(-1) * valid).sum(1)
-    oldlogp = R["LOGP"][:, rows].reshape(-1)
-    b_adv = R["adv"][:, rows].reshape(-1)
-    b_ret = R["ret"][:, rows].reshape(-1)
-    n_act = act.sum().clamp(min=1)
-    am = act.float()
-    mean = (b_adv * am).sum() / n_act
-    std = (((b_adv - mean) ** 2 * am).sum() / n_act).sqrt()
+    b_adv, b_ret = R["adv"][ti, ri], R["ret"][ti, ri]
+    n_act = max(1, m)
+    mean = b_adv.sum() / n_act
+    std = (((b_adv - mean) ** 2).sum() / n_act).sqrt()
     nadv = (b_adv - mean) / (std + 1e-8)
-    logratio = newlogp - oldlogp
+    logratio = newlogp - R["LOGP"][ti, ri]
     ratio = logratio.exp()
     pg = torch.max(-nadv * ratio, -nadv * ratio.clamp(1 - args.clip, 1 + args.clip))
-    pg_loss = (pg * am).sum() / n_act
-    v_loss = 0.5 * (((values - b_ret) ** 2) * am).sum() / n_act
-    ent = (dist.entropy() * am).sum() / n_act
-    lent = (link_ent * am).sum() / n_act
+    pg_loss = pg.sum() / n_act
+    v_loss = 0.5 * ((values - b_ret) ** 2).sum() / n_act
+    ent = -(move_lp.exp() * move_lp).sum() / n_act
+    lent = link_ent.sum() / n_act
     ref_kl = torch.zeros(())
-    if ref_net is not None and kl_coef > 0:
-        with torch.no_grad():
-            r_enc, _, _, r_nbr, _ = ref_net.encode(X[1:, rows].reshape(-1, FLAT_LEN), k, skip_empty=True)
-            r_logits = ref_net.actor_logits(r_enc, r_nbr, m_nb.detach(), (links & base).float())
-        ref_lp = F.log_softmax(r_logits, dim=-1)
-        ref_kl = (((ref_lp.exp() * (ref_lp - F.log_softmax(logits, dim=-1))).sum(-1)) * am).sum() / n_act
+    if "REF_LP" in R and kl_coef > 0:
+        ref_lp = R["REF_LP"][ti, ri]
+        ref_kl = (ref_lp.exp() * (ref_lp - move_lp)).sum() / n_act
     policy = 0.0 if warmup else 1.0
     loss = (policy * (pg_loss - args.ent_coef * ent - args.link_ent_coef * lent + kl_coef * ref_kl)
             + args.vf_coef * v_loss)
     with torch.no_grad():
-        kl = ((((ratio - 1) - logratio) * am).sum() / n_act).item()
-        cf = ((((ratio - 1).abs() > args.clip).float() * am).sum() / n_act).item()
+        kl = (((ratio - 1) - logratio).sum() / n_act).item()
+        cf = (((ratio - 1).abs() > args.clip).float().sum() / n_act).item()
     return dict(loss=loss, pg=pg_loss.item(), v=v_loss.item(), ent=ent.item(), lent=lent.item(), kl=kl, cf=cf,
                 ref_kl=ref_kl.item())
 
@@ -576,11 +596,11 @@ def schedule(args: Args, st: dict, opt) -> tuple[float, bool]:
     return kl_coef, warmup
 
 
-def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, ref_net, kl_coef: float,
+def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, kl_coef: float,
                warmup: bool, prof: dict | None = None) -> dict:
     """`epochs` passes over minibatches of whole environments of one group over the whole
-    rollout (the messages of t-1 are recomputed inside the minibatch), in random order across
-    groups; stops early past --target-kl. Returns each loss term of every minibatch. With
+    rollout (the heard messages of t-1 are recomputed inside the minibatch; the KL term reads
+    the rollout's REF_LP), in random order across groups; stops early past --target-kl. Returns each loss term of every minibatch. With
     `prof`, adds the seconds of the loss's forward pass, the backward pass and the optimiser
     step to prof["forward"], prof["backward"], prof["step"]."""
     clock = time.perf_counter
@@ -599,7 +619,7 @@ def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, ref_net
         random.shuffle(batches)
         for gi, envs in batches:
             t0 = clock()
-            out = ppo_loss(net, rolls[gi], envs, args, ref_net, kl_coef, warmup)
+            out = ppo_loss(net, rolls[gi], envs, args, kl_coef, warmup)
             t1 = clock()
             step_opt.zero_grad()
             out["loss"].backward()
@@ -693,12 +713,12 @@ def main(argv=None):
         groups = env_groups(args, cur, st, groups)
         kl_coef, warmup = schedule(args, st, opt)
         t_roll = time.time()
-        rolls = [rollout(net, g, args.rollout) for g in groups]
+        rolls = [rollout(net, g, args.rollout, ref_net=ref_net if kl_coef > 0 else None) for g in groups]
         for r in rolls:
             r["adv"], r["ret"] = gae(r, args.gamma, args.gae_lambda)
         t_roll = time.time() - t_roll
         t_upd = time.time()
-        stats = ppo_update(net, opt, critic_opt, rolls, args, ref_net, kl_coef, warmup)
+        stats = ppo_update(net, opt, critic_opt, rolls, args, kl_coef, warmup)
         t_upd = time.time() - t_upd
         wm = log_update(log, st, window, rolls, stats, t_roll, t_upd, t_start, opt.param_groups[0]["lr"], kl_coef)
         updates_this_run += 1

@@ -69,6 +69,44 @@ def test_aggregator_ignores_masked_rows_and_order():
     torch.testing.assert_close(none1, none5, atol=0, rtol=0)
 
 
+def test_block_first_is_the_first_token_of_the_full_block():
+    torch.manual_seed(3)
+    net = Net(SIZES["small"]).eval()
+    x = torch.randn(6, 9, net.size.d)
+    valid = (torch.rand(6, 9) > 0.4).float()
+    valid[:, 0] = 1.0
+    bias = torch.randn(6, 9)
+    with torch.no_grad():
+        for v, b in ((None, None), (valid, None), (valid, bias)):
+            torch.testing.assert_close(net.agg_block.first(x, v, b), net.agg_block(x, v, b)[:, 0],
+                                       atol=1e-5, rtol=1e-5)
+
+
+def test_split_link_head_is_the_link_mlp_on_the_concatenation():
+    torch.manual_seed(5)
+    net = Net(SIZES["small"]).eval()
+    h_nbr, e_occ = torch.randn(4, 6, net.size.d), torch.randn(4, net.size.d)
+    with torch.no_grad():
+        whole = net.link(torch.cat([h_nbr, e_occ.unsqueeze(1).expand(-1, 6, -1)], dim=2))
+        torch.testing.assert_close(net.link_logits(h_nbr, e_occ), whole, atol=1e-6, rtol=1e-5)
+
+
+def test_skip_silent_rows_changes_nothing():
+    torch.manual_seed(4)
+    net = Net(SIZES["small"]).eval()
+    flat, _ = features()
+    b = flat.shape[0]
+    with torch.no_grad():
+        enc, _, _, nbr, _ = net.encode(flat)
+        nb, m = nbr[:, :5], torch.randn(b, 5, 32)
+        mm = (torch.rand(b, 5) > 0.5).float()
+        mm[: b // 2] = 0.0  # half the rows hear nobody
+        bias = torch.randn(b, 5)
+        for args in ((nb, m, mm), (nb, m, mm, bias), (nb, m, torch.zeros(b, 5))):
+            torch.testing.assert_close(net.aggregate(*args, skip_silent=True), net.aggregate(*args),
+                                       atol=1e-6, rtol=1e-5)
+
+
 def test_policy_gradient_reaches_the_senders_message_head():
     torch.manual_seed(2)
     net = Net(SIZES["small"])
