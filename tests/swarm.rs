@@ -237,6 +237,7 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "wall_s",
     "startup_s",
     "ticking_s",
+    "deadline_misses_by_tick",
     "refused",
     "sched",
     "phases_us",

@@ -515,7 +515,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
             let timeout = match self.cfg.mode {
                 TickMode::Realtime => {
                     if now >= cycle_end {
-                        self.stats.deadline_misses += waiting.len() as u64;
+                        self.stats.add_misses(t, waiting.len() as u64);
                         return Ok(());
                     }
                     cycle_end - now

@@ -47,6 +47,8 @@ pub struct Stats {
     pub neighbors_observed: u64,
     pub observations_published: u64,
     pub deadline_misses: u64,
+    /// The ticks that missed their deadline and how many actions each lacked, in tick order.
+    pub miss_ticks: Vec<TickMisses>,
     pub late_actions: u64,
     pub agents_killed: u64,
     /// Where the wall time went: spawning the agents until every one is READY, and the ticks
@@ -80,6 +82,7 @@ impl Default for Stats {
             neighbors_observed: 0,
             observations_published: 0,
             deadline_misses: 0,
+            miss_ticks: Vec::new(),
             late_actions: 0,
             agents_killed: 0,
             startup_s: 0.0,
@@ -91,6 +94,18 @@ impl Default for Stats {
 }
 
 impl Stats {
+    /// Counts the `agents` whose action for tick `tick` missed the cycle's deadline.
+    pub fn add_misses(&mut self, tick: u32, agents: u64) {
+        if agents == 0 {
+            return;
+        }
+        self.deadline_misses += agents;
+        match self.miss_ticks.last_mut() {
+            Some(last) if last.tick == tick => last.agents += agents,
+            _ => self.miss_ticks.push(TickMisses { tick, agents }),
+        }
+    }
+
     /// Counts the scheduling classes an agent reports in its ready sample.
     pub fn add_ready(&mut self, a: &Action) {
         let name = |c| SchedClass::from_code(c).map_or("unknown", SchedClass::name);
@@ -212,6 +227,13 @@ pub struct Refused {
 /// choice), its request fan-out and wait (= `comm_wait_us`) and its acting; per tick, the
 /// world publishing every observation and collecting the actions (in realtime the collecting
 /// lasts until the last action or the cycle's deadline).
+/// The actions one tick lacked at its deadline (realtime).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct TickMisses {
+    pub tick: u32,
+    pub agents: u64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Phases {
     pub agent_plan: Spread,
@@ -314,6 +336,9 @@ pub struct Summary {
     /// p99 of decision + comm time per action over the cycle time.
     pub cycle_share_p99: Option<f64>,
     pub deadline_misses: u64,
+    /// Where in the episode the misses fell: one entry per tick that had any (a start-up
+    /// burst, a crowded middle and a steady trickle look different here, alike in the total).
+    pub deadline_misses_by_tick: Vec<TickMisses>,
     pub bytes_per_tick: BytesPerTick,
     /// `null` with `--no-spawn` (the agents are not our children).
     pub cpu: Option<AgentCpu>,
@@ -395,6 +420,7 @@ pub fn summary(
         cycle_ms: cfg.dt.as_secs_f64() * 1e3,
         cycle_share_p99: pct(&stats.busy_us, 0.99).map(|us| us as f64 / cycle_us),
         deadline_misses: stats.deadline_misses,
+        deadline_misses_by_tick: stats.miss_ticks.clone(),
         bytes_per_tick: BytesPerTick {
             observations: obs,
             requests: req,
@@ -496,6 +522,23 @@ mod histogram_tests {
 mod summary_tests {
     use super::*;
 
+    #[test]
+    fn misses_are_counted_per_tick_in_order() {
+        let mut s = Stats::default();
+        s.add_misses(3, 2);
+        s.add_misses(3, 1);
+        s.add_misses(4, 0);
+        s.add_misses(9, 5);
+        assert_eq!(s.deadline_misses, 8);
+        assert_eq!(
+            s.miss_ticks,
+            vec![
+                TickMisses { tick: 3, agents: 3 },
+                TickMisses { tick: 9, agents: 5 }
+            ]
+        );
+    }
+
     /// The keys of architecture §6 and the swarm's own, at the top level of `summary.json`.
     const KEYS: &[&str] = &[
         "agents",
@@ -509,6 +552,7 @@ mod summary_tests {
         "cycle_ms",
         "cycle_share_p99",
         "deadline_misses",
+        "deadline_misses_by_tick",
         "decision_us",
         "faults",
         "latency_us",
