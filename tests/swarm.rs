@@ -279,21 +279,11 @@ fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
         .collect();
     want.sort();
     assert_eq!(keys, want, "summary.json keys");
-    // Every agent said in its ready sample what its threads got (the default --sched realtime:
-    // SCHED_FIFO where allowed, else a fallback, but always a known class).
-    assert_eq!(s["sched"]["requested"], "realtime");
+    // Every agent said in its ready sample what its threads got: lockstep's default --sched
+    // is the default class, so every thread stayed in it.
+    assert_eq!(s["sched"]["requested"], "default");
     for side in ["server", "requester"] {
-        let counts = s["sched"][side].as_object().unwrap();
-        assert!(
-            counts
-                .keys()
-                .all(|k| ["fifo", "nice", "normal"].contains(&k.as_str()))
-        );
-        assert_eq!(
-            counts.values().map(|v| v.as_u64().unwrap()).sum::<u64>(),
-            8,
-            "{side}"
-        );
+        assert_eq!(s["sched"][side], serde_json::json!({"normal": 8}), "{side}");
     }
     for k in ["sent", "answered", "dropped", "timed_out", "gone"] {
         assert!(s["requests"][k].is_u64(), "requests.{k}");

@@ -39,9 +39,11 @@ pub struct RunArgs {
     pub mode: TickMode,
     /// Agents' thread scheduling: realtime (message servers, and each agent's wait for
     /// replies, in SCHED_FIFO where allowed, else the servers at nice -10; summary.json says
-    /// what they got) or default (no change, the baseline).
-    #[arg(long, default_value_t)]
-    pub sched: SchedPolicy,
+    /// what they got) or default (no change, the baseline). Unset: realtime with --mode
+    /// realtime, default with --mode lockstep (no deadline to meet there, and the class
+    /// changes cost a lockstep run about 15 % of its ticking time).
+    #[arg(long)]
+    pub sched: Option<SchedPolicy>,
     /// Agents poll for replies this many microseconds before blocking (0 = never; only for
     /// machines with a core per process).
     #[arg(long, default_value_t = 0)]
@@ -242,7 +244,10 @@ impl RunConfig {
             model,
             comm: a.comm,
             mode: a.mode,
-            sched: a.sched,
+            sched: a.sched.unwrap_or(match a.mode {
+                TickMode::Realtime => SchedPolicy::Realtime,
+                TickMode::Lockstep => SchedPolicy::Default,
+            }),
             spin_us: a.spin_us,
             seed: a.seed,
             out,
@@ -551,6 +556,7 @@ mod tests {
         let c = check(&[]).unwrap();
         assert_eq!(c.agents, 4);
         assert_eq!(c.mode, TickMode::Lockstep);
+        assert_eq!(c.sched, SchedPolicy::Default);
         assert!(c.run_id.as_str().starts_with("murmur-"));
         assert!(c.agent_bin.is_none());
     }
@@ -586,7 +592,10 @@ mod tests {
         let a = c.agent_args(2);
         assert_eq!((a.id, a.agents, a.policy), (2, 4, PolicyKind::Learned));
         assert_eq!(a.mode, TickMode::Realtime);
+        assert_eq!(a.sched, SchedPolicy::Realtime);
         assert_eq!(a.run_id, c.run_id.as_str());
+        let explicit = check(&["--sched", "realtime"]).unwrap();
+        assert_eq!(explicit.agent_args(0).sched, SchedPolicy::Realtime);
     }
 
     #[test]
