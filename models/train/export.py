@@ -48,6 +48,36 @@ def load_checkpoint(path: Path):
     return net, ck
 
 
+def is_dagger(args: dict) -> bool:
+    """Whether a checkpoint's arguments are imitate.py's (train.py has --groups too)."""
+    return "buffer_iters" in args
+
+
+def lineage(ck_path: Path, ck: dict, limit: int = 20) -> list[dict]:
+    """The training phases behind a checkpoint, oldest first: the run itself and every run it
+    was forked from (a fork keeps its parent's checkpoint as `state["parent"]`), each with its
+    method and the agent-steps and hours it added (the counters continue across a fork, so a
+    phase adds the difference to its parent's). It stops where a parent file is gone (another
+    machine's cache), so the card then lists fewer phases."""
+    chain, c, seen = [], ck, set()
+    while c is not None and len(chain) < limit:
+        st, args = c["state"], c.get("args", {})
+        chain.append(dict(method="DAgger (imitate.py)" if is_dagger(args) else "PPO (train.py)",
+                          run=args.get("run_name", ""), update=st["update"], agent_steps=st["global_step"],
+                          wall_h=st["wall"] / 3600, args=args))
+        parent = st.get("parent", "")
+        if not parent or parent in seen or not Path(parent).is_file():
+            break
+        seen.add(parent)
+        c = torch.load(parent, map_location="cpu", weights_only=False)
+    chain.reverse()
+    steps = hours = 0.0
+    for ph in chain:
+        ph["steps_added"], ph["hours_added"] = ph["agent_steps"] - steps, ph["wall_h"] - hours
+        steps, hours = ph["agent_steps"], ph["wall_h"]
+    return chain
+
+
 def _export(module, inputs, path, in_names, out_names, dynamic):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the legacy exporter's DeprecationWarning
@@ -217,14 +247,24 @@ def rewrite_card(out: Path, evaluation: str) -> dict:
     return info
 
 
-def training_section(tr: dict) -> str:
-    """The card's account of how the weights were trained: DAgger (imitate.py) or PPO (train.py),
-    read from the checkpoint's own arguments."""
-    args = tr.get("args", {})
-    if "groups" in args:
-        groups = "; ".join(f"{g.split(':')[0]} agents on {' / '.join(g.split(':')[1].split('+'))}"
-                           for g in args["groups"].split(";") if ":" in g)
-        return f"""## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C
+def group_list(spec: str) -> str:
+    """--groups as prose: "4 agents on free / sparse; 8 agents on crossing"."""
+    return "; ".join(f"{g.split(':')[0]} agents on {' / '.join(g.split(':')[1].split('+'))}"
+                     for g in spec.split(";") if ":" in g)
+
+
+def phases_table(phases: list[dict]) -> str:
+    """Agent-steps and hours per training phase, as a Markdown table."""
+    rows = "\n".join(f"| {i + 1} | {ph['method']} | `{ph['run']}` | {ph['update']} | {ph['steps_added']:,.0f} | "
+                     f"{ph['hours_added']:.1f} |" for i, ph in enumerate(phases))
+    return ("| phase | method | run | last update | agent-steps added | hours added |\n"
+            "|---:|---|---|---:|---:|---:|\n" + rows)
+
+
+def dagger_section(args: dict) -> str:
+    """The DAgger warm start's paragraph, from imitate.py's arguments."""
+    groups = group_list(args.get("groups", ""))
+    return f"""## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C
 A deviation from the paper, which trained GA3C from scratch on a GPU: PPO from scratch on this
 2-core machine reached circles of 16 agents at most (the previous model), so this one imitates a
 teacher run in murmur's own world (`murmur_agent::teacher`: the published GA3C-CADRL checkpoint in
@@ -240,6 +280,36 @@ relaxed gate (log p_link added to the aggregator's attention score) with a cost 
 the links closed (NCR 0): communication is not learned yet. Environments of several agent counts
 in every iteration: {groups}; circles only at counts the evaluation never uses, all at seeds far
 from 0..9 and 100..104. Hyper-parameters: `args` in `checkpoint.pt`."""
+
+
+def training_section(tr: dict) -> str:
+    """The card's account of how the weights were trained: DAgger (imitate.py), PPO (train.py),
+    or PPO fine-tuning a DAgger warm start, read from the checkpoint's own arguments and those
+    of the runs it was forked from (`lineage`)."""
+    args = tr.get("args", {})
+    phases = tr.get("lineage", [])
+    warm = next((ph for ph in phases if ph["method"].startswith("DAgger")), None)
+    if is_dagger(args):
+        return dagger_section(args)
+    if warm is not None:
+        channels = args.get("channels") or "ideal"
+        head = dagger_section(warm["args"]).replace(
+            "## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C",
+            "## Training: DAgger warm start (models/train/imitate.py), then PPO (models/train/train.py)", 1)
+        return head + f"""
+
+Then PPO on eq. (6) (`murmur_world::reward`, n_c = links requested) from that warm start:
+parameter sharing over all agents, factored action (27-way move + one Bernoulli link per valid
+neighbour), a critic warm-up of {args.get('critic_warmup')} updates that trains only the critic, and a
+KL(warm start || policy) term on the move of weight {args.get('kl_coef')}, decaying linearly to 0 over
+{args.get('kl_steps', 0):,.0f} agent-steps; lr {args.get('lr')}, entropy weight {args.get('ent_coef')}, {args.get('rollout')} ticks
+per rollout, {args.get('epochs')} epochs. Environments, all in every update: {group_list(args.get('groups', ''))};
+channels: {channels}. The policy gradient trains what to say through the receivers' moves; the
+critic hears every neighbour's recorded message.
+
+Phases (`lineage` in model.json):
+
+{phases_table(phases)}"""
     curriculum = " → ".join(args.get("stage_agents", "2,4,8").split(","))
     maps = " / ".join(args.get("scenarios", "free,intersection,narrow,sparse").split(","))
     return f"""## Training (models/train/train.py)
@@ -428,7 +498,7 @@ def main(argv=None):
             sr=sum(e["arrived"] for e in stw) / agents_n, cr=sum(e["collided"] for e in stw) / agents_n,
             tr=sum(e["timed_out"] for e in stw) / agents_n,
             ncr=sum(e["requests"] for e in stw) / bc if bc else float("nan"),
-            args=ck["args"]))
+            args=ck["args"], lineage=lineage(ck_path, ck)))
         info = export(net, out, name, prov, evaluation, link_threshold=a.link_threshold)
     print(f"exported {name} to {out}: encoding_dim {info['encoding_dim']}, check {info['check_max_abs_diff']}")
 

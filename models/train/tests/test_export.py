@@ -91,3 +91,27 @@ def test_card_only_rewrites_the_card_of_the_exported_graphs_and_refuses_others(t
         export.main(["--out", str(out), "--card-only"])
     with pytest.raises(SystemExit, match="--card-only: --link-threshold"):
         export.main(["--out", str(out), "--card-only", "--link-threshold", "0.5"])
+
+
+def test_the_card_of_a_ppo_fine_tune_names_both_phases(tmp_path):
+    """A PPO fork of a DAgger checkpoint is described as DAgger then PPO, with the agent-steps
+    and hours each phase added (the counters continue across the fork)."""
+    dagger = dict(state=dict(update=350, global_step=2_000_000, wall=0.9 * 3600),
+                  args=dict(run_name="dagger", buffer_iters=40, beta0=1.0, beta_decay=0.98, link_cost=0.02,
+                            groups="4:free+sparse;50:crossing"))
+    torch.save(dagger, tmp_path / "parent.pt")
+    ppo = dict(state=dict(update=500, global_step=3_500_000, wall=4.4 * 3600, parent=str(tmp_path / "parent.pt")),
+               args=dict(run_name="rl3", groups="8:free+crossing;50:crossing", kl_coef=1.0, kl_steps=1.5e6,
+                         critic_warmup=10, lr=1e-4, ent_coef=0.001, rollout=64, epochs=4, channels=""))
+    phases = export.lineage(tmp_path / "latest.pt", ppo)
+    assert [(p["method"], p["run"], p["steps_added"]) for p in phases] == [
+        ("DAgger (imitate.py)", "dagger", 2_000_000), ("PPO (train.py)", "rl3", 1_500_000)]
+    assert abs(phases[1]["hours_added"] - 3.5) < 1e-9
+    text = export.training_section(dict(args=ppo["args"], lineage=phases))
+    assert text.startswith("## Training: DAgger warm start")
+    assert "| 2 | PPO (train.py) | `rl3` | 500 | 1,500,000 | 3.5 |" in text
+    assert "8 agents on free / crossing; 50 agents on crossing" in text
+    # a DAgger checkpoint alone, and a parent file that is gone: one phase each
+    assert export.training_section(dict(args=dagger["args"])).startswith("## Training (models/train/imitate.py)")
+    (tmp_path / "parent.pt").unlink()
+    assert len(export.lineage(tmp_path / "latest.pt", ppo)) == 1
