@@ -44,6 +44,7 @@ Design choices (also in models/<name>/MODEL.md):
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import random
 import shutil
@@ -120,6 +121,8 @@ class Args:
     kl_coef: float = flag(0.0, "weight of KL(warm start || policy) on the move, decaying linearly to 0 ...")
     kl_steps: float = flag(2e6, "... over this many agent-steps from the start of this run")
     critic_warmup: int = flag(0, "updates at the start of this run that train only the critic")
+    link_prior: float = flag(0.0, "with --init-from: reopen the links, i.e. reset the link head's last layer so that "
+                                  "every valid slot is linked with this probability (0 = keep the parent's links)")
 
 
 SMOKE = dict(
@@ -166,6 +169,10 @@ def curriculum_error(args: Args) -> str | None:
         if stage >= max(args.start_stage, 0) and n < len(scenarios):
             return (f"--stage-envs: stage {stage} has {n} environments, fewer than the {len(scenarios)} scenarios "
                     f"({args.scenarios}); scenario {scenarios[n]!r} would never be played")
+    if not 0.0 <= args.link_prior < 1.0:
+        return f"--link-prior = {args.link_prior}: must be in [0, 1) (0 = keep the parent's link head)"
+    if args.link_prior > 0 and not args.init_from:
+        return f"--link-prior = {args.link_prior}: only with --init-from (it resets a warm start's link head)"
     return None
 
 
@@ -239,7 +246,23 @@ def start_state(args: Args, run_dir: Path, net: Net, opt, source: Path | None, c
     if not args.resume and args.start_stage >= 0:
         st.update(stage=args.start_stage, stage_step=0)
         window.clear()
+    if args.init_from and not args.resume and args.link_prior > 0:
+        reopen_links(net, opt, args.link_prior)
+        print(f"--link-prior {args.link_prior}: link head reset, every valid slot linked with p = {args.link_prior}")
     return st, window
+
+
+def reopen_links(net: Net, opt, p: float) -> None:
+    """Sets the link head's last layer to zero weights and a bias giving p_link = p on every
+    slot, and forgets Adam's moments for it. A warm start whose links closed (imitation with a
+    link cost: NCR 0) never samples a link, so PPO never sees what a message is worth; this
+    lets it find out, with the hidden layer (what the head knows of each neighbour) kept."""
+    last = net.link[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, math.log(p / (1.0 - p))]))
+    for param in (last.weight, last.bias):
+        opt.state.pop(param, None)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -102,3 +102,19 @@ def test_pruned_loss_handles_a_minibatch_with_no_active_row():
     R["adv"], R["ret"] = train.gae(R, 0.99, 0.95)
     out = train.ppo_loss(net, R, torch.tensor([0]), train.Args(), kl_coef=0.0, warmup=False)
     assert out["loss"].item() == 0.0
+
+
+def test_reopen_links_gives_every_valid_slot_the_prior():
+    torch.manual_seed(7)
+    net = Net(SIZES["small"])
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    net.link[-1].bias.data[:] = torch.tensor([5.0, -5.0])  # a closed head, as after imitation
+    train.reopen_links(net, opt, 0.3)
+    env = murmur_sim.BatchEnv(["crossing"], n_envs=1, agents=6, seed=3, max_ticks=20)
+    obs = env.reset()
+    with torch.no_grad():
+        _, _, link_logits, _, mask = net.encode(torch.from_numpy(obs["features"]), 8)
+    p = torch.softmax(link_logits, dim=-1)[..., 1][mask > 0]
+    torch.testing.assert_close(p, torch.full_like(p, 0.3), atol=1e-6, rtol=0)
+    assert train.curriculum_error(train.Args(link_prior=1.0)).startswith("--link-prior = 1.0")
+    assert "--init-from" in train.curriculum_error(train.Args(link_prior=0.3))
