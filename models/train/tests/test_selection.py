@@ -1,0 +1,30 @@
+"""scripts/select_model.sh's ranking: SR first, path ratio among the SR-tied."""
+
+import math
+
+import selection
+
+
+def cand(n, sr, cr, path):
+    rows = [dict(scenario="circle", agents=4, radius=0.5, sr=sr, cr=cr, ncr=0.0, path_ratio=path)]
+    return selection.candidate(n, 0.5, f"/x/c{n}.pt", rows, dict(update=n))
+
+
+def test_within_the_tolerance_the_shorter_path_wins():
+    a, b, c = cand(0, 0.997, 0.002, 1.52), cand(1, 0.995, 0.003, 1.36), cand(2, 0.980, 0.0, 1.05)
+    assert [x["candidate"] for x in selection.rank([a, b, c], 0.005)] == [1, 0, 2]
+    # no tolerance: SR alone, then CR
+    assert [x["candidate"] for x in selection.rank([a, b, c], 0.0)] == [0, 1, 2]
+
+
+def test_a_candidate_that_solved_nothing_has_no_path_ratio_and_is_not_preferred():
+    solved, none = cand(0, 0.0, 0.1, 1.2), cand(1, 0.0, 0.0, None)
+    assert math.isnan(none["mean_path"])
+    assert [x["candidate"] for x in selection.rank([none, solved], 0.005)] == [0, 1]
+
+
+def test_the_table_names_the_winner(tmp_path):
+    md = selection.table(selection.rank([cand(0, 1.0, 0.0, 1.3), cand(1, 1.0, 0.0, 1.1)], 0.005), "paper", 100, 5,
+                         0.005)
+    assert "| 1 | `x/c1.pt` | 1 |" in md
+    assert md.rstrip().endswith("mean path ratio 1.100).")
