@@ -36,8 +36,35 @@ pub struct RewardTerms {
     pub total: f64,
 }
 
+/// Weights murmur may set apart from eq. (6), for training only.
+///
+/// `proximity` scales r_prox. The paper's `-0.1 - d_obs` per tick within 0.2 m of an obstacle
+/// is fine where agents rarely pass that close, but murmur's narrow and intersection maps keep
+/// even the teacher 16-85 ticks that close: a success there is worth -2.8 to -17, a collision
+/// -0.5, and PPO learned to collide (models/train/README.md, session 10).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RewardWeights {
+    pub proximity: f64,
+}
+
+impl RewardWeights {
+    /// Eq. (6) as published.
+    pub const PAPER: RewardWeights = RewardWeights { proximity: 1.0 };
+}
+
+impl Default for RewardWeights {
+    fn default() -> Self {
+        Self::PAPER
+    }
+}
+
 /// `R = I_coll·r_coll + (1 − I_coll)·(r_p + r_g + r_a + r_c + r_prox)`.
 pub fn reward(x: &RewardInput) -> RewardTerms {
+    reward_weighted(x, &RewardWeights::PAPER)
+}
+
+/// [`reward`] with r_prox scaled by `w.proximity`.
+pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
     let progress = if x.initial_goal_distance > 0.0 {
         R_PROGRESS * (x.goal_distance_before - x.goal_distance_after) / x.initial_goal_distance
     } else {
@@ -48,7 +75,7 @@ pub fn reward(x: &RewardInput) -> RewardTerms {
         progress,
         collision: if x.collided { R_COLLISION } else { 0.0 },
         proximity: if x.obstacle_clearance < PROXIMITY_THRESHOLD {
-            -0.1 - x.obstacle_clearance
+            w.proximity * (-0.1 - x.obstacle_clearance)
         } else {
             0.0
         },
@@ -84,6 +111,27 @@ mod tests {
         assert!((r.comm + 0.002).abs() < 1e-15);
         assert_eq!(r.proximity, 0.0);
         assert!((r.total - (0.0025 - 0.0002 - 0.002)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_proximity_weight_scales_only_the_proximity_term() {
+        let x = RewardInput {
+            goal_distance_before: 10.0,
+            goal_distance_after: 9.9,
+            initial_goal_distance: 10.0,
+            obstacle_clearance: 0.05,
+            ..Default::default()
+        };
+        let paper = reward(&x);
+        assert!((paper.proximity + 0.15).abs() < 1e-15);
+        let w = reward_weighted(&x, &RewardWeights { proximity: 0.02 });
+        assert!((w.proximity + 0.003).abs() < 1e-15);
+        assert_eq!(
+            (w.progress, w.goal, w.action),
+            (paper.progress, paper.goal, paper.action)
+        );
+        assert!((w.total - (0.0025 - 0.003)).abs() < 1e-15);
+        assert_eq!(reward_weighted(&x, &RewardWeights::default()), paper);
     }
 
     #[test]

@@ -17,7 +17,7 @@ use murmur_agent::{Decision, FLAT_LEN, Features, Settled, settle};
 use murmur_protocol::{
     AgentStatus, DEFAULT_COMM_DEADLINE_MS, MAX_AGENTS, MAX_NEIGHBORS, NUM_ACTIONS, Observation,
 };
-use murmur_world::reward::{RewardInput, RewardTerms, reward};
+use murmur_world::reward::{RewardInput, RewardTerms, RewardWeights, reward_weighted};
 use murmur_world::scenario::{BUILTIN_NAMES, ScenarioOptions, builtin};
 use murmur_world::{Channel, ChannelConfig, Command, Scenario, World};
 
@@ -49,6 +49,8 @@ pub struct BatchConfig {
     /// Radio channels (`--channel` values: presets, `drop:P`, `disk:M`, TOML files);
     /// environment `e` uses `channels[e % len]`, seeded by its episode's seed. Empty: ideal.
     pub channels: Vec<String>,
+    /// Weight of eq. (6)'s proximity term (1.0 = the paper; [`RewardWeights`]).
+    pub proximity_scale: f64,
 }
 
 /// One finished episode, reported once when its environment restarts.
@@ -194,6 +196,12 @@ impl BatchCore {
         }
         if cfg.max_ticks == Some(0) {
             return Err("max_ticks = 0: must be > 0".into());
+        }
+        if !(cfg.proximity_scale.is_finite() && cfg.proximity_scale >= 0.0) {
+            return Err(format!(
+                "proximity_scale = {}: must be a finite number >= 0 (1.0 = eq. (6))",
+                cfg.proximity_scale
+            ));
         }
         let mut channels = cfg
             .channels
@@ -416,6 +424,9 @@ impl BatchCore {
     pub fn step(&mut self, actions: &[i64], links: &[i64], out: StepOut<'_>) -> Result<(), String> {
         let n = self.n_rows();
         let a = self.cfg.agents;
+        let weights = RewardWeights {
+            proximity: self.cfg.proximity_scale,
+        };
         check_len("actions", actions.len(), n)?;
         check_len("links", links.len(), n)?;
         check_len("reward", out.reward.len(), n)?;
@@ -485,16 +496,19 @@ impl BatchCore {
                     continue;
                 }
                 let ev = &events[i];
-                let t: RewardTerms = reward(&RewardInput {
-                    arrived: ev.arrived,
-                    collided: ev.collided,
-                    goal_distance_before: ev.goal_distance_before,
-                    goal_distance_after: ev.goal_distance_after,
-                    initial_goal_distance: (st.goal - st.start).norm(),
-                    turn: ev.turn,
-                    requests: links[row] as u32,
-                    obstacle_clearance: slot.world.obstacle_clearance(i),
-                });
+                let t: RewardTerms = reward_weighted(
+                    &RewardInput {
+                        arrived: ev.arrived,
+                        collided: ev.collided,
+                        goal_distance_before: ev.goal_distance_before,
+                        goal_distance_after: ev.goal_distance_after,
+                        initial_goal_distance: (st.goal - st.start).norm(),
+                        turn: ev.turn,
+                        requests: links[row] as u32,
+                        obstacle_clearance: slot.world.obstacle_clearance(i),
+                    },
+                    &weights,
+                );
                 out.reward[row] = t.total as f32;
                 for (dst, v) in terms_row.iter_mut().zip([
                     t.goal,
@@ -681,7 +695,44 @@ mod tests {
             radius: None,
             speed: None,
             channels: Vec::new(),
+            proximity_scale: 1.0,
         }
+    }
+
+    #[test]
+    fn the_proximity_scale_weighs_only_the_proximity_term() {
+        // Two batches of the same episodes, stepped alike: only r_prox differs, by the scale.
+        let mut paper = BatchCore::new(cfg(5)).unwrap();
+        let mut scaled = BatchCore::new(BatchConfig {
+            proximity_scale: 0.25,
+            ..cfg(5)
+        })
+        .unwrap();
+        let n = paper.n_rows();
+        let (mut sp, mut ss) = (StepArrays::new(n, 3), StepArrays::new(n, 3));
+        let mut near_wall = 0;
+        for _ in 0..40 {
+            paper.step(&vec![22; n], &vec![0; n], sp.out()).unwrap();
+            scaled.step(&vec![22; n], &vec![0; n], ss.out()).unwrap();
+            let k = REWARD_TERMS.len();
+            for row in 0..n {
+                let (p, s) = (
+                    &sp.terms[row * k..(row + 1) * k],
+                    &ss.terms[row * k..(row + 1) * k],
+                );
+                assert_eq!(s[3], p[3] * 0.25, "proximity");
+                for t in [0, 1, 2, 4, 5] {
+                    assert_eq!(s[t], p[t], "term {t}");
+                }
+                near_wall += usize::from(p[3] < 0.0);
+            }
+        }
+        assert!(near_wall > 0, "the test must pass near a wall");
+        let bad = BatchCore::new(BatchConfig {
+            proximity_scale: -1.0,
+            ..cfg(0)
+        });
+        assert!(bad.err().unwrap().starts_with("proximity_scale = -1"));
     }
 
     #[test]

@@ -96,7 +96,8 @@ mod python {
     ///
     /// Row `r = env * agents + agent`. Environment `e` runs `scenarios[e % len(scenarios)]`
     /// under `channels[e % len(channels)]` (a preset, `drop:P`, `disk:M` or a TOML file;
-    /// none: ideal); its episode `k` uses scenario (and channel) seed `seed + e + k * n_envs`. An environment whose agents
+    /// none: ideal), with eq. (6)'s proximity term scaled by `proximity_scale` (1.0 = the
+    /// paper; murmur_world::reward::RewardWeights says why training may lower it); its episode `k` uses scenario (and channel) seed `seed + e + k * n_envs`. An environment whose agents
     /// are all final restarts by itself inside `step` with its next seed (`env_reset`).
     #[pyclass(module = "murmur_sim")]
     pub struct BatchEnv {
@@ -108,7 +109,7 @@ mod python {
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new()))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0))]
         #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
@@ -119,6 +120,7 @@ mod python {
             radius: Option<f64>,
             speed: Option<f64>,
             channels: Vec<String>,
+            proximity_scale: f64,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -129,6 +131,7 @@ mod python {
                 radius,
                 speed,
                 channels,
+                proximity_scale,
             })
             .map_err(err)?;
             Ok(Self {
