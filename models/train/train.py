@@ -247,6 +247,10 @@ def start_state(args: Args, run_dir: Path, net: Net, opt, source: Path | None, c
             if source.resolve() != parent.resolve():
                 shutil.copyfile(source, parent)
             st["parent"] = str(parent)
+            # The KL decay and the critic warm-up are this run's: a fork inherits its parent's
+            # counters, but their starts would make it skip both (its parent's KL may long be 0).
+            st.pop("kl_from", None)
+            st.pop("ppo_from", None)
     if not args.resume and args.start_stage >= 0:
         st.update(stage=args.start_stage, stage_step=0)
         window.clear()

@@ -118,3 +118,26 @@ def test_reopen_links_gives_every_valid_slot_the_prior():
     torch.testing.assert_close(p, torch.full_like(p, 0.3), atol=1e-6, rtol=0)
     assert train.curriculum_error(train.Args(link_prior=1.0)).startswith("--link-prior = 1.0")
     assert "--init-from" in train.curriculum_error(train.Args(link_prior=0.3))
+
+
+def test_a_fork_starts_its_own_kl_decay_and_critic_warm_up(tmp_path):
+    """A fork (--init-from) of a run whose KL term had ended gets the full KL weight and its
+    warm-up again; a resume goes on where it stopped."""
+    net = Net(SIZES["small"])
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    parent_state = dict(update=452, global_step=3_000_000, stage=0, stage_step=0, wall=1.0, episodes=9,
+                        kl_from=1_000_000, ppo_from=100)
+    ck = dict(net=net.state_dict(), opt=opt.state_dict(), state=dict(parent_state), window=[],
+              torch_rng=torch.get_rng_state(), np_rng=None, py_rng=None)
+    src = tmp_path / "parent_src.pt"
+    torch.save(ck, src)
+    args = train.Args(init_from=str(src), kl_coef=1.0, kl_steps=1e6, critic_warmup=10)
+    st, _ = train.start_state(args, tmp_path, net, opt, src, torch.load(src, weights_only=False))
+    kl, warm = train.schedule(args, st, opt)
+    assert (kl, warm) == (1.0, True)
+    resumed = train.Args(resume=True, kl_coef=1.0, kl_steps=1e6, critic_warmup=10)
+    ck["state"] = dict(parent_state)
+    ck["np_rng"], ck["py_rng"] = __import__("numpy").random.get_state(), __import__("random").getstate()
+    st, _ = train.start_state(resumed, tmp_path, net, opt, src, ck)
+    kl, warm = train.schedule(resumed, st, opt)
+    assert kl == 0.0 and not warm
