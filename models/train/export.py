@@ -325,13 +325,23 @@ agents on {maps}. Hyper-parameters: `args` in the checkpoint and
 the run directory's `args.json`."""
 
 
+def where_trained(tr: dict) -> str:
+    """"groups of 4-50 agents" for a run with --groups (DAgger or PPO: no curriculum), else the
+    curriculum stage and its agent count."""
+    groups = tr.get("args", {}).get("groups", "")
+    counts = sorted(int(g.split(":")[0]) for g in groups.split(";") if ":" in g)
+    if counts:
+        return f"groups of {counts[0]}-{counts[-1]} agents" if len(counts) > 1 else f"groups of {counts[0]} agents"
+    return f"curriculum stage {tr.get('stage')} ({tr.get('agents')} agents)"
+
+
 def model_card(i: dict) -> str:
     E = i["encoding_dim"]
     s = i["size"]
     tr = i.get("training", {})
     if tr:
         train_line = (f"checkpoint `{tr.get('checkpoint')}`: update {tr.get('update')}, {tr.get('agent_steps'):,} agent-steps, "
-                      f"{tr.get('wall_h', 0):.1f} h, curriculum stage {tr.get('stage')} ({tr.get('agents')} agents); rolling "
+                      f"{tr.get('wall_h', 0):.1f} h, {where_trained(tr)}; rolling "
                       f"SR {tr.get('sr', float('nan')):.2f}, CR {tr.get('cr', float('nan')):.2f}, "
                       f"TR {tr.get('tr', float('nan')):.2f}, NCR {tr.get('ncr', float('nan')):.2f} over the last "
                       f"{tr.get('window_episodes')} training episodes (stochastic policy, training maps).")

@@ -111,6 +111,8 @@ def test_the_card_of_a_ppo_fine_tune_names_both_phases(tmp_path):
     assert text.startswith("## Training: DAgger warm start")
     assert "| 2 | PPO (train.py) | `rl3` | 500 | 1,500,000 | 3.5 |" in text
     assert "8 agents on free / crossing; 50 agents on crossing" in text
+    assert export.where_trained(dict(args=ppo["args"], stage=0, agents=2)) == "groups of 8-50 agents"
+    assert export.where_trained(dict(args=dict(stage_agents="2,4,8"), stage=1, agents=4)) == "curriculum stage 1 (4 agents)"
     # a DAgger checkpoint alone, and a parent file that is gone: one phase each
     assert export.training_section(dict(args=dagger["args"])).startswith("## Training (models/train/imitate.py)")
     (tmp_path / "parent.pt").unlink()
