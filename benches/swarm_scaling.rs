@@ -42,6 +42,29 @@ struct Run {
 }
 
 /// A figure the report cannot do without: `null` in summary.json is an error here.
+/// A comma-separated list flag's value (`usage` names the flag and example values), each name
+/// accepted by `ok`, else an error naming the first refused one as `refused`.
+fn names(
+    value: Option<String>,
+    usage: &str,
+    ok: impl Fn(&str) -> bool,
+    refused: &str,
+) -> Result<Vec<String>> {
+    let list: Vec<String> = value
+        .context(usage.to_string())?
+        .split(',')
+        .map(|t| t.trim().to_string())
+        .collect();
+    if let Some(bad) = list.iter().find(|t| !ok(t)) {
+        let (flag, examples) = usage.split_once(' ').unwrap_or((usage, ""));
+        bail!(
+            "{flag}: {bad:?}: {refused} ({})",
+            examples.replace(',', ", ")
+        );
+    }
+    Ok(list)
+}
+
 fn need<T>(v: Option<T>, key: &str) -> Result<T> {
     v.with_context(|| format!("summary.json: `{key}` is null"))
 }
@@ -192,34 +215,23 @@ fn main() -> Result<()> {
             "--seed" => seed = args.next().context("--seed S")?.parse()?,
             "--out" => out = args.next().context("--out DIR")?.into(),
             "--transports" => {
-                transports = args
-                    .next()
-                    .context("--transports iceoryx2,zenoh")?
-                    .split(',')
-                    .map(|t| t.trim().to_string())
-                    .collect();
-                if let Some(t) = transports
-                    .iter()
-                    .find(|t| t.parse::<murmur_protocol::Transport>().is_err())
-                {
-                    bail!("--transports: unknown transport {t:?} (iceoryx2, zenoh)");
-                }
+                transports = names(
+                    args.next(),
+                    "--transports iceoryx2,zenoh",
+                    |t| t.parse::<murmur_protocol::Transport>().is_ok(),
+                    "unknown transport",
+                )?
             }
             "--policies" => {
-                policies = args
-                    .next()
-                    .context("--policies orca-intent,learned")?
-                    .split(',')
-                    .map(|p| p.trim().to_string())
-                    .collect();
-                if let Some(p) = policies.iter().find(|p| {
-                    !p.parse::<murmur_protocol::PolicyKind>()
-                        .is_ok_and(|k| k.communicates())
-                }) {
-                    bail!(
-                        "--policies: {p:?} is not a policy that communicates (orca-intent, learned)"
-                    );
-                }
+                policies = names(
+                    args.next(),
+                    "--policies orca-intent,learned",
+                    |p| {
+                        p.parse::<murmur_protocol::PolicyKind>()
+                            .is_ok_and(|k| k.communicates())
+                    },
+                    "not a policy that communicates",
+                )?
             }
             "--bench" => {}
             other => {

@@ -249,8 +249,7 @@ def rewrite_card(out: Path, evaluation: str) -> dict:
 
 def group_list(spec: str) -> str:
     """--groups as prose: "4 agents on free / sparse; 8 agents on crossing"."""
-    return "; ".join(f"{g.split(':')[0]} agents on {' / '.join(g.split(':')[1].split('+'))}"
-                     for g in spec.split(";") if ":" in g)
+    return "; ".join(f"{a} agents on {' / '.join(scen)}" for a, scen in runs.parse_groups(spec)) if spec else ""
 
 
 def phases_table(phases: list[dict]) -> str:
@@ -261,10 +260,13 @@ def phases_table(phases: list[dict]) -> str:
             "|---:|---|---|---:|---:|---:|\n" + rows)
 
 
-def dagger_section(args: dict) -> str:
-    """The DAgger warm start's paragraph, from imitate.py's arguments."""
+DAGGER_HEADING = "## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C"
+
+
+def dagger_section(args: dict, heading: str = DAGGER_HEADING) -> str:
+    """The DAgger paragraph, from imitate.py's arguments, under `heading`."""
     groups = group_list(args.get("groups", ""))
-    return f"""## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C
+    return f"""{heading}
 A deviation from the paper, which trained GA3C from scratch on a GPU: PPO from scratch on this
 2-core machine reached circles of 16 agents at most (the previous model), so this one imitates a
 teacher run in murmur's own world (`murmur_agent::teacher`: the published GA3C-CADRL checkpoint in
@@ -288,14 +290,13 @@ def training_section(tr: dict) -> str:
     of the runs it was forked from (`lineage`)."""
     args = tr.get("args", {})
     phases = tr.get("lineage", [])
-    warm = next((ph for ph in phases if ph["method"].startswith("DAgger")), None)
+    warm = next((ph for ph in phases if is_dagger(ph["args"])), None)
     if is_dagger(args):
         return dagger_section(args)
     if warm is not None:
         channels = args.get("channels") or "ideal"
-        head = dagger_section(warm["args"]).replace(
-            "## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C",
-            "## Training: DAgger warm start (models/train/imitate.py), then PPO (models/train/train.py)", 1)
+        head = dagger_section(warm["args"], "## Training: DAgger warm start (models/train/imitate.py), then PPO "
+                                            "(models/train/train.py)")
         return head + f"""
 
 Then PPO on eq. (6) (`murmur_world::reward`, n_c = links requested) from that warm start:
@@ -329,7 +330,7 @@ def where_trained(tr: dict) -> str:
     """"groups of 4-50 agents" for a run with --groups (DAgger or PPO: no curriculum), else the
     curriculum stage and its agent count."""
     groups = tr.get("args", {}).get("groups", "")
-    counts = sorted(int(g.split(":")[0]) for g in groups.split(";") if ":" in g)
+    counts = sorted(a for a, _ in runs.parse_groups(groups)) if groups else []
     if counts:
         return f"groups of {counts[0]}-{counts[-1]} agents" if len(counts) > 1 else f"groups of {counts[0]} agents"
     return f"curriculum stage {tr.get('stage')} ({tr.get('agents')} agents)"

@@ -49,8 +49,8 @@ pub struct BatchConfig {
     /// Radio channels (`--channel` values: presets, `drop:P`, `disk:M`, TOML files);
     /// environment `e` uses `channels[e % len]`, seeded by its episode's seed. Empty: ideal.
     pub channels: Vec<String>,
-    /// Weight of eq. (6)'s proximity term (1.0 = the paper; [`RewardWeights`]).
-    pub proximity_scale: f64,
+    /// How the reward weighs eq. (6)'s terms ([`RewardWeights::PAPER`] = as published).
+    pub reward: RewardWeights,
 }
 
 /// One finished episode, reported once when its environment restarts.
@@ -197,10 +197,10 @@ impl BatchCore {
         if cfg.max_ticks == Some(0) {
             return Err("max_ticks = 0: must be > 0".into());
         }
-        if !(cfg.proximity_scale.is_finite() && cfg.proximity_scale >= 0.0) {
+        let proximity = cfg.reward.proximity;
+        if !(proximity.is_finite() && proximity >= 0.0) {
             return Err(format!(
-                "proximity_scale = {}: must be a finite number >= 0 (1.0 = eq. (6))",
-                cfg.proximity_scale
+                "proximity_scale = {proximity}: must be a finite number >= 0 (1.0 = eq. (6))"
             ));
         }
         let mut channels = cfg
@@ -424,9 +424,6 @@ impl BatchCore {
     pub fn step(&mut self, actions: &[i64], links: &[i64], out: StepOut<'_>) -> Result<(), String> {
         let n = self.n_rows();
         let a = self.cfg.agents;
-        let weights = RewardWeights {
-            proximity: self.cfg.proximity_scale,
-        };
         check_len("actions", actions.len(), n)?;
         check_len("links", links.len(), n)?;
         check_len("reward", out.reward.len(), n)?;
@@ -507,7 +504,7 @@ impl BatchCore {
                         requests: links[row] as u32,
                         obstacle_clearance: slot.world.obstacle_clearance(i),
                     },
-                    &weights,
+                    &self.cfg.reward,
                 );
                 out.reward[row] = t.total as f32;
                 for (dst, v) in terms_row.iter_mut().zip([
@@ -695,7 +692,7 @@ mod tests {
             radius: None,
             speed: None,
             channels: Vec::new(),
-            proximity_scale: 1.0,
+            reward: RewardWeights::PAPER,
         }
     }
 
@@ -704,7 +701,7 @@ mod tests {
         // Two batches of the same episodes, stepped alike: only r_prox differs, by the scale.
         let mut paper = BatchCore::new(cfg(5)).unwrap();
         let mut scaled = BatchCore::new(BatchConfig {
-            proximity_scale: 0.25,
+            reward: RewardWeights { proximity: 0.25 },
             ..cfg(5)
         })
         .unwrap();
@@ -729,7 +726,7 @@ mod tests {
         }
         assert!(near_wall > 0, "the test must pass near a wall");
         let bad = BatchCore::new(BatchConfig {
-            proximity_scale: -1.0,
+            reward: RewardWeights { proximity: -1.0 },
             ..cfg(0)
         });
         assert!(bad.err().unwrap().starts_with("proximity_scale = -1"));

@@ -33,6 +33,7 @@ mod python {
         ACTIONS, AgentStatus, EgoState, MAP_CELLS, MAP_LEN, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS,
         Neighbor, Observation,
     };
+    use murmur_world::reward::RewardWeights;
     use numpy::ndarray::Array2;
     use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
     use pyo3::exceptions::PyValueError;
@@ -131,7 +132,9 @@ mod python {
                 radius,
                 speed,
                 channels,
-                proximity_scale,
+                reward: RewardWeights {
+                    proximity: proximity_scale,
+                },
             })
             .map_err(err)?;
             Ok(Self {

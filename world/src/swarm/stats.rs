@@ -46,8 +46,8 @@ pub struct Stats {
     pub invalid_actions: BTreeMap<&'static str, u64>,
     pub neighbors_observed: u64,
     pub observations_published: u64,
-    pub deadline_misses: u64,
-    /// The ticks that missed their deadline and how many actions each lacked, in tick order.
+    /// The ticks that missed their deadline and how many actions each lacked, in tick order
+    /// (their sum is [`Stats::deadline_misses`]).
     pub miss_ticks: Vec<TickMisses>,
     pub late_actions: u64,
     pub agents_killed: u64,
@@ -81,7 +81,6 @@ impl Default for Stats {
             invalid_actions: Default::default(),
             neighbors_observed: 0,
             observations_published: 0,
-            deadline_misses: 0,
             miss_ticks: Vec::new(),
             late_actions: 0,
             agents_killed: 0,
@@ -99,11 +98,15 @@ impl Stats {
         if agents == 0 {
             return;
         }
-        self.deadline_misses += agents;
         match self.miss_ticks.last_mut() {
             Some(last) if last.tick == tick => last.agents += agents,
             _ => self.miss_ticks.push(TickMisses { tick, agents }),
         }
+    }
+
+    /// Actions that missed their cycle's deadline, over the run.
+    pub fn deadline_misses(&self) -> u64 {
+        self.miss_ticks.iter().map(|m| m.agents).sum()
     }
 
     /// Counts the scheduling classes an agent reports in its ready sample.
@@ -223,10 +226,6 @@ pub struct Refused {
     pub actions: BTreeMap<String, u64>,
 }
 
-/// Where a tick's time goes, µs: per action, an agent's planning (features, encoder, link
-/// choice), its request fan-out and wait (= `comm_wait_us`) and its acting; per tick, the
-/// world publishing every observation and collecting the actions (in realtime the collecting
-/// lasts until the last action or the cycle's deadline).
 /// The actions one tick lacked at its deadline (realtime).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct TickMisses {
@@ -234,6 +233,10 @@ pub struct TickMisses {
     pub agents: u64,
 }
 
+/// Where a tick's time goes, µs: per action, an agent's planning (features, encoder, link
+/// choice), its request fan-out and wait (= `comm_wait_us`) and its acting; per tick, the
+/// world publishing every observation and collecting the actions (in realtime the collecting
+/// lasts until the last action or the cycle's deadline).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Phases {
     pub agent_plan: Spread,
@@ -419,7 +422,7 @@ pub fn summary(
         comm_wait_us: Spread::of(&stats.comm_us),
         cycle_ms: cfg.dt.as_secs_f64() * 1e3,
         cycle_share_p99: pct(&stats.busy_us, 0.99).map(|us| us as f64 / cycle_us),
-        deadline_misses: stats.deadline_misses,
+        deadline_misses: stats.deadline_misses(),
         deadline_misses_by_tick: stats.miss_ticks.clone(),
         bytes_per_tick: BytesPerTick {
             observations: obs,
@@ -529,7 +532,7 @@ mod summary_tests {
         s.add_misses(3, 1);
         s.add_misses(4, 0);
         s.add_misses(9, 5);
-        assert_eq!(s.deadline_misses, 8);
+        assert_eq!(s.deadline_misses(), 8);
         assert_eq!(
             s.miss_ticks,
             vec![
