@@ -241,6 +241,7 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "refused",
     "sched",
     "phases_us",
+    "ports",
     "channel",
 ];
 

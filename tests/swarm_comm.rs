@@ -120,8 +120,19 @@ fn ncr(s: &Summary) -> f64 {
 #[test]
 fn ncr_follows_the_comm_mode() {
     let selective = swarm("sel", &["--policy", "orca-intent", "--comm", "selective"]);
-    // Lockstep does not depend on machine load, even for policies that talk.
-    let again = swarm("sel2", &["--policy", "orca-intent", "--comm", "selective"]);
+    // Lockstep does not depend on machine load, even for policies that talk; nor on when the
+    // agents close and reopen their ports (here after a single tick unasked).
+    let again = swarm(
+        "sel2",
+        &[
+            "--policy",
+            "orca-intent",
+            "--comm",
+            "selective",
+            "--port-idle-ticks",
+            "1",
+        ],
+    );
     let same = |s: &Summary| {
         (
             s.ticks,
@@ -136,6 +147,13 @@ fn ncr_follows_the_comm_mode() {
         "ticks, ncr, tg_total or path_ratio differ between identical lockstep runs"
     );
     assert_eq!(selective.requests, again.requests);
+    // Every peer asked had its ports opened on the way (none were open at start-up in
+    // lockstep), and ports unasked for a tick were closed.
+    assert!(selective.ports.opened > 0, "{:?}", selective.ports);
+    assert!(selective.ports.open_us.p50.is_some());
+    assert!(again.ports.closed > 0, "{:?}", again.ports);
+    assert!(again.ports.opened >= selective.ports.opened);
+    assert!(again.ports.closed <= again.ports.opened);
     let broadcast = swarm("bc", &["--policy", "orca-intent", "--comm", "broadcast"]);
     let none = swarm("none", &["--policy", "orca-intent", "--comm", "none"]);
     let selective_ncr = ncr(&selective);

@@ -59,6 +59,10 @@ pub struct AgentArgs {
     /// steals the time the peers need to answer).
     #[cfg_attr(feature = "cli", arg(long, default_value_t = 0))]
     pub spin_us: u64,
+    /// Close the ports to a peer once it has gone unasked for this many ticks (0 = never).
+    /// A peer asked again later is reopened before its request, outside the comm deadline.
+    #[cfg_attr(feature = "cli", arg(long, default_value_t = crate::DEFAULT_PORT_IDLE_TICKS))]
+    pub port_idle_ticks: u32,
     /// What carries the samples: iceoryx2 (shared memory, this host) or zenoh (the network).
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub transport: Transport,
@@ -87,6 +91,7 @@ impl AgentArgs {
             .flag("--mode", self.mode)
             .flag("--sched", self.sched)
             .flag("--spin-us", self.spin_us)
+            .flag("--port-idle-ticks", self.port_idle_ticks)
             .flag("--transport", self.transport)
             .each("--zenoh-connect", self.zenoh_connect.iter())
             .into_vec()
@@ -111,6 +116,7 @@ mod tests {
             mode: TickMode::Realtime,
             sched: SchedPolicy::Default,
             spin_us: 50,
+            port_idle_ticks: 7,
             transport: Transport::Zenoh,
             zenoh_connect: vec!["tcp/198.18.0.1:7447".into(), "tcp/[fd00::1]:7447".into()],
         };

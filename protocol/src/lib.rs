@@ -63,8 +63,17 @@ pub fn wrap_angle(a: f64) -> f64 {
     if w > PI { w - TAU } else { w }
 }
 
+/// Ticks an agent keeps the ports to a peer it no longer asks (`--port-idle-ticks`); 0, the
+/// default, keeps them for the run. Closing is there for long runs whose neighbourhoods change,
+/// but on this 2-core machine it cost more than it saved: in a realtime 50-agent orca-intent
+/// circle with 100 ticks, the agents closed the ~2 600 ports pre-opened at start-up and never
+/// asked at tick 100, all at once, and that tick and the next four missed 170 deadlines (0
+/// without closing); the ~450 reopened later took 3.7 ms p50, 12 ms p99 each. The most ports
+/// an agent holds is its peers either way, since realtime opens them all at start-up.
+pub const DEFAULT_PORT_IDLE_TICKS: u32 = 0;
+
 /// Bumped on every change of a wire type's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// How long an agent waits for its replies each tick unless told otherwise, ms. In lockstep
 /// and in-process runs, where time is simulated, a reply the channel delays by this much or

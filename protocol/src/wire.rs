@@ -339,6 +339,14 @@ pub struct Action {
     /// Links the policy chose but the bandwidth budget did not let out (not sent, so not
     /// in `requests_sent`).
     pub requests_over_budget: u16,
+    /// Ports to peers this agent opened this tick, on its request path (a first request to a
+    /// peer whose ports were not open) and how long that took, microseconds; and the ports it
+    /// closed after this tick because their peer went unasked for `--port-idle-ticks`. The
+    /// opening happens before the comm deadline starts, so it delays the action but never
+    /// times a request out; counted so that a run shows what it cost.
+    pub ports_opened: u16,
+    pub ports_closed: u16,
+    pub open_us: u32,
     /// Round trip of each answered request this tick, microseconds (first
     /// `requests_answered` entries), so the world can build the swarm's latency histogram.
     pub rtt_us: [u32; MAX_NEIGHBORS],
@@ -470,6 +478,9 @@ impl Action {
             observations_refused: 0,
             replies_served: 0,
             requests_over_budget: 0,
+            ports_opened: 0,
+            ports_closed: 0,
+            open_us: 0,
             rtt_us: [0; MAX_NEIGHBORS],
             refusal: [0; REFUSAL_LEN],
             server_sched: 0,
@@ -664,7 +675,7 @@ const _: () = assert!(
 );
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 68 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
+const _: () = assert!(std::mem::size_of::<Action>() == 76 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
 const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);

@@ -240,14 +240,17 @@ impl AgentPorts for IoxPorts {
         self.world.is_some_and(|w| node_alive(&self.cfg, w))
     }
 
-    fn open_peers(&mut self, peers: &[u32]) {
+    fn open_peers(&mut self, peers: &[u32]) -> usize {
+        let mut opened = 0;
         for &j in peers {
             if !self.peers.contains_key(&j)
                 && let Ok(p) = self.open_peer(j)
             {
                 self.peers.insert(j, p);
+                opened += 1;
             }
         }
+        opened
     }
 
     fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<PendingResponse>> {
@@ -277,8 +280,10 @@ impl AgentPorts for IoxPorts {
         Ok(())
     }
 
-    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) {
+    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) -> usize {
+        let before = self.peers.len();
         self.peers.retain(|&j, _| keep(j));
+        before - self.peers.len()
     }
 }
 

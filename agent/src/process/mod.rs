@@ -66,6 +66,8 @@ struct Settings {
     sched: SchedPolicy,
     /// How long to poll for replies before blocking (0 = block at once).
     spin: Duration,
+    /// `--port-idle-ticks`.
+    port_idle_ticks: u32,
 }
 
 fn validate(a: &AgentArgs) -> Result<Settings> {
@@ -99,6 +101,7 @@ fn validate(a: &AgentArgs) -> Result<Settings> {
         nominal_deadline_us: micros(deadline),
         sched: a.sched,
         spin: Duration::from_micros(a.spin_us),
+        port_idle_ticks: a.port_idle_ticks,
     })
 }
 
@@ -207,6 +210,8 @@ fn run_over<P: AgentPorts, S: RequestServer>(
     ports.publish(&ready)?;
     let mut agent = Agent {
         gone: vec![false; s.agents],
+        peer_use: PeerUse::new(s.agents, s.port_idle_ticks),
+        ports_closed: 0,
         s,
         policy,
         last_tick: None,
@@ -228,6 +233,10 @@ struct Agent {
     policy: Box<dyn crate::Policy + Send>,
     /// Peers the world said are gone (Control{PeersGone}): never asked again.
     gone: Vec<bool>,
+    /// When each peer was last asked, for closing idle ports.
+    peer_use: PeerUse,
+    /// Ports closed since the last action (reported in the next one).
+    ports_closed: u16,
     last_tick: Option<u32>,
     /// Refused observations since the last action, and in all (for the log).
     refused_obs: u32,
@@ -251,11 +260,26 @@ impl Agent {
                 Some(obs) => {
                     let action = self.decide(ports, &obs)?;
                     ports.publish(&action)?;
+                    // Between ticks, off the request path: the next observation cannot come
+                    // before the world has every action.
+                    self.close_idle_ports(ports, obs.tick);
                 }
                 None if !woken && !self.world_is_there(ports, parent) => return Ok("world gone"),
                 None => {}
             }
         }
+    }
+
+    /// Closes the ports to peers unasked for `--port-idle-ticks` (counted in the next action).
+    fn close_idle_ports<P: AgentPorts>(&mut self, ports: &mut P, tick: u32) {
+        if self.s.port_idle_ticks == 0 {
+            return;
+        }
+        let uses = &self.peer_use;
+        let closed = ports.retain_peers(&mut |j| uses.keep(j, tick));
+        self.ports_closed = self
+            .ports_closed
+            .saturating_add(u16::try_from(closed).unwrap_or(u16::MAX));
     }
 
     /// The world is alive and our parent the same (a SIGKILLed world leaves no agents behind).
@@ -343,12 +367,22 @@ impl Agent {
         let mut waited = Duration::ZERO;
         let mut rtts: Vec<u32> = Vec::new();
         let mut fetched = Fetched::default();
-        let (s, gone) = (&self.s, &self.gone);
+        let (s, gone, uses) = (&self.s, &self.gone, &mut self.peer_use);
+        uses.started(obs.tick);
         let mut planned = None;
         let done = exchange(self.policy.as_mut(), obs, s.comm, |asks| {
             let t = Instant::now();
             planned = Some(t);
-            let got = fetch(ports, s, gone, asks, obs.tick, &mut rtts, &mut fetched);
+            let got = fetch(
+                ports,
+                s,
+                gone,
+                uses,
+                asks,
+                obs.tick,
+                &mut rtts,
+                &mut fetched,
+            );
             waited = t.elapsed();
             got.unwrap_or_default()
         })?;
@@ -368,17 +402,27 @@ impl Agent {
             .requested
             .saturating_sub(t.answered + t.out_of_range + t.lost + t.late + fetched.gone);
         action.requests_over_budget = done.over_budget;
+        action.ports_opened = fetched.opened;
+        action.open_us = micros(fetched.open_time);
+        action.ports_closed = std::mem::take(&mut self.ports_closed);
         for (slot, rtt) in action.rtt_us.iter_mut().zip(&rtts) {
             *slot = *rtt;
         }
         let total = started.elapsed();
+        // Port opening is its own figure, in neither planning nor the wait.
+        let waited = waited.saturating_sub(fetched.open_time);
         action.comm_us = micros(waited);
         action.decision_us = micros(total.saturating_sub(waited));
         // Without requests the exchange never called fetch: planning and acting are not told
         // apart, and all of it counts as planning.
         let plan = planned.map_or(total, |t| t - started);
         action.plan_us = micros(plan);
-        action.act_us = micros(total.saturating_sub(plan).saturating_sub(waited));
+        action.act_us = micros(
+            total
+                .saturating_sub(plan)
+                .saturating_sub(waited)
+                .saturating_sub(fetched.open_time),
+        );
         let (served, refused) = self.stats.take();
         action.replies_served = served;
         action.requests_refused = refused;
@@ -397,6 +441,54 @@ struct Fetched {
     gone: u16,
     /// A reply came but failed [`MsgReply::check`] (counted as timed out too).
     invalid: u16,
+    /// Peers whose ports this tick's requests had to open first, and how long that took.
+    opened: u16,
+    open_time: Duration,
+}
+
+/// When each peer was last asked, so that the ports of peers gone quiet can be closed.
+#[derive(Debug, Clone)]
+struct PeerUse {
+    last: Vec<Option<u32>>,
+    /// The first tick this agent decided on: ports opened at start-up and never asked count
+    /// as used then.
+    first: Option<u32>,
+    idle_ticks: u32,
+}
+
+impl PeerUse {
+    fn new(agents: usize, idle_ticks: u32) -> Self {
+        Self {
+            last: vec![None; agents],
+            first: None,
+            idle_ticks,
+        }
+    }
+
+    fn started(&mut self, tick: u32) {
+        self.first.get_or_insert(tick);
+    }
+
+    fn asked(&mut self, peer: u32, tick: u32) {
+        if let Some(t) = self.last.get_mut(peer as usize) {
+            *t = Some(tick);
+        }
+    }
+
+    /// Whether the ports to `peer` are worth keeping after tick `tick`: it was asked (or,
+    /// never asked, the agent started) fewer than `idle_ticks` ticks ago; always with 0.
+    fn keep(&self, peer: u32, tick: u32) -> bool {
+        if self.idle_ticks == 0 {
+            return true;
+        }
+        let used = self
+            .last
+            .get(peer as usize)
+            .copied()
+            .flatten()
+            .or(self.first);
+        used.is_some_and(|t| tick.saturating_sub(t) < self.idle_ticks)
+    }
 }
 
 /// How long an agent waits for the world's services to exist.
@@ -422,19 +514,16 @@ fn fetch<P: AgentPorts>(
     ports: &mut P,
     s: &Settings,
     gone: &[bool],
+    uses: &mut PeerUse,
     asks: &[Ask],
     tick: u32,
     rtts: &mut Vec<u32>,
     outcome: &mut Fetched,
 ) -> Result<Vec<Reply>> {
-    let deadline = Instant::now() + s.deadline;
-    // Sending, the wait and reading the replies run in a real-time class where allowed (see
-    // `sched`): the reply must not wait behind other agents' inference to be read.
-    let _boost = sched::Boost::new(s.sched);
     let realtime = s.mode == TickMode::Realtime;
     // Realtime only: some request will never be answered in time, so the wait runs out.
     let mut wait_out = false;
-    let mut pending = Vec::with_capacity(asks.len());
+    let mut to_send = Vec::with_capacity(asks.len());
     for ask in asks.iter().take(MAX_NEIGHBORS) {
         let j = ask.peer;
         if gone.get(j as usize).copied().unwrap_or(true) {
@@ -448,6 +537,23 @@ fn fetch<P: AgentPorts>(
             wait_out |= realtime;
             continue;
         }
+        uses.asked(j, tick);
+        to_send.push(ask);
+    }
+    // Ports not open yet (a peer asked for the first time, or again after its ports were
+    // closed as idle) are opened before the deadline starts: an open takes 1-2 ms, which
+    // would otherwise time out a first request under load. Counted and timed in the action.
+    let t = Instant::now();
+    let peers: Vec<u32> = to_send.iter().map(|a| a.peer).collect();
+    outcome.opened = u16::try_from(ports.open_peers(&peers)).unwrap_or(u16::MAX);
+    outcome.open_time = t.elapsed();
+    let deadline = Instant::now() + s.deadline;
+    // Sending, the wait and reading the replies run in a real-time class where allowed (see
+    // `sched`): the reply must not wait behind other agents' inference to be read.
+    let _boost = sched::Boost::new(s.sched);
+    let mut pending = Vec::with_capacity(to_send.len());
+    for ask in to_send {
+        let j = ask.peer;
         let sent = Instant::now();
         let due = if realtime {
             sent + Duration::from_micros(u64::from(ask.link.delay_us))
@@ -520,4 +626,31 @@ fn fetch<P: AgentPorts>(
         outcome.tally.count(Settled::Late);
     }
     Ok(got)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PeerUse;
+
+    #[test]
+    fn ports_close_after_idle_ticks_unasked() {
+        let mut u = PeerUse::new(4, 3);
+        // Before the first tick nothing counts as used.
+        assert!(!u.keep(1, 0));
+        u.started(10);
+        u.started(11); // the first tick stays the first
+        // Opened at start-up and never asked: used at the first tick.
+        assert!(u.keep(1, 12));
+        assert!(!u.keep(1, 13));
+        u.asked(2, 20);
+        assert!(u.keep(2, 20));
+        assert!(u.keep(2, 22));
+        assert!(!u.keep(2, 23));
+        // An id outside the swarm is never asked; it counts from the first tick.
+        u.asked(9, 20);
+        assert!(!u.keep(9, 20));
+        // 0 ticks: never close.
+        let z = PeerUse::new(4, 0);
+        assert!(z.keep(1, 1_000_000));
+    }
 }

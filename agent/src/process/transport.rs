@@ -36,12 +36,12 @@ pub trait AgentPorts {
     fn try_reply(&mut self, p: &mut Self::Pending) -> Result<Option<MsgReply>>;
     /// Blocks until a reply may have come, or `timeout` passed.
     fn wait_replies(&mut self, timeout: Duration) -> Result<()>;
-    /// Opens the ports to `peers` ahead of any request to them, off the request path (at
-    /// start-up, before READY). A port that cannot be opened now is opened on its first
-    /// request.
-    fn open_peers(&mut self, peers: &[u32]);
-    /// Closes the ports of every opened peer for which `keep` is false.
-    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool);
+    /// Opens the ports to those of `peers` not open yet, ahead of the requests to them (at
+    /// start-up, and before a tick's requests go out); returns how many it opened. A port
+    /// that cannot be opened now is tried again by [`AgentPorts::ask`].
+    fn open_peers(&mut self, peers: &[u32]) -> usize;
+    /// Closes the ports of every opened peer for which `keep` is false; returns how many.
+    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) -> usize;
 }
 
 /// An agent's message service, driven by its server thread.

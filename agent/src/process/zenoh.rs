@@ -228,10 +228,12 @@ impl AgentPorts for ZenohPorts {
         self.world.load(Ordering::SeqCst)
     }
 
-    fn open_peers(&mut self, peers: &[u32]) {
+    fn open_peers(&mut self, peers: &[u32]) -> usize {
+        let before = self.queriers.len();
         for &j in peers {
             let _ = self.querier(j);
         }
+        self.queriers.len() - before
     }
 
     fn ask(&mut self, peer: u32, req: &MsgRequest) -> Result<Option<u64>> {
@@ -263,10 +265,12 @@ impl AgentPorts for ZenohPorts {
         Ok(())
     }
 
-    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) {
+    fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) -> usize {
+        let before = self.queriers.len();
         self.queriers.retain(|&j, _| keep(j));
         // Replies of earlier ticks nobody reads any more.
         self.arrived.clear();
+        before - self.queriers.len()
     }
 }
 

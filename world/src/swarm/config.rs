@@ -48,6 +48,10 @@ pub struct RunArgs {
     /// machines with a core per process).
     #[arg(long, default_value_t = 0)]
     pub spin_us: u64,
+    /// Agents close the ports to a peer unasked for this many ticks (0 = never); a peer asked
+    /// again is reopened before its request, outside the comm deadline (summary.json `ports`).
+    #[arg(long, default_value_t = murmur_protocol::DEFAULT_PORT_IDLE_TICKS)]
+    pub port_idle_ticks: u32,
     /// Seed of the scenario noise and of every agent.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -123,6 +127,7 @@ pub struct RunConfig {
     pub mode: TickMode,
     pub sched: SchedPolicy,
     pub spin_us: u64,
+    pub port_idle_ticks: u32,
     pub seed: u64,
     pub out: PathBuf,
     pub run_id: RunId,
@@ -249,6 +254,7 @@ impl RunConfig {
                 TickMode::Lockstep => SchedPolicy::Default,
             }),
             spin_us: a.spin_us,
+            port_idle_ticks: a.port_idle_ticks,
             seed: a.seed,
             out,
             run_id,
@@ -287,6 +293,7 @@ impl RunConfig {
             .flag("--mode", self.mode)
             .flag("--sched", self.sched)
             .flag("--spin-us", self.spin_us)
+            .flag("--port-idle-ticks", self.port_idle_ticks)
             .flag("--seed", self.seed)
             .path("--out", &self.out)
             .flag("--run-id", &self.run_id)
@@ -325,6 +332,7 @@ impl RunConfig {
             mode: self.mode,
             sched: self.sched,
             spin_us: self.spin_us,
+            port_idle_ticks: self.port_idle_ticks,
             transport: self.transport,
             zenoh_connect: self.zenoh_listen.iter().map(|e| connectable(e)).collect(),
         }

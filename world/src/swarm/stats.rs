@@ -46,6 +46,11 @@ pub struct Stats {
     pub invalid_actions: BTreeMap<&'static str, u64>,
     pub neighbors_observed: u64,
     pub observations_published: u64,
+    /// Peer ports the agents opened on their request path and closed as idle, and how long
+    /// each opening tick spent opening, µs.
+    pub ports_opened: u64,
+    pub ports_closed: u64,
+    pub open_us: Histogram<u64>,
     /// The ticks that missed their deadline and how many actions each lacked, in tick order
     /// (their sum is [`Stats::deadline_misses`]).
     pub miss_ticks: Vec<TickMisses>,
@@ -81,6 +86,9 @@ impl Default for Stats {
             invalid_actions: Default::default(),
             neighbors_observed: 0,
             observations_published: 0,
+            ports_opened: 0,
+            ports_closed: 0,
+            open_us: histogram(),
             miss_ticks: Vec::new(),
             late_actions: 0,
             agents_killed: 0,
@@ -135,6 +143,11 @@ impl Stats {
         self.requests_refused += u64::from(a.requests_refused);
         self.observations_refused += u64::from(a.observations_refused);
         self.neighbors_observed += u64::from(a.neighbors_observed);
+        self.ports_opened += u64::from(a.ports_opened);
+        self.ports_closed += u64::from(a.ports_closed);
+        if a.ports_opened > 0 {
+            self.open_us.saturating_record(u64::from(a.open_us));
+        }
         let n = usize::from(a.requests_answered).min(MAX_NEIGHBORS);
         for &rtt in &a.rtt_us[..n] {
             self.rtt_us.saturating_record(u64::from(rtt));
@@ -246,6 +259,17 @@ pub struct Phases {
     pub world_collect: Spread,
 }
 
+/// Peer ports opened and closed while ticking (the ones opened at start-up are in
+/// `startup_s`): `opened` on a request path, by a first request to a peer or one whose ports
+/// had been closed; `open_us` per action that opened any (before its comm deadline started);
+/// `closed` after `--port-idle-ticks` unasked.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Ports {
+    pub opened: u64,
+    pub closed: u64,
+    pub open_us: Spread,
+}
+
 /// What the agents' threads were scheduled with: the `--sched` asked for, and how many
 /// agents' message servers (and decision threads, while waiting for replies) got each class.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -335,6 +359,7 @@ pub struct Summary {
     pub decision_us: Spread,
     pub comm_wait_us: Spread,
     pub phases_us: Phases,
+    pub ports: Ports,
     pub cycle_ms: f64,
     /// p99 of decision + comm time per action over the cycle time.
     pub cycle_share_p99: Option<f64>,
@@ -420,6 +445,11 @@ pub fn summary(
             world_collect: Spread::of(&stats.collect_us),
         },
         comm_wait_us: Spread::of(&stats.comm_us),
+        ports: Ports {
+            opened: stats.ports_opened,
+            closed: stats.ports_closed,
+            open_us: Spread::of(&stats.open_us),
+        },
         cycle_ms: cfg.dt.as_secs_f64() * 1e3,
         cycle_share_p99: pct(&stats.busy_us, 0.99).map(|us| us as f64 / cycle_us),
         deadline_misses: stats.deadline_misses(),
