@@ -92,6 +92,8 @@ class Args:
     max_ticks: int = flag(500, "ticks after which an episode times out")
     proximity_scale: float = flag(1.0, "weight of eq. (6)'s proximity term (1.0 = the paper; murmur's narrow maps make "
                                        "a success worth less than a collision at 1.0: README, session 10)")
+    action_scale: float = flag(1.0, "weight of eq. (6)'s turning cost r_a (1.0 = the paper; the imitated policy zig-zags "
+                                    "in crowds: murmur_world::reward::RewardWeights)")
     channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
                              "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
                              "channels[e % len]; empty = ideal")
@@ -177,6 +179,8 @@ def curriculum_error(args: Args) -> str | None:
         return f"--link-prior = {args.link_prior}: only with --init-from (it resets a warm start's link head)"
     if not (math.isfinite(args.proximity_scale) and args.proximity_scale >= 0):
         return f"--proximity-scale = {args.proximity_scale}: must be a finite number >= 0 (1.0 = eq. (6))"
+    if not (math.isfinite(args.action_scale) and args.action_scale >= 0):
+        return f"--action-scale = {args.action_scale}: must be a finite number >= 0 (1.0 = eq. (6))"
     return None
 
 
@@ -332,14 +336,15 @@ def channel_list(spec: str) -> list[str]:
 
 
 def batch_envs(groups: list[tuple[int, list[str]]], seed: int, update: int, max_ticks: int,
-               channels: str = "", proximity_scale: float = 1.0) -> list:
+               channels: str = "", proximity_scale: float = 1.0, action_scale: float = 1.0) -> list:
     """One BatchEnv per (agents, scenarios) group, one environment per scenario, environment e
     under channels[e % len] of --channels. The seeds lie far above the evaluation's 0..9 and
     the model selection's 100..104, and are new on every resume or fork (they depend on the
     update)."""
     base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
     return [murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=base + 100_000 * k, max_ticks=max_ticks,
-                                channels=channel_list(channels), proximity_scale=proximity_scale)
+                                channels=channel_list(channels), proximity_scale=proximity_scale,
+                                action_scale=action_scale)
             for k, (a, scen) in enumerate(groups)]
 
 
@@ -349,13 +354,13 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
     s = st["stage"]
     if cur.fixed and not groups:
         groups = [new_group(env) for env in batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks,
-                                                        args.channels, args.proximity_scale)]
+                                                        args.channels, args.proximity_scale, args.action_scale)]
         print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
     elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
         seed = (args.seed * 1_000_003 + st["update"] * 10_007 + s * 7) % (2**62)
         env = murmur_sim.BatchEnv(cur.scenarios, n_envs=cur.envs[s], agents=cur.agents[s], seed=seed,
                                   max_ticks=args.max_ticks, channels=channel_list(args.channels),
-                                  proximity_scale=args.proximity_scale)
+                                  proximity_scale=args.proximity_scale, action_scale=args.action_scale)
         groups = [new_group(env)]
         print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
               f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")

@@ -38,6 +38,12 @@ pub struct RewardTerms {
 
 /// Weights murmur may set apart from eq. (6), for training only.
 ///
+/// `action` scales r_a, the turning cost. The shipped policy zig-zags in crowds: on a 50-agent
+/// circle 73 % of its moving ticks turn and 36 % of its ticks reverse the previous turn, and
+/// smoothing its paths over 11 ticks takes the path ratio from 1.44 to 1.31 (session 11,
+/// models/train/README.md). At eq. (6)'s weight a π/12 turn costs a fifth of a full-speed
+/// tick's progress, which imitation's zig-zag never had to pay for.
+///
 /// `proximity` scales r_prox. The paper's `-0.1 - d_obs` per tick within 0.2 m of an obstacle
 /// is fine where agents rarely pass that close, but murmur's narrow and intersection maps keep
 /// even the teacher 16-85 ticks that close: a success there is worth -2.8 to -17, a collision
@@ -45,11 +51,15 @@ pub struct RewardTerms {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RewardWeights {
     pub proximity: f64,
+    pub action: f64,
 }
 
 impl RewardWeights {
     /// Eq. (6) as published.
-    pub const PAPER: RewardWeights = RewardWeights { proximity: 1.0 };
+    pub const PAPER: RewardWeights = RewardWeights {
+        proximity: 1.0,
+        action: 1.0,
+    };
 }
 
 impl Default for RewardWeights {
@@ -63,7 +73,7 @@ pub fn reward(x: &RewardInput) -> RewardTerms {
     reward_weighted(x, &RewardWeights::PAPER)
 }
 
-/// [`reward`] with r_prox scaled by `w.proximity`.
+/// [`reward`] with r_prox scaled by `w.proximity` and r_a by `w.action`.
 pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
     let progress = if x.initial_goal_distance > 0.0 {
         R_PROGRESS * (x.goal_distance_before - x.goal_distance_after) / x.initial_goal_distance
@@ -79,7 +89,7 @@ pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
         } else {
             0.0
         },
-        action: R_ACTION * x.turn * x.turn,
+        action: w.action * R_ACTION * x.turn * x.turn,
         comm: R_COMM * f64::from(x.requests),
         total: 0.0,
     };
@@ -124,7 +134,13 @@ mod tests {
         };
         let paper = reward(&x);
         assert!((paper.proximity + 0.15).abs() < 1e-15);
-        let w = reward_weighted(&x, &RewardWeights { proximity: 0.02 });
+        let w = reward_weighted(
+            &x,
+            &RewardWeights {
+                proximity: 0.02,
+                ..RewardWeights::PAPER
+            },
+        );
         assert!((w.proximity + 0.003).abs() < 1e-15);
         assert_eq!(
             (w.progress, w.goal, w.action),
@@ -132,6 +148,33 @@ mod tests {
         );
         assert!((w.total - (0.0025 - 0.003)).abs() < 1e-15);
         assert_eq!(reward_weighted(&x, &RewardWeights::default()), paper);
+    }
+
+    #[test]
+    fn the_action_weight_scales_only_the_turning_cost() {
+        let x = RewardInput {
+            goal_distance_before: 10.0,
+            goal_distance_after: 9.9,
+            initial_goal_distance: 10.0,
+            turn: 0.2,
+            obstacle_clearance: 0.05,
+            ..Default::default()
+        };
+        let paper = reward(&x);
+        let w = reward_weighted(
+            &x,
+            &RewardWeights {
+                action: 4.0,
+                ..RewardWeights::PAPER
+            },
+        );
+        assert!((paper.action + 0.0002).abs() < 1e-15);
+        assert!((w.action + 0.0008).abs() < 1e-15);
+        assert_eq!(
+            (w.progress, w.goal, w.proximity, w.comm),
+            (paper.progress, paper.goal, paper.proximity, paper.comm)
+        );
+        assert!((w.total - (paper.total - 0.0006)).abs() < 1e-15);
     }
 
     #[test]

@@ -203,6 +203,12 @@ impl BatchCore {
                 "proximity_scale = {proximity}: must be a finite number >= 0 (1.0 = eq. (6))"
             ));
         }
+        let action = cfg.reward.action;
+        if !(action.is_finite() && action >= 0.0) {
+            return Err(format!(
+                "action_scale = {action}: must be a finite number >= 0 (1.0 = eq. (6))"
+            ));
+        }
         let mut channels = cfg
             .channels
             .iter()
@@ -697,11 +703,48 @@ mod tests {
     }
 
     #[test]
+    fn the_action_scale_weighs_only_the_turning_cost() {
+        let mut paper = BatchCore::new(cfg(5)).unwrap();
+        let mut scaled = BatchCore::new(BatchConfig {
+            reward: RewardWeights {
+                action: 4.0,
+                ..RewardWeights::PAPER
+            },
+            ..cfg(5)
+        })
+        .unwrap();
+        let n = paper.n_rows();
+        let (mut sp, mut ss) = (StepArrays::new(n, 3), StepArrays::new(n, 3));
+        let mut turned = 0;
+        // Full speed, turning left by pi/6 (action 26) every tick.
+        for _ in 0..10 {
+            paper.step(&vec![26; n], &vec![0; n], sp.out()).unwrap();
+            scaled.step(&vec![26; n], &vec![0; n], ss.out()).unwrap();
+            let k = REWARD_TERMS.len();
+            for row in 0..n {
+                let (p, s) = (
+                    &sp.terms[row * k..(row + 1) * k],
+                    &ss.terms[row * k..(row + 1) * k],
+                );
+                assert_eq!(s[4], p[4] * 4.0, "action");
+                for t in [0, 1, 2, 3, 5] {
+                    assert_eq!(s[t], p[t], "term {t}");
+                }
+                turned += usize::from(p[4] < 0.0);
+            }
+        }
+        assert!(turned > 0, "the test must turn");
+    }
+
+    #[test]
     fn the_proximity_scale_weighs_only_the_proximity_term() {
         // Two batches of the same episodes, stepped alike: only r_prox differs, by the scale.
         let mut paper = BatchCore::new(cfg(5)).unwrap();
         let mut scaled = BatchCore::new(BatchConfig {
-            reward: RewardWeights { proximity: 0.25 },
+            reward: RewardWeights {
+                proximity: 0.25,
+                ..RewardWeights::PAPER
+            },
             ..cfg(5)
         })
         .unwrap();
@@ -726,10 +769,21 @@ mod tests {
         }
         assert!(near_wall > 0, "the test must pass near a wall");
         let bad = BatchCore::new(BatchConfig {
-            reward: RewardWeights { proximity: -1.0 },
+            reward: RewardWeights {
+                proximity: -1.0,
+                ..RewardWeights::PAPER
+            },
             ..cfg(0)
         });
         assert!(bad.err().unwrap().starts_with("proximity_scale = -1"));
+        let bad = BatchCore::new(BatchConfig {
+            reward: RewardWeights {
+                action: f64::NAN,
+                ..RewardWeights::PAPER
+            },
+            ..cfg(0)
+        });
+        assert!(bad.err().unwrap().starts_with("action_scale = NaN"));
     }
 
     #[test]
