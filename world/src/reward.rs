@@ -40,7 +40,7 @@ pub struct RewardTerms {
 ///
 /// `action` scales r_a, the turning cost. The shipped policy zig-zags in crowds: on a 50-agent
 /// circle 73 % of its moving ticks turn and 36 % of its ticks reverse the previous turn, and
-/// smoothing its paths over 11 ticks takes the path ratio from 1.44 to 1.31 (session 11,
+/// smoothing its paths over 11 ticks takes the path ratio from 1.44 to 1.32 (session 11,
 /// models/train/README.md). At eq. (6)'s weight a π/12 turn costs a fifth of a full-speed
 /// tick's progress, which imitation's zig-zag never had to pay for.
 ///
