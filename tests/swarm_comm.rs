@@ -121,7 +121,9 @@ fn ncr(s: &Summary) -> f64 {
 fn ncr_follows_the_comm_mode() {
     let selective = swarm("sel", &["--policy", "orca-intent", "--comm", "selective"]);
     // Lockstep does not depend on machine load, even for policies that talk; nor on when the
-    // agents close and reopen their ports (here after a single tick unasked).
+    // agents close and reopen their ports (here after a single tick unasked), nor on who
+    // answers requests: by default the decision thread from its waits, with `--sched realtime`
+    // a server thread (in SCHED_FIFO where allowed).
     let again = swarm(
         "sel2",
         &[
@@ -131,6 +133,8 @@ fn ncr_follows_the_comm_mode() {
             "selective",
             "--port-idle-ticks",
             "1",
+            "--sched",
+            "realtime",
         ],
     );
     let same = |s: &Summary| {

@@ -210,6 +210,14 @@ pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
         .map_err(|e| IpcError::new("creating waitset", e))
 }
 
+/// A timeout for iceoryx2's `Listener::timed_wait`: at least 1 µs. iceoryx2 0.10 sets
+/// `SO_RCVTIMEO` from the duration truncated to microseconds, and 0 there means "no timeout":
+/// a wait with less than a microsecond left would block until the next notification, which
+/// never comes when, say, the agent it waits for is dead.
+pub fn listener_timeout(d: std::time::Duration) -> std::time::Duration {
+    d.max(std::time::Duration::from_micros(1))
+}
+
 /// Whether the node `id` is still alive (false when dead or gone).
 pub fn node_alive(cfg: &Config, id: UniqueNodeId) -> bool {
     matches!(
@@ -222,6 +230,48 @@ pub fn node_alive(cfg: &Config, id: UniqueNodeId) -> bool {
 mod tests {
     use super::*;
     use std::error::Error as _;
+
+    #[test]
+    fn a_wait_with_no_time_left_returns_instead_of_blocking() {
+        use std::time::{Duration, Instant};
+        assert_eq!(listener_timeout(Duration::ZERO), Duration::from_micros(1));
+        assert_eq!(
+            listener_timeout(Duration::from_nanos(999)),
+            Duration::from_micros(1)
+        );
+        assert_eq!(
+            listener_timeout(Duration::from_millis(5)),
+            Duration::from_millis(5)
+        );
+        // The real thing: a listener nobody notifies, waited on with 0 and 0.5 µs left. In a
+        // thread, so that a wait that blocks fails the test instead of hanging it.
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            quiet_logs();
+            let node = node("listener-timeout-test", &config(1)).expect("node");
+            let name =
+                service_name(&format!("murmur-test/{}/timeout", std::process::id())).unwrap();
+            let listener = node
+                .service_builder(&name)
+                .event()
+                .open_or_create()
+                .expect("event")
+                .listener_builder()
+                .create()
+                .expect("listener");
+            let t = Instant::now();
+            for left in [Duration::ZERO, Duration::from_nanos(500)] {
+                listener
+                    .timed_wait(|_| {}, listener_timeout(left))
+                    .expect("timed_wait");
+            }
+            let _ = tx.send(t.elapsed());
+        });
+        let took = rx
+            .recv_timeout(Duration::from_secs(5))
+            .expect("timed_wait with no time left blocked");
+        assert!(took < Duration::from_secs(1), "{took:?}");
+    }
 
     #[test]
     fn a_service_created_twice_is_already_exists_with_iceoryx2s_error_as_source() {

@@ -4,8 +4,12 @@
 //! request path is iceoryx2 request-response, with event services beside it because its
 //! responses have no wake-up of their own (0.10). Nobody busy-polls: the agent blocks on its
 //! observation event (the world also rings it for control samples) and, while it waits for
-//! replies, on its replies event.
+//! replies, on its replies event. In lockstep the decision thread serves its own message from
+//! those waits (one `ppoll` over the events and the request event), with no server thread: a
+//! 50-agent orca-intent lockstep circle makes 23 % fewer context switches that way, for 2-5 %
+//! less CPU and 1-3 % less wall time (benches/results/2026-12-17-ports).
 
+use super::server::{ServerConfig, answer};
 use super::transport::{AgentPorts, RequestServer};
 use anyhow::{Context, Result};
 use iceoryx2::identifiers::UniqueNodeId;
@@ -14,7 +18,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
-use murmur_protocol::ipc::{IpcError, config, node, node_alive, service_name};
+use murmur_protocol::ipc::{IpcError, config, listener_timeout, node, node_alive, service_name};
 use murmur_protocol::{Action, Control, MsgReply, MsgRequest, Observation, RunId};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -51,6 +55,47 @@ pub struct IoxPorts {
     peers: HashMap<u32, Peer>,
     /// The world's node, once known (the publisher of our observations).
     world: Option<UniqueNodeId>,
+    /// The message service, when the waits serve it ([`AgentPorts::serve_from_waits`]).
+    inline: Option<(IoxServer, ServerConfig)>,
+}
+
+/// Blocks until one of `fds` is readable or `timeout` passed; which ones are. An interrupted
+/// wait counts as a timeout (the callers loop on their own deadlines).
+fn poll_readable(fds: &[i32], timeout: Duration) -> Result<Vec<bool>> {
+    let mut p: Vec<libc::pollfd> = fds
+        .iter()
+        .map(|&fd| libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    let ts = libc::timespec {
+        tv_sec: libc::time_t::try_from(timeout.as_secs()).unwrap_or(libc::time_t::MAX),
+        tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+    };
+    // SAFETY: `p` is a valid array of `p.len()` pollfd; the signal mask is left alone.
+    let n = unsafe {
+        libc::ppoll(
+            p.as_mut_ptr(),
+            p.len() as libc::nfds_t,
+            &ts,
+            std::ptr::null(),
+        )
+    };
+    if n < 0 {
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::Interrupted {
+            return Err(anyhow::Error::new(e).context("ppoll on the agent's events"));
+        }
+    }
+    Ok(p.iter().map(|x| x.revents != 0).collect())
+}
+
+/// The descriptor a listener's notifications arrive on, for `ppoll`.
+fn fd_of(l: &Listener<Svc>) -> i32 {
+    // SAFETY: only used while `l` lives (the listener is a field of the struct that polls).
+    unsafe { l.file_descriptor().native_handle() }
 }
 
 /// Opens a service the world owns, waiting for it to appear (an agent started by hand may come
@@ -156,6 +201,7 @@ impl IoxPorts {
             replies,
             peers: HashMap::new(),
             world: None,
+            inline: None,
         };
         p.world = p.publisher_of_observations();
         Ok(p)
@@ -169,6 +215,31 @@ impl IoxPorts {
             CallbackProgression::Stop
         });
         world
+    }
+
+    /// Waits until one of `own` is readable or `timeout` passed, answering requests meanwhile
+    /// when the waits serve them.
+    fn wait_on(&mut self, own: &[i32], timeout: Duration) -> Result<()> {
+        let Some((server, _)) = self.inline.as_ref() else {
+            poll_readable(own, timeout)?;
+            return Ok(());
+        };
+        let requests = fd_of(&server.requests);
+        let deadline = Instant::now() + timeout;
+        let mut fds = own.to_vec();
+        fds.push(requests);
+        loop {
+            let ready = poll_readable(&fds, deadline.saturating_duration_since(Instant::now()))?;
+            if ready[own.len()]
+                && let Some((server, cfg)) = self.inline.as_mut()
+            {
+                let n = server.answer_pending(&mut |req| answer(cfg, req))?;
+                cfg.count_served(n);
+            }
+            if ready[..own.len()].iter().any(|&r| r) || Instant::now() >= deadline {
+                return Ok(());
+            }
+        }
     }
 
     fn open_peer(&self, j: u32) -> Result<Peer> {
@@ -200,9 +271,17 @@ impl AgentPorts for IoxPorts {
 
     fn wait_world(&mut self, timeout: Duration) -> Result<bool> {
         let mut woken = false;
-        self.obs_event
-            .timed_wait(|_| woken = true, timeout)
-            .map_err(|e| ipc("waiting for observations", &e))?;
+        if self.inline.is_some() {
+            let own = [fd_of(&self.obs_event), fd_of(&self.control_event)];
+            self.wait_on(&own, timeout)?;
+            self.obs_event
+                .try_wait(|_| woken = true)
+                .map_err(|e| ipc("draining observations", &e))?;
+        } else {
+            self.obs_event
+                .timed_wait(|_| woken = true, listener_timeout(timeout))
+                .map_err(|e| ipc("waiting for observations", &e))?;
+        }
         let _ = self.control_event.try_wait(|_| woken = true);
         Ok(woken)
     }
@@ -274,9 +353,16 @@ impl AgentPorts for IoxPorts {
     }
 
     fn wait_replies(&mut self, timeout: Duration) -> Result<()> {
-        self.replies
-            .timed_wait(|_| {}, timeout)
-            .map_err(|e| ipc("waiting for replies", &e))?;
+        if self.inline.is_some() {
+            self.wait_on(&[fd_of(&self.replies)], timeout)?;
+            self.replies
+                .try_wait(|_| {})
+                .map_err(|e| ipc("draining replies", &e))?;
+        } else {
+            self.replies
+                .timed_wait(|_| {}, listener_timeout(timeout))
+                .map_err(|e| ipc("waiting for replies", &e))?;
+        }
         Ok(())
     }
 
@@ -284,6 +370,12 @@ impl AgentPorts for IoxPorts {
         let before = self.peers.len();
         self.peers.retain(|&j, _| keep(j));
         before - self.peers.len()
+    }
+
+    fn serve_from_waits(&mut self, cfg: ServerConfig) -> Result<bool> {
+        let server = IoxServer::open(&self.run, cfg.id, cfg.agents)?;
+        self.inline = Some((server, cfg));
+        Ok(true)
     }
 }
 
@@ -358,8 +450,28 @@ impl RequestServer for IoxServer {
         answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
     ) -> Result<usize> {
         self.requests
-            .timed_wait(|_| {}, timeout)
+            .timed_wait(|_| {}, listener_timeout(timeout))
             .map_err(|e| IpcError::new(format!("agent {}: waiting for requests", self.id), e))?;
+        self.answer_received(answer)
+    }
+}
+
+impl IoxServer {
+    /// Answers the requests that have come, without waiting (the waits of a lockstep agent).
+    fn answer_pending(
+        &mut self,
+        answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
+    ) -> Result<usize> {
+        self.requests
+            .try_wait(|_| {})
+            .map_err(|e| IpcError::new(format!("agent {}: draining requests", self.id), e))?;
+        self.answer_received(answer)
+    }
+
+    fn answer_received(
+        &mut self,
+        answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
+    ) -> Result<usize> {
         let mut served = 0;
         while let Some(req) = self
             .server

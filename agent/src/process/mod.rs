@@ -1,6 +1,7 @@
 //! One agent as an OS process: it subscribes to its observation, decides with the library's
-//! [`exchange`], serves its own message at any time from a second thread, asks its chosen peers
-//! for theirs in parallel with a deadline, and publishes its action.
+//! [`exchange`], serves its own message at any time (from a second thread in realtime; in
+//! lockstep from its own waits, [`AgentPorts::serve_from_waits`]), asks its chosen peers for
+//! theirs in parallel with a deadline, and publishes its action.
 //!
 //! The tick logic is written once over the transport seam of [`transport`] (iceoryx2 here,
 //! [`iox`]). It never busy-polls: the decision loop blocks on its observation event (which the
@@ -173,17 +174,27 @@ fn run_over<P: AgentPorts, S: RequestServer>(
     let slots = Arc::new(Mutex::new(MessageBoard::new(1)));
     let stats = Arc::new(ServerStats::default());
     let stop = Arc::new(AtomicBool::new(false));
-    let (server, server_sched) = server::spawn(
-        server::ServerConfig {
-            id: s.id,
-            agents: s.agents,
-            slots: slots.clone(),
-            stats: stats.clone(),
-            stop: stop.clone(),
-            sched: s.sched,
-        },
-        open_server,
-    )?;
+    let cfg = server::ServerConfig {
+        id: s.id,
+        agents: s.agents,
+        slots: slots.clone(),
+        stats: stats.clone(),
+        stop: stop.clone(),
+        sched: s.sched,
+    };
+    // Lockstep, default scheduling: the decision thread answers requests from its own waits
+    // where the transport can, with no server thread (fewer hand-offs per tick; nothing has a
+    // deadline there). Realtime keeps the thread: a request must be answered while the agent
+    // computes. So does `--sched realtime`, which asks for a server in a real-time class.
+    let inline = s.mode == TickMode::Lockstep
+        && s.sched == SchedPolicy::Default
+        && ports.serve_from_waits(cfg.clone())?;
+    let (server, server_sched) = if inline {
+        (None, SchedClass::Normal)
+    } else {
+        let (handle, class) = server::spawn(cfg, open_server)?;
+        (Some(handle), class)
+    };
     // Whether the reply wait can be boosted is tried once, here: where it is not allowed,
     // every tick would otherwise repeat a failing system call on the request path.
     let boosted = sched::Boost::new(s.sched).raised();
@@ -223,7 +234,9 @@ fn run_over<P: AgentPorts, S: RequestServer>(
     let parent = unsafe { libc::getppid() };
     let result = agent.run_ticks(&mut ports, parent);
     stop.store(true, Ordering::Relaxed);
-    let _ = server.join();
+    if let Some(server) = server {
+        let _ = server.join();
+    }
     result
 }
 

@@ -36,6 +36,7 @@ pub fn acceptable(req: &MsgRequest, server: u32, agents: usize) -> bool {
     req.version == PROTOCOL_VERSION && req.requester != server && (req.requester as usize) < agents
 }
 
+#[derive(Clone)]
 pub struct ServerConfig {
     pub id: u32,
     pub agents: usize,
@@ -95,6 +96,15 @@ pub fn answer(c: &ServerConfig, req: &MsgRequest) -> Option<MsgReply> {
     })
 }
 
+impl ServerConfig {
+    /// Counts `n` replies sent (for the next action's `replies_served`).
+    pub fn count_served(&self, n: usize) {
+        self.stats
+            .served
+            .fetch_add(u32::try_from(n).unwrap_or(u32::MAX), Ordering::Relaxed);
+    }
+}
+
 fn serve<S: RequestServer>(
     c: &ServerConfig,
     open: impl FnOnce() -> Result<S>,
@@ -107,9 +117,7 @@ fn serve<S: RequestServer>(
     while !c.stop.load(Ordering::Relaxed) {
         // The timeout only bounds how late the stop flag is seen.
         let n = server.serve(Duration::from_millis(100), &mut |req| answer(c, req))?;
-        c.stats
-            .served
-            .fetch_add(u32::try_from(n).unwrap_or(u32::MAX), Ordering::Relaxed);
+        c.count_served(n);
     }
     Ok(())
 }

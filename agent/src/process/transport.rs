@@ -42,6 +42,17 @@ pub trait AgentPorts {
     fn open_peers(&mut self, peers: &[u32]) -> usize;
     /// Closes the ports of every opened peer for which `keep` is false; returns how many.
     fn retain_peers(&mut self, keep: &mut dyn FnMut(u32) -> bool) -> usize;
+    /// Takes over the agent's message service: from now on its waits ([`wait_world`],
+    /// [`wait_replies`]) answer requests as they come, so no server thread is needed. Only
+    /// for lockstep, where nothing has a deadline: a request that comes while the decision
+    /// thread computes waits until it next blocks. False where the transport cannot (then
+    /// the caller starts the server thread).
+    ///
+    /// [`wait_world`]: AgentPorts::wait_world
+    /// [`wait_replies`]: AgentPorts::wait_replies
+    fn serve_from_waits(&mut self, _cfg: super::server::ServerConfig) -> Result<bool> {
+        Ok(false)
+    }
 }
 
 /// An agent's message service, driven by its server thread.

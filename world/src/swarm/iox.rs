@@ -286,7 +286,7 @@ impl WorldPorts for IoxWorld {
     fn wait(&mut self, timeout: Duration) -> Result<()> {
         self.ports()?
             .actions_ready
-            .timed_wait(|_| {}, timeout)
+            .timed_wait(|_| {}, mipc::listener_timeout(timeout))
             .map_err(|e| IpcError::new("waiting for actions", e))?;
         Ok(())
     }
