@@ -594,6 +594,7 @@ mod summary_tests {
         "path_ratio",
         "phases_us",
         "policy",
+        "ports",
         "refused",
         "requests",
         "scenario",
