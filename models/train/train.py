@@ -177,10 +177,9 @@ def curriculum_error(args: Args) -> str | None:
         return f"--link-prior = {args.link_prior}: must be in [0, 1) (0 = keep the parent's link head)"
     if args.link_prior > 0 and not args.init_from:
         return f"--link-prior = {args.link_prior}: only with --init-from (it resets a warm start's link head)"
-    if not (math.isfinite(args.proximity_scale) and args.proximity_scale >= 0):
-        return f"--proximity-scale = {args.proximity_scale}: must be a finite number >= 0 (1.0 = eq. (6))"
-    if not (math.isfinite(args.action_scale) and args.action_scale >= 0):
-        return f"--action-scale = {args.action_scale}: must be a finite number >= 0 (1.0 = eq. (6))"
+    for flag_name, v in (("--proximity-scale", args.proximity_scale), ("--action-scale", args.action_scale)):
+        if not (math.isfinite(v) and v >= 0):
+            return f"{flag_name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
     return None
 
 

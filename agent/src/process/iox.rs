@@ -59,17 +59,12 @@ pub struct IoxPorts {
     inline: Option<(IoxServer, ServerConfig)>,
 }
 
-/// Blocks until one of `fds` is readable or `timeout` passed; which ones are. An interrupted
-/// wait counts as a timeout (the callers loop on their own deadlines).
-fn poll_readable(fds: &[i32], timeout: Duration) -> Result<Vec<bool>> {
-    let mut p: Vec<libc::pollfd> = fds
-        .iter()
-        .map(|&fd| libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
-        })
-        .collect();
+/// Blocks until one of `p` is readable or `timeout` passed, leaving in each `revents` whether
+/// it is. An interrupted wait counts as a timeout (the callers loop on their own deadlines).
+fn poll_readable(p: &mut [libc::pollfd], timeout: Duration) -> Result<()> {
+    for x in p.iter_mut() {
+        x.revents = 0;
+    }
     let ts = libc::timespec {
         tv_sec: libc::time_t::try_from(timeout.as_secs()).unwrap_or(libc::time_t::MAX),
         tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
@@ -89,7 +84,45 @@ fn poll_readable(fds: &[i32], timeout: Duration) -> Result<Vec<bool>> {
             return Err(anyhow::Error::new(e).context("ppoll on the agent's events"));
         }
     }
-    Ok(p.iter().map(|x| x.revents != 0).collect())
+    Ok(())
+}
+
+/// A `pollfd` waiting for `fd` to become readable.
+fn readable(fd: i32) -> libc::pollfd {
+    libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    }
+}
+
+/// Waits until one of `own` (at most two listeners' descriptors) is readable or `timeout`
+/// passed, answering the requests of `inline`'s server as they come.
+fn wait_serving(
+    inline: &mut (IoxServer, ServerConfig),
+    own: &[i32],
+    timeout: Duration,
+) -> Result<()> {
+    let (server, cfg) = inline;
+    let n = own.len();
+    // The listeners, then the request event; a negative descriptor is ignored by ppoll.
+    let mut p = [readable(-1); 3];
+    for (slot, &fd) in p.iter_mut().zip(own) {
+        *slot = readable(fd);
+    }
+    p[n] = readable(fd_of(&server.requests));
+    let p = &mut p[..=n];
+    let deadline = Instant::now() + timeout;
+    loop {
+        poll_readable(p, deadline.saturating_duration_since(Instant::now()))?;
+        if p[n].revents != 0 {
+            let served = server.answer_pending(&mut |req| answer(cfg, req))?;
+            cfg.count_served(served);
+        }
+        if p[..n].iter().any(|x| x.revents != 0) || Instant::now() >= deadline {
+            return Ok(());
+        }
+    }
 }
 
 /// The descriptor a listener's notifications arrive on, for `ppoll`.
@@ -217,31 +250,6 @@ impl IoxPorts {
         world
     }
 
-    /// Waits until one of `own` is readable or `timeout` passed, answering requests meanwhile
-    /// when the waits serve them.
-    fn wait_on(&mut self, own: &[i32], timeout: Duration) -> Result<()> {
-        let Some((server, _)) = self.inline.as_ref() else {
-            poll_readable(own, timeout)?;
-            return Ok(());
-        };
-        let requests = fd_of(&server.requests);
-        let deadline = Instant::now() + timeout;
-        let mut fds = own.to_vec();
-        fds.push(requests);
-        loop {
-            let ready = poll_readable(&fds, deadline.saturating_duration_since(Instant::now()))?;
-            if ready[own.len()]
-                && let Some((server, cfg)) = self.inline.as_mut()
-            {
-                let n = server.answer_pending(&mut |req| answer(cfg, req))?;
-                cfg.count_served(n);
-            }
-            if ready[..own.len()].iter().any(|&r| r) || Instant::now() >= deadline {
-                return Ok(());
-            }
-        }
-    }
-
     fn open_peer(&self, j: u32) -> Result<Peer> {
         let name = service_name(&self.run.msg(j))?;
         let client = self
@@ -271,9 +279,9 @@ impl AgentPorts for IoxPorts {
 
     fn wait_world(&mut self, timeout: Duration) -> Result<bool> {
         let mut woken = false;
-        if self.inline.is_some() {
+        if let Some(inline) = self.inline.as_mut() {
             let own = [fd_of(&self.obs_event), fd_of(&self.control_event)];
-            self.wait_on(&own, timeout)?;
+            wait_serving(inline, &own, timeout)?;
             self.obs_event
                 .try_wait(|_| woken = true)
                 .map_err(|e| ipc("draining observations", &e))?;
@@ -353,8 +361,8 @@ impl AgentPorts for IoxPorts {
     }
 
     fn wait_replies(&mut self, timeout: Duration) -> Result<()> {
-        if self.inline.is_some() {
-            self.wait_on(&[fd_of(&self.replies)], timeout)?;
+        if let Some(inline) = self.inline.as_mut() {
+            wait_serving(inline, &[fd_of(&self.replies)], timeout)?;
             self.replies
                 .try_wait(|_| {})
                 .map_err(|e| ipc("draining replies", &e))?;

@@ -460,7 +460,7 @@ struct Fetched {
 }
 
 /// When each peer was last asked, so that the ports of peers gone quiet can be closed.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct PeerUse {
     last: Vec<Option<u32>>,
     /// The first tick this agent decided on: ports opened at start-up and never asked count

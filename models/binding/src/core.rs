@@ -197,17 +197,13 @@ impl BatchCore {
         if cfg.max_ticks == Some(0) {
             return Err("max_ticks = 0: must be > 0".into());
         }
-        let proximity = cfg.reward.proximity;
-        if !(proximity.is_finite() && proximity >= 0.0) {
-            return Err(format!(
-                "proximity_scale = {proximity}: must be a finite number >= 0 (1.0 = eq. (6))"
-            ));
-        }
-        let action = cfg.reward.action;
-        if !(action.is_finite() && action >= 0.0) {
-            return Err(format!(
-                "action_scale = {action}: must be a finite number >= 0 (1.0 = eq. (6))"
-            ));
+        let w = &cfg.reward;
+        for (name, v) in [("proximity_scale", w.proximity), ("action_scale", w.action)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!(
+                    "{name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
+                ));
+            }
         }
         let mut channels = cfg
             .channels
@@ -702,71 +698,65 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_action_scale_weighs_only_the_turning_cost() {
+    /// Steps a batch at eq. (6)'s weights and one at `weights` alike, with `action` on every
+    /// row for `ticks` ticks, and checks that only reward term `term` differs, by `factor`;
+    /// returns on how many row-ticks that term was non-zero (so the test shows it was hit).
+    fn only_term_scaled(
+        weights: RewardWeights,
+        action: i64,
+        ticks: usize,
+        term: usize,
+        factor: f32,
+    ) -> usize {
         let mut paper = BatchCore::new(cfg(5)).unwrap();
         let mut scaled = BatchCore::new(BatchConfig {
-            reward: RewardWeights {
-                action: 4.0,
-                ..RewardWeights::PAPER
-            },
+            reward: weights,
             ..cfg(5)
         })
         .unwrap();
         let n = paper.n_rows();
         let (mut sp, mut ss) = (StepArrays::new(n, 3), StepArrays::new(n, 3));
-        let mut turned = 0;
-        // Full speed, turning left by pi/6 (action 26) every tick.
-        for _ in 0..10 {
-            paper.step(&vec![26; n], &vec![0; n], sp.out()).unwrap();
-            scaled.step(&vec![26; n], &vec![0; n], ss.out()).unwrap();
-            let k = REWARD_TERMS.len();
+        let k = REWARD_TERMS.len();
+        let mut hit = 0;
+        for _ in 0..ticks {
+            paper.step(&vec![action; n], &vec![0; n], sp.out()).unwrap();
+            scaled
+                .step(&vec![action; n], &vec![0; n], ss.out())
+                .unwrap();
             for row in 0..n {
                 let (p, s) = (
                     &sp.terms[row * k..(row + 1) * k],
                     &ss.terms[row * k..(row + 1) * k],
                 );
-                assert_eq!(s[4], p[4] * 4.0, "action");
-                for t in [0, 1, 2, 3, 5] {
+                assert_eq!(s[term], p[term] * factor, "{}", REWARD_TERMS[term]);
+                for t in (0..6).filter(|&t| t != term) {
                     assert_eq!(s[t], p[t], "term {t}");
                 }
-                turned += usize::from(p[4] < 0.0);
+                hit += usize::from(p[term] < 0.0);
             }
         }
+        hit
+    }
+
+    #[test]
+    fn the_action_scale_weighs_only_the_turning_cost() {
+        // Full speed, turning left by pi/6 (action 26) every tick.
+        let weights = RewardWeights {
+            action: 4.0,
+            ..RewardWeights::PAPER
+        };
+        let turned = only_term_scaled(weights, 26, 10, 4, 4.0);
         assert!(turned > 0, "the test must turn");
     }
 
     #[test]
     fn the_proximity_scale_weighs_only_the_proximity_term() {
         // Two batches of the same episodes, stepped alike: only r_prox differs, by the scale.
-        let mut paper = BatchCore::new(cfg(5)).unwrap();
-        let mut scaled = BatchCore::new(BatchConfig {
-            reward: RewardWeights {
-                proximity: 0.25,
-                ..RewardWeights::PAPER
-            },
-            ..cfg(5)
-        })
-        .unwrap();
-        let n = paper.n_rows();
-        let (mut sp, mut ss) = (StepArrays::new(n, 3), StepArrays::new(n, 3));
-        let mut near_wall = 0;
-        for _ in 0..40 {
-            paper.step(&vec![22; n], &vec![0; n], sp.out()).unwrap();
-            scaled.step(&vec![22; n], &vec![0; n], ss.out()).unwrap();
-            let k = REWARD_TERMS.len();
-            for row in 0..n {
-                let (p, s) = (
-                    &sp.terms[row * k..(row + 1) * k],
-                    &ss.terms[row * k..(row + 1) * k],
-                );
-                assert_eq!(s[3], p[3] * 0.25, "proximity");
-                for t in [0, 1, 2, 4, 5] {
-                    assert_eq!(s[t], p[t], "term {t}");
-                }
-                near_wall += usize::from(p[3] < 0.0);
-            }
-        }
+        let weights = RewardWeights {
+            proximity: 0.25,
+            ..RewardWeights::PAPER
+        };
+        let near_wall = only_term_scaled(weights, 22, 40, 3, 0.25);
         assert!(near_wall > 0, "the test must pass near a wall");
         let bad = BatchCore::new(BatchConfig {
             reward: RewardWeights {
