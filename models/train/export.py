@@ -249,7 +249,7 @@ def rewrite_card(out: Path, evaluation: str) -> dict:
 
 def group_list(spec: str) -> str:
     """--groups as prose: "4 agents on free / sparse; 8 agents on crossing"."""
-    return "; ".join(f"{a} agents on {' / '.join(scen)}" for a, scen in runs.parse_groups(spec)) if spec else ""
+    return "; ".join(str(g) for g in runs.parse_groups(spec)) if spec else ""
 
 
 def phases_table(phases: list[dict]) -> str:
@@ -330,7 +330,7 @@ def where_trained(tr: dict) -> str:
     """"groups of 4-50 agents" for a run with --groups (DAgger or PPO: no curriculum), else the
     curriculum stage and its agent count."""
     groups = tr.get("args", {}).get("groups", "")
-    counts = sorted(a for a, _ in runs.parse_groups(groups)) if groups else []
+    counts = sorted(g.agents for g in runs.parse_groups(groups)) if groups else []
     if counts:
         return f"groups of {counts[0]}-{counts[-1]} agents" if len(counts) > 1 else f"groups of {counts[0]} agents"
     return f"curriculum stage {tr.get('stage')} ({tr.get('agents')} agents)"

@@ -76,7 +76,8 @@ class Args:
     groups: str = flag("4:free+intersection+narrow+sparse;8:free+intersection+narrow+sparse+crossing;"
                        "12:circle+crossing;16:crossing+sparse+free;24:circle+crossing;32:crossing;"
                        "40:circle;50:crossing",
-                       '"AGENTS:scenario+scenario+...;...": one BatchEnv per group, one environment per scenario')
+                       '"AGENTS[@RADIUS]:scenario+scenario+...;...": one BatchEnv per group, one environment per '
+                       "scenario; @RADIUS sets its robots' radius in metres")
     max_ticks: int = flag(500, "ticks after which an episode times out")
     channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
                              "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
@@ -302,9 +303,9 @@ def main(argv=None):
     st, window = start_state(args, net, opt, source, ck)
     log = runs.open_log(run_dir, dataclasses.asdict(args), CSV_FIELDS, args.resume)
     envs = [new_group(env) for env in batch_envs(groups, args.seed, st["update"], args.max_ticks, args.channels)]
-    agents = max(a for a, _ in groups)
+    agents = max(g.agents for g in groups)
     print(f"run dir {run_dir}; net {args.size} ({param_count(net)} parameters); "
-          f"groups {[(a, len(s)) for a, s in groups]}; {sum(g['env'].n_rows for g in envs)} rows per tick")
+          f"groups {[(g.agents, len(g.scenarios)) for g in groups]}; {sum(g['env'].n_rows for g in envs)} rows per tick")
 
     def checkpoint() -> Path:
         # stage_agents: the largest crowd, for export.py's model card (train.py's flag of that name)

@@ -108,6 +108,33 @@ def write_curves(csv_path: str | list[str], png_path: str, title: str = "", unti
     fig.savefig(png_path, format="png")
 
 
+def write_group_curves(groups_csv: str | Path, png_path: str, title: str = "") -> bool:
+    """SR and CR of every training group and scenario (train.py's groups.csv) against
+    agent-steps, one line each: a collapse of one group is plain here and hidden in the mixed
+    curve of train.png. Returns False (and writes nothing) when the CSV has no rows yet."""
+    with open(groups_csv) as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return False
+    keys = list(dict.fromkeys(r["group"] for r in rows))
+    fig = Figure(figsize=(12, 5), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    if title:
+        fig.suptitle(title)
+    axes = fig.subplots(1, 2)
+    for ax, (col, name) in zip(axes, (("sr", "SR"), ("cr", "CR"))):
+        ax.set_title(f"{name} by group (last episodes of each)")
+        ax.set_xlabel("agent-steps")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        for k in keys:
+            mine = [r for r in rows if r["group"] == k]
+            ax.plot(_column(mine, "agent_steps"), _column(mine, col), label=k, linewidth=1.0)
+    axes[1].legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize="x-small")
+    fig.savefig(png_path, format="png")
+    return True
+
+
 if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[2] == "--lineage":
         # the shipped model's history: its run and the runs it was forked from, up to its update

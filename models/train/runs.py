@@ -46,15 +46,39 @@ def stop_on_signals(step: str) -> tuple[list[str], Callable[[], None]]:
     return stopping, restore
 
 
-def parse_groups(spec: str) -> list[tuple[int, list[str]]]:
-    """`"4:free+narrow;16:crossing"` -> [(4, ["free", "narrow"]), (16, ["crossing"])]: one
-    BatchEnv per group, one environment per scenario. Exits naming the bad part."""
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """One --groups entry: a BatchEnv of `agents` robots, one environment per scenario, at robot
+    radius `radius` (None: the scenario's own, 0.5 m for the crowds)."""
+
+    agents: int
+    scenarios: list[str]
+    radius: float | None = None
+
+    def __str__(self) -> str:
+        at = f" (radius {self.radius:g} m)" if self.radius is not None else ""
+        return f"{self.agents} agents on {' / '.join(self.scenarios)}{at}"
+
+
+def parse_groups(spec: str) -> list[Group]:
+    """`"4:free+narrow;9@0.6:formation"` -> [Group(4, ["free", "narrow"]), Group(9, ["formation"],
+    0.6)]: one BatchEnv per group, one environment per scenario, `@R` sets the robot radius (the
+    formations of the paper suite run at 0.4-0.6 m). Exits naming the bad part."""
     out = []
     for part in filter(None, (p.strip() for p in spec.split(";"))):
-        agents, _, scen = part.partition(":")
-        if not agents.isdigit() or int(agents) < 1 or not scen:
-            sys.exit(f"--groups: {part!r} is not AGENTS:scenario+scenario")
-        out.append((int(agents), scen.split("+")))
+        head, _, scen = part.partition(":")
+        agents, at, radius = head.partition("@")
+        if not agents.isdigit() or int(agents) < 1 or not scen or (at and not radius):
+            sys.exit(f"--groups: {part!r} is not AGENTS[@RADIUS]:scenario+scenario")
+        r = None
+        if at:
+            try:
+                r = float(radius)
+            except ValueError:
+                r = math.nan
+            if not (math.isfinite(r) and r > 0):
+                sys.exit(f"--groups: {part!r}: radius {radius!r} is not a number of metres > 0")
+        out.append(Group(int(agents), scen.split("+"), r))
     if not out:
         sys.exit("--groups: empty")
     return out
@@ -117,6 +141,60 @@ def open_log(run_dir: Path, args: dict, fields: list[str], resume: bool) -> CsvL
     if not resume and csv_path.exists():
         csv_path.unlink()
     return CsvLog(csv_path, fields)
+
+
+class GroupWindows:
+    """Rolling SR / CR / TR / path ratio per training group and scenario ("9@0.6:formation"),
+    over each one's last `episodes` episodes, written to the run's groups.csv after every update.
+    The mixed rolling figures of train.csv hid that a 16-agent formation collapsed (SR 1.00 to
+    0.00 within 40 updates, session 11) while the crowds around it held. Not checkpointed: a
+    resume starts the windows empty."""
+
+    FIELDS = ["update", "agent_steps", "group", "episodes", "sr", "cr", "tr", "path_ratio"]
+
+    def __init__(self, run_dir: Path, resume: bool, episodes: int = 10):
+        self.n = episodes
+        self.windows: dict[str, list[dict]] = {}
+        path = run_dir / "groups.csv"
+        if not resume and path.exists():
+            path.unlink()
+        self.log = CsvLog(path, self.FIELDS)
+
+    def add(self, label: str, finished: list[dict]) -> None:
+        for e in finished:
+            w = self.windows.setdefault(f"{label}:{e['scenario']}", [])
+            w.append(e)
+            del w[:-self.n]
+
+    def write(self, update: int, agent_steps: int) -> dict[str, dict]:
+        """Writes one row per group seen so far; returns each group's metrics."""
+        out = {}
+        for key in sorted(self.windows, key=group_sort_key):
+            m = window_metrics(self.windows[key])
+            out[key] = m
+            self.log.write(dict(update=update, agent_steps=agent_steps, group=key, episodes=len(self.windows[key]),
+                                sr=m["sr"], cr=m["cr"], tr=m["tr"], path_ratio=m["path_ratio"]))
+        return out
+
+    @staticmethod
+    def line(metrics: dict[str, dict]) -> str:
+        """"SR by group: 4:free 1.00 | 9@0.6:formation 0.89 | ..."."""
+        return "SR by group: " + " | ".join(f"{k} {m['sr']:.2f}" for k, m in metrics.items())
+
+    def close(self) -> None:
+        self.log.close()
+
+
+def group_sort_key(key: str) -> tuple:
+    """Groups by agent count, then radius and scenario: "4:free" before "12:circle"."""
+    head, _, scen = key.rpartition(":")
+    agents, _, radius = head.partition("@")
+    return (int(agents) if agents.isdigit() else 0, radius, scen)
+
+
+def group_label(g: Group) -> str:
+    """A group as --groups writes it, without its scenarios: "9@0.6", "16"."""
+    return f"{g.agents}@{g.radius:g}" if g.radius is not None else str(g.agents)
 
 
 def window_metrics(window) -> dict:

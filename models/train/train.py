@@ -62,7 +62,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import murmur_sim  # noqa: E402
 from network import FLAT_LEN, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS, OBS_LEN, SIZES, Net, param_count  # noqa: E402
 import runs  # noqa: E402
-from plot import write_curves  # noqa: E402
+from plot import write_curves, write_group_curves  # noqa: E402
 from runs import flag  # noqa: E402
 
 
@@ -94,6 +94,8 @@ class Args:
                                        "a success worth less than a collision at 1.0: README, session 10)")
     action_scale: float = flag(1.0, "weight of eq. (6)'s turning cost r_a (1.0 = the paper; the imitated policy zig-zags "
                                     "in crowds: murmur_world::reward::RewardWeights)")
+    collision_scale: float = flag(1.0, "weight of eq. (6)'s collision penalty r_coll (1.0 = the paper's -0.5; PPO trades "
+                                       "collisions for earlier arrivals: murmur_world::reward::RewardWeights)")
     channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
                              "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
                              "channels[e % len]; empty = ideal")
@@ -120,8 +122,9 @@ class Args:
     max_updates: int = flag(0, "stop after this many updates in total (0 = until --total-steps)")
     smoke: bool = flag(False, "tiny configuration for tests (SMOKE in train.py): a few updates of a few ticks")
     # mixed crowds and the warm start (a fine-tune of imitate.py's student)
-    groups: str = flag("", '"AGENTS:scen+scen;...": one BatchEnv per group, all stepped every update '
-                           "(no curriculum)")
+    groups: str = flag("", '"AGENTS[@RADIUS]:scen+scen;...": one BatchEnv per group, all stepped every update '
+                           "(no curriculum); @RADIUS sets its robots' radius in metres; groups.csv / groups.png "
+                           "show each group's rolling SR")
     kl_coef: float = flag(0.0, "weight of KL(warm start || policy) on the move, decaying linearly to 0 ...")
     kl_steps: float = flag(2e6, "... over this many agent-steps from the start of this run")
     critic_warmup: int = flag(0, "updates at the start of this run that train only the critic")
@@ -177,7 +180,8 @@ def curriculum_error(args: Args) -> str | None:
         return f"--link-prior = {args.link_prior}: must be in [0, 1) (0 = keep the parent's link head)"
     if args.link_prior > 0 and not args.init_from:
         return f"--link-prior = {args.link_prior}: only with --init-from (it resets a warm start's link head)"
-    for flag_name, v in (("--proximity-scale", args.proximity_scale), ("--action-scale", args.action_scale)):
+    for flag_name, v in (("--proximity-scale", args.proximity_scale), ("--action-scale", args.action_scale),
+                         ("--collision-scale", args.collision_scale)):
         if not (math.isfinite(v) and v >= 0):
             return f"{flag_name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
     return None
@@ -320,7 +324,7 @@ class Curriculum:
     envs: list[int]
     budget: list[float]
     scenarios: list[str]
-    fixed: list[tuple[int, list[str]]]
+    fixed: list[runs.Group]
 
     @classmethod
     def of(cls, args: Args) -> Curriculum:
@@ -334,17 +338,18 @@ def channel_list(spec: str) -> list[str]:
     return [c.strip() for c in spec.split(",") if c.strip()]
 
 
-def batch_envs(groups: list[tuple[int, list[str]]], seed: int, update: int, max_ticks: int,
-               channels: str = "", proximity_scale: float = 1.0, action_scale: float = 1.0) -> list:
-    """One BatchEnv per (agents, scenarios) group, one environment per scenario, environment e
-    under channels[e % len] of --channels. The seeds lie far above the evaluation's 0..9 and
-    the model selection's 100..104, and are new on every resume or fork (they depend on the
-    update)."""
+def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int, channels: str = "",
+               proximity_scale: float = 1.0, action_scale: float = 1.0, collision_scale: float = 1.0) -> list:
+    """One BatchEnv per --groups entry (its agents, its robot radius or the scenario's), one
+    environment per scenario, environment e under channels[e % len] of --channels. The seeds lie
+    far above the evaluation's 0..9 and the model selection's 100..104, and are new on every
+    resume or fork (they depend on the update)."""
     base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
-    return [murmur_sim.BatchEnv(scen, n_envs=len(scen), agents=a, seed=base + 100_000 * k, max_ticks=max_ticks,
-                                channels=channel_list(channels), proximity_scale=proximity_scale,
-                                action_scale=action_scale)
-            for k, (a, scen) in enumerate(groups)]
+    return [murmur_sim.BatchEnv(g.scenarios, n_envs=len(g.scenarios), agents=g.agents, seed=base + 100_000 * k,
+                                max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels),
+                                proximity_scale=proximity_scale, action_scale=action_scale,
+                                collision_scale=collision_scale)
+            for k, g in enumerate(groups)]
 
 
 def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> list[dict]:
@@ -352,15 +357,17 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
     stage's one BatchEnv, made anew when the stage changes the agent count."""
     s = st["stage"]
     if cur.fixed and not groups:
-        groups = [new_group(env) for env in batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks,
-                                                        args.channels, args.proximity_scale, args.action_scale)]
+        envs = batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks, args.channels,
+                          args.proximity_scale, args.action_scale, args.collision_scale)
+        groups = [new_group(env) | dict(label=runs.group_label(grp)) for grp, env in zip(cur.fixed, envs)]
         print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
     elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
         seed = (args.seed * 1_000_003 + st["update"] * 10_007 + s * 7) % (2**62)
         env = murmur_sim.BatchEnv(cur.scenarios, n_envs=cur.envs[s], agents=cur.agents[s], seed=seed,
                                   max_ticks=args.max_ticks, channels=channel_list(args.channels),
-                                  proximity_scale=args.proximity_scale, action_scale=args.action_scale)
-        groups = [new_group(env)]
+                                  proximity_scale=args.proximity_scale, action_scale=args.action_scale,
+                                  collision_scale=args.collision_scale)
+        groups = [new_group(env) | dict(label=str(env.agents))]
         print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
               f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")
     return groups
@@ -677,9 +684,11 @@ def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, kl_coef
 # Logging
 # ---------------------------------------------------------------------------------------------
 def log_update(log: runs.CsvLog, st: dict, window, rolls: list[dict], stats: dict, t_roll: float, t_upd: float,
-               t_start: float, lr: float, kl_coef: float) -> dict:
-    """Counts the update into the run's state and episode window, writes its CSV row and prints
-    its line; returns the rolling metrics."""
+               t_start: float, lr: float, kl_coef: float, by_group: runs.GroupWindows | None = None,
+               labels: list[str] = ()) -> dict:
+    """Counts the update into the run's state and episode window, writes its CSV rows (train.csv,
+    and groups.csv per group `labels[i]` of rolls[i]) and prints its line, every 10th update with
+    the SR by group; returns the rolling metrics."""
     active = torch.cat([r["ACTIVE"].reshape(-1) for r in rolls])
     finished = [e for r in rolls for e in r["finished"]]
     steps = int(active.sum())
@@ -708,6 +717,12 @@ def log_update(log: runs.CsvLog, st: dict, window, rolls: list[dict], stats: dic
           f"| ret {wm['ep_return']:+.3f} SR {wm['sr']:.2f} CR {wm['cr']:.2f} TR {wm['tr']:.2f} NCR {wm['ncr']:.2f} "
           f"| pg {row['pg_loss']:+.4f} v {row['v_loss']:.4f} ent {row['entropy']:.2f} kl {row['approx_kl']:.4f} "
           f"| {sps:,.0f} sps (roll {t_roll:.1f}s upd {t_upd:.1f}s)", flush=True)
+    if by_group is not None:
+        for label, r in zip(labels, rolls):
+            by_group.add(label, r["finished"])
+        per = by_group.write(st["update"], st["global_step"])
+        if st["update"] % 10 == 0 and per:
+            print(runs.GroupWindows.line(per), flush=True)
     return wm
 
 
@@ -727,6 +742,7 @@ def main(argv=None):
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
     st, window = start_state(args, run_dir, net, opt, source, ck)
     log = runs.open_log(run_dir, dataclasses.asdict(args), CSV_FIELDS, args.resume)
+    by_group = runs.GroupWindows(run_dir, args.resume)
     print(f"run dir {run_dir}; net {args.size} {SIZES[args.size]} ({param_count(net)} parameters); threads {args.threads}")
     # During the critic warm-up only the critic's layers step (a fresh optimiser: the shared
     # one's moments would move the policy even with zero gradients).
@@ -738,6 +754,7 @@ def main(argv=None):
 
     def plot() -> None:
         write_curves(str(log.path), str(run_dir / "train.png"), f"{args.run_name} ({args.size})")
+        write_group_curves(run_dir / "groups.csv", str(run_dir / "groups.png"), f"{args.run_name}: by group")
 
     t_start = time.time() - st["wall"]
     last_ckpt, last_ckpt_update = time.time(), st["update"]
@@ -756,7 +773,8 @@ def main(argv=None):
         t_upd = time.time()
         stats = ppo_update(net, opt, critic_opt, rolls, args, kl_coef, warmup)
         t_upd = time.time() - t_upd
-        wm = log_update(log, st, window, rolls, stats, t_roll, t_upd, t_start, opt.param_groups[0]["lr"], kl_coef)
+        wm = log_update(log, st, window, rolls, stats, t_roll, t_upd, t_start, opt.param_groups[0]["lr"], kl_coef,
+                        by_group, [g["label"] for g in groups])
         updates_this_run += 1
         advance_stage(args, cur, st, window, wm["sr"])
         if st["update"] % args.plot_every == 0:
@@ -772,6 +790,7 @@ def main(argv=None):
         if last_ckpt_update != st["update"]:
             print(f"checkpoint {checkpoint()}")
     log.close()
+    by_group.close()
     print(f"done: {st['update']} updates, {st['global_step']:,} agent-steps, {st['wall'] / 60:.1f} min; run dir {run_dir}")
 
 

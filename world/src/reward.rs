@@ -48,10 +48,16 @@ pub struct RewardTerms {
 /// is fine where agents rarely pass that close, but murmur's narrow and intersection maps keep
 /// even the teacher 16-85 ticks that close: a success there is worth -2.8 to -17, a collision
 /// -0.5, and PPO learned to collide (models/train/README.md, session 10).
+///
+/// `collision` scales r_coll. With γ 0.99 an agent that arrives 70 ticks sooner gains about
+/// as much as a collision costs at the paper's -0.5, and every PPO fork of sessions 10-11 that
+/// moved the warm start traded collisions for earlier arrivals; a larger weight makes PPO pay
+/// for its shorter paths with something other than collisions.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RewardWeights {
     pub proximity: f64,
     pub action: f64,
+    pub collision: f64,
 }
 
 impl RewardWeights {
@@ -59,6 +65,7 @@ impl RewardWeights {
     pub const PAPER: RewardWeights = RewardWeights {
         proximity: 1.0,
         action: 1.0,
+        collision: 1.0,
     };
 }
 
@@ -73,7 +80,8 @@ pub fn reward(x: &RewardInput) -> RewardTerms {
     reward_weighted(x, &RewardWeights::PAPER)
 }
 
-/// [`reward`] with r_prox scaled by `w.proximity` and r_a by `w.action`.
+/// [`reward`] with r_prox scaled by `w.proximity`, r_a by `w.action` and r_coll by
+/// `w.collision`.
 pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
     let progress = if x.initial_goal_distance > 0.0 {
         R_PROGRESS * (x.goal_distance_before - x.goal_distance_after) / x.initial_goal_distance
@@ -83,7 +91,11 @@ pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
     let mut t = RewardTerms {
         goal: if x.arrived { R_GOAL } else { 0.0 },
         progress,
-        collision: if x.collided { R_COLLISION } else { 0.0 },
+        collision: if x.collided {
+            w.collision * R_COLLISION
+        } else {
+            0.0
+        },
         proximity: if x.obstacle_clearance < PROXIMITY_THRESHOLD {
             w.proximity * (-0.1 - x.obstacle_clearance)
         } else {
@@ -148,6 +160,29 @@ mod tests {
         );
         assert!((w.total - (0.0025 - 0.003)).abs() < 1e-15);
         assert_eq!(reward_weighted(&x, &RewardWeights::default()), paper);
+    }
+
+    #[test]
+    fn the_collision_weight_scales_only_the_collision_penalty() {
+        let x = RewardInput {
+            collided: true,
+            goal_distance_before: 10.0,
+            goal_distance_after: 9.9,
+            initial_goal_distance: 10.0,
+            turn: 0.2,
+            ..Default::default()
+        };
+        let w = RewardWeights {
+            collision: 3.0,
+            ..RewardWeights::PAPER
+        };
+        let r = reward_weighted(&x, &w);
+        assert_eq!((r.collision, r.total), (-1.5, -1.5));
+        let free = RewardInput {
+            collided: false,
+            ..x
+        };
+        assert_eq!(reward_weighted(&free, &w), reward(&free));
     }
 
     #[test]

@@ -198,7 +198,11 @@ impl BatchCore {
             return Err("max_ticks = 0: must be > 0".into());
         }
         let w = &cfg.reward;
-        for (name, v) in [("proximity_scale", w.proximity), ("action_scale", w.action)] {
+        for (name, v) in [
+            ("proximity_scale", w.proximity),
+            ("action_scale", w.action),
+            ("collision_scale", w.collision),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(format!(
                     "{name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
@@ -747,6 +751,17 @@ mod tests {
         };
         let turned = only_term_scaled(weights, 26, 10, 4, 4.0);
         assert!(turned > 0, "the test must turn");
+    }
+
+    #[test]
+    fn the_collision_scale_weighs_only_the_collision_penalty() {
+        // Everyone at full speed straight on: on these maps some run into walls or each other.
+        let weights = RewardWeights {
+            collision: 3.0,
+            ..RewardWeights::PAPER
+        };
+        let collided = only_term_scaled(weights, 22, 60, 2, 3.0);
+        assert!(collided > 0, "the test must collide");
     }
 
     #[test]

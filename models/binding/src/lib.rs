@@ -97,8 +97,8 @@ mod python {
     ///
     /// Row `r = env * agents + agent`. Environment `e` runs `scenarios[e % len(scenarios)]`
     /// under `channels[e % len(channels)]` (a preset, `drop:P`, `disk:M` or a TOML file;
-    /// none: ideal), with eq. (6)'s proximity term scaled by `proximity_scale` and its turning
-    /// cost by `action_scale` (1.0 = the paper; murmur_world::reward::RewardWeights says why
+    /// none: ideal), with eq. (6)'s proximity term scaled by `proximity_scale`, its turning
+    /// cost by `action_scale` and its collision penalty by `collision_scale` (1.0 = the paper; murmur_world::reward::RewardWeights says why
     /// training may change them); its episode `k` uses scenario (and channel) seed `seed + e + k * n_envs`. An environment whose agents
     /// are all final restarts by itself inside `step` with its next seed (`env_reset`).
     #[pyclass(module = "murmur_sim")]
@@ -111,7 +111,7 @@ mod python {
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0))]
         #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
@@ -124,6 +124,7 @@ mod python {
             channels: Vec<String>,
             proximity_scale: f64,
             action_scale: f64,
+            collision_scale: f64,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -137,6 +138,7 @@ mod python {
                 reward: RewardWeights {
                     proximity: proximity_scale,
                     action: action_scale,
+                    collision: collision_scale,
                 },
             })
             .map_err(err)?;

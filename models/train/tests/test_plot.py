@@ -94,3 +94,21 @@ def test_a_parent_rotated_away_is_found_through_its_run_directory(tmp_path):
     csvs, update = checkpoint_lineage("c/latest.pt", load=cks.__getitem__, exists=cks.__contains__)
     assert csvs == [Path("a/train.csv"), Path("b/train.csv"), Path("c/train.csv")]
     assert update == 9
+
+
+def test_group_curves_are_drawn_once_there_are_rows(tmp_path):
+    from plot import write_group_curves
+    path = tmp_path / "groups.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["update", "agent_steps", "group", "episodes", "sr", "cr", "tr", "path_ratio"])
+        w.writeheader()
+    assert not write_group_curves(path, str(tmp_path / "none.png"))
+    assert not (tmp_path / "none.png").exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["update", "agent_steps", "group", "episodes", "sr", "cr", "tr", "path_ratio"])
+        for u in (1, 2):
+            for g in ("4:free", "9@0.6:formation"):
+                w.writerow(dict(update=u, agent_steps=100 * u, group=g, episodes=1, sr=0.5, cr=0.1, tr=0.4,
+                                path_ratio="nan"))
+    assert write_group_curves(path, str(tmp_path / "g.png"), "run: by group")
+    assert png_size(tmp_path / "g.png") == (1200, 500)

@@ -7,6 +7,8 @@ import dataclasses
 import pytest
 
 import imitate
+import murmur_sim
+import runs
 import train
 
 
@@ -88,3 +90,28 @@ def test_help_explains_every_flag(module, capsys):
         assert f.metadata.get("help"), f"{module.__name__}.Args.{f.name} has no help"
         assert "--" + f.name.replace("_", "-") in out
         assert "".join(f.metadata["help"].split()) + "(default:" in out, f.name
+
+
+
+def test_groups_take_an_optional_robot_radius():
+    g = runs.parse_groups("4:free+narrow; 9@0.6:formation")
+    assert g == [runs.Group(4, ["free", "narrow"]), runs.Group(9, ["formation"], 0.6)]
+    assert str(g[1]) == "9 agents on formation (radius 0.6 m)"
+    for bad, says in (("9@:formation", "is not AGENTS"), ("9@x:formation", "radius 'x'"),
+                      ("9@-1:formation", "radius '-1'"), ("x:free", "is not AGENTS")):
+        with pytest.raises(SystemExit, match=says):
+            runs.parse_groups(bad)
+
+
+def test_a_group_radius_reaches_its_environments():
+    envs = train.batch_envs(runs.parse_groups("4:free;9@0.6:formation"), seed=0, update=0, max_ticks=5)
+    assert [e.agents for e in envs] == [4, 9]
+    own = murmur_sim.BatchEnv(["formation"], n_envs=1, agents=9).world_state(0)["radius"]
+    assert set(own) == {0.5}
+    assert set(envs[1].world_state(0)["radius"]) == {0.6}
+
+
+def test_reward_scales_are_checked_by_name():
+    for flag_name in ("--proximity-scale", "--action-scale", "--collision-scale"):
+        args, _ = train.parse_args(["--run-name", "x", flag_name, "-1"])
+        assert train.curriculum_error(args).startswith(f"{flag_name} = -1.0")
