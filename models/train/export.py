@@ -16,6 +16,7 @@ import argparse
 import datetime
 import hashlib
 import json
+import math
 import sys
 import warnings
 from pathlib import Path
@@ -252,6 +253,21 @@ def group_list(spec: str) -> str:
     return "; ".join(str(g) for g in runs.parse_groups(spec)) if spec else ""
 
 
+def reward_weights(args: dict) -> str:
+    """The reward weights a run set apart from eq. (6), as prose ("" when it used the paper's)."""
+    names = (("proximity_scale", "r_prox"), ("action_scale", "r_a"), ("collision_scale", "r_coll"))
+    parts = [f"{term} × {args[k]:g}" for k, term in names if args.get(k, 1.0) != 1.0]
+    return f"; weighted apart from the paper: {', '.join(parts)} (`RewardWeights` says why)" if parts else ""
+
+
+def kl_schedule(args: dict) -> str:
+    """How the KL weight moved: constant when its decay is longer than the run could be."""
+    steps = args.get("kl_steps", 0)
+    if steps >= args.get("total_steps", math.inf):
+        return "constant"
+    return f"decaying linearly to 0 over {steps:,.0f} agent-steps"
+
+
 def phases_table(phases: list[dict]) -> str:
     """Agent-steps and hours per training phase, as a Markdown table."""
     rows = "\n".join(f"| {i + 1} | {ph['method']} | `{ph['run']}` | {ph['update']} | {ph['steps_added']:,.0f} | "
@@ -299,11 +315,10 @@ def training_section(tr: dict) -> str:
                                             "(models/train/train.py)")
         return head + f"""
 
-Then PPO on eq. (6) (`murmur_world::reward`, n_c = links requested) from that warm start:
+Then PPO on eq. (6) (`murmur_world::reward`, n_c = links requested{reward_weights(args)}) from that warm start:
 parameter sharing over all agents, factored action (27-way move + one Bernoulli link per valid
 neighbour), a critic warm-up of {args.get('critic_warmup')} updates that trains only the critic, and a
-KL(warm start || policy) term on the move of weight {args.get('kl_coef')}, decaying linearly to 0 over
-{args.get('kl_steps', 0):,.0f} agent-steps; lr {args.get('lr')}, entropy weight {args.get('ent_coef')}, {args.get('rollout')} ticks
+KL(warm start || policy) term on the move of weight {args.get('kl_coef')}, {kl_schedule(args)}; lr {args.get('lr')}, entropy weight {args.get('ent_coef')}, {args.get('rollout')} ticks
 per rollout, {args.get('epochs')} epochs. Environments, all in every update: {group_list(args.get('groups', ''))};
 channels: {channels}. The policy gradient trains what to say through the receivers' moves; the
 critic hears every neighbour's recorded message.

@@ -117,3 +117,12 @@ def test_the_card_of_a_ppo_fine_tune_names_both_phases(tmp_path):
     assert export.training_section(dict(args=dagger["args"])).startswith("## Training (models/train/imitate.py)")
     (tmp_path / "parent.pt").unlink()
     assert len(export.lineage(tmp_path / "latest.pt", ppo)) == 1
+
+
+def test_the_card_names_reward_weights_apart_from_the_paper_and_a_constant_kl():
+    assert export.reward_weights({}) == ""
+    assert export.reward_weights(dict(proximity_scale=1.0, action_scale=1.0)) == ""
+    assert export.reward_weights(dict(proximity_scale=0.05, collision_scale=3.0)) == (
+        "; weighted apart from the paper: r_prox × 0.05, r_coll × 3 (`RewardWeights` says why)")
+    assert export.kl_schedule(dict(kl_steps=1e12, total_steps=5e7)) == "constant"
+    assert export.kl_schedule(dict(kl_steps=1.5e6, total_steps=5e7)) == "decaying linearly to 0 over 1,500,000 agent-steps"
