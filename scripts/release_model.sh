@@ -6,7 +6,8 @@
 #
 # 1. exports CKPT to OUT (encoder.onnx, actor.onnx, model.json, torch_fixture.json, MODEL.md)
 #    with link threshold T (choose it with scripts/select_model.sh, never on the seeds below),
-#    and copies CKPT to OUT/checkpoint.pt (weights, optimiser, counters, arguments: a fresh clone
+#    and copies CKPT to OUT/checkpoint.pt (weights, optimiser, counters, arguments and the phases
+#    before it, which the card's phase table needs where the parents' files are gone: a fresh clone
 #    resumes from it, e.g. imitate.py --init-from OUT/checkpoint.pt);
 # 2. evaluates exactly those files: `murmur eval --suite paper` (learned, learned-broadcast,
 #    learned-none, orca, ga3c-cadrl) and `--suite fig5` (learned, learned-broadcast), seeds 0..SEEDS-1,
@@ -57,9 +58,14 @@ PY=${MURMUR_CACHE:-$HOME/.cache/murmur}/venv/bin/python
 
 say "building murmur (release)"
 cargo build --release --quiet --bin murmur || die "cargo build failed"
-say "exporting $CKPT to $OUT (link threshold $THR)"
-scripts/train.sh --export --checkpoint "$CKPT" --out "$OUT" --name "$NAME" --link-threshold "$THR" >&2
-cp "$CKPT" "$OUT/checkpoint.pt"
+# The card names the checkpoint it was exported from: export the committed copy (by its path in
+# the repository), not the caller's file (a /tmp path that no fresh clone has).
+mkdir -p "$OUT"
+[ "$CKPT" -ef "$OUT/checkpoint.pt" ] || cp "$CKPT" "$OUT/checkpoint.pt"
+SHIPPED=$(realpath -m --relative-to=. "$OUT/checkpoint.pt")
+say "exporting $CKPT (copied to $SHIPPED) to $OUT (link threshold $THR)"
+scripts/train.sh --export --checkpoint "$SHIPPED" --record-ancestry --out "$OUT" --name "$NAME" \
+  --link-threshold "$THR" >&2
 sums() { (cd "$OUT" && sha256sum encoder.onnx actor.onnx); }
 evaluated=$(sums)
 

@@ -59,7 +59,9 @@ def lineage(ck_path: Path, ck: dict, limit: int = 20) -> list[dict]:
     was forked from (a fork keeps its parent's checkpoint as `state["parent"]`), each with its
     method and the agent-steps and hours it added (the counters continue across a fork, so a
     phase adds the difference to its parent's). It stops where a parent file is gone (another
-    machine's cache), so the card then lists fewer phases."""
+    machine's cache): there it takes the phases the checkpoint recorded of its parents
+    (`state["ancestry"]`, written by a fork and by `record_ancestry`), else the card lists fewer
+    phases."""
     chain, c, seen = [], ck, set()
     while c is not None and len(chain) < limit:
         st, args = c["state"], c.get("args", {})
@@ -67,7 +69,10 @@ def lineage(ck_path: Path, ck: dict, limit: int = 20) -> list[dict]:
                           run=args.get("run_name", ""), update=st["update"], agent_steps=st["global_step"],
                           wall_h=st["wall"] / 3600, args=args))
         parent = st.get("parent", "")
-        if not parent or parent in seen or not Path(parent).is_file():
+        if not parent or parent in seen:
+            break
+        if not Path(parent).is_file():
+            chain.extend(reversed(recorded(st.get("ancestry", []))))
             break
         seen.add(parent)
         c = torch.load(parent, map_location="cpu", weights_only=False)
@@ -77,6 +82,28 @@ def lineage(ck_path: Path, ck: dict, limit: int = 20) -> list[dict]:
         ph["steps_added"], ph["hours_added"] = ph["agent_steps"] - steps, ph["wall_h"] - hours
         steps, hours = ph["agent_steps"], ph["wall_h"]
     return chain
+
+
+def ancestry(ck_path: Path, ck: dict) -> list[dict]:
+    """The phases before `ck` (its lineage without itself), as a fork records them: a checkpoint
+    that carries them names its whole lineage on a machine where its parents' files are gone
+    (the committed `models/<name>/checkpoint.pt` on a fresh clone)."""
+    return recorded(lineage(ck_path, ck)[:-1])
+
+
+def recorded(phases: list[dict]) -> list[dict]:
+    """Phases as a checkpoint keeps them: without the per-phase differences, which `lineage`
+    works out again for the chain it ends in."""
+    return [{k: v for k, v in ph.items() if k not in ("steps_added", "hours_added")} for ph in phases]
+
+
+def record_ancestry(path: Path) -> list[dict]:
+    """Writes `ancestry` into the checkpoint at `path` (release_model.sh does, on the shipped
+    copy, while the parents' files are still on the machine); returns it."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    ck["state"]["ancestry"] = ancestry(path, ck)
+    torch.save(ck, path)
+    return ck["state"]["ancestry"]
 
 
 def _export(module, inputs, path, in_names, out_names, dynamic):
@@ -469,7 +496,12 @@ def main(argv=None):
     p.add_argument("--link-threshold", type=float, default=None,
                    help="deployment links slot k iff link_prob[k] > this (written to the metadata; default: "
                         "0.5, the mode of training's Bernoulli); choose it on seeds apart from the evaluation's")
+    p.add_argument("--record-ancestry", action="store_true",
+                   help="first write the checkpoint's lineage into it (state.ancestry), so that it names its "
+                        "phases where its parents' files are gone (release_model.sh, on the shipped copy)")
     a = p.parse_args(argv)
+    if a.record_ancestry and not a.checkpoint:
+        sys.exit("export: --record-ancestry writes into the file of --checkpoint; give one")
     if a.card_only:
         given = [f for f, v in (("--checkpoint", a.checkpoint), ("--run", a.run), ("--run-dir", a.run_dir),
                                 ("--untrained", a.untrained), ("--name", a.name),
@@ -512,6 +544,10 @@ def main(argv=None):
             ck_path = runs.run_dir(a.run or "small", a.run_dir) / "latest.pt"
         if not ck_path.exists():
             sys.exit(f"export: no checkpoint at {ck_path}")
+        if a.record_ancestry:
+            phases = record_ancestry(ck_path)
+            print(f"recorded in {ck_path}: {len(phases)} earlier phase(s) "
+                  f"{', '.join(ph['run'] or '?' for ph in phases) or '(none)'}")
         net, ck = load_checkpoint(ck_path)
         stw = ck.get("window", [])
         agents_n = sum(e["agents"] for e in stw) or 1

@@ -61,6 +61,7 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import murmur_sim  # noqa: E402
 from network import FLAT_LEN, MAX_NEIGHBORS, MSG_DIM, NUM_ACTIONS, OBS_LEN, SIZES, Net, param_count  # noqa: E402
+import export  # noqa: E402
 import runs  # noqa: E402
 from plot import write_curves, write_group_curves  # noqa: E402
 from runs import flag  # noqa: E402
@@ -250,10 +251,14 @@ def start_state(args: Args, run_dir: Path, net: Net, opt, source: Path | None, c
         if args.init_from:
             # A copy in this run's directory: the parent run rotates its numbered checkpoints
             # away, and the lineage (plot.py --lineage, model cards) must still find it.
+            # Its phases too, for where that copy is gone as well (another machine); read
+            # before st, which is the parent's own state dict, takes the new parent.
+            phases = export.recorded(export.lineage(source, ck))
             parent = run_dir / "parent.pt"
             if source.resolve() != parent.resolve():
                 shutil.copyfile(source, parent)
             st["parent"] = str(parent)
+            st["ancestry"] = phases
             # The KL decay and the critic warm-up are this run's: a fork inherits its parent's
             # counters, but their starts would make it skip both (its parent's KL may long be 0).
             st.pop("kl_from", None)

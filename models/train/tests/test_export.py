@@ -119,6 +119,32 @@ def test_the_card_of_a_ppo_fine_tune_names_both_phases(tmp_path):
     assert len(export.lineage(tmp_path / "latest.pt", ppo)) == 1
 
 
+def test_a_checkpoint_that_records_its_ancestry_names_every_phase_where_the_parents_are_gone(tmp_path):
+    """The committed checkpoint of a shipped model is a fork whose parents lived in another
+    machine's cache: `record_ancestry` writes its phases into it, and `lineage` reads them where
+    the parent file is gone, so a fork of it made on a fresh clone still lists DAgger, PPO, PPO."""
+    dagger = dict(state=dict(update=350, global_step=2_000_000, wall=0.9 * 3600), args=dict(run_name="dagger", buffer_iters=40))
+    torch.save(dagger, tmp_path / "dagger.pt")
+    rl = dict(state=dict(update=452, global_step=3_000_000, wall=3.9 * 3600, parent=str(tmp_path / "dagger.pt")),
+              args=dict(run_name="rl3"))
+    torch.save(rl, tmp_path / "shipped.pt")
+    assert [ph["run"] for ph in export.record_ancestry(tmp_path / "shipped.pt")] == ["dagger"]
+    (tmp_path / "dagger.pt").unlink()  # a fresh clone: only the committed checkpoint is left
+    shipped = torch.load(tmp_path / "shipped.pt", weights_only=False)
+    fork = dict(state=dict(update=600, global_step=4_600_000, wall=4.9 * 3600, parent=str(tmp_path / "shipped.pt"),
+                           ancestry=[]), args=dict(run_name="rl9"))
+    phases = export.lineage(tmp_path / "fork.pt", fork)
+    assert [(p["method"], p["run"], p["steps_added"]) for p in phases] == [
+        ("DAgger (imitate.py)", "dagger", 2_000_000), ("PPO (train.py)", "rl3", 1_000_000),
+        ("PPO (train.py)", "rl9", 1_600_000)]
+    assert export.ancestry(tmp_path / "shipped.pt", shipped) == shipped["state"]["ancestry"]  # idempotent
+    # without the record, the same file gone leaves the phases the files still show
+    (tmp_path / "shipped.pt").unlink()
+    assert [p["run"] for p in export.lineage(tmp_path / "fork.pt", fork)] == ["rl9"]
+    fork["state"]["ancestry"] = export.recorded(phases[:2])
+    assert [p["steps_added"] for p in export.lineage(tmp_path / "fork.pt", fork)] == [2_000_000, 1_000_000, 1_600_000]
+
+
 def test_the_card_names_reward_weights_apart_from_the_paper_and_a_constant_kl():
     assert export.reward_weights({}) == ""
     assert export.reward_weights(dict(proximity_scale=1.0, action_scale=1.0)) == ""

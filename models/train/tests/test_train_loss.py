@@ -135,6 +135,10 @@ def test_a_fork_starts_its_own_kl_decay_and_critic_warm_up(tmp_path):
     st, _ = train.start_state(args, tmp_path, net, opt, src, torch.load(src, weights_only=False))
     kl, warm = train.schedule(args, st, opt)
     assert (kl, warm) == (1.0, True)
+    # it records its parent: a copy, and that copy's phases (for a machine without the copy)
+    assert st["parent"] == str(tmp_path / "parent.pt") and (tmp_path / "parent.pt").is_file()
+    assert [(ph["method"], ph["update"], ph["agent_steps"]) for ph in st["ancestry"]] == [
+        ("PPO (train.py)", 452, 3_000_000)]
     resumed = train.Args(resume=True, kl_coef=1.0, kl_steps=1e6, critic_warmup=10)
     ck["state"] = dict(parent_state)
     ck["np_rng"], ck["py_rng"] = __import__("numpy").random.get_state(), __import__("random").getstate()
