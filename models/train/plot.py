@@ -53,7 +53,8 @@ def run_dir_of(args: dict) -> Path:
 def checkpoint_lineage(ckpt: str | Path, load=None, exists=None) -> tuple[list[Path], int]:
     """The train.csv of the checkpoint's run and of every run it was forked from (the `parent`
     that train.py records in a fork's state), oldest first, and the checkpoint's update: the
-    curve of a shipped model ends there even if its run went on. `load` reads a checkpoint
+    curve of a shipped model ends there even if its run went on. It stops at a parent whose
+    run directory is gone (a fork of a shipped model on a fresh clone). `load` reads a checkpoint
     (default torch.load; tests pass a dict lookup) and `exists` says whether a path is there."""
     if load is None:
         import torch
@@ -72,6 +73,8 @@ def checkpoint_lineage(ckpt: str | Path, load=None, exists=None) -> tuple[list[P
             # by its run; train.py writes every checkpoint into its run's directory, so that
             # run's latest.pt has the same run and the same ancestry.
             path = str(Path(path).parent / "latest.pt")
+            if not exists(path):
+                break  # another machine's run: its curve is gone, the runs after it remain
         ck = load(path)
         update = ck["state"]["update"] if update is None else update
         csvs.insert(0, run_dir_of(ck["args"]) / "train.csv")
@@ -139,6 +142,12 @@ if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[2] == "--lineage":
         # the shipped model's history: its run and the runs it was forked from, up to its update
         csvs, update = checkpoint_lineage(sys.argv[3])
+        gone = [c for c in csvs if not c.exists()]  # runs of another machine: their curves are lost
+        csvs = [c for c in csvs if c.exists()]
+        if gone:
+            print(f"plot.py: no {', '.join(map(str, gone))}: the curve starts later", file=sys.stderr)
+        if not csvs:
+            sys.exit(f"plot.py: no train.csv of {sys.argv[3]}'s runs on this machine")
         write_curves([str(c) for c in csvs], sys.argv[1],
                      " + ".join(c.parent.name for c in csvs) + f" to update {update}", until=update)
     elif len(sys.argv) >= 3 and not sys.argv[2].startswith("--"):

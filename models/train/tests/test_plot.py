@@ -63,6 +63,10 @@ def test_checkpoint_lineage_follows_parents_to_the_first_run(tmp_path):
     csvs, update = checkpoint_lineage("c/shipped.pt", load=cks.__getitem__, exists=cks.__contains__)
     assert csvs == [tmp_path / "b" / "train.csv", tmp_path / "c" / "train.csv"]
     assert update == 1529
+    # the first run's files are gone (another machine): the curve starts at the fork
+    del cks["b/parent.pt"]
+    assert checkpoint_lineage("c/shipped.pt", load=cks.__getitem__, exists=cks.__contains__)[0] == [
+        tmp_path / "c" / "train.csv"]
 
 
 def test_checkpoint_lineage_refuses_a_loop():
