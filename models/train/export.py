@@ -72,7 +72,7 @@ def lineage(ck_path: Path, ck: dict, limit: int = 20) -> list[dict]:
         if not parent or parent in seen:
             break
         if not Path(parent).is_file():
-            chain.extend(reversed(recorded(st.get("ancestry", []))))
+            chain.extend(dict(ph) for ph in reversed(st.get("ancestry", [])))  # copies: the sums below write
             break
         seen.add(parent)
         c = torch.load(parent, map_location="cpu", weights_only=False)
