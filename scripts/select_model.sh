@@ -1,15 +1,18 @@
 #!/usr/bin/env bash
 # Picks the checkpoint (and link threshold) to ship, on seeds held apart from the evaluation's.
 #
-#   scripts/select_model.sh [--seed 100] [--seeds 3] [--suite paper] [--thresholds 0.5,0.3]
-#                           [--sr-tolerance 0.005] [--out DIR] CKPT.pt...
+#   scripts/select_model.sh [--seed 100] [--seeds 10] [--suite paper] [--thresholds 0.5,0.3]
+#                           [--sr-tolerance 0.005] [--row-tolerance 0.01] [--out DIR] CKPT.pt...
 #
 # Every checkpoint x threshold is exported (scripts/train.sh --export) to DIR/cand-<n>-t<thr>/
 # and run through `murmur eval --suite SUITE --policy learned` on seeds SEED..SEED+SEEDS-1.
 # DIR/selection.md ranks them by mean success rate over the suite's rows; candidates within
 # --sr-tolerance of the best mean SR count as tied and are ranked by mean path ratio (then
 # mean collision rate): an SR difference of a few agents over the selection seeds is noise, a
-# shorter path is not. It names the winner; DIR/selection.json has the same numbers.
+# shorter path is not. A tied candidate that loses more than --row-tolerance SR on one row against
+# the best tied candidate on that row leaves the tie (marked *row*): the SR targets are per row,
+# and a mean hides one row lost (--row-tolerance 1 turns the rule off). It names the winner;
+# DIR/selection.json has the same numbers.
 #
 # The evaluation reported in models/*/MODEL.md uses seeds 0..9, so selection seeds must not
 # overlap them (refused). Copy a live run's latest.pt before passing it: the run rewrites it.
@@ -20,7 +23,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 say() { printf 'select_model.sh: %s\n' "$*" >&2; }
 die() { printf 'select_model.sh: ERROR: %s\n' "$*" >&2; exit 2; }
 
-SEED=100 SEEDS=3 SUITE=paper THRESHOLDS=0.5 SR_TOL=0.005 OUT=runs/select-$(date +%s)
+SEED=100 SEEDS=10 SUITE=paper THRESHOLDS=0.5 SR_TOL=0.005 ROW_TOL=0.01 OUT=runs/select-$(date +%s)
 CKPTS=()
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -29,8 +32,9 @@ while [ $# -gt 0 ]; do
     --suite) SUITE=${2:?--suite needs a value}; shift 2 ;;
     --thresholds) THRESHOLDS=${2:?--thresholds needs a value}; shift 2 ;;
     --sr-tolerance) SR_TOL=${2:?--sr-tolerance needs a value}; shift 2 ;;
+    --row-tolerance) ROW_TOL=${2:?--row-tolerance needs a value}; shift 2 ;;
     --out) OUT=${2:?--out needs a value}; shift 2 ;;
-    -h | --help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h | --help) sed -n '2,20p' "$0"; exit 0 ;;
     -*) die "unknown option $1 (see --help)" ;;
     *) CKPTS+=("$1"); shift ;;
   esac
@@ -39,6 +43,7 @@ done
 [[ $SEED =~ ^[0-9]+$ ]] || die "--seed = $SEED: not a non-negative integer"
 [[ $SEEDS =~ ^[1-9][0-9]*$ ]] || die "--seeds = $SEEDS: not a positive integer"
 [[ $SR_TOL =~ ^(0(\.[0-9]+)?|1(\.0+)?)$ ]] || die "--sr-tolerance = $SR_TOL: not a number in [0, 1]"
+[[ $ROW_TOL =~ ^(0(\.[0-9]+)?|1(\.0+)?)$ ]] || die "--row-tolerance = $ROW_TOL: not a number in [0, 1]"
 [ "$SEED" -ge 10 ] || die "--seed = $SEED: seeds $SEED..$((SEED + SEEDS - 1)) overlap the evaluation seeds 0..9"
 for c in "${CKPTS[@]}"; do [ -f "$c" ] || die "checkpoint $c: no such file"; done
 IFS=, read -ra THR <<<"$THRESHOLDS"
@@ -90,4 +95,4 @@ for c in "${CKPTS[@]}"; do
   n=$((n + 1))
 done
 
-python3 "$ROOT/models/train/selection.py" "$OUT" "$SUITE" "$SEED" "$SEEDS" "$SR_TOL"
+python3 "$ROOT/models/train/selection.py" "$OUT" "$SUITE" "$SEED" "$SEEDS" "$SR_TOL" "$ROW_TOL"

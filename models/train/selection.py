@@ -1,6 +1,6 @@
 """The ranking behind scripts/select_model.sh: which exported candidate to ship.
 
-    python3 models/train/selection.py DIR SUITE SEED SEEDS SR_TOLERANCE
+    python3 models/train/selection.py DIR SUITE SEED SEEDS SR_TOLERANCE [ROW_TOLERANCE]
 
 reads DIR/candidates.tsv and each DIR/cand-<n>-t<thr>/{eval/results.json,model.json}, writes
 DIR/selection.json and DIR/selection.md and prints the latter. No torch: the script runs with
@@ -31,23 +31,53 @@ def candidate(n: int, threshold: float, checkpoint: str, rows: list[dict], train
                            cr=r["cr"], ncr=r["ncr"], path_ratio=r.get("path_ratio")) for r in rows])
 
 
-def rank(cands: list[dict], sr_tol: float) -> list[dict]:
+def row_key(r: dict) -> tuple:
+    return (r["scenario"], r["agents"], r.get("radius"))
+
+
+def ident(c: dict) -> tuple:
+    """A candidate is a checkpoint (its number) at a link threshold."""
+    return (c["candidate"], c["threshold"])
+
+
+def unsteady(cands: list[dict], row_tol: float) -> set[tuple]:
+    """The candidates (by `ident`) that lose more than `row_tol` SR on some row against the best
+    of `cands` on that row. A mean hides such a loss: in session 13 a candidate tied on mean SR
+    and shortest on paths lost 0.03 on two circle rows of the evaluation seeds, where the SR
+    targets are per row."""
+    best: dict[tuple, float] = {}
+    for c in cands:
+        for r in c["rows"]:
+            best[row_key(r)] = max(best.get(row_key(r), -math.inf), r["sr"])
+    return {ident(c) for c in cands
+            if any(r["sr"] < best[row_key(r)] - row_tol - 1e-12 for r in c["rows"])}
+
+
+def rank(cands: list[dict], sr_tol: float, row_tol: float | None = None) -> list[dict]:
     """Best first. Candidates within `sr_tol` of the best mean SR are tied on SR (a few agents
     over the selection seeds are noise) and ordered by mean path ratio, then mean CR; the rest
     follow by mean SR, then mean CR. A candidate without a path ratio (it solved nothing) sorts
-    last among the tied."""
+    last among the tied. With `row_tol`, a tied candidate that loses more than `row_tol` on any
+    row against the best tied candidate on that row leaves the tie and joins the rest: a shorter
+    path does not buy a row lost."""
     top = max(c["mean_sr"] for c in cands)
+    tied = [c for c in cands if c["mean_sr"] >= top - sr_tol - 1e-12]
+    out = unsteady(tied, row_tol) if row_tol is not None else set()
+    steady = {ident(c) for c in tied} - out
 
     def key(c):
-        if c["mean_sr"] >= top - sr_tol - 1e-12:
+        if ident(c) in steady:
             path = c["mean_path"] if not math.isnan(c["mean_path"]) else math.inf
             return (0, path, c["mean_cr"], c["candidate"])
         return (1, -c["mean_sr"], c["mean_cr"], c["candidate"])
 
-    return sorted(cands, key=key)
+    ranked = sorted(cands, key=key)
+    for c in ranked:
+        c["row_loss"] = ident(c) in out
+    return ranked
 
 
-def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float) -> str:
+def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, row_tol: float | None = None) -> str:
     best = cands[0]
 
     def label(r):
@@ -56,14 +86,17 @@ def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float) -
     head = [label(r) for r in best["rows"]]
     lines = [f"# Checkpoint selection: `{suite}` suite, policy learned, seeds {seed}..{seed + seeds - 1}", "",
              f"Ranked by mean SR over the rows; within {sr_tol:g} of the best mean SR, by mean path ratio "
-             "(then mean CR). Cells: SR of each row.", "",
+             "(then mean CR)" + (f", unless the candidate loses more than {row_tol:g} SR on a row against the best "
+                                 "of those tied (marked *row*; it is then ranked by mean SR)" if row_tol is not None
+                                 else "") + ". Cells: SR of each row.", "",
              "| rank | checkpoint | update | agent-steps | stage | threshold | mean SR | mean CR | mean NCR | "
              "mean path ratio | " + " | ".join(head) + " |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(head)]
     for i, c in enumerate(cands, 1):
         steps = f"{c['agent_steps']:,}" if c["agent_steps"] is not None else "-"
         name = f"{Path(c['checkpoint']).parent.name}/{Path(c['checkpoint']).name}"
-        lines.append(f"| {i} | `{name}` | {c['update']} | {steps} | {c['stage']} | {c['threshold']:g} | "
+        mark = " *row*" if c.get("row_loss") else ""
+        lines.append(f"| {i}{mark} | `{name}` | {c['update']} | {steps} | {c['stage']} | {c['threshold']:g} | "
                      f"{c['mean_sr']:.3f} | {c['mean_cr']:.3f} | {c['mean_ncr']:.3f} | {c['mean_path']:.3f} | "
                      + " | ".join(f"{r['sr']:.2f}" for r in c["rows"]) + " |")
     lines += ["", f"Best: `{best['checkpoint']}` at threshold {best['threshold']:g} "
@@ -73,6 +106,7 @@ def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float) -
 
 def main(argv: list[str]) -> None:
     out, suite, seed, seeds, sr_tol = Path(argv[0]), argv[1], int(argv[2]), int(argv[3]), float(argv[4])
+    row_tol = float(argv[5]) if len(argv) > 5 else None
     cands = []
     for line in (out / "candidates.tsv").read_text().splitlines():
         n, t, ck = line.split("\t")
@@ -80,16 +114,17 @@ def main(argv: list[str]) -> None:
         rows = json.loads((d / "eval" / "results.json").read_text())["rows"]
         training = json.loads((d / "model.json").read_text()).get("training", {})
         cands.append(candidate(int(n), float(t), ck, rows, training))
-    cands = rank(cands, sr_tol)
+    cands = rank(cands, sr_tol, row_tol)
     (out / "selection.json").write_text(json.dumps(dict(suite=suite, seeds=list(range(seed, seed + seeds)),
-                                                        sr_tolerance=sr_tol, best=cands[0], candidates=cands),
+                                                        sr_tolerance=sr_tol, row_tolerance=row_tol, best=cands[0],
+                                                        candidates=cands),
                                                    indent=2) + "\n")
-    md = table(cands, suite, seed, seeds, sr_tol)
+    md = table(cands, suite, seed, seeds, sr_tol, row_tol)
     (out / "selection.md").write_text(md)
     print(md, end="")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 6:
-        sys.exit("usage: selection.py DIR SUITE SEED SEEDS SR_TOLERANCE")
+    if len(sys.argv) not in (6, 7):
+        sys.exit("usage: selection.py DIR SUITE SEED SEEDS SR_TOLERANCE [ROW_TOLERANCE]")
     main(sys.argv[1:])

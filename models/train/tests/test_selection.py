@@ -28,3 +28,29 @@ def test_the_table_names_the_winner(tmp_path):
                          0.005)
     assert "| 1 | `x/c1.pt` | 1 |" in md
     assert md.rstrip().endswith("mean path ratio 1.100).")
+
+
+def two_rows(n, srs, path):
+    rows = [dict(scenario="circle", agents=a, radius=0.5, sr=sr, cr=1.0 - sr, ncr=0.0, path_ratio=path)
+            for a, sr in zip((32, 50), srs)]
+    return selection.candidate(n, 0.5, f"/x/c{n}.pt", rows, dict(update=n))
+
+
+def test_a_tied_candidate_that_loses_a_row_leaves_the_tie():
+    # b is tied with a on mean SR (0.985 vs 0.990) and shorter, but loses 0.02 on circle 32
+    a, b = two_rows(0, (0.99, 0.99), 1.34), two_rows(1, (0.97, 1.00), 1.30)
+    assert [x["candidate"] for x in selection.rank([a, b], 0.005)] == [1, 0]
+    ranked = selection.rank([a, b], 0.005, 0.01)
+    assert [x["candidate"] for x in ranked] == [0, 1]
+    assert [x["row_loss"] for x in ranked] == [False, True]
+    # a loss within the row tolerance keeps the tie, and the shorter path wins again
+    c = two_rows(2, (0.98, 0.99), 1.30)
+    assert [x["candidate"] for x in selection.rank([a, c], 0.005, 0.01)] == [2, 0]
+    assert "*row*" in selection.table(ranked, "paper", 100, 10, 0.005, 0.01)
+
+
+def test_the_row_rule_tells_thresholds_of_one_checkpoint_apart():
+    a, b = two_rows(0, (0.99, 0.99), 1.34), two_rows(0, (0.97, 1.00), 1.30)
+    b["threshold"] = 0.3
+    ranked = selection.rank([b, a], 0.005, 0.01)
+    assert [(x["threshold"], x["row_loss"]) for x in ranked] == [(0.5, False), (0.3, True)]
