@@ -41,8 +41,11 @@ ACTOR_IN = ["encoding", "nbr_features", "messages", "msg_mask"]
 ACTOR_OUT = ["logits"]
 
 
-def load_checkpoint(path: Path):
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+def load_checkpoint(path: Path, ck: dict | None = None):
+    """The network of the checkpoint at `path` and the checkpoint itself (`ck`, when the
+    caller has it loaded already, is used instead of reading the file again)."""
+    if ck is None:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
     net = Net(NetSize(**ck["size"]))
     net.load_state_dict(ck["net"])
     net.eval()
@@ -97,10 +100,12 @@ def recorded(phases: list[dict]) -> list[dict]:
     return [{k: v for k, v in ph.items() if k not in ("steps_added", "hours_added")} for ph in phases]
 
 
-def record_ancestry(path: Path) -> list[dict]:
+def record_ancestry(path: Path, ck: dict | None = None) -> list[dict]:
     """Writes `ancestry` into the checkpoint at `path` (release_model.sh does, on the shipped
-    copy, while the parents' files are still on the machine); returns it."""
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    copy, while the parents' files are still on the machine); returns it. `ck`: the
+    checkpoint already loaded from `path`, updated in place."""
+    if ck is None:
+        ck = torch.load(path, map_location="cpu", weights_only=False)
     ck["state"]["ancestry"] = ancestry(path, ck)
     torch.save(ck, path)
     return ck["state"]["ancestry"]
@@ -544,11 +549,12 @@ def main(argv=None):
             ck_path = runs.run_dir(a.run or "small", a.run_dir) / "latest.pt"
         if not ck_path.exists():
             sys.exit(f"export: no checkpoint at {ck_path}")
+        ck = torch.load(ck_path, map_location="cpu", weights_only=False)
         if a.record_ancestry:
-            phases = record_ancestry(ck_path)
+            phases = record_ancestry(ck_path, ck)
             print(f"recorded in {ck_path}: {len(phases)} earlier phase(s) "
                   f"{', '.join(ph['run'] or '?' for ph in phases) or '(none)'}")
-        net, ck = load_checkpoint(ck_path)
+        net, ck = load_checkpoint(ck_path, ck)
         stw = ck.get("window", [])
         agents_n = sum(e["agents"] for e in stw) or 1
         bc = sum(e["broadcast"] for e in stw)
