@@ -44,7 +44,7 @@ def main(argv=None) -> None:
     train.set_threads(args.threads)
     train.seed_all(args.seed)
     cur = train.Curriculum.of(args)
-    if err := train.curriculum_error(args):
+    if err := train.args_error(args):
         sys.exit(f"throughput.py: {err}")
     net = Net(SIZES[args.size])
     net.load_state_dict(ck["net"])

@@ -162,10 +162,11 @@ def floats(s: str):
     return [float(x) for x in s.split(",")]
 
 
-def curriculum_error(args: Args) -> str | None:
-    """Why the curriculum flags cannot run, or None. Environment e of a stage plays scenario
-    e % len(scenarios), so a stage with fewer environments than scenarios would silently never
-    draw the last ones (a 16-agent fork with 4 envs once trained without `circle` that way)."""
+def args_error(args: Args) -> str | None:
+    """Why the flags cannot run, or None, naming the flag and its value: the curriculum's
+    (environment e of a stage plays scenario e % len(scenarios), so a stage with fewer
+    environments than scenarios would silently never draw the last ones; a 16-agent fork with 4
+    envs once trained without `circle` that way), --link-prior's and the reward weights'."""
     per_stage = {"stage_agents": args.stage_agents, "stage_envs": args.stage_envs, "stage_steps": args.stage_steps}
     lengths = {k: len(v.split(",")) for k, v in per_stage.items()}
     if len(set(lengths.values())) != 1:
@@ -741,7 +742,7 @@ def main(argv=None):
     args, source, ck = load_source(args, given, run_dir)
     set_threads(args.threads)
     cur = Curriculum.of(args)
-    if err := curriculum_error(args):
+    if err := args_error(args):
         sys.exit(f"train.py: {err}")
     net = Net(SIZES[args.size])
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)

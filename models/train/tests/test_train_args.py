@@ -52,33 +52,33 @@ def test_resume_ignores_keys_this_version_does_not_know():
 
 def test_curriculum_needs_one_value_per_stage():
     args = dataclasses.replace(train.Args(), stage_envs="32,16")
-    assert train.curriculum_error(args) == (
+    assert train.args_error(args) == (
         "one value per stage: --stage-agents has 3, --stage-envs has 2, --stage-steps has 3")
 
 
 def test_curriculum_start_stage_must_exist():
     args = dataclasses.replace(train.Args(), start_stage=3)
-    assert train.curriculum_error(args) == "--start-stage 3: the curriculum has stages 0..2"
+    assert train.args_error(args) == "--start-stage 3: the curriculum has stages 0..2"
 
 
 def test_stage_with_fewer_envs_than_scenarios_is_refused():
     args = dataclasses.replace(train.Args(), scenarios="free,intersection,narrow,sparse,circle",
                                stage_agents="2,4,8,16", stage_envs="32,16,8,4", stage_steps="1,1,1,0", start_stage=3)
-    assert train.curriculum_error(args) == (
+    assert train.args_error(args) == (
         "--stage-envs: stage 3 has 4 environments, fewer than the 5 scenarios "
         "(free,intersection,narrow,sparse,circle); scenario 'circle' would never be played")
-    assert train.curriculum_error(dataclasses.replace(args, stage_envs="32,16,8,5")) is None
+    assert train.args_error(dataclasses.replace(args, stage_envs="32,16,8,5")) is None
 
 
 def test_stages_before_the_start_stage_are_not_checked():
     args = dataclasses.replace(train.Args(), stage_envs="1,16,8", start_stage=1)
-    assert train.curriculum_error(args) is None
-    assert "stage 0 has 1 environments" in train.curriculum_error(dataclasses.replace(args, start_stage=-1))
+    assert train.args_error(args) is None
+    assert "stage 0 has 1 environments" in train.args_error(dataclasses.replace(args, start_stage=-1))
 
 
 def test_smoke_and_default_curricula_are_valid():
-    assert train.curriculum_error(train.Args()) is None
-    assert train.curriculum_error(dataclasses.replace(train.Args(), **train.SMOKE)) is None
+    assert train.args_error(train.Args()) is None
+    assert train.args_error(dataclasses.replace(train.Args(), **train.SMOKE)) is None
 
 
 @pytest.mark.parametrize("module", [train, imitate])
@@ -114,4 +114,4 @@ def test_a_group_radius_reaches_its_environments():
 def test_reward_scales_are_checked_by_name():
     for flag_name in ("--proximity-scale", "--action-scale", "--collision-scale"):
         args, _ = train.parse_args(["--run-name", "x", flag_name, "-1"])
-        assert train.curriculum_error(args).startswith(f"{flag_name} = -1.0")
+        assert train.args_error(args).startswith(f"{flag_name} = -1.0")

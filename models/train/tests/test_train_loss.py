@@ -116,8 +116,8 @@ def test_reopen_links_gives_every_valid_slot_the_prior():
         _, _, link_logits, _, mask = net.encode(torch.from_numpy(obs["features"]), 8)
     p = torch.softmax(link_logits, dim=-1)[..., 1][mask > 0]
     torch.testing.assert_close(p, torch.full_like(p, 0.3), atol=1e-6, rtol=0)
-    assert train.curriculum_error(train.Args(link_prior=1.0)).startswith("--link-prior = 1.0")
-    assert "--init-from" in train.curriculum_error(train.Args(link_prior=0.3))
+    assert train.args_error(train.Args(link_prior=1.0)).startswith("--link-prior = 1.0")
+    assert "--init-from" in train.args_error(train.Args(link_prior=0.3))
 
 
 def test_a_fork_starts_its_own_kl_decay_and_critic_warm_up(tmp_path):
