@@ -88,7 +88,7 @@ def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, r
              f"Ranked by mean SR over the rows; within {sr_tol:g} of the best mean SR, by mean path ratio "
              "(then mean CR)" + (f", unless the candidate loses more than {row_tol:g} SR on a row against the best "
                                  "of those tied (marked *row*; it is then ranked by mean SR)" if row_tol is not None
-                                 else "") + ". Cells: SR of each row.", "",
+                                 else "") + ". Cells: SR of each row (three decimals: the row rule works on them).", "",
              "| rank | checkpoint | update | agent-steps | stage | threshold | mean SR | mean CR | mean NCR | "
              "mean path ratio | " + " | ".join(head) + " |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(head)]
@@ -98,7 +98,7 @@ def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, r
         mark = " *row*" if c.get("row_loss") else ""
         lines.append(f"| {i}{mark} | `{name}` | {c['update']} | {steps} | {c['stage']} | {c['threshold']:g} | "
                      f"{c['mean_sr']:.3f} | {c['mean_cr']:.3f} | {c['mean_ncr']:.3f} | {c['mean_path']:.3f} | "
-                     + " | ".join(f"{r['sr']:.2f}" for r in c["rows"]) + " |")
+                     + " | ".join(f"{r['sr']:.3f}" for r in c["rows"]) + " |")
     lines += ["", f"Best: `{best['checkpoint']}` at threshold {best['threshold']:g} "
               f"(mean SR {best['mean_sr']:.3f}, mean CR {best['mean_cr']:.3f}, mean path ratio {best['mean_path']:.3f})."]
     return "\n".join(lines) + "\n"
