@@ -2,17 +2,20 @@
 # Picks the checkpoint (and link threshold) to ship, on seeds held apart from the evaluation's.
 #
 #   scripts/select_model.sh [--seed 100] [--seeds 10] [--suite paper] [--thresholds 0.5,0.3]
-#                           [--sr-tolerance 0.005] [--row-tolerance 0.01] [--out DIR] CKPT.pt...
+#                           [--sr-tolerance 0.005] [--row-tolerance 0.01] [--incumbent CKPT.pt]
+#                           [--out DIR] CKPT.pt...
 #
 # Every checkpoint x threshold is exported (scripts/train.sh --export) to DIR/cand-<n>-t<thr>/
 # and run through `murmur eval --suite SUITE --policy learned` on seeds SEED..SEED+SEEDS-1.
 # DIR/selection.md ranks them by mean success rate over the suite's rows; candidates within
 # --sr-tolerance of the best mean SR count as tied and are ranked by mean path ratio (then
 # mean collision rate): an SR difference of a few agents over the selection seeds is noise, a
-# shorter path is not. A tied candidate that loses more than --row-tolerance SR on one row against
-# the best tied candidate on that row leaves the tie (marked *row*): the SR targets are per row,
-# and a mean hides one row lost (--row-tolerance 1 turns the rule off). It names the winner;
-# DIR/selection.json has the same numbers.
+# shorter path is not. A tied candidate that loses more than --row-tolerance SR on one row leaves
+# the tie (marked *row*): the SR targets are per row, and a mean hides one row lost
+# (--row-tolerance 1 turns the rule off). The loss is measured against --incumbent (one of the
+# CKPTs, e.g. the shipped models/selcomm_small/checkpoint.pt: what a release would replace),
+# else against the best tied candidate on that row, which over many candidates is a maximum
+# over noise. It names the winner; DIR/selection.json has the same numbers.
 #
 # The evaluation reported in models/*/MODEL.md uses seeds 0..9, so selection seeds must not
 # overlap them (refused). Copy a live run's latest.pt before passing it: the run rewrites it.
@@ -23,7 +26,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 say() { printf 'select_model.sh: %s\n' "$*" >&2; }
 die() { printf 'select_model.sh: ERROR: %s\n' "$*" >&2; exit 2; }
 
-SEED=100 SEEDS=10 SUITE=paper THRESHOLDS=0.5 SR_TOL=0.005 ROW_TOL=0.01 OUT=runs/select-$(date +%s)
+SEED=100 SEEDS=10 SUITE=paper THRESHOLDS=0.5 SR_TOL=0.005 ROW_TOL=0.01 INCUMBENT= OUT=runs/select-$(date +%s)
 CKPTS=()
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -33,8 +36,9 @@ while [ $# -gt 0 ]; do
     --thresholds) THRESHOLDS=${2:?--thresholds needs a value}; shift 2 ;;
     --sr-tolerance) SR_TOL=${2:?--sr-tolerance needs a value}; shift 2 ;;
     --row-tolerance) ROW_TOL=${2:?--row-tolerance needs a value}; shift 2 ;;
+    --incumbent) INCUMBENT=${2:?--incumbent needs a checkpoint}; shift 2 ;;
     --out) OUT=${2:?--out needs a value}; shift 2 ;;
-    -h | --help) sed -n '2,20p' "$0"; exit 0 ;;
+    -h | --help) sed -n '2,23p' "$0"; exit 0 ;;
     -*) die "unknown option $1 (see --help)" ;;
     *) CKPTS+=("$1"); shift ;;
   esac
@@ -46,6 +50,13 @@ done
 [[ $ROW_TOL =~ ^(0(\.[0-9]+)?|1(\.0+)?)$ ]] || die "--row-tolerance = $ROW_TOL: not a number in [0, 1]"
 [ "$SEED" -ge 10 ] || die "--seed = $SEED: seeds $SEED..$((SEED + SEEDS - 1)) overlap the evaluation seeds 0..9"
 for c in "${CKPTS[@]}"; do [ -f "$c" ] || die "checkpoint $c: no such file"; done
+if [ -n "$INCUMBENT" ]; then
+  [ -f "$INCUMBENT" ] || die "--incumbent $INCUMBENT: no such file"
+  INCUMBENT=$(realpath "$INCUMBENT")
+  found=
+  for c in "${CKPTS[@]}"; do [ "$(realpath "$c")" = "$INCUMBENT" ] && found=1; done
+  [ -n "$found" ] || die "--incumbent $INCUMBENT: not one of the checkpoints given (pass it as a CKPT too)"
+fi
 IFS=, read -ra THR <<<"$THRESHOLDS"
 for t in "${THR[@]}"; do
   python3 -c "import sys; t=float(sys.argv[1]); sys.exit(0 if 0 <= t < 1 else 1)" "$t" 2>/dev/null ||
@@ -95,4 +106,4 @@ for c in "${CKPTS[@]}"; do
   n=$((n + 1))
 done
 
-python3 "$ROOT/models/train/selection.py" "$OUT" "$SUITE" "$SEED" "$SEEDS" "$SR_TOL" "$ROW_TOL"
+python3 "$ROOT/models/train/selection.py" "$OUT" "$SUITE" "$SEED" "$SEEDS" "$SR_TOL" "$ROW_TOL" "$INCUMBENT"

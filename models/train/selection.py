@@ -1,6 +1,6 @@
 """The ranking behind scripts/select_model.sh: which exported candidate to ship.
 
-    python3 models/train/selection.py DIR SUITE SEED SEEDS SR_TOLERANCE [ROW_TOLERANCE]
+    python3 models/train/selection.py DIR SUITE SEED SEEDS SR_TOLERANCE [ROW_TOLERANCE [INCUMBENT]]
 
 reads DIR/candidates.tsv and each DIR/cand-<n>-t<thr>/{eval/results.json,model.json}, writes
 DIR/selection.json and DIR/selection.md and prints the latter. No torch: the script runs with
@@ -40,29 +40,36 @@ def ident(c: dict) -> tuple:
     return (c["candidate"], c["threshold"])
 
 
-def unsteady(cands: list[dict], row_tol: float) -> set[tuple]:
-    """The candidates (by `ident`) that lose more than `row_tol` SR on some row against the best
-    of `cands` on that row. A mean hides such a loss: in session 13 a candidate tied on mean SR
-    and shortest on paths lost 0.03 on two circle rows of the evaluation seeds, where the SR
-    targets are per row."""
+def unsteady(cands: list[dict], row_tol: float, reference: list[dict] | None = None) -> set[tuple]:
+    """The candidates (by `ident`) that lose more than `row_tol` SR on some row against the
+    reference on that row: the incumbent's candidates (`reference`, the model a release would
+    replace), else the best of `cands`. A mean hides such a loss: in session 13 a candidate tied
+    on mean SR and shortest on paths lost 0.03 on two circle rows of the evaluation seeds, where
+    the SR targets are per row. The best of many candidates is itself a maximum over noise (with
+    seven candidates in session 14 every tied one lost 0.012 somewhere), which is why an
+    incumbent is the better yardstick."""
     best: dict[tuple, float] = {}
-    for c in cands:
+    for c in reference if reference else cands:
         for r in c["rows"]:
             best[row_key(r)] = max(best.get(row_key(r), -math.inf), r["sr"])
     return {ident(c) for c in cands
-            if any(r["sr"] < best[row_key(r)] - row_tol - 1e-12 for r in c["rows"])}
+            if any(r["sr"] < best.get(row_key(r), -math.inf) - row_tol - 1e-12 for r in c["rows"])}
 
 
-def rank(cands: list[dict], sr_tol: float, row_tol: float | None = None) -> list[dict]:
+def rank(cands: list[dict], sr_tol: float, row_tol: float | None = None,
+         incumbent: str | None = None) -> list[dict]:
     """Best first. Candidates within `sr_tol` of the best mean SR are tied on SR (a few agents
     over the selection seeds are noise) and ordered by mean path ratio, then mean CR; the rest
     follow by mean SR, then mean CR. A candidate without a path ratio (it solved nothing) sorts
     last among the tied. With `row_tol`, a tied candidate that loses more than `row_tol` on any
-    row against the best tied candidate on that row leaves the tie and joins the rest: a shorter
-    path does not buy a row lost."""
+    row leaves the tie and joins the rest (a shorter path does not buy a row lost): against the
+    candidates of checkpoint `incumbent` where given (they never leave it), else against the best
+    tied candidate on that row."""
     top = max(c["mean_sr"] for c in cands)
     tied = [c for c in cands if c["mean_sr"] >= top - sr_tol - 1e-12]
-    out = unsteady(tied, row_tol) if row_tol is not None else set()
+    reference = [c for c in cands if incumbent is not None and c["checkpoint"] == incumbent]
+    out = unsteady(tied, row_tol, reference) if row_tol is not None else set()
+    out -= {ident(c) for c in reference}
     steady = {ident(c) for c in tied} - out
 
     def key(c):
@@ -77,7 +84,8 @@ def rank(cands: list[dict], sr_tol: float, row_tol: float | None = None) -> list
     return ranked
 
 
-def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, row_tol: float | None = None) -> str:
+def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, row_tol: float | None = None,
+          incumbent: str | None = None) -> str:
     best = cands[0]
 
     def label(r):
@@ -86,9 +94,9 @@ def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, r
     head = [label(r) for r in best["rows"]]
     lines = [f"# Checkpoint selection: `{suite}` suite, policy learned, seeds {seed}..{seed + seeds - 1}", "",
              f"Ranked by mean SR over the rows; within {sr_tol:g} of the best mean SR, by mean path ratio "
-             "(then mean CR)" + (f", unless the candidate loses more than {row_tol:g} SR on a row against the best "
-                                 "of those tied (marked *row*; it is then ranked by mean SR)" if row_tol is not None
-                                 else "") + ". Cells: SR of each row (three decimals: the row rule works on them).", "",
+             "(then mean CR)" + (f", unless the candidate loses more than {row_tol:g} SR on a row against "
+                                 + (f"the incumbent `{Path(incumbent).name}`" if incumbent else "the best of those tied")
+                                 + " (marked *row*; it is then ranked by mean SR)" if row_tol is not None else "") + ". Cells: SR of each row (three decimals: the row rule works on them).", "",
              "| rank | checkpoint | update | agent-steps | stage | threshold | mean SR | mean CR | mean NCR | "
              "mean path ratio | " + " | ".join(head) + " |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(head)]
@@ -107,6 +115,7 @@ def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, r
 def main(argv: list[str]) -> None:
     out, suite, seed, seeds, sr_tol = Path(argv[0]), argv[1], int(argv[2]), int(argv[3]), float(argv[4])
     row_tol = float(argv[5]) if len(argv) > 5 else None
+    incumbent = argv[6] if len(argv) > 6 and argv[6] else None
     cands = []
     for line in (out / "candidates.tsv").read_text().splitlines():
         n, t, ck = line.split("\t")
@@ -114,17 +123,20 @@ def main(argv: list[str]) -> None:
         rows = json.loads((d / "eval" / "results.json").read_text())["rows"]
         training = json.loads((d / "model.json").read_text()).get("training", {})
         cands.append(candidate(int(n), float(t), ck, rows, training))
-    cands = rank(cands, sr_tol, row_tol)
+    if incumbent is not None and not any(c["checkpoint"] == incumbent for c in cands):
+        sys.exit(f"selection.py: incumbent {incumbent} is not among the candidates of {out}/candidates.tsv")
+    cands = rank(cands, sr_tol, row_tol, incumbent)
     (out / "selection.json").write_text(json.dumps(dict(suite=suite, seeds=list(range(seed, seed + seeds)),
-                                                        sr_tolerance=sr_tol, row_tolerance=row_tol, best=cands[0],
+                                                        sr_tolerance=sr_tol, row_tolerance=row_tol, incumbent=incumbent,
+                                                        best=cands[0],
                                                         candidates=cands),
                                                    indent=2) + "\n")
-    md = table(cands, suite, seed, seeds, sr_tol, row_tol)
+    md = table(cands, suite, seed, seeds, sr_tol, row_tol, incumbent)
     (out / "selection.md").write_text(md)
     print(md, end="")
 
 
 if __name__ == "__main__":
-    if len(sys.argv) not in (6, 7):
-        sys.exit("usage: selection.py DIR SUITE SEED SEEDS SR_TOLERANCE [ROW_TOLERANCE]")
+    if len(sys.argv) not in (6, 7, 8):
+        sys.exit("usage: selection.py DIR SUITE SEED SEEDS SR_TOLERANCE [ROW_TOLERANCE [INCUMBENT]]")
     main(sys.argv[1:])

@@ -54,3 +54,17 @@ def test_the_row_rule_tells_thresholds_of_one_checkpoint_apart():
     b["threshold"] = 0.3
     ranked = selection.rank([b, a], 0.005, 0.01)
     assert [(x["threshold"], x["row_loss"]) for x in ranked] == [(0.5, False), (0.3, True)]
+
+
+def test_against_an_incumbent_the_best_of_noise_is_not_the_yardstick():
+    # Three candidates tied on mean SR; each loses 0.012 on some row against the best of the
+    # others, so against the best tied row every one leaves the tie ...
+    inc = two_rows(0, (0.994, 0.984), 1.342)
+    a, b = two_rows(1, (0.982, 0.996), 1.334), two_rows(2, (0.994, 0.990), 1.338)
+    assert all(x["row_loss"] for x in selection.rank([inc, a, b], 0.005, 0.01) if x["candidate"] != 2)
+    # ... while against the incumbent only a loses a row (0.012 on circle 32); b is steady and
+    # shorter, so it wins; the incumbent itself never leaves the tie.
+    ranked = selection.rank([inc, a, b], 0.005, 0.01, incumbent="/x/c0.pt")
+    assert [(x["candidate"], x["row_loss"]) for x in ranked] == [(2, False), (0, False), (1, True)]
+    md = selection.table(ranked, "paper", 100, 10, 0.005, 0.01, "/x/c0.pt")
+    assert "against the incumbent `c0.pt`" in md
