@@ -38,7 +38,7 @@ while [ $# -gt 0 ]; do
     --row-tolerance) ROW_TOL=${2:?--row-tolerance needs a value}; shift 2 ;;
     --incumbent) INCUMBENT=${2:?--incumbent needs a checkpoint}; shift 2 ;;
     --out) OUT=${2:?--out needs a value}; shift 2 ;;
-    -h | --help) sed -n '2,23p' "$0"; exit 0 ;;
+    -h | --help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     -*) die "unknown option $1 (see --help)" ;;
     *) CKPTS+=("$1"); shift ;;
   esac

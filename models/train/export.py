@@ -41,15 +41,12 @@ ACTOR_IN = ["encoding", "nbr_features", "messages", "msg_mask"]
 ACTOR_OUT = ["logits"]
 
 
-def load_checkpoint(path: Path, ck: dict | None = None):
-    """The network of the checkpoint at `path` and the checkpoint itself (`ck`, when the
-    caller has it loaded already, is used instead of reading the file again)."""
-    if ck is None:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+def net_of(ck: dict) -> Net:
+    """The network of a loaded checkpoint, in eval mode."""
     net = Net(NetSize(**ck["size"]))
     net.load_state_dict(ck["net"])
     net.eval()
-    return net, ck
+    return net
 
 
 def is_dagger(args: dict) -> bool:
@@ -554,7 +551,7 @@ def main(argv=None):
             phases = record_ancestry(ck_path, ck)
             print(f"recorded in {ck_path}: {len(phases)} earlier phase(s) "
                   f"{', '.join(ph['run'] or '?' for ph in phases) or '(none)'}")
-        net, ck = load_checkpoint(ck_path, ck)
+        net = net_of(ck)
         stw = ck.get("window", [])
         agents_n = sum(e["agents"] for e in stw) or 1
         bc = sum(e["broadcast"] for e in stw)

@@ -84,6 +84,16 @@ def rank(cands: list[dict], sr_tol: float, row_tol: float | None = None,
     return ranked
 
 
+def rule_text(sr_tol: float, row_tol: float | None, incumbent: str | None) -> str:
+    """The ranking rule in one sentence, for the head of selection.md."""
+    text = f"Ranked by mean SR over the rows; within {sr_tol:g} of the best mean SR, by mean path ratio (then mean CR)"
+    if row_tol is not None:
+        against = f"the incumbent `{Path(incumbent).name}`" if incumbent else "the best of those tied"
+        text += (f", unless the candidate loses more than {row_tol:g} SR on a row against {against} "
+                 "(marked *row*; it is then ranked by mean SR)")
+    return text + ". Cells: SR of each row (three decimals: the row rule works on them)."
+
+
 def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, row_tol: float | None = None,
           incumbent: str | None = None) -> str:
     best = cands[0]
@@ -93,10 +103,7 @@ def table(cands: list[dict], suite: str, seed: int, seeds: int, sr_tol: float, r
 
     head = [label(r) for r in best["rows"]]
     lines = [f"# Checkpoint selection: `{suite}` suite, policy learned, seeds {seed}..{seed + seeds - 1}", "",
-             f"Ranked by mean SR over the rows; within {sr_tol:g} of the best mean SR, by mean path ratio "
-             "(then mean CR)" + (f", unless the candidate loses more than {row_tol:g} SR on a row against "
-                                 + (f"the incumbent `{Path(incumbent).name}`" if incumbent else "the best of those tied")
-                                 + " (marked *row*; it is then ranked by mean SR)" if row_tol is not None else "") + ". Cells: SR of each row (three decimals: the row rule works on them).", "",
+             rule_text(sr_tol, row_tol, incumbent), "",
              "| rank | checkpoint | update | agent-steps | stage | threshold | mean SR | mean CR | mean NCR | "
              "mean path ratio | " + " | ".join(head) + " |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|" + "---:|" * len(head)]
