@@ -201,6 +201,9 @@ fn scenario(
     }
 }
 
+/// Noise draws per agent before `circle` places it without noise.
+pub const CIRCLE_NOISE_TRIES: usize = 64;
+
 /// Circle radius of architecture §5: 7 m up to 35 agents (of radius 0.5), then wide enough that
 /// neighbours on the circle keep 1.25 diameters of arc between centres.
 pub fn circle_radius(n: usize, radius: f64) -> f64 {
@@ -210,17 +213,40 @@ pub fn circle_radius(n: usize, radius: f64) -> f64 {
 /// `circle`: N agents evenly on a circle of radius [`circle_radius`], each going to the
 /// antipode of its start. Not in the paper, chosen here: start and goal noise uniform ±0.1 m
 /// on x and y, drawn independently per agent from the seed; agent 0 starts at angle 0.
+///
+/// Above 35 agents neighbours are 1.25 diameters apart on the circle, and noise of ±0.1 m on
+/// both axes can bring two disks into contact (circle 40 and 50 at seed 113, the only such seed
+/// of 0..299): that layout failed validation and `murmur eval` stopped. So an agent whose noisy
+/// start or goal touches one already placed draws its noise again. A seed that placed every
+/// agent at the first draw gives exactly the layout it gave before (the evaluation's seeds 0..9
+/// included). The noiseless point always fits (the nearest noisy neighbour is at least
+/// 1.25·2r·0.998 − 0.15 m away), so it is the fallback after [`CIRCLE_NOISE_TRIES`] draws.
 pub fn circle(n: usize, radius: f64, v_pref: f64, seed: u64) -> Scenario {
     let big_r = circle_radius(n, radius);
     let mut d = Draw::new(seed, 1);
-    let agents = (0..n)
-        .map(|i| {
-            let a = TAU * i as f64 / n as f64;
-            let (x, y) = (big_r * a.cos(), big_r * a.sin());
-            let start = [x + d.range(-0.1, 0.1), y + d.range(-0.1, 0.1)];
-            let goal = [-x + d.range(-0.1, 0.1), -y + d.range(-0.1, 0.1)];
-            spec(start, goal, radius, v_pref)
-        })
+    let apart = |placed: &[[f64; 2]], p: [f64; 2]| {
+        placed
+            .iter()
+            .all(|q| (v2(*q) - v2(p)).norm() > 2.0 * radius)
+    };
+    let (mut starts, mut goals) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for i in 0..n {
+        let a = TAU * i as f64 / n as f64;
+        let (x, y) = (big_r * a.cos(), big_r * a.sin());
+        let drawn = (0..CIRCLE_NOISE_TRIES)
+            .map(|_| {
+                let start = [x + d.range(-0.1, 0.1), y + d.range(-0.1, 0.1)];
+                (start, [-x + d.range(-0.1, 0.1), -y + d.range(-0.1, 0.1)])
+            })
+            .find(|&(s, g)| apart(&starts, s) && apart(&goals, g));
+        let (start, goal) = drawn.unwrap_or(([x, y], [-x, -y]));
+        starts.push(start);
+        goals.push(goal);
+    }
+    let agents = starts
+        .into_iter()
+        .zip(goals)
+        .map(|(s, g)| spec(s, g, radius, v_pref))
         .collect();
     scenario(
         "circle",
@@ -620,6 +646,63 @@ mod tests {
                 .unwrap()
                 .validate()
                 .unwrap();
+        }
+    }
+
+    /// The layout `circle` drew before it redrew touching noise: one draw per agent.
+    fn circle_first_draw(n: usize, seed: u64) -> Vec<([f64; 2], [f64; 2])> {
+        let big_r = circle_radius(n, 0.5);
+        let mut d = Draw::new(seed, 1);
+        (0..n)
+            .map(|i| {
+                let a = TAU * i as f64 / n as f64;
+                let (x, y) = (big_r * a.cos(), big_r * a.sin());
+                let start = [x + d.range(-0.1, 0.1), y + d.range(-0.1, 0.1)];
+                (start, [-x + d.range(-0.1, 0.1), -y + d.range(-0.1, 0.1)])
+            })
+            .collect()
+    }
+
+    #[test]
+    fn crowded_circles_redraw_touching_noise_and_keep_every_layout_that_fitted() {
+        let (mut redrawn, mut kept) = (0, 0);
+        for n in [40, 50] {
+            for seed in 0..300 {
+                let s = circle(n, 0.5, 1.0, seed);
+                assert_eq!(s.validate(), Ok(()), "circle {n}, seed {seed}");
+                let first = circle_first_draw(n, seed);
+                let layout: Vec<_> = s.agents.iter().map(|a| (a.start, a.goal)).collect();
+                let fitted = Scenario {
+                    agents: first.iter().map(|&(st, g)| spec(st, g, 0.5, 1.0)).collect(),
+                    ..s.clone()
+                }
+                .validate()
+                .is_ok();
+                if fitted {
+                    assert_eq!(
+                        layout, first,
+                        "circle {n}, seed {seed} fitted and must not change"
+                    );
+                    kept += 1;
+                } else {
+                    assert_ne!(layout, first);
+                    redrawn += 1;
+                }
+            }
+        }
+        // Both branches ran: some seeds touched (the bug) and most did not.
+        assert!(
+            redrawn > 0 && kept > redrawn,
+            "redrawn {redrawn}, kept {kept}"
+        );
+        for seed in 0..10 {
+            let s = circle(50, 0.5, 1.0, seed);
+            let layout: Vec<_> = s.agents.iter().map(|a| (a.start, a.goal)).collect();
+            assert_eq!(
+                layout,
+                circle_first_draw(50, seed),
+                "evaluation seed {seed} moved"
+            );
         }
     }
 
