@@ -54,6 +54,17 @@ def is_dagger(args: dict) -> bool:
     return "buffer_iters" in args
 
 
+def method_of(ck: dict) -> str:
+    """How a checkpoint was made: DAgger or PPO, and whether its weights are a mean of several
+    (average.py)."""
+    method = "DAgger (imitate.py)" if is_dagger(ck.get("args", {})) else "PPO (train.py)"
+    soup = ck["state"].get("averaged")
+    if soup:
+        method += (f", mean of the weights of {len(soup)} checkpoints ("
+                   + ", ".join(f"{d['run'] or '?'} {d['update']}" for d in soup) + ")")
+    return method
+
+
 def lineage(ck_path: Path, ck: dict, limit: int = 20) -> list[dict]:
     """The training phases behind a checkpoint, oldest first: the run itself and every run it
     was forked from (a fork keeps its parent's checkpoint as `state["parent"]`), each with its
@@ -65,7 +76,7 @@ def lineage(ck_path: Path, ck: dict, limit: int = 20) -> list[dict]:
     chain, c, seen = [], ck, set()
     while c is not None and len(chain) < limit:
         st, args = c["state"], c.get("args", {})
-        chain.append(dict(method="DAgger (imitate.py)" if is_dagger(args) else "PPO (train.py)",
+        chain.append(dict(method=method_of(c),
                           run=args.get("run_name", ""), update=st["update"], agent_steps=st["global_step"],
                           wall_h=st["wall"] / 3600, args=args))
         parent = st.get("parent", "")
