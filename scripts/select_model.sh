@@ -17,6 +17,10 @@
 # else against the best tied candidate on that row, which over many candidates is a maximum
 # over noise. It names the winner; DIR/selection.json has the same numbers.
 #
+# Ten seeds screen; they do not rank rows near 0.99: on circle 32 one model's ten-seed blocks
+# range over 0.03-0.04, and a candidate with 1.000 on seeds 100..109 had 0.961 on 100..149
+# (models/train/README.md, session 15). Confirm the few you would ship with --seeds 50.
+#
 # The evaluation reported in models/*/MODEL.md uses seeds 0..9, so selection seeds must not
 # overlap them (refused). Copy a live run's latest.pt before passing it: the run rewrites it.
 # Run again with the same DIR to continue a selection that stopped: finished candidates are reused.
