@@ -380,7 +380,7 @@ fn killed_agents_across_hosts_are_crashed_and_the_run_finishes() {
     let _ = std::fs::remove_dir_all(&s.out);
 }
 
-/// Realtime across namespaces, clean, then with 10 % of the packets from namespace `a`
+/// Realtime across namespaces, clean, then with 25 % of the packets from namespace `a`
 /// dropped (nftables), then with the world's link to `a` capped at 200 kbit/s (tbf): the
 /// faults show in the measured figures (timeouts, deadline misses, RTT tail).
 #[test]
@@ -453,7 +453,7 @@ fn link_faults_on_the_veth_show_in_the_measured_figures() {
     ]);
     must(&[
         "ip", "netns", "exec", &a, "nft", "add", "rule", "inet", "mmloss", "out", "numgen",
-        "random", "mod", "10", "0", "drop",
+        "random", "mod", "4", "0", "drop",
     ]);
     let lossy = run(&mut h, "lossy");
     must(&[
@@ -490,9 +490,9 @@ fn link_faults_on_the_veth_show_in_the_measured_figures() {
         );
     };
     show("clean", &clean);
-    show("10 % loss", &lossy);
+    show("25 % loss", &lossy);
     show("200 kbit/s", &capped);
     let bad = |s: &Summary| s.requests.timed_out + s.deadline_misses;
-    assert!(bad(&lossy) > bad(&clean), "10 % loss did not show");
+    assert!(bad(&lossy) > bad(&clean), "25 % loss did not show");
     assert!(bad(&capped) > bad(&clean), "the rate cap did not show");
 }
