@@ -363,12 +363,22 @@ impl<P: WorldPorts> Exchange<'_, P> {
             }
             self.check_stop()?;
             if let Some(&i) = self.poll_agents(kids, false).first() {
+                // An agent that refuses its policy publishes the refusal, then exits; when it
+                // exits between the drain above and this poll, the refusal waits in its queue
+                // and says more than the exit code (bad input, exit 2, not a crash).
+                self.drain(|_, _, _| Ok(()))?;
                 let c = kids.iter().find(|c| c.id == i);
-                bail!(
+                let why = format!(
                     "agent {i} {} before it was ready; {}",
                     c.map_or("died".into(), |c| c.describe_exit()),
                     c.map_or(String::new(), |c| log_tail(&c.log))
                 );
+                // Exit 2 is the agent's own "bad input" (its policy did not load): still the
+                // user's to fix where the refusal sample itself never arrived.
+                if c.and_then(|c| c.exit).and_then(|e| e.code()) == Some(2) {
+                    return Err(BadInput(why).into());
+                }
+                bail!("{why}");
             }
             let now = Instant::now();
             if now >= until {
