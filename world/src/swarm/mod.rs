@@ -342,6 +342,10 @@ impl<P: WorldPorts> Exchange<'_, P> {
         let mut ready = vec![false; n];
         let until = Instant::now() + self.cfg.ready_timeout;
         loop {
+            // Processes first, samples second: an agent that refuses its policy publishes the
+            // refusal and then exits, so once it is seen dead its refusal is already queued and
+            // the drain below reads it (bad input, exit 2, not a crash).
+            let dead = self.poll_agents(kids, false);
             self.drain(|ex, i, r| {
                 match r {
                     Received::Ready(a) => {
@@ -362,11 +366,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
                 return Ok(());
             }
             self.check_stop()?;
-            if let Some(&i) = self.poll_agents(kids, false).first() {
-                // An agent that refuses its policy publishes the refusal, then exits; when it
-                // exits between the drain above and this poll, the refusal waits in its queue
-                // and says more than the exit code (bad input, exit 2, not a crash).
-                self.drain(|_, _, _| Ok(()))?;
+            if let Some(&i) = dead.first() {
                 let c = kids.iter().find(|c| c.id == i);
                 let why = format!(
                     "agent {i} {} before it was ready; {}",
