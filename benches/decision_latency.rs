@@ -39,6 +39,8 @@ fn main() -> Result<()> {
         (PolicyKind::OrcaIntent, CommMode::Selective),
         (PolicyKind::Ga3cCadrl, CommMode::None),
         (PolicyKind::Learned, CommMode::Selective),
+        // The same model without its collision shield: the shield's cost is the difference.
+        (PolicyKind::LearnedUnshielded, CommMode::Selective),
         (PolicyKind::Learned, CommMode::Broadcast),
     ];
     // One row per policy, then the encoder and actor graphs alone.

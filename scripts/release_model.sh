@@ -1,19 +1,24 @@
 #!/usr/bin/env bash
 # Ship a checkpoint as a model directory, with the evaluation its card reports.
 #
-#   scripts/release_model.sh --checkpoint CKPT --threshold T [--out models/selcomm_small]
+#   scripts/release_model.sh --checkpoint CKPT --threshold T [--shield-margin M] [--out models/selcomm_small]
 #                            [--name NAME] [--selection DIR] [--notes MD]... [--seeds 10] [--runs DIR]
 #
 # 1. exports CKPT to OUT (encoder.onnx, actor.onnx, model.json, torch_fixture.json, MODEL.md)
-#    with link threshold T (choose it with scripts/select_model.sh, never on the seeds below),
+#    with link threshold T (choose it with scripts/select_model.sh, never on the seeds below)
+#    and, with --shield-margin, the collision shield at margin M metres (murmur_agent::shield;
+#    the paper suite then also runs learned-unshielded, the same model without it),
 #    and copies CKPT to OUT/checkpoint.pt (weights, optimiser, counters, arguments and the phases
 #    before it, which the card's phase table needs where the parents' files are gone: a fresh clone
 #    resumes from it, e.g. imitate.py --init-from OUT/checkpoint.pt);
 # 2. evaluates exactly those files: `murmur eval --suite paper` (learned, learned-broadcast,
-#    learned-none, orca, ga3c-cadrl) and `--suite fig5` (learned, learned-broadcast), seeds 0..SEEDS-1,
+#    learned-none, orca, ga3c-cadrl; learned-unshielded too with a shield) and `--suite fig5`
+#    (learned, learned-broadcast), seeds 0..SEEDS-1,
 #    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME);
 # 3. adds OUT/fig5.png (the learned heatmap), OUT/training.png (the checkpoint's lineage, from
-#    the `parent` that forks record) and OUT/selection.md (from --selection DIR, if given);
+#    the `parent` that forks record; where the runs' logs are not on this machine and OUT holds
+#    the plot of this very checkpoint, that plot is kept, e.g. a fresh clone re-releasing the
+#    shipped checkpoint with a new deployment setting) and OUT/selection.md (from --selection DIR);
 # 4. checks that the ONNX files are byte for byte the evaluated ones and writes the card again
 #    (export.py --card-only, no second export) with '## Evaluation' = the --notes files in order
 #    (your reading of the numbers, deviations), then the two results.md.
@@ -23,19 +28,20 @@ say() { printf 'release_model.sh: %s\n' "$*" >&2; }
 die() { printf 'release_model.sh: ERROR: %s\n' "$*" >&2; exit 1; }
 bad() { printf 'release_model.sh: ERROR: %s\n' "$*" >&2; exit 2; }  # bad input
 
-CKPT= THR= OUT=models/selcomm_small NAME= SELECTION= SEEDS=10 RUNS=
+CKPT= THR= SHIELD= OUT=models/selcomm_small NAME= SELECTION= SEEDS=10 RUNS=
 NOTES=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --checkpoint) CKPT=${2:?--checkpoint CKPT}; shift 2 ;;
     --threshold) THR=${2:?--threshold T}; shift 2 ;;
+    --shield-margin) SHIELD=${2:?--shield-margin M}; shift 2 ;;
     --out) OUT=${2:?--out DIR}; shift 2 ;;
     --name) NAME=${2:?--name NAME}; shift 2 ;;
     --selection) SELECTION=${2:?--selection DIR}; shift 2 ;;
     --notes) NOTES+=("${2:?--notes MD}"); shift 2 ;;
     --seeds) SEEDS=${2:?--seeds N}; shift 2 ;;
     --runs) RUNS=${2:?--runs DIR}; shift 2 ;;
-    -h | --help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h | --help) sed -n '2,20p' "$0"; exit 0 ;;
     *) bad "unknown argument \"$1\" (see --help)" ;;
   esac
 done
@@ -43,6 +49,8 @@ done
 [ -f "$CKPT" ] || bad "--checkpoint $CKPT: no such file"
 [ -n "$THR" ] || bad "--threshold T is required (the link threshold chosen by scripts/select_model.sh)"
 [[ "$SEEDS" =~ ^[1-9][0-9]*$ ]] || bad "--seeds $SEEDS: expected a positive integer"
+[ -z "$SHIELD" ] || [[ "$SHIELD" =~ ^0(\.[0-9]+)?$ ]] ||
+  bad "--shield-margin $SHIELD: expected metres in [0, 1), e.g. 0.05"
 [ -z "$SELECTION" ] || [ -f "$SELECTION/selection.md" ] || bad "--selection $SELECTION: no selection.md in it"
 for f in "${NOTES[@]}"; do [ -f "$f" ] || bad "--notes $f: no such file"; done
 NAME=${NAME:-$(basename "$OUT")}
@@ -60,18 +68,25 @@ say "building murmur (release)"
 cargo build --release --quiet --bin murmur || die "cargo build failed"
 # The card names the checkpoint it was exported from: export the committed copy (by its path in
 # the repository), not the caller's file (a /tmp path that no fresh clone has).
-mkdir -p "$OUT"
+mkdir -p "$OUT" "$RUNS"
+# What the model in OUT was trained to, before this export replaces it (see step 3).
+PREV_JSON=$RUNS/previous-model.json
+rm -f "$PREV_JSON"
+[ ! -f "$OUT/model.json" ] || cp "$OUT/model.json" "$PREV_JSON"
 [ "$CKPT" -ef "$OUT/checkpoint.pt" ] || cp "$CKPT" "$OUT/checkpoint.pt"
 SHIPPED=$(realpath -m --relative-to=. "$OUT/checkpoint.pt")
 say "exporting $CKPT (copied to $SHIPPED) to $OUT (link threshold $THR)"
+SHIELD_ARGS=() POLICIES=learned,learned-broadcast,learned-none,orca,ga3c-cadrl
+if [ -n "$SHIELD" ]; then
+  SHIELD_ARGS=(--shield-margin "$SHIELD") POLICIES=learned,learned-unshielded,learned-broadcast,learned-none,orca,ga3c-cadrl
+fi
 scripts/train.sh --export --checkpoint "$SHIPPED" --record-ancestry --out "$OUT" --name "$NAME" \
-  --link-threshold "$THR" >&2
+  --link-threshold "$THR" "${SHIELD_ARGS[@]}" >&2
 sums() { (cd "$OUT" && sha256sum encoder.onnx actor.onnx); }
 evaluated=$(sums)
 
-mkdir -p "$RUNS"
 say "paper suite, $SEEDS seeds -> $RUNS/paper"
-target/release/murmur eval --suite paper --policy learned,learned-broadcast,learned-none,orca,ga3c-cadrl \
+target/release/murmur eval --suite paper --policy "$POLICIES" \
   --seeds "$SEEDS" --model "$OUT" --out "$RUNS/paper" >"$RUNS/paper.log" 2>&1 ||
   die "paper evaluation failed (see $RUNS/paper.log)"
 say "fig5 suite, $SEEDS seeds -> $RUNS/fig5"
@@ -80,12 +95,27 @@ target/release/murmur eval --suite fig5 --policy learned,learned-broadcast \
   die "fig5 evaluation failed (see $RUNS/fig5.log)"
 
 cp "$RUNS/fig5/fig5-learned.png" "$OUT/fig5.png"
-"$PY" models/train/plot.py "$OUT/training.png" --lineage "$CKPT" || die "training plot failed"
+# The same training state: update, agent-steps and arguments of the two model.json files.
+same_training() {
+  [ -f "$PREV_JSON" ] && "$PY" - "$PREV_JSON" "$OUT/model.json" <<'PY'
+import json, sys
+a, b = (json.load(open(f)).get("training", {}) for f in sys.argv[1:3])
+keys = ("update", "agent_steps", "args")
+sys.exit(0 if a and all(a.get(k) == b.get(k) for k in keys) else 1)
+PY
+}
+if ! "$PY" models/train/plot.py "$OUT/training.png" --lineage "$CKPT"; then
+  if [ -f "$OUT/training.png" ] && same_training; then
+    say "kept $OUT/training.png: the runs' logs are not on this machine, and it was drawn for this checkpoint (same update, agent-steps and arguments)"
+  else
+    die "training plot failed"
+  fi
+fi
 [ -z "$SELECTION" ] || cp "$SELECTION/selection.md" "$OUT/selection.md"
 
 evaluation=("${NOTES[@]}")
 {
-  echo "Paper suite, seeds 0..$((SEEDS - 1)) (\`murmur eval --suite paper --policy learned,learned-broadcast,learned-none,orca,ga3c-cadrl --seeds $SEEDS\`):"
+  echo "Paper suite, seeds 0..$((SEEDS - 1)) (\`murmur eval --suite paper --policy $POLICIES --seeds $SEEDS\`):"
   echo
   cat "$RUNS/paper/results.md"
   echo

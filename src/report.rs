@@ -58,6 +58,12 @@ pub struct Row {
     /// Episodes in which `tg_total` is defined (of `seeds`).
     pub tg_total_episodes: usize,
     pub requests: Requests,
+    /// Decisions of the row's episodes, and those the learned policy's collision shield made
+    /// instead of the policy's own best action (0 for every other policy).
+    #[serde(default)]
+    pub decisions: u64,
+    #[serde(default)]
+    pub shield_overrides: u64,
     /// Request round trips: none in-process (messages are not transported here).
     pub latency_us: Option<BTreeMap<String, f64>>,
     pub cycle_ms: f64,
@@ -113,6 +119,8 @@ impl Row {
                 late: l.late,
                 over_budget: l.over_budget,
             },
+            decisions: m.decisions,
+            shield_overrides: m.shield_overrides,
             latency_us: None,
             cycle_ms: DT * 1000.0,
             deadline_misses: 0,

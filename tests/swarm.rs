@@ -243,6 +243,7 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "phases_us",
     "ports",
     "channel",
+    "shield",
 ];
 
 /// (a) Lockstep ORCA over processes = the in-process runner, every tick, exactly.

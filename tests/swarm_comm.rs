@@ -376,6 +376,15 @@ fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
             sent, expected.outcome.requests_sent,
             "{comm}: requests sent"
         );
+        // The shield ran in every agent process as it does in-process, and said so.
+        assert_eq!(
+            (s.shield.actions, s.shield.overrides),
+            (
+                expected.outcome.decisions,
+                expected.outcome.shield_overrides
+            ),
+            "{comm}: decisions and shield overrides"
+        );
         if comm == CommMode::Broadcast {
             assert!(sent > 0, "broadcast asked nobody");
             assert_eq!(ncr(&s), 1.0);

@@ -44,6 +44,7 @@ pub struct LearnedModel {
     actor: Session,
     encoding_dim: usize,
     link_threshold: f32,
+    shield_margin: Option<f64>,
 }
 
 impl std::fmt::Debug for LearnedModel {
@@ -52,6 +53,7 @@ impl std::fmt::Debug for LearnedModel {
             .field("dir", &self.dir)
             .field("encoding_dim", &self.encoding_dim)
             .field("link_threshold", &self.link_threshold)
+            .field("shield_margin", &self.shield_margin)
             .finish()
     }
 }
@@ -134,6 +136,18 @@ impl LearnedModel {
                 format!("murmur.link_threshold = {link_threshold} is outside [0, 1]"),
             ));
         }
+        // Optional: models exported before the shield (session 17) have none and act on
+        // their argmax alone, as they were evaluated.
+        let shield_margin = match onnx::metadata(&encoder, "murmur.shield_margin") {
+            None => None,
+            Some(_) => {
+                let m: f64 = parse_property(&enc_path, &encoder, "murmur.shield_margin")?;
+                if let Some(why) = crate::shield::margin_error(m) {
+                    return Err(model_error(&enc_path, format!("metadata {why}")));
+                }
+                Some(m)
+            }
+        };
         let e = encoding_dim as i64;
         let (flat, msg, k) = (FLAT_LEN as i64, MSG_DIM as i64, MAX_NEIGHBORS as i64);
         let check = |path: &Path, s: &Session, i: &[Port], o: &[Port]| {
@@ -193,6 +207,7 @@ impl LearnedModel {
             actor,
             encoding_dim,
             link_threshold,
+            shield_margin,
         })
     }
 
@@ -203,6 +218,12 @@ impl LearnedModel {
     /// p_link above which a neighbour is asked (the model card's threshold).
     pub fn link_threshold(&self) -> f32 {
         self.link_threshold
+    }
+
+    /// The clearance margin of the collision shield ([`crate::shield`]), metres, from the
+    /// encoder's `murmur.shield_margin` metadata; `None` when the model has no shield.
+    pub fn shield_margin(&self) -> Option<f64> {
+        self.shield_margin
     }
 
     pub fn encoding_dim(&self) -> usize {
@@ -318,6 +339,9 @@ pub struct Learned {
     flat: Box<[f32; FLAT_LEN]>,
     /// The tick `plan` encoded, with its encoding, so `act` reuses it.
     planned: Option<(u32, Vec<f32>)>,
+    /// Whether the model's shield (if it has one) filters the actions: false for
+    /// `learned-unshielded`, which runs the bare argmax.
+    shielded: bool,
 }
 
 impl std::fmt::Debug for Learned {
@@ -329,6 +353,7 @@ impl std::fmt::Debug for Learned {
 }
 
 impl Learned {
+    /// The policy as the model ships it: with its collision shield when it has one.
     pub fn new(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
         Self {
             agent_id,
@@ -336,6 +361,16 @@ impl Learned {
             features: Features::default(),
             flat: Box::new([0.0; FLAT_LEN]),
             planned: None,
+            shielded: true,
+        }
+    }
+
+    /// The same model acting on its argmax alone, whatever shield it carries
+    /// (`learned-unshielded`: what the shield adds is measured against it).
+    pub fn unshielded(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
+        Self {
+            shielded: false,
+            ..Self::new(agent_id, model)
         }
     }
 
@@ -358,7 +393,11 @@ fn lock(
 
 impl Policy for Learned {
     fn name(&self) -> &str {
-        "learned"
+        if self.shielded {
+            "learned"
+        } else {
+            "learned-unshielded"
+        }
     }
 
     fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
@@ -383,11 +422,22 @@ impl Policy for Learned {
             _ => self.encode(obs)?.0.encoding,
         };
         let rows = reply_rows(&self.features, replies);
-        let logits = lock(&self.model)?.logits(&encoding, &rows)?;
-        let index = argmax(&logits);
+        let (logits, margin) = {
+            let mut m = lock(&self.model)?;
+            (m.logits(&encoding, &rows)?, m.shield_margin())
+        };
+        let (index, overrode) = match margin {
+            Some(margin) if self.shielded => {
+                let c = crate::shield::choose(obs, &logits, margin);
+                (c.index, c.overrode)
+            }
+            _ => (argmax(&logits), false),
+        };
         // 27 logits, so the index always fits and names an action.
-        Decision::discrete(obs, index as u8)
-            .ok_or_else(|| PolicyError::Model(format!("actor chose action {index} of 27")))
+        let mut d = Decision::discrete(obs, index as u8)
+            .ok_or_else(|| PolicyError::Model(format!("actor chose action {index} of 27")))?;
+        d.shield_overrode = overrode;
+        Ok(d)
     }
 }
 
@@ -505,6 +555,8 @@ mod against_torch {
         .expect("model.json is JSON");
         let written = card["link_threshold"].as_f64().expect("link_threshold") as f32;
         assert_eq!(m.link_threshold(), written);
+        // So is the shield's margin (null in model.json: no shield).
+        assert_eq!(m.shield_margin(), card["shield_margin"].as_f64());
         let cases = fx["cases"].as_array().expect("cases");
         assert!(cases.len() >= 3);
         for c in cases {
@@ -540,6 +592,64 @@ mod against_torch {
             let silent = m.logits(&e.encoding, &[]).unwrap();
             assert!(max_diff(&silent, &floats(&c["logits_silent"])) < tol);
         }
+    }
+
+    #[test]
+    fn the_shipped_shield_keeps_safe_argmaxes_and_replaces_unsafe_ones() {
+        let model = Arc::new(Mutex::new(LearnedModel::load(&shipped()).expect("loads")));
+        let margin = lock(&model)
+            .unwrap()
+            .shield_margin()
+            .expect("the shipped model carries a shield (export.py --shield-margin)");
+        let (mut shielded, mut bare) = (
+            Learned::new(0, model.clone()),
+            Learned::unshielded(0, model.clone()),
+        );
+        assert_eq!(
+            (shielded.name(), bare.name()),
+            ("learned", "learned-unshielded")
+        );
+        let mut overrides = 0;
+        // Heading for a goal 10 m ahead with one neighbour around it (16 bearings, 1.02 to
+        // 1.5 m between centres, still or coming at 0.5 m/s): every kind of case occurs, the
+        // argmax safe, replaced by a safe action, or nothing safe.
+        for step in 0..16 * 4 * 2 {
+            let bearing = std::f32::consts::TAU * (step % 16) as f32 / 16.0;
+            let d = [1.02f32, 1.1, 1.2, 1.5][(step / 16) % 4];
+            let closing = if step >= 64 { 0.5f32 } else { 0.0 };
+            let o = crate::shield::facing_x(&[(
+                [d * bearing.cos(), d * bearing.sin()],
+                [-closing * bearing.cos(), -closing * bearing.sin()],
+            )]);
+            let s = shielded.act(&o, &[]).unwrap();
+            let b = bare.act(&o, &[]).unwrap();
+            let (si, bi) = (
+                usize::from(s.action_index.unwrap()),
+                usize::from(b.action_index.unwrap()),
+            );
+            assert!(!b.shield_overrode);
+            if crate::shield::clearance(&o, bi) > margin {
+                assert_eq!((si, s.shield_overrode), (bi, false), "d = {d}");
+            } else {
+                let most = (0..27)
+                    .map(|k| crate::shield::clearance(&o, k))
+                    .fold(f64::MIN, f64::max);
+                let got = crate::shield::clearance(&o, si);
+                if most > margin {
+                    assert!(s.shield_overrode && si != bi && got > margin, "d = {d}");
+                    overrides += 1;
+                } else {
+                    // Too close already: nothing is safe, so the most clearance.
+                    assert_eq!(got, most, "d = {d}");
+                }
+            }
+        }
+        // Standing still is always safe against a static neighbour, so the loop above checks
+        // both branches only if the bare policy does drive into it at some d.
+        assert!(
+            overrides > 0,
+            "the bare policy never closed in: the test saw no override"
+        );
     }
 
     /// A scratch model directory holding `encoder` and `actor` copied from the given files.

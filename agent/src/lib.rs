@@ -14,7 +14,8 @@
 //! - [`orca`]: the ORCA baseline of the paper, built on `dodgy_2d`; [`orca_intent`] adds
 //!   communicated intents.
 //! - [`ga3c`]: GA3C-CADRL from its published checkpoint; [`learned`]: murmur's trained
-//!   selective-communication policy. Both run ONNX graphs through [`onnx`].
+//!   selective-communication policy. Both run ONNX graphs through [`onnx`]. [`shield`]: the
+//!   one-step collision shield the learned policy's actions pass through.
 //! - [`comm`]: the message exchange between a tick's two phases, shared by every runtime.
 //!
 //! [`Observation`]: murmur_protocol::Observation
@@ -30,6 +31,7 @@ pub mod orca_intent;
 pub mod policy;
 #[cfg(feature = "ipc")]
 pub mod process;
+pub mod shield;
 pub mod teacher;
 
 pub use comm::{Ask, Exchanged, MessageBoard, Settled, Tally, asks, exchange, links, settle};
@@ -114,11 +116,15 @@ impl PolicyFactory {
                 };
                 Box::new(move |id| Ok(Box::new(teacher::Teacher::new(id, shared.clone(), options))))
             }
-            PolicyKind::Learned => {
+            PolicyKind::Learned | PolicyKind::LearnedUnshielded => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
                     &learned::model_dir(model),
                 )?));
-                Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
+                if kind == PolicyKind::Learned {
+                    Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
+                } else {
+                    Box::new(move |id| Ok(Box::new(Learned::unshielded(id, shared.clone()))))
+                }
             }
         };
         Ok(Self { kind, make })

@@ -36,6 +36,8 @@ pub struct Decision {
     /// Neighbours the agent observed, i.e. those a broadcast policy would have asked: the
     /// denominator of the NCR metric.
     pub neighbors_observed: u16,
+    /// The collision shield replaced the policy's own best action ([`crate::shield`]).
+    pub shield_overrode: bool,
 }
 
 impl Decision {
@@ -47,6 +49,7 @@ impl Decision {
             action_index: None,
             requests_sent: 0,
             neighbors_observed: observed(obs),
+            shield_overrode: false,
         }
     }
 
@@ -60,6 +63,7 @@ impl Decision {
             action_index: Some(index),
             requests_sent: 0,
             neighbors_observed: observed(obs),
+            shield_overrode: false,
         })
     }
 
@@ -79,6 +83,7 @@ impl Decision {
             self.turn as f32,
         );
         a.requests_sent = self.requests_sent;
+        a.shield_overrides = u32::from(self.shield_overrode);
         a.neighbors_observed = self.neighbors_observed;
         a
     }

@@ -236,9 +236,17 @@ def threshold_error(t: float) -> str | None:
     return None if 0.0 <= t < 1.0 else f"link_threshold = {t}: must be in [0, 1)"
 
 
+def shield_error(m: float | None) -> str | None:
+    """Why `m` cannot be a shield margin (metres of clearance, as murmur_agent::shield checks it
+    at load), or None. None means no shield."""
+    if m is None or (math.isfinite(m) and 0.0 <= m < 1.0):
+        return None
+    return f"shield_margin = {m}: must be a finite number of metres in [0, 1)"
+
+
 def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "",
-           link_threshold: float = LINK_THRESHOLD) -> dict:
-    if err := threshold_error(link_threshold):
+           link_threshold: float = LINK_THRESHOLD, shield_margin: float | None = None) -> dict:
+    if err := threshold_error(link_threshold) or shield_error(shield_margin):
         raise ValueError(err)
     out.mkdir(parents=True, exist_ok=True)
     net.eval()
@@ -257,12 +265,15 @@ def export(net: Net, out: Path, name: str, provenance: dict | None = None, evalu
     meta = {"murmur.contract": CONTRACT, "murmur.flat_len": FLAT_LEN, "murmur.encoding_dim": E,
             "murmur.msg_dim": MSG_DIM, "murmur.max_neighbors": MAX_NEIGHBORS, "murmur.num_actions": NUM_ACTIONS,
             "murmur.link_threshold": link_threshold, "murmur.model": name}
+    if shield_margin is not None:
+        meta["murmur.shield_margin"] = shield_margin
     for p in (enc_path, act_path):
         _set_metadata(p, meta)
     worst = check(net, enc_path, act_path)
     write_fixture(net, out / "torch_fixture.json")
     info = dict(name=name, contract=CONTRACT, opset=OPSET, encoding_dim=E, size=net.size.to_dict(),
-                parameters=param_count(net), link_threshold=link_threshold, check_max_abs_diff=worst,
+                parameters=param_count(net), link_threshold=link_threshold, shield_margin=shield_margin,
+                check_max_abs_diff=worst,
                 exported_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
                 sha256={p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (enc_path, act_path)},
                 **(provenance or {}))
@@ -391,6 +402,30 @@ def where_trained(tr: dict) -> str:
     return f"curriculum stage {tr.get('stage')} ({tr.get('agents')} agents)"
 
 
+def shield_meta(i: dict) -> str:
+    m = i.get("shield_margin")
+    return "" if m is None else f", `murmur.shield_margin={m}` (encoder; optional: absent = no shield)"
+
+
+def shield_step(i: dict) -> str:
+    m = i.get("shield_margin")
+    if m is None:
+        return ""
+    return (f" **through the collision shield** (`murmur_agent::shield`, margin {m} m; a deviation from the "
+            "paper, which acts on the argmax alone): keep the argmax if, one tick on "
+            "(`murmur_protocol::unicycle`), it leaves more than the margin between the robots' edges, against "
+            "every observed neighbour both where it is and where its observed velocity takes it; else the "
+            "best-scored action that does; else the one that keeps the most clearance. "
+            "`--policy learned-unshielded` runs the bare argmax")
+
+
+def shield_code(i: dict) -> str:
+    m = i.get("shield_margin")
+    if m is None:
+        return "ACTIONS[argmax(logits)]"
+    return f"ACTIONS[shield::choose(&obs, &logits, {m}).index]            // argmax unless it closes within {m} m"
+
+
 def model_card(i: dict) -> str:
     E = i["encoding_dim"]
     s = i["size"]
@@ -435,7 +470,7 @@ Both: ONNX opset {i['opset']} (legacy TorchScript exporter), all tensors **float
 dynamic (`batch`), neighbour axis of the actor dynamic (`k`). Metadata props on both graphs:
 `murmur.contract={i['contract']}`, `murmur.encoding_dim={E}`, `murmur.flat_len=1167`,
 `murmur.msg_dim=32`, `murmur.max_neighbors=32`, `murmur.num_actions=27`,
-`murmur.link_threshold={i['link_threshold']}` — check them at load time.
+`murmur.link_threshold={i['link_threshold']}`{shield_meta(i)} — check them at load time.
 Checked with onnxruntime 1.31.1 against PyTorch on fixed inputs (real simulator features and random
 ones, several batch sizes incl. 1, K = 1/3/7/32): max |diff| {diffs} (limit {TOL:g}).
 
@@ -473,7 +508,7 @@ with nothing received pass K = 1 with mask 0 — any K with an all-zero mask giv
 4. Requests carry tick t; replies are m_j(t−1) (the previous tick's message, architecture §2). At the
    first tick of an episode nobody has a message yet (`valid == 0`) → mask 0, as in training.
 5. Actor with the rows of the replies that arrived valid → `logits`; deterministic deployment
-   takes argmax, training sampled Categorical(softmax(logits)).
+   takes argmax{shield_step(i)}, training sampled Categorical(softmax(logits)).
 6. Finished agents (status ≠ active) do not act.
 
 ```text
@@ -485,7 +520,7 @@ replies   = request(links, tick t)                                      // m_j(t
 rows      = [(flat[11+7k .. 18+7k], r.message) for each valid reply r from slot k]
 K         = max(1, rows.len()); pad with (zeros, zeros, mask 0)
 logits    = actor(enc, nbr_features[1,K,7], messages[1,K,32], msg_mask[1,K])
-action    = ACTIONS[argmax(logits)]
+action    = {shield_code(i)}
 ```
 
 {training_section(tr)}
@@ -509,6 +544,10 @@ def main(argv=None):
     p.add_argument("--link-threshold", type=float, default=None,
                    help="deployment links slot k iff link_prob[k] > this (written to the metadata; default: "
                         "0.5, the mode of training's Bernoulli); choose it on seeds apart from the evaluation's")
+    p.add_argument("--shield-margin", type=float, default=None,
+                   help="metres: deployment passes the argmax through the one-step collision shield with this "
+                        "clearance margin (murmur_agent::shield; written to the encoder's metadata); default: no "
+                        "shield. Choose it on seeds apart from the evaluation's")
     p.add_argument("--record-ancestry", action="store_true",
                    help="first write the checkpoint's lineage into it (state.ancestry), so that it names its "
                         "phases where its parents' files are gone (release_model.sh, on the shipped copy)")
@@ -518,7 +557,8 @@ def main(argv=None):
     if a.card_only:
         given = [f for f, v in (("--checkpoint", a.checkpoint), ("--run", a.run), ("--run-dir", a.run_dir),
                                 ("--untrained", a.untrained), ("--name", a.name),
-                                ("--link-threshold", a.link_threshold)) if v is not None]
+                                ("--link-threshold", a.link_threshold), ("--shield-margin", a.shield_margin))
+                 if v is not None]
         if given:
             sys.exit(f"export: --card-only: {', '.join(given)} would change the export; the card "
                      "takes everything from model.json")
@@ -526,6 +566,8 @@ def main(argv=None):
         a.link_threshold = LINK_THRESHOLD
     if err := threshold_error(a.link_threshold):  # before loading anything
         sys.exit(f"export: --link-threshold: {err}")
+    if err := shield_error(a.shield_margin):
+        sys.exit(f"export: --shield-margin: {err}")
     evaluation = ""
     if a.evaluation:
         parts = []
@@ -549,7 +591,8 @@ def main(argv=None):
         from network import SIZES
 
         torch.manual_seed(0)
-        info = export(Net(SIZES[a.untrained]), out, name, evaluation=evaluation, link_threshold=a.link_threshold)
+        info = export(Net(SIZES[a.untrained]), out, name, evaluation=evaluation, link_threshold=a.link_threshold,
+                      shield_margin=a.shield_margin)
     else:
         if a.checkpoint:
             ck_path = Path(a.checkpoint)
@@ -575,7 +618,8 @@ def main(argv=None):
             tr=sum(e["timed_out"] for e in stw) / agents_n,
             ncr=sum(e["requests"] for e in stw) / bc if bc else float("nan"),
             args=ck["args"], lineage=lineage(ck_path, ck)))
-        info = export(net, out, name, prov, evaluation, link_threshold=a.link_threshold)
+        info = export(net, out, name, prov, evaluation, link_threshold=a.link_threshold,
+                      shield_margin=a.shield_margin)
     print(f"exported {name} to {out}: encoding_dim {info['encoding_dim']}, check {info['check_max_abs_diff']}")
 
 

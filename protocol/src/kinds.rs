@@ -70,8 +70,11 @@ pub enum PolicyKind {
     GoStraight,
     /// GA3C-CADRL from its published checkpoint (ONNX).
     Ga3cCadrl,
-    /// murmur's trained selective-communication policy (two ONNX graphs).
+    /// murmur's trained selective-communication policy (two ONNX graphs), with the collision
+    /// shield its model carries.
     Learned,
+    /// The same model on its argmax alone, without the shield: what the shield adds.
+    LearnedUnshielded,
     /// The imitation teacher: GA3C-CADRL in open space, ORCA near obstacles, always one of
     /// the 27 actions.
     Teacher,
@@ -86,6 +89,7 @@ named_kind!(PolicyKind, "policy", [
     GoStraight => "go-straight",
     Ga3cCadrl => "ga3c-cadrl",
     Learned => "learned",
+    LearnedUnshielded => "learned-unshielded",
     Teacher => "teacher",
     TeacherOrca => "teacher-orca",
 ]);
@@ -94,7 +98,10 @@ impl PolicyKind {
     /// Whether the policy makes messages and chooses links (the others never ask anyone, so
     /// their communication statistics are empty by construction).
     pub fn communicates(self) -> bool {
-        matches!(self, PolicyKind::OrcaIntent | PolicyKind::Learned)
+        matches!(
+            self,
+            PolicyKind::OrcaIntent | PolicyKind::Learned | PolicyKind::LearnedUnshielded
+        )
     }
 }
 
@@ -214,7 +221,7 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "unknown policy \"orcaa\"; valid: orca, orca-intent, go-straight, ga3c-cadrl, \
-             learned, teacher, teacher-orca"
+             learned, learned-unshielded, teacher, teacher-orca"
         );
         let e = "sometimes".parse::<CommMode>().unwrap_err();
         assert_eq!(

@@ -63,6 +63,22 @@ pub fn wrap_angle(a: f64) -> f64 {
     if w > PI { w - TAU } else { w }
 }
 
+/// One unicycle step (architecture §4): the heading turns first, then the position moves
+/// `speed · dt` along it. Returns (position, heading, velocity). It lives here, beside the
+/// action table, because an action means this motion to the world that applies it and to an
+/// agent that predicts it (the learned policy's shield), and both must agree to the bit.
+pub fn unicycle(
+    p: [f64; 2],
+    heading: f64,
+    speed: f64,
+    turn: f64,
+    dt: f64,
+) -> ([f64; 2], f64, [f64; 2]) {
+    let h = wrap_angle(heading + turn);
+    let v = [h.cos() * speed, h.sin() * speed];
+    ([p[0] + v[0] * dt, p[1] + v[1] * dt], h, v)
+}
+
 /// Ticks an agent keeps the ports to a peer it no longer asks (`--port-idle-ticks`); 0, the
 /// default, keeps them for the run. Closing is there for long runs whose neighbourhoods change,
 /// but on this 2-core machine it cost more than it saved: in a realtime 50-agent orca-intent
@@ -73,7 +89,7 @@ pub fn wrap_angle(a: f64) -> f64 {
 pub const DEFAULT_PORT_IDLE_TICKS: u32 = 0;
 
 /// Bumped on every change of a wire type's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// How long an agent waits for its replies each tick unless told otherwise, ms. In lockstep
 /// and in-process runs, where time is simulated, a reply the channel delays by this much or

@@ -360,6 +360,9 @@ pub struct Action {
     /// and the one its decision thread gets while it waits for replies.
     pub server_sched: u16,
     pub requester_sched: u16,
+    /// 1 when the learned policy's collision shield replaced the policy's own best action this
+    /// tick, else 0 (protocol v6), so that a run says how often it stepped in.
+    pub shield_overrides: u32,
 }
 
 /// Bytes of [`Action::refusal`]: room for a reason naming a long model path.
@@ -485,6 +488,7 @@ impl Action {
             refusal: [0; REFUSAL_LEN],
             server_sched: 0,
             requester_sched: 0,
+            shield_overrides: 0,
         }
     }
 
@@ -675,7 +679,7 @@ const _: () = assert!(
 );
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 76 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 4);
+const _: () = assert!(std::mem::size_of::<Action>() == 76 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 8);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
 const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);

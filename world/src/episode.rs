@@ -52,6 +52,8 @@ pub fn outcome(world: &World) -> EpisodeOutcome {
         requests_sent: 0,
         broadcast_requests: 0,
         links: LinkCounts::default(),
+        decisions: 0,
+        shield_overrides: 0,
     }
 }
 
@@ -70,6 +72,7 @@ pub fn run_episode<E>(
     let mut observations = Vec::new();
     let mut commands = vec![None; world.agents.len()];
     let (mut sent, mut possible) = (0u64, 0u64);
+    let (mut decisions, mut overrides) = (0u64, 0u64);
     while !world.is_done() {
         world.observe_all(&mut observations);
         for (i, obs) in observations.iter().enumerate() {
@@ -80,6 +83,8 @@ pub fn run_episode<E>(
             let action = decide(obs)?;
             sent += u64::from(action.requests_sent);
             possible += u64::from(action.neighbors_observed);
+            decisions += 1;
+            overrides += u64::from(action.shield_overrides.min(1));
             links.add(&action);
             commands[i] = Some(Command {
                 speed: f64::from(action.speed),
@@ -93,6 +98,8 @@ pub fn run_episode<E>(
     outcome.requests_sent = sent;
     outcome.broadcast_requests = possible;
     outcome.links = links;
+    outcome.decisions = decisions;
+    outcome.shield_overrides = overrides;
     Ok(EpisodeResult {
         outcome,
         trajectory,
@@ -105,21 +112,26 @@ mod tests {
     use crate::scenario::{AgentSpec, Scenario};
     use std::convert::Infallible;
 
-    #[test]
-    fn straight_runner_arrives_on_the_expected_tick() {
-        // 1 m/s, 0.1 s ticks, goal 4.95 m away, tolerance 0.2 m: within 0.2 m from 4.75 m on,
-        // i.e. at tick 48 (0.15 m short); the margin keeps float rounding out of the answer.
-        let s = Scenario::custom(
+    /// One agent of radius 0.5 at the origin, 1 m/s, heading for `goal`.
+    fn one_agent_to(goal: [f64; 2]) -> Scenario {
+        Scenario::custom(
             "t",
             vec![AgentSpec {
                 start: [0.0, 0.0],
-                goal: [4.95, 0.0],
+                goal,
                 radius: 0.5,
                 v_pref: 1.0,
                 heading: None,
             }],
             vec![],
-        );
+        )
+    }
+
+    #[test]
+    fn straight_runner_arrives_on_the_expected_tick() {
+        // 1 m/s, 0.1 s ticks, goal 4.95 m away, tolerance 0.2 m: within 0.2 m from 4.75 m on,
+        // i.e. at tick 48 (0.15 m short); the margin keeps float rounding out of the answer.
+        let s = one_agent_to([4.95, 0.0]);
         let r = run_episode(&s, &Channel::default(), |o| {
             Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 22, 1.0, 0.0))
         })
@@ -128,21 +140,25 @@ mod tests {
         assert_eq!(r.outcome.agents[0].final_tick, Some(48));
         assert_eq!(r.trajectory.positions.len(), 49);
         assert_eq!(r.outcome.ticks, 48);
+        assert_eq!((r.outcome.decisions, r.outcome.shield_overrides), (48, 0));
+    }
+
+    #[test]
+    fn shield_overrides_are_counted_per_decision() {
+        let s = one_agent_to([4.95, 0.0]);
+        // Say the shield stepped in on every even tick: 24 of the 48 decisions.
+        let r = run_episode(&s, &Channel::default(), |o| {
+            let mut a = Action::new(o.tick, o.agent_id, 22, 1.0, 0.0);
+            a.shield_overrides = u32::from(o.tick % 2 == 0);
+            Ok::<_, Infallible>(a)
+        })
+        .unwrap();
+        assert_eq!((r.outcome.decisions, r.outcome.shield_overrides), (48, 24));
     }
 
     #[test]
     fn standing_still_times_out() {
-        let s = Scenario::custom(
-            "t",
-            vec![AgentSpec {
-                start: [0.0, 0.0],
-                goal: [5.0, 0.0],
-                radius: 0.5,
-                v_pref: 1.0,
-                heading: None,
-            }],
-            vec![],
-        );
+        let s = one_agent_to([5.0, 0.0]);
         let r = run_episode(&s, &Channel::default(), |o| {
             Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 4, 0.0, 0.0))
         })

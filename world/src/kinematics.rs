@@ -22,9 +22,8 @@ pub fn sanitize_command(speed: f64, turn: f64, v_pref: f64) -> (f64, f64) {
 
 /// One unicycle step: returns the new (position, heading, velocity).
 pub fn unicycle_step(p: Vec2, heading: f64, speed: f64, turn: f64, dt: f64) -> (Vec2, f64, Vec2) {
-    let h = wrap_angle(heading + turn);
-    let v = Vec2::new(h.cos(), h.sin()) * speed;
-    (p + v * dt, h, v)
+    let (q, h, v) = murmur_protocol::unicycle([p.x, p.y], heading, speed, turn, dt);
+    (Vec2::new(q[0], q[1]), h, Vec2::new(v[0], v[1]))
 }
 
 #[cfg(test)]

@@ -25,6 +25,10 @@ pub struct EpisodeOutcome {
     pub broadcast_requests: u64,
     /// What the channel did to the requests.
     pub links: LinkCounts,
+    /// Actions the agents decided, and of those the ones the learned policy's collision
+    /// shield chose instead of the policy's own best (0 for every other policy).
+    pub decisions: u64,
+    pub shield_overrides: u64,
 }
 
 /// What became of the requests, by cause (architecture §13): `sent = answered + out_of_range +
@@ -102,6 +106,9 @@ pub struct Metrics {
     pub ticks: f64,
     /// The requests of all episodes by fate.
     pub links: LinkCounts,
+    /// Decisions of all episodes, and those the collision shield overrode.
+    pub decisions: u64,
+    pub shield_overrides: u64,
 }
 
 fn mean(xs: &[f64]) -> Option<f64> {
@@ -162,6 +169,8 @@ pub fn metrics(episodes: &[EpisodeOutcome]) -> Metrics {
             t.merge(&e.links);
             t
         }),
+        decisions: episodes.iter().map(|e| e.decisions).sum(),
+        shield_overrides: episodes.iter().map(|e| e.shield_overrides).sum(),
     }
 }
 
@@ -237,6 +246,7 @@ mod tests {
             requests_sent: 30,
             broadcast_requests: 120,
             links: LinkCounts::default(),
+            ..Default::default()
         };
         let m = metrics(&[e]).scores;
         assert_eq!((m.sr, m.cr, m.tr), (1.0, 0.0, 0.0));
@@ -266,6 +276,8 @@ mod tests {
                 lost: 3,
                 ..LinkCounts::default()
             },
+            decisions: 900,
+            shield_overrides: 3,
         };
         // Episode 2: 4 agents, all arrive at 140, 141, 142, 160, path ratio 1.0 each.
         let e2 = EpisodeOutcome {
@@ -283,6 +295,8 @@ mod tests {
                 over_budget: 1,
                 ..LinkCounts::default()
             },
+            decisions: 500,
+            shield_overrides: 2,
         };
         let all = metrics(&[e1, e2]);
         assert_eq!(
@@ -312,6 +326,7 @@ mod tests {
         assert!((m.path_ratio.unwrap() - pr).abs() < 1e-12);
         assert_eq!(m.ncr, Some(0.25));
         assert_eq!(all.ticks, 330.0);
+        assert_eq!((all.decisions, all.shield_overrides), (1400, 5));
     }
 
     #[test]

@@ -74,6 +74,33 @@ def test_link_threshold_outside_unit_interval_is_refused(tmp_path):
         export.export(perturbed("small"), tmp_path / "bad", "test-bad", link_threshold=1.0)
 
 
+def test_shield_margin_reaches_the_encoder_metadata_card_and_json(tmp_path):
+    export.export(perturbed("small"), tmp_path / "s", "test-shield", shield_margin=0.05)
+    meta = {p.key: p.value for p in onnx.load(str(tmp_path / "s" / "encoder.onnx")).metadata_props}
+    assert meta["murmur.shield_margin"] == "0.05"
+    assert json.loads((tmp_path / "s" / "model.json").read_text())["shield_margin"] == 0.05
+    card = (tmp_path / "s" / "MODEL.md").read_text()
+    assert "`murmur.shield_margin=0.05`" in card and "shield::choose(&obs, &logits, 0.05)" in card
+    # without one: no key (the Rust loader then runs the bare argmax) and no shield in the card
+    export.export(perturbed("small"), tmp_path / "n", "test-noshield")
+    meta = {p.key: p.value for p in onnx.load(str(tmp_path / "n" / "encoder.onnx")).metadata_props}
+    assert "murmur.shield_margin" not in meta
+    assert json.loads((tmp_path / "n" / "model.json").read_text())["shield_margin"] is None
+    card = (tmp_path / "n" / "MODEL.md").read_text()
+    assert "murmur.shield_margin" not in card and "collision shield" not in card
+    assert "ACTIONS[argmax(logits)]" in card
+
+
+def test_shield_margins_outside_zero_to_one_metre_are_refused(tmp_path):
+    import pytest
+
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="shield_margin = "):
+            export.export(perturbed("small"), tmp_path / "bad", "test-bad", shield_margin=bad)
+    with pytest.raises(SystemExit, match="--shield-margin: shield_margin = 2.0"):
+        export.main(["--untrained", "small", "--out", str(tmp_path / "cli"), "--shield-margin", "2"])
+
+
 def test_card_only_rewrites_the_card_of_the_exported_graphs_and_refuses_others(tmp_path, capsys):
     import pytest
 

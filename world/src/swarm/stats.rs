@@ -51,6 +51,9 @@ pub struct Stats {
     pub ports_opened: u64,
     pub ports_closed: u64,
     pub open_us: Histogram<u64>,
+    /// Actions received, and those the learned policy's collision shield chose.
+    pub actions: u64,
+    pub shield_overrides: u64,
     /// The ticks that missed their deadline and how many actions each lacked, in tick order
     /// (their sum is [`Stats::deadline_misses`]).
     pub miss_ticks: Vec<TickMisses>,
@@ -89,6 +92,8 @@ impl Default for Stats {
             ports_opened: 0,
             ports_closed: 0,
             open_us: histogram(),
+            actions: 0,
+            shield_overrides: 0,
             miss_ticks: Vec::new(),
             late_actions: 0,
             agents_killed: 0,
@@ -145,6 +150,8 @@ impl Stats {
         self.neighbors_observed += u64::from(a.neighbors_observed);
         self.ports_opened += u64::from(a.ports_opened);
         self.ports_closed += u64::from(a.ports_closed);
+        self.actions += 1;
+        self.shield_overrides += u64::from(a.shield_overrides.min(1));
         if a.ports_opened > 0 {
             self.open_us.saturating_record(u64::from(a.open_us));
         }
@@ -340,6 +347,13 @@ pub struct Faults {
 /// `cycle_share_p99`, `cpu`, `wall_s` and `refused`. One struct for the writer and every
 /// reader (`murmur-world`'s table, the benches, the tests), so that a key renamed on one side
 /// fails to compile or to parse instead of reading as missing.
+/// How often the collision shield stepped in (summary.json `shield`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Shield {
+    pub actions: u64,
+    pub overrides: u64,
+}
+
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Summary {
     pub scenario: String,
@@ -360,6 +374,10 @@ pub struct Summary {
     pub comm_wait_us: Spread,
     pub phases_us: Phases,
     pub ports: Ports,
+    /// Actions the world received, and those the learned policy's collision shield chose
+    /// instead of the policy's own best (architecture §3; absent before protocol v6).
+    #[serde(default)]
+    pub shield: Shield,
     pub cycle_ms: f64,
     /// p99 of decision + comm time per action over the cycle time.
     pub cycle_share_p99: Option<f64>,
@@ -449,6 +467,10 @@ pub fn summary(
             opened: stats.ports_opened,
             closed: stats.ports_closed,
             open_us: Spread::of(&stats.open_us),
+        },
+        shield: Shield {
+            actions: stats.actions,
+            overrides: stats.shield_overrides,
         },
         cycle_ms: cfg.dt.as_secs_f64() * 1e3,
         cycle_share_p99: pct(&stats.busy_us, 0.99).map(|us| us as f64 / cycle_us),
@@ -600,6 +622,7 @@ mod summary_tests {
         "scenario",
         "sched",
         "seed",
+        "shield",
         "sr",
         "startup_s",
         "tg_agent",
@@ -645,6 +668,10 @@ mod summary_tests {
                 per_agent_s: MeanMax::of(&[0.5, 1.0]),
                 per_agent_share: MeanMax::of(&[]),
             }),
+            shield: Shield {
+                actions: 1680,
+                overrides: 4,
+            },
             wall_s: 1.5,
             ..Summary::default()
         }
@@ -662,6 +689,13 @@ mod summary_tests {
         assert_eq!(v["channel"]["name"], "wifi-indoor");
         assert_eq!(v["channel"]["path_loss"]["wall_db"], 10.0);
         assert_eq!(v["channel"]["budget_per_tick"], 20);
+        assert_eq!(
+            (
+                v["shield"]["actions"].as_u64(),
+                v["shield"]["overrides"].as_u64()
+            ),
+            (Some(1680), Some(4))
+        );
         let text = serde_json::to_string_pretty(&s).unwrap();
         assert_eq!(serde_json::from_str::<Summary>(&text).unwrap(), s);
     }

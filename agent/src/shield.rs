@@ -1,0 +1,230 @@
+//! A one-step collision shield over the 27 discrete actions, from the observation alone.
+//!
+//! Why it exists: the shipped learned policy loses about one agent pair in five 32-agent
+//! circles, and 8 of the 11 collisions on seeds 100..149 are two ring neighbours that touch
+//! 17–23 ticks after the start, both driving inward at speed (models/train/README.md, session
+//! 17). Ring neighbours start 0.37 m apart and their straight paths to the centre converge, so
+//! the gap closes by a few centimetres per tick: one step ahead is enough to see it coming, and
+//! the policy's own second choice is almost always a safe one. PPO did not unlearn it in
+//! sessions 12–16 without losing another row.
+//!
+//! The rule, per active agent and tick: predict where each action puts the agent after one
+//! tick ([`murmur_protocol::unicycle`], the motion the world applies); an action is *safe* when
+//! that point keeps more than `margin` metres of clearance from every observed neighbour, both
+//! where the neighbour is and where it will be if it keeps its observed velocity (a neighbour
+//! that stops and one that goes on are both covered; an arrived or collided neighbour has zero
+//! velocity, so against those the check is exact). The policy's best action is kept when it is
+//! safe; otherwise its best-scored safe action; when none is safe, the action that keeps the
+//! most clearance. Static obstacles are not checked: on the obstacle maps the learned policy
+//! fails by standing still, not by colliding (session 15).
+//!
+//! This is a deviation from the paper, which acts on the policy's argmax alone; the model
+//! card says so, and `learned-unshielded` runs the same model without it.
+
+use murmur_protocol::{ACTIONS, DT, Observation, unicycle};
+
+/// The shield's choice for one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Shielded {
+    /// Index into [`ACTIONS`] of the action to take.
+    pub index: usize,
+    /// Whether it differs from the policy's own best action.
+    pub overrode: bool,
+}
+
+/// Clearance of action `index` for the agent of `obs`: the least, over observed neighbours, of
+/// the distance from the agent's position after the action to the neighbour's position now and
+/// to its position one tick on at its observed velocity, minus the two radii. Metres; +∞ with
+/// no neighbours.
+pub fn clearance(obs: &Observation, index: usize) -> f64 {
+    let e = &obs.ego;
+    let a = &ACTIONS[index];
+    let speed = a.speed_factor * f64::from(e.v_pref);
+    let p = [f64::from(e.position[0]), f64::from(e.position[1])];
+    let (q, _, _) = unicycle(p, f64::from(e.heading), speed, a.turn, DT);
+    let count = (obs.neighbor_count as usize).min(obs.neighbors.len());
+    obs.neighbors[..count]
+        .iter()
+        .map(|n| {
+            let now = [f64::from(n.position[0]), f64::from(n.position[1])];
+            let next = [
+                now[0] + f64::from(n.velocity[0]) * DT,
+                now[1] + f64::from(n.velocity[1]) * DT,
+            ];
+            let gap = |c: [f64; 2]| (q[0] - c[0]).hypot(q[1] - c[1]);
+            gap(now).min(gap(next)) - f64::from(e.radius) - f64::from(n.radius)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// The action to take given the policy's `scores` (one per action, higher is better; ties go
+/// to the lower index, as [`crate::policy::argmax`]) and the clearance `margin`, metres.
+pub fn choose(obs: &Observation, scores: &[f32; ACTIONS.len()], margin: f64) -> Shielded {
+    let best = crate::policy::argmax(scores);
+    if clearance(obs, best) > margin {
+        return Shielded {
+            index: best,
+            overrode: false,
+        };
+    }
+    let clear: Vec<f64> = (0..ACTIONS.len()).map(|k| clearance(obs, k)).collect();
+    let safe_best = (0..ACTIONS.len()).filter(|&k| clear[k] > margin).fold(
+        None,
+        |b: Option<usize>, k| match b {
+            Some(j) if scores[j] >= scores[k] => Some(j),
+            _ => Some(k),
+        },
+    );
+    let index = safe_best.unwrap_or_else(|| {
+        (0..ACTIONS.len()).fold(0, |j, k| if clear[k] > clear[j] { k } else { j })
+    });
+    Shielded {
+        index,
+        overrode: index != best,
+    }
+}
+
+/// Why a margin cannot be used, or `None`: it is metres of clearance, so finite, at least 0
+/// and below 1 m (a margin of a robot's diameter would forbid ordinary passing).
+pub fn margin_error(margin: f64) -> Option<String> {
+    if margin.is_finite() && (0.0..1.0).contains(&margin) {
+        None
+    } else {
+        Some(format!(
+            "shield margin = {margin}: must be a finite number of metres in [0, 1)"
+        ))
+    }
+}
+
+/// An agent at the origin facing +x, heading for a goal 10 m ahead at 1 m/s preferred speed,
+/// radius 0.5, with `neighbors` (position, velocity) of radius 0.5 (tests here and in
+/// [`crate::learned`]).
+#[cfg(test)]
+pub(crate) fn facing_x(neighbors: &[([f32; 2], [f32; 2])]) -> Observation {
+    use murmur_protocol::{EgoState, Neighbor};
+    let mut o = Observation {
+        ego: EgoState {
+            position: [0.0, 0.0],
+            velocity: [1.0, 0.0],
+            goal: [10.0, 0.0],
+            heading: 0.0,
+            radius: 0.5,
+            v_pref: 1.0,
+            initial_goal_distance: 10.0,
+        },
+        ..Observation::default()
+    };
+    for (k, &(position, velocity)) in neighbors.iter().enumerate() {
+        o.neighbors[k] = Neighbor {
+            id: k as u32 + 1,
+            position,
+            velocity,
+            radius: 0.5,
+        };
+    }
+    o.neighbor_count = neighbors.len() as u32;
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Action indices: 9 · speed index + turn index (turn index 4 is straight on).
+    const STOP: usize = 4;
+    const HALF_STRAIGHT: usize = 13;
+    const FULL_STRAIGHT: usize = 22;
+
+    fn obs(neighbors: &[([f32; 2], [f32; 2])]) -> Observation {
+        facing_x(neighbors)
+    }
+
+    fn scores_favouring(k: usize) -> [f32; 27] {
+        let mut s = [0.0; 27];
+        s[k] = 1.0;
+        s
+    }
+
+    #[test]
+    fn clearance_is_the_gap_after_the_step_to_the_nearer_of_now_and_next() {
+        // A static neighbour 1.5 m ahead: full speed straight on ends 0.1 m closer.
+        let o = obs(&[([1.5, 0.0], [0.0, 0.0])]);
+        assert!((clearance(&o, FULL_STRAIGHT) - 0.4).abs() < 1e-12);
+        assert!((clearance(&o, HALF_STRAIGHT) - 0.45).abs() < 1e-12);
+        assert!((clearance(&o, STOP) - 0.5).abs() < 1e-12);
+        // Coming toward us at 1 m/s: its next position counts (1.4 m away, minus our 0.1 m).
+        let o = obs(&[([1.5, 0.0], [-1.0, 0.0])]);
+        assert!((clearance(&o, FULL_STRAIGHT) - 0.3).abs() < 1e-6);
+        // Going away: its current position is the nearer one.
+        let o = obs(&[([1.5, 0.0], [1.0, 0.0])]);
+        assert!((clearance(&o, FULL_STRAIGHT) - 0.4).abs() < 1e-6);
+    }
+
+    #[test]
+    fn without_neighbours_everything_is_clear() {
+        let o = obs(&[]);
+        assert_eq!(clearance(&o, FULL_STRAIGHT), f64::INFINITY);
+        let c = choose(&o, &scores_favouring(FULL_STRAIGHT), 0.05);
+        assert_eq!((c.index, c.overrode), (FULL_STRAIGHT, false));
+    }
+
+    #[test]
+    fn slots_past_neighbor_count_are_ignored() {
+        let mut o = obs(&[([1.05, 0.0], [0.0, 0.0])]);
+        o.neighbor_count = 0;
+        assert_eq!(clearance(&o, FULL_STRAIGHT), f64::INFINITY);
+    }
+
+    #[test]
+    fn a_safe_best_action_is_kept() {
+        let o = obs(&[([1.5, 0.0], [0.0, 0.0])]);
+        let c = choose(&o, &scores_favouring(FULL_STRAIGHT), 0.05);
+        assert_eq!((c.index, c.overrode), (FULL_STRAIGHT, false));
+    }
+
+    #[test]
+    fn an_unsafe_best_action_gives_way_to_the_best_scored_safe_one() {
+        // Neighbour 1.12 m ahead: full speed straight leaves 0.02 m, half speed 0.07 m.
+        let o = obs(&[([1.12, 0.0], [0.0, 0.0])]);
+        let mut s = scores_favouring(FULL_STRAIGHT);
+        s[HALF_STRAIGHT] = 0.5;
+        let c = choose(&o, &s, 0.05);
+        assert_eq!((c.index, c.overrode), (HALF_STRAIGHT, true));
+        // With no margin the 0.02 m is enough.
+        let c = choose(&o, &s, 0.0);
+        assert_eq!((c.index, c.overrode), (FULL_STRAIGHT, false));
+    }
+
+    #[test]
+    fn with_nothing_safe_it_keeps_the_most_clearance() {
+        // Boxed in at 1.02 m on both sides along x, the nearest coming closer: every action
+        // leaves less than the margin, and reversing is not an action, so standing still (or
+        // the turn of least approach) keeps the most.
+        let o = obs(&[([1.02, 0.0], [-0.1, 0.0]), ([-1.02, 0.0], [0.1, 0.0])]);
+        let c = choose(&o, &scores_favouring(FULL_STRAIGHT), 0.05);
+        let best = (0..27).map(|k| clearance(&o, k)).fold(f64::MIN, f64::max);
+        assert!(c.overrode);
+        assert_eq!(clearance(&o, c.index), best);
+        assert!(best < 0.05);
+    }
+
+    #[test]
+    fn ties_among_safe_actions_go_to_the_lower_index() {
+        let o = obs(&[([1.12, 0.0], [0.0, 0.0])]);
+        let mut s = [0.0f32; 27];
+        s[FULL_STRAIGHT] = 1.0;
+        // Every other action scores 0: the first safe one (index 0, stop turning right) wins.
+        let c = choose(&o, &s, 0.05);
+        assert_eq!((c.index, c.overrode), (0, true));
+    }
+
+    #[test]
+    fn margins_outside_zero_to_one_metre_are_refused() {
+        assert_eq!(margin_error(0.0), None);
+        assert_eq!(margin_error(0.05), None);
+        for bad in [-0.01, 1.0, f64::NAN, f64::INFINITY] {
+            let e = margin_error(bad).expect("refused");
+            assert!(e.starts_with("shield margin = "), "{e}");
+        }
+    }
+}
