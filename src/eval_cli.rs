@@ -169,9 +169,16 @@ fn stop_on_signals() -> Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
-/// The metrics table, and Table IV when there are circle rows.
+/// The metrics table, the SR intervals, and Table IV when there are circle rows.
 fn tables(rows: &[report::Row]) -> String {
     let mut table = report::markdown(rows);
+    let intervals = report::sr_interval_markdown(rows);
+    if !intervals.is_empty() {
+        table += &format!(
+            "\nSR with its 95 % interval (bootstrap over the row's episodes, {} resamples):\n\n{intervals}",
+            murmur_world::metrics::RESAMPLES
+        );
+    }
     let likelihood = report::comm_likelihood_markdown(rows, "circle", 1000);
     if !likelihood.is_empty() {
         table += &format!(

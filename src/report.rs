@@ -1,7 +1,7 @@
 //! Result rows: the architecture §6 keys in results.json, and paper-style Markdown tables.
 
 use murmur_protocol::DT;
-use murmur_world::metrics::CommByDistance;
+use murmur_world::metrics::{CommByDistance, RESAMPLES, mean_interval};
 use murmur_world::{ChannelConfig, EpisodeResult, Metrics, Scenario, Scores, metrics};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -55,6 +55,13 @@ pub struct Row {
     pub ticks: f64,
     #[serde(flatten)]
     pub scores: Scores,
+    /// 95 % bootstrap interval of `sr` over the row's episodes
+    /// ([`murmur_world::metrics::mean_interval`], resampling seed 0); none for one episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sr_interval: Option<[f64; 2]>,
+    /// Episodes that lost at least one agent (collided, timed out or crashed).
+    #[serde(default)]
+    pub lossy_episodes: usize,
     /// Episodes in which `tg_total` is defined (of `seeds`).
     pub tg_total_episodes: usize,
     pub requests: Requests,
@@ -96,6 +103,10 @@ impl Row {
         let m = metrics_of(episodes);
         let l = m.links;
         let radius = scenario.agents.first().map_or(0.0, |a| a.radius);
+        let per_episode: Vec<f64> = episodes
+            .iter()
+            .map(|e| metrics(std::slice::from_ref(&e.outcome)).scores.sr)
+            .collect();
         Row {
             scenario: scenario.name.clone(),
             agents: scenario.agents.len(),
@@ -108,6 +119,8 @@ impl Row {
             seeds: episodes.len(),
             ticks: m.ticks,
             scores: m.scores,
+            sr_interval: mean_interval(&per_episode, RESAMPLES, 0).map(|(lo, hi)| [lo, hi]),
+            lossy_episodes: per_episode.iter().filter(|&&sr| sr < 1.0).count(),
             tg_total_episodes: m.tg_total_episodes,
             requests: Requests {
                 sent: episodes.iter().map(|e| e.outcome.requests_sent).sum(),
@@ -205,14 +218,9 @@ pub fn markdown(rows: &[Row]) -> String {
             }
             other => opt(other, 1),
         };
-        // Pair scenarios differ only in offset and speed: show them, or the rows look alike.
-        let scenario = match (r.params.get("offset_m"), r.params.get("v_pref")) {
-            (Some(x), Some(v)) => format!("{} x={x} v={v}", r.scenario),
-            _ => r.scenario.clone(),
-        };
         s += &format!(
             "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} | {} |",
-            scenario,
+            label(r),
             r.agents,
             r.radius,
             r.policy,
@@ -230,6 +238,45 @@ pub fn markdown(rows: &[Row]) -> String {
             s += &format!(" {} | {} |", r.channel.name, opt(delivered, 2));
         }
         s.push('\n');
+    }
+    s
+}
+
+/// The scenario as the tables name it. Pair scenarios differ only in offset and speed: show
+/// them, or the rows look alike.
+fn label(r: &Row) -> String {
+    match (r.params.get("offset_m"), r.params.get("v_pref")) {
+        (Some(x), Some(v)) => format!("{} x={x} v={v}", r.scenario),
+        _ => r.scenario.clone(),
+    }
+}
+
+/// How far each row's SR can be trusted: the episodes, the SR with its 95 % bootstrap
+/// interval, and the episodes that lost an agent. Empty when no row has two episodes. Ten
+/// seeds give a circle-32 row of SR 0.98 an interval of about ±0.02, which is the size of
+/// the differences between checkpoints (models/train/README.md, sessions 15-16).
+pub fn sr_interval_markdown(rows: &[Row]) -> String {
+    if rows.iter().all(|r| r.sr_interval.is_none()) {
+        return String::new();
+    }
+    let mut s = String::from(
+        "| Scenario | Agents | Radius | Policy | Episodes | SR | SR 95 % interval | Episodes with a loss |\n|---|---:|---:|---|---:|---:|---|---:|\n",
+    );
+    for r in rows {
+        let interval = r
+            .sr_interval
+            .map_or("-".to_string(), |[lo, hi]| format!("{lo:.3}–{hi:.3}"));
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {:.3} | {} | {} |\n",
+            label(r),
+            r.agents,
+            r.radius,
+            r.policy,
+            r.seeds,
+            r.scores.sr,
+            interval,
+            r.lossy_episodes
+        );
     }
     s
 }
@@ -293,4 +340,59 @@ pub fn params_lines(rows: &[Row]) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(policy: &str, seeds: usize, sr: f64, interval: Option<[f64; 2]>, lossy: usize) -> Row {
+        Row {
+            scenario: "circle".into(),
+            agents: 32,
+            radius: 0.5,
+            policy: policy.into(),
+            comm: "selective".into(),
+            mode: "in-process".into(),
+            channel: ChannelConfig::ideal(),
+            seed: 100,
+            seeds,
+            ticks: 300.0,
+            scores: Scores {
+                sr,
+                ..Scores::default()
+            },
+            sr_interval: interval,
+            lossy_episodes: lossy,
+            tg_total_episodes: 0,
+            requests: Requests::default(),
+            decisions: 0,
+            shield_overrides: 0,
+            latency_us: None,
+            cycle_ms: 100.0,
+            deadline_misses: 0,
+            bytes_per_tick: None,
+            faults: BTreeMap::new(),
+            comm_by_distance: None,
+            params: BTreeMap::new(),
+            episodes: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn the_interval_table_shows_each_row_and_a_dash_for_one_episode() {
+        let md = sr_interval_markdown(&[
+            row("learned", 50, 0.98625, Some([0.978125, 0.99375]), 10),
+            row("orca", 1, 1.0, None, 0),
+        ]);
+        assert!(
+            md.contains("| circle | 32 | 0.5 | learned | 50 | 0.986 | 0.978–0.994 | 10 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| circle | 32 | 0.5 | orca | 1 | 1.000 | - | 0 |"),
+            "{md}"
+        );
+        assert_eq!(sr_interval_markdown(&[row("orca", 1, 1.0, None, 0)]), "");
+    }
 }

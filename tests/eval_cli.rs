@@ -189,6 +189,12 @@ fn eval_writes_results_table_and_plot_deterministically() {
     assert_eq!((row.agents, row.seeds), (4, 2));
     // ORCA swaps a 4-agent circle without trouble (paper Table II: SR 1.00).
     assert_eq!(row.scores.sr, 1.0);
+    // Two episodes of SR 1: the interval is the point, no episode lost an agent.
+    assert_eq!((row.sr_interval, row.lossy_episodes), (Some([1.0, 1.0]), 0));
+    assert!(
+        table.contains("| circle | 4 | 0.5 | orca | 2 | 1.000 | 1.000–1.000 | 0 |"),
+        "the SR interval table: {table}"
+    );
     let png = dir.join("circle-n4-r0.5-orca.png");
     assert!(
         std::fs::metadata(&png)

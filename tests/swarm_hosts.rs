@@ -9,6 +9,20 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+/// The link-fault test compares the timings of its runs against each other, so no other swarm
+/// may run beside one of them: on 2 cores, a clean run that overlapped this file's other tests
+/// timed out 2 207 requests, more than its 25 %-loss run alone (952). Every test here holds
+/// this lock for its whole length (cargo runs one test binary at a time, so these three are
+/// the only swarms that could overlap).
+static ONE_SWARM_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_swarm_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    // A test that failed holding it poisons it; the next may still run alone.
+    ONE_SWARM_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn bin(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_murmur"))
         .parent()
@@ -242,6 +256,7 @@ fn world_log(s: &Swarm) -> String {
 /// same requests.
 #[test]
 fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
+    let _alone = one_swarm_at_a_time();
     use murmur::eval::{PolicySpec, run_one};
     use murmur_agent::{CommMode, PolicyKind};
     use murmur_world::scenario::{ScenarioOptions, resolve};
@@ -324,6 +339,7 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
 /// local and a remote one killed by the world's --kill-agent; the run finishes.
 #[test]
 fn killed_agents_across_hosts_are_crashed_and_the_run_finishes() {
+    let _alone = one_swarm_at_a_time();
     let mut h = Hosts::new("k", 20);
     let (s, world) = start_world(
         &mut h,
@@ -385,6 +401,7 @@ fn killed_agents_across_hosts_are_crashed_and_the_run_finishes() {
 /// faults show in the measured figures (timeouts, deadline misses, RTT tail).
 #[test]
 fn link_faults_on_the_veth_show_in_the_measured_figures() {
+    let _alone = one_swarm_at_a_time();
     if sh(&["sh", "-c", "command -v nft"]).stdout.is_empty() {
         panic!(
             "this test needs nftables (`apt-get install nftables`; scripts/test.sh installs it)"

@@ -223,6 +223,38 @@ impl CommByDistance {
     }
 }
 
+/// Resamples [`mean_interval`] draws: enough that the interval's ends move by less than 0.001
+/// between seeds of the resampling for the SR of 50 episodes.
+pub const RESAMPLES: usize = 10_000;
+
+/// A 95 % percentile-bootstrap interval of the mean of `xs` (e.g. the per-episode SR of a row):
+/// `resamples` means of `xs.len()` draws with replacement, their 2.5 and 97.5 % quantiles.
+/// Deterministic (ChaCha8 seeded with `seed`), so a results file states the same interval on
+/// every machine. Why: ten seeds cannot tell 0.99 from 0.98 on a 32-agent circle (0.978 over
+/// ten gives 0.934–1.000), and the interval says so next to the figure (models/train/README.md,
+/// session 15). `None` for fewer than two values, where resampling says nothing.
+pub fn mean_interval(xs: &[f64], resamples: usize, seed: u64) -> Option<(f64, f64)> {
+    use rand_chacha::ChaCha8Rng;
+    use rand_chacha::rand_core::{RngCore, SeedableRng};
+    let n = xs.len();
+    if n < 2 || resamples == 0 {
+        return None;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut means: Vec<f64> = (0..resamples)
+        .map(|_| {
+            // The modulo's bias is below n / 2^64: nothing at episode counts.
+            let sum: f64 = (0..n)
+                .map(|_| xs[(rng.next_u64() % n as u64) as usize])
+                .sum();
+            sum / n as f64
+        })
+        .collect();
+    means.sort_by(f64::total_cmp);
+    let at = |q: f64| means[((q * (resamples - 1) as f64).round() as usize).min(resamples - 1)];
+    Some((at(0.025), at(0.975)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -327,6 +359,33 @@ mod tests {
         assert_eq!(m.ncr, Some(0.25));
         assert_eq!(all.ticks, 330.0);
         assert_eq!((all.decisions, all.shield_overrides), (1400, 5));
+    }
+
+    #[test]
+    fn the_interval_of_identical_values_is_that_value() {
+        assert_eq!(mean_interval(&[0.75; 10], RESAMPLES, 0), Some((0.75, 0.75)));
+        assert_eq!(mean_interval(&[1.0], RESAMPLES, 0), None);
+        assert_eq!(mean_interval(&[], RESAMPLES, 0), None);
+    }
+
+    #[test]
+    fn the_interval_matches_the_normal_approximation_and_is_deterministic() {
+        // 50 episodes, 45 at SR 1 and 5 at SR 0: mean 0.9, standard error
+        // sqrt(0.9 · 0.1 / 50) = 0.0424, so about 0.9 ± 0.083.
+        let xs: Vec<f64> = (0..50).map(|i| if i < 5 { 0.0 } else { 1.0 }).collect();
+        let (lo, hi) = mean_interval(&xs, RESAMPLES, 0).unwrap();
+        assert!(
+            (lo - 0.817).abs() < 0.025 && (hi - 0.983).abs() < 0.025,
+            "{lo} {hi}"
+        );
+        // Means of 50 values of 0 or 1 are multiples of 0.02.
+        for end in [lo, hi] {
+            assert!((end * 50.0 - (end * 50.0).round()).abs() < 1e-9, "{end}");
+        }
+        assert_eq!(mean_interval(&xs, RESAMPLES, 0), Some((lo, hi)));
+        // Another resampling seed moves the ends by a step at most.
+        let (lo2, hi2) = mean_interval(&xs, RESAMPLES, 1).unwrap();
+        assert!((lo2 - lo).abs() <= 0.02 + 1e-12 && (hi2 - hi).abs() <= 0.02 + 1e-12);
     }
 
     #[test]
