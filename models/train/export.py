@@ -404,7 +404,8 @@ def where_trained(tr: dict) -> str:
 
 def shield_meta(i: dict) -> str:
     m = i.get("shield_margin")
-    return "" if m is None else f", `murmur.shield_margin={m}` (encoder; optional: absent = no shield)"
+    return "" if m is None else (f", `murmur.shield_margin={m}` (optional, absent = no shield; the loader reads the "
+                                 "encoder's)")
 
 
 def shield_step(i: dict) -> str:
@@ -412,11 +413,11 @@ def shield_step(i: dict) -> str:
     if m is None:
         return ""
     return (f" **through the collision shield** (`murmur_agent::shield`, margin {m} m; a deviation from the "
-            "paper, which acts on the argmax alone): keep the argmax if, one tick on "
+            "paper, which acts on the argmax alone). Keep the argmax if, one tick on "
             "(`murmur_protocol::unicycle`), it leaves more than the margin between the robots' edges, against "
-            "every observed neighbour both where it is and where its observed velocity takes it; else the "
-            "best-scored action that does; else the one that keeps the most clearance. "
-            "`--policy learned-unshielded` runs the bare argmax")
+            "every observed neighbour both where it is and where its observed velocity takes it; else take the "
+            "best-scored action that does; else the one that keeps the most clearance "
+            "(`--policy learned-unshielded` runs the bare argmax)")
 
 
 def shield_code(i: dict) -> str:
@@ -508,7 +509,7 @@ with nothing received pass K = 1 with mask 0 — any K with an all-zero mask giv
 4. Requests carry tick t; replies are m_j(t−1) (the previous tick's message, architecture §2). At the
    first tick of an episode nobody has a message yet (`valid == 0`) → mask 0, as in training.
 5. Actor with the rows of the replies that arrived valid → `logits`; deterministic deployment
-   takes argmax{shield_step(i)}, training sampled Categorical(softmax(logits)).
+   takes argmax{shield_step(i)}. Training sampled Categorical(softmax(logits)).
 6. Finished agents (status ≠ active) do not act.
 
 ```text
