@@ -634,10 +634,11 @@ fn fetch<P: AgentPorts>(
         let until = held.iter().map(|h| h.0).fold(deadline, Instant::min);
         ports.wait_replies(until.saturating_duration_since(now))?;
     }
-    // Held past the deadline: the channel made them late.
-    for _ in &held {
-        outcome.tally.count(Settled::Late);
-    }
+    // Still held at the deadline: the peer answered, and the channel's delay was under the
+    // deadline (longer ones were settled late above and never sent), so the request was sent
+    // or read too late: the host was too slow. They stay out of the tally and count as timed
+    // out, as the action's counters define it. (Counted late before: under load a 6 ms delay
+    // with a 30 ms deadline read as the channel's fault, 5 of 14 432 requests in CI.)
     Ok(got)
 }
 
