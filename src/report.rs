@@ -103,10 +103,22 @@ impl Row {
         let m = metrics_of(episodes);
         let l = m.links;
         let radius = scenario.agents.first().map_or(0.0, |a| a.radius);
-        let per_episode: Vec<f64> = episodes
+        let rows: Vec<EpisodeRow> = episodes
             .iter()
-            .map(|e| metrics(std::slice::from_ref(&e.outcome)).scores.sr)
+            .zip(seeds)
+            .map(|(e, &seed)| {
+                let one = metrics(std::slice::from_ref(&e.outcome)).scores;
+                EpisodeRow {
+                    seed,
+                    ticks: e.outcome.ticks,
+                    sr: one.sr,
+                    cr: one.cr,
+                    tr: one.tr,
+                    tg_total: one.tg_total,
+                }
+            })
             .collect();
+        let per_episode: Vec<f64> = rows.iter().map(|e| e.sr).collect();
         Row {
             scenario: scenario.name.clone(),
             agents: scenario.agents.len(),
@@ -146,21 +158,7 @@ impl Row {
                 .filter(|(k, _)| k != "seed")
                 .map(|(k, v)| (k.clone(), v.clone()))
                 .collect(),
-            episodes: episodes
-                .iter()
-                .zip(seeds)
-                .map(|(e, &seed)| {
-                    let one = metrics(std::slice::from_ref(&e.outcome)).scores;
-                    EpisodeRow {
-                        seed,
-                        ticks: e.outcome.ticks,
-                        sr: one.sr,
-                        cr: one.cr,
-                        tr: one.tr,
-                        tg_total: one.tg_total,
-                    }
-                })
-                .collect(),
+            episodes: rows,
         }
     }
 

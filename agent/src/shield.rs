@@ -68,16 +68,18 @@ pub fn choose(obs: &Observation, scores: &[f32; ACTIONS.len()], margin: f64) -> 
         };
     }
     let clear: Vec<f64> = (0..ACTIONS.len()).map(|k| clearance(obs, k)).collect();
-    let safe_best = (0..ACTIONS.len()).filter(|&k| clear[k] > margin).fold(
-        None,
-        |b: Option<usize>, k| match b {
-            Some(j) if scores[j] >= scores[k] => Some(j),
-            _ => Some(k),
-        },
-    );
-    let index = safe_best.unwrap_or_else(|| {
+    let index = if clear.iter().any(|&c| c > margin) {
+        // The policy's own argmax over the safe actions only (same tie rule).
+        let mut safe = *scores;
+        for (s, &c) in safe.iter_mut().zip(&clear) {
+            if c <= margin {
+                *s = f32::NEG_INFINITY;
+            }
+        }
+        crate::policy::argmax(&safe)
+    } else {
         (0..ACTIONS.len()).fold(0, |j, k| if clear[k] > clear[j] { k } else { j })
-    });
+    };
     Shielded {
         index,
         overrode: index != best,

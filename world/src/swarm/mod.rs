@@ -131,7 +131,7 @@ fn run_over<P: WorldPorts>(
     out.requests_sent = stats.links.sent;
     out.links = stats.links;
     out.broadcast_requests = stats.neighbors_observed;
-    out.decisions = stats.actions;
+    out.decisions = stats.decision_us.len();
     out.shield_overrides = stats.shield_overrides;
     let summary = stats::summary(cfg, &out, &stats, cpu.as_ref(), died, wall_s);
     let summary_path = cfg.out.join("summary.json");

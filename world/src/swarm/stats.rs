@@ -51,8 +51,7 @@ pub struct Stats {
     pub ports_opened: u64,
     pub ports_closed: u64,
     pub open_us: Histogram<u64>,
-    /// Actions received, and those the learned policy's collision shield chose.
-    pub actions: u64,
+    /// Actions the learned policy's collision shield chose (of `decision_us.len()` received).
     pub shield_overrides: u64,
     /// The ticks that missed their deadline and how many actions each lacked, in tick order
     /// (their sum is [`Stats::deadline_misses`]).
@@ -92,7 +91,6 @@ impl Default for Stats {
             ports_opened: 0,
             ports_closed: 0,
             open_us: histogram(),
-            actions: 0,
             shield_overrides: 0,
             miss_ticks: Vec::new(),
             late_actions: 0,
@@ -150,7 +148,6 @@ impl Stats {
         self.neighbors_observed += u64::from(a.neighbors_observed);
         self.ports_opened += u64::from(a.ports_opened);
         self.ports_closed += u64::from(a.ports_closed);
-        self.actions += 1;
         self.shield_overrides += u64::from(a.shield_overrides.min(1));
         if a.ports_opened > 0 {
             self.open_us.saturating_record(u64::from(a.open_us));
@@ -469,7 +466,7 @@ pub fn summary(
             open_us: Spread::of(&stats.open_us),
         },
         shield: Shield {
-            actions: stats.actions,
+            actions: stats.decision_us.len(),
             overrides: stats.shield_overrides,
         },
         cycle_ms: cfg.dt.as_secs_f64() * 1e3,
