@@ -60,10 +60,22 @@ pub fn clearance(obs: &Observation, index: usize) -> f64 {
 /// The action to take given the policy's `scores` (one per action, higher is better; ties go
 /// to the lower index, as [`crate::policy::argmax`]) and the clearance `margin`, metres.
 pub fn choose(obs: &Observation, scores: &[f32; ACTIONS.len()], margin: f64) -> Shielded {
-    let best = crate::policy::argmax(scores);
-    if clearance(obs, best) > margin {
+    choose_from(obs, scores, crate::policy::argmax(scores), margin)
+}
+
+/// The shield applied to a `proposed` action that need not be the argmax: a sampled one, as in
+/// training, where the shield is part of what the policy acts on (`murmur-py`'s `BatchEnv`
+/// with a shield margin). `proposed` is kept if safe; otherwise as [`choose`]. `overrode` says
+/// whether the result differs from `proposed`.
+pub fn choose_from(
+    obs: &Observation,
+    scores: &[f32; ACTIONS.len()],
+    proposed: usize,
+    margin: f64,
+) -> Shielded {
+    if clearance(obs, proposed) > margin {
         return Shielded {
-            index: best,
+            index: proposed,
             overrode: false,
         };
     }
@@ -82,7 +94,7 @@ pub fn choose(obs: &Observation, scores: &[f32; ACTIONS.len()], margin: f64) -> 
     };
     Shielded {
         index,
-        overrode: index != best,
+        overrode: index != proposed,
     }
 }
 
@@ -195,6 +207,27 @@ mod tests {
         // With no margin the 0.02 m is enough.
         let c = choose(&o, &s, 0.0);
         assert_eq!((c.index, c.overrode), (FULL_STRAIGHT, false));
+    }
+
+    #[test]
+    fn a_safe_proposed_action_is_kept_even_when_it_is_not_the_best_scored() {
+        // Training samples its actions: a safe sample stands, whatever the scores say.
+        let o = obs(&[([1.12, 0.0], [0.0, 0.0])]);
+        let mut s = scores_favouring(FULL_STRAIGHT);
+        s[HALF_STRAIGHT] = 0.5;
+        let c = choose_from(&o, &s, STOP, 0.05);
+        assert_eq!((c.index, c.overrode), (STOP, false));
+        // An unsafe sample (the best-scored action here) gives way as in `choose`, and the
+        // override is counted against the sample.
+        let c = choose_from(&o, &s, FULL_STRAIGHT, 0.05);
+        assert_eq!((c.index, c.overrode), (HALF_STRAIGHT, true));
+        // The best-scored safe action may be the argmax itself once the unsafe sample is out.
+        let o = obs(&[([1.5, 0.0], [0.0, 0.0]), ([0.0, 1.05], [0.0, 0.0])]);
+        let left = (0..27)
+            .find(|&k| clearance(&o, k) <= 0.05)
+            .expect("a turn toward the side neighbour");
+        let c = choose_from(&o, &scores_favouring(FULL_STRAIGHT), left, 0.05);
+        assert_eq!((c.index, c.overrode), (FULL_STRAIGHT, true));
     }
 
     #[test]

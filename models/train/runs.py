@@ -119,9 +119,14 @@ class CsvLog:
 
     def __init__(self, path: Path, fields: list[str]):
         self.path = path
-        new = not path.exists()
+        new = not path.exists() or path.stat().st_size == 0
+        if not new:
+            # A resume appends under the header the run began with: a column added to the
+            # trainer since then is left out of this file rather than shifting every row after it.
+            with open(path, newline="") as f:
+                fields = next(csv.reader(f), fields)
         self.file = open(path, "a", newline="")
-        self.writer = csv.DictWriter(self.file, fieldnames=fields)
+        self.writer = csv.DictWriter(self.file, fieldnames=fields, extrasaction="ignore")
         if new:
             self.writer.writeheader()
 

@@ -97,6 +97,9 @@ class Args:
                                     "in crowds: murmur_world::reward::RewardWeights)")
     collision_scale: float = flag(1.0, "weight of eq. (6)'s collision penalty r_coll (1.0 = the paper's -0.5; PPO trades "
                                        "collisions for earlier arrivals: murmur_world::reward::RewardWeights)")
+    shield_margin: float = flag(-1.0, "train behind the deployed collision shield (murmur_agent::shield) with this "
+                                      "margin, metres: every sampled move passes it before the world applies it, so "
+                                      "the policy learns on the dynamics it is deployed with; -1 = no shield")
     channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
                              "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
                              "channels[e % len]; empty = ideal")
@@ -314,7 +317,7 @@ def save_run(run_dir: Path, net: Net, opt, st: dict, window, args: dict, size: s
 CSV_FIELDS = [
     "update", "agent_steps", "wall_s", "stage", "agents", "episodes", "ep_return", "sr", "cr", "tr",
     "ncr", "path_ratio", "pg_loss", "v_loss", "entropy", "link_entropy", "link_rate", "approx_kl",
-    "clipfrac", "explained_var", "sps", "lr", "ref_kl", "kl_coef",
+    "clipfrac", "explained_var", "sps", "lr", "ref_kl", "kl_coef", "shield_rate",
 ]
 
 
@@ -344,17 +347,24 @@ def channel_list(spec: str) -> list[str]:
     return [c.strip() for c in spec.split(",") if c.strip()]
 
 
+def shield_of(margin: float) -> float | None:
+    """--shield-margin as the binding takes it (a negative value: no shield)."""
+    return None if margin < 0 else margin
+
+
 def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int, channels: str = "",
-               proximity_scale: float = 1.0, action_scale: float = 1.0, collision_scale: float = 1.0) -> list:
+               proximity_scale: float = 1.0, action_scale: float = 1.0, collision_scale: float = 1.0,
+               shield_margin: float = -1.0) -> list:
     """One BatchEnv per --groups entry (its agents, its robot radius or the scenario's), one
-    environment per scenario, environment e under channels[e % len] of --channels. The seeds lie
+    environment per scenario, environment e under channels[e % len] of --channels, behind the
+    shield of --shield-margin if it is >= 0. The seeds lie
     far above the evaluation's 0..9 and the model selection's 100..104, and are new on every
     resume or fork (they depend on the update)."""
     base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
     return [murmur_sim.BatchEnv(g.scenarios, n_envs=len(g.scenarios), agents=g.agents, seed=base + 100_000 * k,
                                 max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels),
                                 proximity_scale=proximity_scale, action_scale=action_scale,
-                                collision_scale=collision_scale)
+                                collision_scale=collision_scale, shield_margin=shield_of(shield_margin))
             for k, g in enumerate(groups)]
 
 
@@ -364,7 +374,7 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
     s = st["stage"]
     if cur.fixed and not groups:
         envs = batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks, args.channels,
-                          args.proximity_scale, args.action_scale, args.collision_scale)
+                          args.proximity_scale, args.action_scale, args.collision_scale, args.shield_margin)
         groups = [new_group(env) | dict(label=runs.group_label(grp)) for grp, env in zip(cur.fixed, envs)]
         print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
     elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
@@ -372,7 +382,7 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
         env = murmur_sim.BatchEnv(cur.scenarios, n_envs=cur.envs[s], agents=cur.agents[s], seed=seed,
                                   max_ticks=args.max_ticks, channels=channel_list(args.channels),
                                   proximity_scale=args.proximity_scale, action_scale=args.action_scale,
-                                  collision_scale=args.collision_scale)
+                                  collision_scale=args.collision_scale, shield_margin=shield_of(args.shield_margin))
         groups = [new_group(env) | dict(label=str(env.agents))]
         print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
               f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")
@@ -465,7 +475,9 @@ def encode_window(net: Net, X: torch.Tensor, k: int):
 
 
 def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | None = None) -> dict:
-    """T ticks of group g with the stochastic policy (moves and links sampled). Keeps what the
+    """T ticks of group g with the stochastic policy (moves and links sampled; a shielded env
+    replaces unsafe sampled moves, and ACT keeps the sampled one: the shield is part of the
+    dynamics the policy acts on, as in deployment). Keeps what the
     update needs besides the observations: every row's message of the tick before (PMSG, what
     the critic hears) and, with `ref_net`, the warm start's move log-probabilities on the active
     rows (REF_LP, computed once here rather than in every epoch). With `prof`, adds the seconds
@@ -478,8 +490,9 @@ def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | 
              KMAX=torch.zeros(T, dtype=torch.long), PMSG=torch.zeros(T, N, MSG_DIM))
     if ref_net is not None:
         R["REF_LP"] = torch.zeros(T, N, NUM_ACTIONS)
-    finished, links_sent, links_possible = [], 0, 0
+    finished, links_sent, links_possible, overrides = [], 0, 0, 0
     prev_msg = g["prev_msg"]
+    scores = torch.zeros(N, NUM_ACTIONS)
     for t in range(T):
         flat, nb, active, prev_ok, k = record_tick(R, t, obs)
         R["KMAX"][t] = k
@@ -496,8 +509,10 @@ def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | 
             idx = active.nonzero(as_tuple=True)[0]
             if idx.numel():
                 e_i, nbr_i, m_i, s_i = enc[idx], nbr[idx], m_nb[idx], sent[idx]
-                dist = torch.distributions.Categorical(logits=net.actor_logits(e_i, nbr_i, m_i, s_i, skip_silent=True))
+                logits = net.actor_logits(e_i, nbr_i, m_i, s_i, skip_silent=True)
+                dist = torch.distributions.Categorical(logits=logits)
                 a[idx] = dist.sample()
+                scores[idx] = logits
                 link_lp = (torch.where(links, lp[..., 1], lp[..., 0]) * valid).sum(1)
                 R["LOGP"][t, idx] = dist.log_prob(a[idx]) + link_lp[idx]
                 R["VAL"][t, idx] = net.value(e_i, nbr_i, m_i, heard[idx].float(), skip_silent=True)
@@ -513,7 +528,8 @@ def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | 
         links_sent += int(n_links.sum())
         links_possible += int(valid.sum())
         t_sim = time.perf_counter()
-        obs = env.step(a.numpy().astype(np.int64), n_links.numpy().astype(np.int64))
+        obs = env.step(a.numpy().astype(np.int64), n_links.numpy().astype(np.int64), scores.numpy())
+        overrides += int(obs["shield_overrode"].sum())
         if prof is not None:
             prof["sim"] = prof.get("sim", 0.0) + time.perf_counter() - t_sim
         R["REW"][t] = torch.from_numpy(obs["reward"])
@@ -531,7 +547,7 @@ def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | 
     # the last tick's features are the "tick before" of the next rollout
     g["obs"], g["prev_msg"], g["last_x"] = obs, prev_msg, R["X"][T].clone()
     R.update(n_envs=env.n_envs, agents=env.agents, finished=finished, links_sent=links_sent,
-             links_possible=links_possible)
+             links_possible=links_possible, overrides=overrides)
     return R
 
 
@@ -717,12 +733,14 @@ def log_update(log: runs.CsvLog, st: dict, window, rolls: list[dict], stats: dic
                pg_loss=np.mean(stats["pg"]), v_loss=np.mean(stats["v"]), entropy=np.mean(stats["ent"]),
                link_entropy=np.mean(stats["lent"]), link_rate=links_rate,
                approx_kl=np.mean(stats["kl"]), clipfrac=np.mean(stats["cf"]), explained_var=ev, sps=sps,
-               lr=lr, ref_kl=np.mean(stats["ref_kl"]), kl_coef=kl_coef)
+               lr=lr, ref_kl=np.mean(stats["ref_kl"]), kl_coef=kl_coef,
+               shield_rate=sum(r.get("overrides", 0) for r in rolls) / max(1, steps))
     log.write(row)
     print(f"upd {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:7.1f} min | stage {s} ({A} ag) "
           f"| ret {wm['ep_return']:+.3f} SR {wm['sr']:.2f} CR {wm['cr']:.2f} TR {wm['tr']:.2f} NCR {wm['ncr']:.2f} "
           f"| pg {row['pg_loss']:+.4f} v {row['v_loss']:.4f} ent {row['entropy']:.2f} kl {row['approx_kl']:.4f} "
-          f"| {sps:,.0f} sps (roll {t_roll:.1f}s upd {t_upd:.1f}s)", flush=True)
+          f"| {sps:,.0f} sps (roll {t_roll:.1f}s upd {t_upd:.1f}s)"
+          + (f" | shield {row['shield_rate']:.4f}" if row["shield_rate"] else ""), flush=True)
     if by_group is not None:
         for label, r in zip(labels, rolls):
             by_group.add(label, r["finished"])

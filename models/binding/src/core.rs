@@ -51,6 +51,11 @@ pub struct BatchConfig {
     pub channels: Vec<String>,
     /// How the reward weighs eq. (6)'s terms ([`RewardWeights::PAPER`] = as published).
     pub reward: RewardWeights,
+    /// The deployed collision shield's margin, metres ([`murmur_agent::shield`]), or `None`.
+    /// With a margin, every active row's action passes the shield before the world applies it,
+    /// as it would in an agent process: training then learns on the dynamics it is deployed
+    /// with, and the reward (turning cost included) is that of the executed action.
+    pub shield_margin: Option<f64>,
 }
 
 /// One finished episode, reported once when its environment restarts.
@@ -110,6 +115,11 @@ pub struct StepOut<'a> {
     pub outcome: &'a mut [i32],
     /// `[n_envs]`: the environment finished and restarted with its next seed.
     pub env_reset: &'a mut [bool],
+    /// `[n_rows]`: the action the world applied (the given one unless the shield replaced it;
+    /// the given one for rows that did not act).
+    pub executed: &'a mut [i64],
+    /// `[n_rows]`: the shield replaced the given action.
+    pub overrode: &'a mut [bool],
     /// Rows of the environments that restarted, and their final observation's flat features
     /// (`[final_rows.len(), FLAT_LEN]`): the state each agent ended in, which the restart
     /// replaced in the observation arrays. Cleared at the start of the step.
@@ -196,6 +206,12 @@ impl BatchCore {
         }
         if cfg.max_ticks == Some(0) {
             return Err("max_ticks = 0: must be > 0".into());
+        }
+        if let Some(e) = cfg
+            .shield_margin
+            .and_then(murmur_agent::shield::margin_error)
+        {
+            return Err(e);
         }
         let w = &cfg.reward;
         for (name, v) in [
@@ -427,11 +443,46 @@ impl BatchCore {
     /// One tick of every environment. `actions[row]` indexes the protocol's 27 actions;
     /// `links[row]` is the number of messages the row requests this tick (0 ..= its neighbour
     /// count), used for the communication term. Both are ignored for rows that are not active.
+    /// A batch with a shield margin needs [`Self::step_with`] and the policy's scores.
     pub fn step(&mut self, actions: &[i64], links: &[i64], out: StepOut<'_>) -> Result<(), String> {
+        self.step_with(actions, links, None, out)
+    }
+
+    /// [`Self::step`] with the policy's `scores` (`[n_rows, 27]`, higher is better: logits),
+    /// which the shield of a batch with `shield_margin` ranks its safe actions by; ignored
+    /// without a margin.
+    pub fn step_with(
+        &mut self,
+        actions: &[i64],
+        links: &[i64],
+        scores: Option<&[f32]>,
+        out: StepOut<'_>,
+    ) -> Result<(), String> {
         let n = self.n_rows();
         let a = self.cfg.agents;
         check_len("actions", actions.len(), n)?;
         check_len("links", links.len(), n)?;
+        let shield = match (self.cfg.shield_margin, scores) {
+            (None, _) => None,
+            (Some(_), None) => {
+                return Err(
+                    "scores: a batch with a shield margin needs the policy's scores".into(),
+                );
+            }
+            (Some(m), Some(sc)) => {
+                check_len("scores", sc.len(), n * NUM_ACTIONS)?;
+                if let Some(k) = sc.iter().position(|v| v.is_nan()) {
+                    return Err(format!(
+                        "scores[{}, {}] = NaN",
+                        k / NUM_ACTIONS,
+                        k % NUM_ACTIONS
+                    ));
+                }
+                Some((m, sc))
+            }
+        };
+        check_len("executed", out.executed.len(), n)?;
+        check_len("overrode", out.overrode.len(), n)?;
         check_len("reward", out.reward.len(), n)?;
         check_len("terms", out.terms.len(), n * REWARD_TERMS.len())?;
         check_len("acted", out.acted.len(), n)?;
@@ -470,11 +521,23 @@ impl BatchCore {
                 let row = e * a + i;
                 active_before[i] = slot.world.agents[i].status == AgentStatus::Active;
                 if !active_before[i] {
+                    out.executed[row] = actions[row];
+                    out.overrode[row] = false;
                     commands.push(None);
                     continue;
                 }
                 // Exactly what an agent process sends and the world applies.
-                let decision = Decision::discrete(obs, actions[row] as u8)
+                let mut act = actions[row] as usize;
+                out.overrode[row] = false;
+                if let Some((margin, sc)) = shield {
+                    let mut row_scores = [0f32; NUM_ACTIONS];
+                    row_scores.copy_from_slice(&sc[row * NUM_ACTIONS..(row + 1) * NUM_ACTIONS]);
+                    let c = murmur_agent::shield::choose_from(obs, &row_scores, act, margin);
+                    act = c.index;
+                    out.overrode[row] = c.overrode;
+                }
+                out.executed[row] = act as i64;
+                let decision = Decision::discrete(obs, act as u8)
                     .ok_or_else(|| format!("actions[{row}]: not an action index"))?;
                 let wire = decision.to_action(obs);
                 commands.push(Some(Command {
@@ -652,6 +715,8 @@ pub struct StepArrays {
     pub done: Vec<bool>,
     pub outcome: Vec<i32>,
     pub env_reset: Vec<bool>,
+    pub executed: Vec<i64>,
+    pub overrode: Vec<bool>,
     pub final_rows: Vec<i64>,
     pub final_features: Vec<f32>,
 }
@@ -665,6 +730,8 @@ impl StepArrays {
             done: vec![false; n_rows],
             outcome: vec![0; n_rows],
             env_reset: vec![false; n_envs],
+            executed: vec![0; n_rows],
+            overrode: vec![false; n_rows],
             final_rows: Vec::new(),
             final_features: Vec::new(),
         }
@@ -678,6 +745,8 @@ impl StepArrays {
             done: &mut self.done,
             outcome: &mut self.outcome,
             env_reset: &mut self.env_reset,
+            executed: &mut self.executed,
+            overrode: &mut self.overrode,
             final_rows: &mut self.final_rows,
             final_features: &mut self.final_features,
         }
@@ -699,6 +768,7 @@ mod tests {
             speed: None,
             channels: Vec::new(),
             reward: RewardWeights::PAPER,
+            shield_margin: None,
         }
     }
 
@@ -916,6 +986,77 @@ mod tests {
         assert_eq!(b.world(1).tick, 0);
         b.reset(Some(7)).unwrap();
         assert_eq!((b.slots[2].episode, b.slots[2].seed), (0, 9));
+    }
+
+    /// A circle of 2: agent 0 drives full speed straight on toward its goal, the spot where
+    /// agent 1 stands still, for up to `ticks` ticks through a batch with `margin`; returns
+    /// (collided agents, ticks on which the shield replaced an action). (Two agents that both
+    /// drive on are not a fair test: each sees the other stopped after an override, predicts it
+    /// stays, and both move again; the shield assumes observed velocities hold for one tick.)
+    fn into_a_standing_robot(margin: Option<f64>, ticks: usize) -> (usize, usize) {
+        let mut b = BatchCore::new(BatchConfig {
+            scenarios: vec!["circle".into()],
+            n_envs: 1,
+            agents: 2,
+            max_ticks: Some(ticks as u32),
+            shield_margin: margin,
+            ..cfg(3)
+        })
+        .unwrap();
+        let (full_straight, stop) = (22usize, 4usize);
+        let proposed = [full_straight as i64, stop as i64];
+        let mut scores = vec![0f32; 2 * NUM_ACTIONS];
+        scores[full_straight] = 1.0;
+        scores[NUM_ACTIONS + stop] = 1.0;
+        let (mut collided, mut overrides) = (0, 0);
+        for _ in 0..ticks {
+            let mut s = StepArrays::new(2, 1);
+            b.step_with(&proposed, &[0, 0], Some(&scores), s.out())
+                .unwrap();
+            for (r, &p) in proposed.iter().enumerate() {
+                assert_eq!(s.overrode[r], s.executed[r] != p);
+                overrides += usize::from(s.overrode[r]);
+                collided += usize::from(s.outcome[r] == AgentStatus::Collided as i32);
+            }
+            if s.env_reset[0] {
+                break;
+            }
+        }
+        (collided, overrides)
+    }
+
+    #[test]
+    fn a_shield_margin_stops_a_robot_short_of_a_standing_one_and_says_when_it_stepped_in() {
+        let (collided, overrides) = into_a_standing_robot(None, 300);
+        assert_eq!((collided, overrides), (2, 0));
+        let (collided, overrides) = into_a_standing_robot(Some(0.05), 300);
+        assert_eq!(collided, 0);
+        assert!(overrides > 0);
+    }
+
+    #[test]
+    fn a_shielded_batch_refuses_missing_scores_and_bad_margins() {
+        let mut b = BatchCore::new(BatchConfig {
+            shield_margin: Some(0.05),
+            ..cfg(1)
+        })
+        .unwrap();
+        let n = b.n_rows();
+        let mut s = StepArrays::new(n, 3);
+        let err = b.step(&vec![22; n], &vec![0; n], s.out()).unwrap_err();
+        assert!(err.starts_with("scores:"), "{err}");
+        let err = b
+            .step_with(&vec![22; n], &vec![0; n], Some(&[0.0; 5]), s.out())
+            .unwrap_err();
+        assert!(err.starts_with("scores:"), "{err}");
+        assert_eq!(b.world(0).tick, 0);
+        let err = BatchCore::new(BatchConfig {
+            shield_margin: Some(1.5),
+            ..cfg(1)
+        })
+        .err()
+        .unwrap();
+        assert!(err.contains("shield margin = 1.5"), "{err}");
     }
 
     #[test]

@@ -35,7 +35,7 @@ mod python {
     };
     use murmur_world::reward::RewardWeights;
     use numpy::ndarray::Array2;
-    use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1};
+    use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2};
     use pyo3::exceptions::PyValueError;
     use pyo3::prelude::*;
     use pyo3::types::{PyDict, PyList};
@@ -111,7 +111,7 @@ mod python {
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None))]
         #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
@@ -125,6 +125,7 @@ mod python {
             proximity_scale: f64,
             action_scale: f64,
             collision_scale: f64,
+            shield_margin: Option<f64>,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -140,6 +141,7 @@ mod python {
                     action: action_scale,
                     collision: collision_scale,
                 },
+                shield_margin,
             })
             .map_err(err)?;
             Ok(Self {
@@ -217,22 +219,28 @@ mod python {
         /// [n_rows, 7] (`REWARD_TERMS`), `acted` bool, `done` bool (the row's episode ended in
         /// this step), `outcome` i32 (status after the step, before restart), `env_reset` bool
         /// [n_envs], `final_rows` i64 [M] and `final_features` f32 [M, 1167]: the last
-        /// observation of the rows whose environment restarted.
+        /// observation of the rows whose environment restarted. With a `shield_margin`, `scores`
+        /// f32 [n_rows, 27] (the policy's logits) is required: each active row's action passes
+        /// the deployed shield first, and `executed` i64 / `shield_overrode` bool [n_rows] say
+        /// what the world applied (without a margin, `executed` = `actions`).
+        #[pyo3(signature = (actions, links, scores = None))]
         fn step<'py>(
             &mut self,
             py: Python<'py>,
             actions: PyReadonlyArray1<'py, i64>,
             links: PyReadonlyArray1<'py, i64>,
+            scores: Option<PyReadonlyArray2<'py, f32>>,
         ) -> PyResult<Bound<'py, PyDict>> {
             let actions = actions.as_slice()?;
             let links = links.as_slice()?;
+            let scores = scores.as_ref().map(|s| s.as_slice()).transpose()?;
             let n = self.core.n_rows();
             let envs = self.core.config().n_envs;
             let core = &mut self.core;
             let (s, o) = py
                 .detach(|| {
                     let mut s = StepArrays::new(n, envs);
-                    core.step(actions, links, s.out())?;
+                    core.step_with(actions, links, scores, s.out())?;
                     let mut o = ObsArrays::new(n);
                     core.write_obs(o.out())?;
                     Ok::<_, String>((s, o))
@@ -246,6 +254,8 @@ mod python {
             d.set_item("done", array1(py, s.done))?;
             d.set_item("outcome", array1(py, s.outcome))?;
             d.set_item("env_reset", array1(py, s.env_reset))?;
+            d.set_item("executed", array1(py, s.executed))?;
+            d.set_item("shield_overrode", array1(py, s.overrode))?;
             d.set_item("final_rows", array1(py, s.final_rows))?;
             let final_features = if s.final_features.is_empty() {
                 Array2::<f32>::zeros((0, FLAT_LEN))

@@ -85,6 +85,33 @@ def test_errors_are_value_errors():
         murmur_sim.BatchEnv(["nowhere"], n_envs=1, agents=2)
 
 
+def test_a_shield_margin_replaces_only_unsafe_moves_and_says_so():
+    """Without a margin the world applies the given moves; with one, a move that closes within
+    the margin of a neighbour is replaced (`executed`, `shield_overrode`), the rest stand, and
+    the policy's scores are required."""
+    a = np.full(64, 22, dtype=np.int64)  # full speed straight on, 4 x 16 agents
+    scores = np.zeros((64, 27), dtype=np.float32)
+    scores[:, 22] = 1.0
+    bare = murmur_sim.BatchEnv(["circle"], n_envs=4, agents=16, seed=3)
+    shielded = murmur_sim.BatchEnv(["circle"], n_envs=4, agents=16, seed=3, shield_margin=0.05)
+    overrides = collided = bare_collided = 0
+    for _ in range(60):
+        o = bare.step(a, np.zeros(64, dtype=np.int64))
+        assert np.array_equal(o["executed"][o["acted"]], a[o["acted"]]) and not o["shield_overrode"].any()
+        bare_collided += int((o["acted"] & (o["outcome"] == 2)).sum())
+        s = shielded.step(a, np.zeros(64, dtype=np.int64), scores)
+        assert np.array_equal(s["shield_overrode"], s["executed"] != a)
+        overrides += int(s["shield_overrode"].sum())
+        collided += int((s["acted"] & (s["outcome"] == 2)).sum())
+    assert overrides > 0
+    # 16 agents all driving at the centre of their circle: the bare batch loses agents there.
+    assert bare_collided > collided, (bare_collided, collided)
+    with pytest.raises(ValueError, match="scores"):
+        shielded.step(a, np.zeros(64, dtype=np.int64))
+    with pytest.raises(ValueError, match="shield margin = 2"):
+        murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, shield_margin=2.0)
+
+
 def test_features_equal_rust_reference_over_an_episode(tmp_path, features_bin):
     """Environment e of a batch runs scenario SCEN[e] with seed `seed + e`: the reference binary
     steps the same episode with murmur_world directly and writes murmur_agent's features."""
