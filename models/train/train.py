@@ -100,6 +100,9 @@ class Args:
     shield_margin: float = flag(-1.0, "train behind the deployed collision shield (murmur_agent::shield) with this "
                                       "margin, metres: every sampled move passes it before the world applies it, so "
                                       "the policy learns on the dynamics it is deployed with; -1 = no shield")
+    shield_penalty: float = flag(0.0, "with --shield-margin: reward subtracted from a move the shield replaced (not in "
+                                      "eq. (6)), so that the policy learns to need the shield less instead of leaning on "
+                                      "it (a policy trained behind the shield without it collides more without it)")
     channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
                              "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
                              "channels[e % len]; empty = ideal")
@@ -189,6 +192,12 @@ def args_error(args: Args) -> str | None:
                          ("--collision-scale", args.collision_scale)):
         if not (math.isfinite(v) and v >= 0):
             return f"{flag_name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
+    if args.shield_margin >= 0 and (msg := export.shield_error(args.shield_margin)):
+        return f"--{msg.replace('_', '-')}"
+    if not (math.isfinite(args.shield_penalty) and args.shield_penalty >= 0):
+        return f"--shield-penalty = {args.shield_penalty}: must be a finite number >= 0"
+    if args.shield_penalty > 0 and args.shield_margin < 0:
+        return f"--shield-penalty = {args.shield_penalty}: only with --shield-margin (no shield replaces a move)"
     return None
 
 
@@ -474,10 +483,11 @@ def encode_window(net: Net, X: torch.Tensor, k: int):
             nbr.reshape(T + 1, n, k, OBS_LEN)[1:].reshape(T * n, k, OBS_LEN), mask.reshape(T + 1, n, k)[1:].reshape(T * n, k))
 
 
-def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | None = None) -> dict:
+def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | None = None,
+            shield_penalty: float = 0.0) -> dict:
     """T ticks of group g with the stochastic policy (moves and links sampled; a shielded env
     replaces unsafe sampled moves, and ACT keeps the sampled one: the shield is part of the
-    dynamics the policy acts on, as in deployment). Keeps what the
+    dynamics the policy acts on, as in deployment; a replaced move costs `shield_penalty`). Keeps what the
     update needs besides the observations: every row's message of the tick before (PMSG, what
     the critic hears) and, with `ref_net`, the warm start's move log-probabilities on the active
     rows (REF_LP, computed once here rather than in every epoch). With `prof`, adds the seconds
@@ -532,7 +542,7 @@ def rollout(net: Net, g: dict, T: int, prof: dict | None = None, ref_net: Net | 
         overrides += int(obs["shield_overrode"].sum())
         if prof is not None:
             prof["sim"] = prof.get("sim", 0.0) + time.perf_counter() - t_sim
-        R["REW"][t] = torch.from_numpy(obs["reward"])
+        R["REW"][t] = torch.from_numpy(obs["reward"]) - shield_penalty * torch.from_numpy(obs["shield_overrode"]).float()
         R["DONE"][t] = torch.from_numpy(obs["done"])
         R["TRUNC"][t] = torch.from_numpy(obs["done"] & (obs["outcome"] == 3))
         finished += env.pop_episodes()
@@ -790,7 +800,8 @@ def main(argv=None):
         groups = env_groups(args, cur, st, groups)
         kl_coef, warmup = schedule(args, st, opt)
         t_roll = time.time()
-        rolls = [rollout(net, g, args.rollout, ref_net=ref_net if kl_coef > 0 else None) for g in groups]
+        rolls = [rollout(net, g, args.rollout, ref_net=ref_net if kl_coef > 0 else None,
+                         shield_penalty=args.shield_penalty) for g in groups]
         for r in rolls:
             r["adv"], r["ret"] = gae(r, args.gamma, args.gae_lambda)
         t_roll = time.time() - t_roll

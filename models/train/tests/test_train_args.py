@@ -76,6 +76,17 @@ def test_stages_before_the_start_stage_are_not_checked():
     assert "stage 0 has 1 environments" in train.args_error(dataclasses.replace(args, start_stage=-1))
 
 
+def test_shield_flags_are_checked():
+    base = train.Args()
+    assert train.args_error(dataclasses.replace(base, shield_margin=0.05, shield_penalty=0.1)) is None
+    assert train.args_error(dataclasses.replace(base, shield_margin=1.5)) == (
+        "--shield-margin = 1.5: must be a finite number of metres in [0, 1)")
+    assert train.args_error(dataclasses.replace(base, shield_penalty=0.1)) == (
+        "--shield-penalty = 0.1: only with --shield-margin (no shield replaces a move)")
+    assert train.args_error(dataclasses.replace(base, shield_margin=0.05, shield_penalty=-1.0)) == (
+        "--shield-penalty = -1.0: must be a finite number >= 0")
+
+
 def test_smoke_and_default_curricula_are_valid():
     assert train.args_error(train.Args()) is None
     assert train.args_error(dataclasses.replace(train.Args(), **train.SMOKE)) is None
