@@ -370,7 +370,7 @@ Then PPO on eq. (6) (`murmur_world::reward`, n_c = links requested{reward_weight
 parameter sharing over all agents, factored action (27-way move + one Bernoulli link per valid
 neighbour), a critic warm-up of {args.get('critic_warmup')} updates that trains only the critic, and a
 KL(warm start || policy) term on the move of weight {args.get('kl_coef')}, {kl_schedule(args)}; lr {args.get('lr')}, entropy weight {args.get('ent_coef')}, {args.get('rollout')} ticks
-per rollout, {args.get('epochs')} epochs. Environments, all in every update: {group_list(args.get('groups', ''))};
+per rollout, {args.get('epochs')} epochs.{shield_training(args)} Environments, all in every update: {group_list(args.get('groups', ''))};
 channels: {channels}. The policy gradient trains what to say through the receivers' moves; the
 critic hears every neighbour's recorded message.
 
@@ -400,6 +400,19 @@ def where_trained(tr: dict) -> str:
     if counts:
         return f"groups of {counts[0]}-{counts[-1]} agents" if len(counts) > 1 else f"groups of {counts[0]} agents"
     return f"curriculum stage {tr.get('stage')} ({tr.get('agents')} agents)"
+
+
+def shield_training(args: dict) -> str:
+    """The card's sentence on a PPO phase trained behind the shield (train.py --shield-margin)."""
+    m = args.get("shield_margin", -1.0)
+    if m is None or m < 0:
+        return ""
+    p = args.get("shield_penalty", 0.0) or 0.0
+    cost = (f"; a replaced move cost {p} (shaping outside eq. (6)), so that the policy learns to need the shield less"
+            if p > 0 else "")
+    return (f" This phase trained **behind the collision shield** (margin {m} m, `murmur_agent::shield`, in "
+            "`murmur_sim.BatchEnv`): every sampled move passed it before the world applied it, and PPO learned from "
+            f"the sampled move, so the shield was part of the dynamics, as at deployment{cost}.")
 
 
 def shield_meta(i: dict) -> str:

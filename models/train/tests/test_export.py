@@ -179,3 +179,12 @@ def test_the_card_names_reward_weights_apart_from_the_paper_and_a_constant_kl():
         "; weighted apart from the paper: r_prox × 0.05, r_coll × 3 (`RewardWeights` says why)")
     assert export.kl_schedule(dict(kl_steps=1e12, total_steps=5e7)) == "constant"
     assert export.kl_schedule(dict(kl_steps=1.5e6, total_steps=5e7)) == "decaying linearly to 0 over 1,500,000 agent-steps"
+
+
+def test_the_card_says_when_a_phase_trained_behind_the_shield():
+    assert export.shield_training({}) == ""
+    assert export.shield_training(dict(shield_margin=-1.0, shield_penalty=0.0)) == ""
+    bare = export.shield_training(dict(shield_margin=0.05, shield_penalty=0.0))
+    assert "behind the collision shield** (margin 0.05 m" in bare and "cost" not in bare
+    paid = export.shield_training(dict(shield_margin=0.05, shield_penalty=0.1))
+    assert "a replaced move cost 0.1" in paid
