@@ -236,12 +236,12 @@ def threshold_error(t: float) -> str | None:
     return None if 0.0 <= t < 1.0 else f"link_threshold = {t}: must be in [0, 1)"
 
 
-def shield_error(m: float | None) -> str | None:
+def shield_error(m: float | None, name: str = "shield_margin") -> str | None:
     """Why `m` cannot be a shield margin (metres of clearance, as murmur_agent::shield checks it
-    at load), or None. None means no shield."""
+    at load), or None; the message names the value `name`. None means no shield."""
     if m is None or (math.isfinite(m) and 0.0 <= m < 1.0):
         return None
-    return f"shield_margin = {m}: must be a finite number of metres in [0, 1)"
+    return f"{name} = {m}: must be a finite number of metres in [0, 1)"
 
 
 def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "",

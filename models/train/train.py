@@ -192,8 +192,8 @@ def args_error(args: Args) -> str | None:
                          ("--collision-scale", args.collision_scale)):
         if not (math.isfinite(v) and v >= 0):
             return f"{flag_name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
-    if args.shield_margin >= 0 and (msg := export.shield_error(args.shield_margin)):
-        return f"--{msg.replace('_', '-')}"
+    if args.shield_margin >= 0 and (msg := export.shield_error(args.shield_margin, "--shield-margin")):
+        return msg
     if not (math.isfinite(args.shield_penalty) and args.shield_penalty >= 0):
         return f"--shield-penalty = {args.shield_penalty}: must be a finite number >= 0"
     if args.shield_penalty > 0 and args.shield_margin < 0:

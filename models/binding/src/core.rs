@@ -530,9 +530,11 @@ impl BatchCore {
                 let mut act = actions[row] as usize;
                 out.overrode[row] = false;
                 if let Some((margin, sc)) = shield {
-                    let mut row_scores = [0f32; NUM_ACTIONS];
-                    row_scores.copy_from_slice(&sc[row * NUM_ACTIONS..(row + 1) * NUM_ACTIONS]);
-                    let c = murmur_agent::shield::choose_from(obs, &row_scores, act, margin);
+                    let row_scores: &[f32; NUM_ACTIONS] = sc
+                        [row * NUM_ACTIONS..(row + 1) * NUM_ACTIONS]
+                        .try_into()
+                        .map_err(|_| format!("scores[{row}]: not {NUM_ACTIONS} values"))?;
+                    let c = murmur_agent::shield::choose_from(obs, row_scores, act, margin);
                     act = c.index;
                     out.overrode[row] = c.overrode;
                 }
