@@ -97,6 +97,9 @@ class Args:
                                     "in crowds: murmur_world::reward::RewardWeights)")
     collision_scale: float = flag(1.0, "weight of eq. (6)'s collision penalty r_coll (1.0 = the paper's -0.5; PPO trades "
                                        "collisions for earlier arrivals: murmur_world::reward::RewardWeights)")
+    detour_scale: float = flag(0.0, "weight of murmur's detour cost, not in eq. (6): -w * r_p * (moved - progress) / d0 "
+                                    "per tick, i.e. -w * 0.25 * (path ratio - 1) over an episode; eq. (6) prices only "
+                                    "time, and the wide way round a crowd is the faster one (RewardWeights)")
     shield_margin: float = flag(-1.0, "train behind the deployed collision shield (murmur_agent::shield) with this "
                                       "margin, metres: every sampled move passes it before the world applies it, so "
                                       "the policy learns on the dynamics it is deployed with; -1 = no shield")
@@ -192,6 +195,8 @@ def args_error(args: Args) -> str | None:
                          ("--collision-scale", args.collision_scale)):
         if not (math.isfinite(v) and v >= 0):
             return f"{flag_name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
+    if not (math.isfinite(args.detour_scale) and args.detour_scale >= 0):
+        return f"--detour-scale = {args.detour_scale}: must be a finite number >= 0 (0 = eq. (6))"
     if args.shield_margin >= 0 and (msg := export.shield_error(args.shield_margin, "--shield-margin")):
         return msg
     if not (math.isfinite(args.shield_penalty) and args.shield_penalty >= 0):
@@ -363,7 +368,7 @@ def shield_of(margin: float) -> float | None:
 
 def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int, channels: str = "",
                proximity_scale: float = 1.0, action_scale: float = 1.0, collision_scale: float = 1.0,
-               shield_margin: float = -1.0) -> list:
+               shield_margin: float = -1.0, detour_scale: float = 0.0) -> list:
     """One BatchEnv per --groups entry (its agents, its robot radius or the scenario's), one
     environment per scenario, environment e under channels[e % len] of --channels, behind the
     shield of --shield-margin if it is >= 0. The seeds lie
@@ -373,7 +378,8 @@ def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int,
     return [murmur_sim.BatchEnv(g.scenarios, n_envs=len(g.scenarios), agents=g.agents, seed=base + 100_000 * k,
                                 max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels),
                                 proximity_scale=proximity_scale, action_scale=action_scale,
-                                collision_scale=collision_scale, shield_margin=shield_of(shield_margin))
+                                collision_scale=collision_scale, shield_margin=shield_of(shield_margin),
+                                detour_scale=detour_scale)
             for k, g in enumerate(groups)]
 
 
@@ -383,7 +389,8 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
     s = st["stage"]
     if cur.fixed and not groups:
         envs = batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks, args.channels,
-                          args.proximity_scale, args.action_scale, args.collision_scale, args.shield_margin)
+                          args.proximity_scale, args.action_scale, args.collision_scale, args.shield_margin,
+                          args.detour_scale)
         groups = [new_group(env) | dict(label=runs.group_label(grp)) for grp, env in zip(cur.fixed, envs)]
         print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
     elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
@@ -391,7 +398,8 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
         env = murmur_sim.BatchEnv(cur.scenarios, n_envs=cur.envs[s], agents=cur.agents[s], seed=seed,
                                   max_ticks=args.max_ticks, channels=channel_list(args.channels),
                                   proximity_scale=args.proximity_scale, action_scale=args.action_scale,
-                                  collision_scale=args.collision_scale, shield_margin=shield_of(args.shield_margin))
+                                  collision_scale=args.collision_scale, shield_margin=shield_of(args.shield_margin),
+                                  detour_scale=args.detour_scale)
         groups = [new_group(env) | dict(label=str(env.agents))]
         print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
               f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")

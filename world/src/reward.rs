@@ -22,6 +22,8 @@ pub struct RewardInput {
     pub requests: u32,
     /// Distance from the disk's edge to the nearest static obstacle, metres.
     pub obstacle_clearance: f64,
+    /// Distance the agent moved this tick, metres (what the path length grows by).
+    pub moved: f64,
 }
 
 /// Each term of eq. (6) and their combination, kept apart so that training can log them.
@@ -33,6 +35,8 @@ pub struct RewardTerms {
     pub proximity: f64,
     pub action: f64,
     pub comm: f64,
+    /// murmur's detour cost (0 at eq. (6)'s weights); see [`RewardWeights::detour`].
+    pub detour: f64,
     pub total: f64,
 }
 
@@ -53,11 +57,20 @@ pub struct RewardTerms {
 /// as much as a collision costs at the paper's -0.5, and every PPO fork of sessions 10-11 that
 /// moved the warm start traded collisions for earlier arrivals; a larger weight makes PPO pay
 /// for its shorter paths with something other than collisions.
+///
+/// `detour` weighs a term eq. (6) does not have: `-detour · r_p · (moved − progress) / d0`, the
+/// part of this tick's move that did not bring the agent closer to its goal, in r_p's units.
+/// Over a finished episode it sums to `-detour · 0.25 · (path ratio − 1)`, so it prices the
+/// metric the target is written in. Eq. (6) prices only time (through γ), and in a
+/// crowded circle the wide way round the centre is the faster one: every PPO fork of sessions
+/// 10-18 kept circle 32 / 50 at path ratio 1.33-1.42 (models/train/README.md). Waiting costs
+/// nothing here; γ and the timeout still make it cost time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RewardWeights {
     pub proximity: f64,
     pub action: f64,
     pub collision: f64,
+    pub detour: f64,
 }
 
 impl RewardWeights {
@@ -66,6 +79,7 @@ impl RewardWeights {
         proximity: 1.0,
         action: 1.0,
         collision: 1.0,
+        detour: 0.0,
     };
 }
 
@@ -81,12 +95,18 @@ pub fn reward(x: &RewardInput) -> RewardTerms {
 }
 
 /// [`reward`] with r_prox scaled by `w.proximity`, r_a by `w.action` and r_coll by
-/// `w.collision`.
+/// `w.collision`, plus the detour cost at `w.detour`.
 pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
-    let progress = if x.initial_goal_distance > 0.0 {
-        R_PROGRESS * (x.goal_distance_before - x.goal_distance_after) / x.initial_goal_distance
+    let (progress, detour) = if x.initial_goal_distance > 0.0 {
+        let closer = x.goal_distance_before - x.goal_distance_after;
+        // By the triangle inequality moved >= closer; the max only absorbs rounding.
+        let wasted = (x.moved - closer).max(0.0);
+        (
+            R_PROGRESS * closer / x.initial_goal_distance,
+            -w.detour * R_PROGRESS * wasted / x.initial_goal_distance,
+        )
     } else {
-        0.0
+        (0.0, 0.0)
     };
     let mut t = RewardTerms {
         goal: if x.arrived { R_GOAL } else { 0.0 },
@@ -103,12 +123,13 @@ pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
         },
         action: w.action * R_ACTION * x.turn * x.turn,
         comm: R_COMM * f64::from(x.requests),
+        detour,
         total: 0.0,
     };
     t.total = if x.collided {
         t.collision
     } else {
-        t.progress + t.goal + t.action + t.comm + t.proximity
+        t.progress + t.goal + t.action + t.comm + t.proximity + t.detour
     };
     t
 }
@@ -210,6 +231,79 @@ mod tests {
             (paper.progress, paper.goal, paper.proximity, paper.comm)
         );
         assert!((w.total - (paper.total - 0.0006)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn the_detour_weight_prices_what_a_move_did_not_bring_closer() {
+        // 0.1 m moved, 0.06 m of it towards the goal: 0.04 m wasted out of d0 = 10 m.
+        let x = RewardInput {
+            goal_distance_before: 10.0,
+            goal_distance_after: 9.94,
+            initial_goal_distance: 10.0,
+            moved: 0.1,
+            obstacle_clearance: f64::INFINITY,
+            ..Default::default()
+        };
+        let paper = reward(&x);
+        assert_eq!(paper.detour, 0.0);
+        let w = RewardWeights {
+            detour: 2.0,
+            ..RewardWeights::PAPER
+        };
+        let r = reward_weighted(&x, &w);
+        assert!((r.detour + 2.0 * 0.25 * 0.004).abs() < 1e-15);
+        assert!((r.total - (paper.total + r.detour)).abs() < 1e-15);
+        // Standing still, and moving straight at the goal, waste nothing.
+        let still = RewardInput {
+            goal_distance_after: 10.0,
+            moved: 0.0,
+            ..x
+        };
+        assert_eq!(reward_weighted(&still, &w).detour, 0.0);
+        let straight = RewardInput { moved: 0.06, ..x };
+        assert!(reward_weighted(&straight, &w).detour.abs() < 1e-15);
+        // A collision still replaces every other term.
+        let hit = RewardInput {
+            collided: true,
+            ..x
+        };
+        assert_eq!(reward_weighted(&hit, &w).total, -0.5);
+    }
+
+    #[test]
+    fn the_detour_cost_of_an_episode_is_its_excess_path_ratio() {
+        // Half a circle round the goal line: 2 m apart, a semicircle of radius 1 m (path ratio
+        // pi / 2), in 1000 chords.
+        let (d0, n) = (2.0_f64, 1000);
+        let w = RewardWeights {
+            detour: 3.0,
+            ..RewardWeights::PAPER
+        };
+        let at = |k: usize| {
+            let a = std::f64::consts::PI * k as f64 / n as f64;
+            nalgebra::Vector2::new(-a.cos(), a.sin())
+        };
+        let goal = nalgebra::Vector2::new(1.0, 0.0);
+        let (mut cost, mut path) = (0.0, 0.0);
+        for k in 0..n {
+            let (p, q) = (at(k), at(k + 1));
+            path += (q - p).norm();
+            cost += reward_weighted(
+                &RewardInput {
+                    goal_distance_before: (goal - p).norm(),
+                    goal_distance_after: (goal - q).norm(),
+                    initial_goal_distance: d0,
+                    moved: (q - p).norm(),
+                    obstacle_clearance: f64::INFINITY,
+                    ..Default::default()
+                },
+                &w,
+            )
+            .detour;
+        }
+        let ratio = path / d0;
+        assert!((ratio - std::f64::consts::FRAC_PI_2).abs() < 1e-5);
+        assert!((cost + 3.0 * 0.25 * (ratio - 1.0)).abs() < 1e-12);
     }
 
     #[test]

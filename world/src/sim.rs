@@ -48,6 +48,8 @@ pub struct AgentEvents {
     pub goal_distance_after: f64,
     /// Heading change actually applied, radians.
     pub turn: f64,
+    /// Distance moved this tick, metres.
+    pub moved: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -143,7 +145,8 @@ impl World {
                 });
                 let (speed, turn) = sanitize_command(speed, turn, a.v_pref);
                 let (p, h, v) = unicycle_step(a.position, a.heading, speed, turn, DT);
-                a.path_length += (p - a.position).norm();
+                events[i].moved = (p - a.position).norm();
+                a.path_length += events[i].moved;
                 a.position = p;
                 a.heading = h;
                 a.velocity = v;

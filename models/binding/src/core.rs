@@ -22,13 +22,14 @@ use murmur_world::scenario::{BUILTIN_NAMES, ScenarioOptions, builtin};
 use murmur_world::{Channel, ChannelConfig, Command, Scenario, World};
 
 /// Names of the reward components, in the column order of [`StepOut::terms`].
-pub const REWARD_TERMS: [&str; 7] = [
+pub const REWARD_TERMS: [&str; 8] = [
     "goal",
     "progress",
     "collision",
     "proximity",
     "action",
     "comm",
+    "detour",
     "total",
 ];
 
@@ -105,7 +106,7 @@ pub struct ObsOut<'a> {
 pub struct StepOut<'a> {
     /// `[n_rows]`: eq. (6) for rows that were active before the step, else 0.
     pub reward: &'a mut [f32],
-    /// `[n_rows, 7]`: the components of [`REWARD_TERMS`] (0 for rows that did not act).
+    /// `[n_rows, 8]`: the components of [`REWARD_TERMS`] (0 for rows that did not act).
     pub terms: &'a mut [f32],
     /// `[n_rows]`: the row was active before the step (it acted and got a reward).
     pub acted: &'a mut [bool],
@@ -218,10 +219,12 @@ impl BatchCore {
             ("proximity_scale", w.proximity),
             ("action_scale", w.action),
             ("collision_scale", w.collision),
+            ("detour_scale", w.detour),
         ] {
             if !(v.is_finite() && v >= 0.0) {
+                let paper = if name == "detour_scale" { 0.0 } else { 1.0 };
                 return Err(format!(
-                    "{name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
+                    "{name} = {v}: must be a finite number >= 0 ({paper:.1} = eq. (6))"
                 ));
             }
         }
@@ -574,6 +577,7 @@ impl BatchCore {
                         turn: ev.turn,
                         requests: links[row] as u32,
                         obstacle_clearance: slot.world.obstacle_clearance(i),
+                        moved: ev.moved,
                     },
                     &self.cfg.reward,
                 );
@@ -585,6 +589,7 @@ impl BatchCore {
                     t.proximity,
                     t.action,
                     t.comm,
+                    t.detour,
                     t.total,
                 ]) {
                     *dst = v as f32;
@@ -805,7 +810,7 @@ mod tests {
                     &ss.terms[row * k..(row + 1) * k],
                 );
                 assert_eq!(s[term], p[term] * factor, "{}", REWARD_TERMS[term]);
-                for t in (0..6).filter(|&t| t != term) {
+                for t in (0..REWARD_TERMS.len() - 1).filter(|&t| t != term) {
                     assert_eq!(s[t], p[t], "term {t}");
                 }
                 hit += usize::from(p[term] < 0.0);
@@ -823,6 +828,44 @@ mod tests {
         };
         let turned = only_term_scaled(weights, 26, 10, 4, 4.0);
         assert!(turned > 0, "the test must turn");
+    }
+
+    #[test]
+    fn the_detour_scale_prices_only_the_wasted_part_of_each_move() {
+        // Full speed, turning by pi/6 every tick: circles, mostly not towards the goal. At
+        // eq. (6)'s weights the detour term is 0, so every row's detour is compared with what
+        // the row moved and came closer instead.
+        let mut paper = BatchCore::new(cfg(5)).unwrap();
+        let mut priced = BatchCore::new(BatchConfig {
+            reward: RewardWeights {
+                detour: 2.0,
+                ..RewardWeights::PAPER
+            },
+            ..cfg(5)
+        })
+        .unwrap();
+        let n = paper.n_rows();
+        let (mut sp, mut ss) = (StepArrays::new(n, 3), StepArrays::new(n, 3));
+        let k = REWARD_TERMS.len();
+        let d = REWARD_TERMS.iter().position(|&t| t == "detour").unwrap();
+        let mut wasted = 0;
+        for _ in 0..20 {
+            paper.step(&vec![26; n], &vec![0; n], sp.out()).unwrap();
+            priced.step(&vec![26; n], &vec![0; n], ss.out()).unwrap();
+            for row in 0..n {
+                let (p, s) = (
+                    &sp.terms[row * k..(row + 1) * k],
+                    &ss.terms[row * k..(row + 1) * k],
+                );
+                assert_eq!(p[d], 0.0);
+                assert!(s[d] <= 0.0);
+                if s[2] == 0.0 {
+                    assert!((s[k - 1] - (p[k - 1] + s[d])).abs() < 1e-6, "row {row}");
+                }
+                wasted += usize::from(s[d] < 0.0);
+            }
+        }
+        assert!(wasted > 0, "the test must waste some motion");
     }
 
     #[test]
@@ -861,6 +904,17 @@ mod tests {
             ..cfg(0)
         });
         assert!(bad.err().unwrap().starts_with("action_scale = NaN"));
+        let bad = BatchCore::new(BatchConfig {
+            reward: RewardWeights {
+                detour: -0.5,
+                ..RewardWeights::PAPER
+            },
+            ..cfg(0)
+        });
+        assert_eq!(
+            bad.err().unwrap(),
+            "detour_scale = -0.5: must be a finite number >= 0 (0.0 = eq. (6))"
+        );
     }
 
     #[test]

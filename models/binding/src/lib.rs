@@ -98,8 +98,10 @@ mod python {
     /// Row `r = env * agents + agent`. Environment `e` runs `scenarios[e % len(scenarios)]`
     /// under `channels[e % len(channels)]` (a preset, `drop:P`, `disk:M` or a TOML file;
     /// none: ideal), with eq. (6)'s proximity term scaled by `proximity_scale`, its turning
-    /// cost by `action_scale` and its collision penalty by `collision_scale` (1.0 = the paper; murmur_world::reward::RewardWeights says why
-    /// training may change them); its episode `k` uses scenario (and channel) seed `seed + e + k * n_envs`. An environment whose agents
+    /// cost by `action_scale` and its collision penalty by `collision_scale` (1.0 = the paper;
+    /// murmur_world::reward::RewardWeights says why training may change them), plus murmur's
+    /// detour cost at `detour_scale` (0 = the paper); its episode `k` uses scenario (and
+    /// channel) seed `seed + e + k * n_envs`. An environment whose agents
     /// are all final restarts by itself inside `step` with its next seed (`env_reset`).
     #[pyclass(module = "murmur_sim")]
     pub struct BatchEnv {
@@ -111,7 +113,7 @@ mod python {
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None, detour_scale = 0.0))]
         #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
@@ -126,6 +128,7 @@ mod python {
             action_scale: f64,
             collision_scale: f64,
             shield_margin: Option<f64>,
+            detour_scale: f64,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -140,6 +143,7 @@ mod python {
                     proximity: proximity_scale,
                     action: action_scale,
                     collision: collision_scale,
+                    detour: detour_scale,
                 },
                 shield_margin,
             })
@@ -216,7 +220,7 @@ mod python {
         /// One tick. `actions` i64 [n_rows] (index into `ACTIONS`), `links` i64 [n_rows]
         /// (messages requested this tick, 0..=nbr_count; the comm term of eq. 6). Returns the
         /// next observation (after restarts) plus `reward` f32 [n_rows], `terms` f32
-        /// [n_rows, 7] (`REWARD_TERMS`), `acted` bool, `done` bool (the row's episode ended in
+        /// [n_rows, 8] (`REWARD_TERMS`), `acted` bool, `done` bool (the row's episode ended in
         /// this step), `outcome` i32 (status after the step, before restart), `env_reset` bool
         /// [n_envs], `final_rows` i64 [M] and `final_features` f32 [M, 1167]: the last
         /// observation of the rows whose environment restarted. With a `shield_margin`, `scores`

@@ -52,12 +52,12 @@ def test_step_outputs_are_consistent():
     for o in frames[1:]:
         n = o["reward"].shape[0]
         assert o["features"].shape == (n, 1167) and o["features"].dtype == np.float32
-        assert o["nbr_rows"].dtype == np.int64 and o["terms"].shape == (n, 7)
+        assert o["nbr_rows"].dtype == np.int64 and o["terms"].shape == (n, len(murmur_sim.REWARD_TERMS))
         t = o["terms"]
         collided = o["acted"] & (o["outcome"] == 2)
-        expected = np.where(collided, t[:, 2], t[:, [0, 1, 3, 4, 5]].sum(1))
-        np.testing.assert_allclose(expected, t[:, 6], atol=1e-6)
-        assert np.all(o["reward"] == o["terms"][:, 6])
+        expected = np.where(collided, t[:, 2], t[:, [0, 1, 3, 4, 5, 6]].sum(1))
+        np.testing.assert_allclose(expected, t[:, 7], atol=1e-6)
+        assert np.all(o["reward"] == o["terms"][:, 7])
         assert np.all(o["reward"][~o["acted"]] == 0)
         mask = o["features"][:, 235:267]
         assert np.array_equal(mask.sum(1).astype(int), o["nbr_count"])
@@ -110,6 +110,27 @@ def test_a_shield_margin_replaces_only_unsafe_moves_and_says_so():
         shielded.step(a, np.zeros(64, dtype=np.int64))
     with pytest.raises(ValueError, match="shield margin = 2"):
         murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, shield_margin=2.0)
+
+
+def test_the_detour_cost_prices_circling_and_leaves_eq6_alone():
+    """Two agents circling (full speed, turning every tick) waste most of every move: with a
+    `detour_scale` their detour terms add up to a cost, and eq. (6)'s own terms are those of a
+    batch without it (the exact sum, -w * 0.25 * (path ratio - 1), is murmur_world's test)."""
+    w, n, ticks = 2.0, 2, 40
+    a = np.full(n, 26, dtype=np.int64)
+    paper = murmur_sim.BatchEnv(["free"], n_envs=1, agents=n, seed=4, max_ticks=ticks)
+    priced = murmur_sim.BatchEnv(["free"], n_envs=1, agents=n, seed=4, max_ticks=ticks, detour_scale=w)
+    d = murmur_sim.REWARD_TERMS.index("detour")
+    cost = np.zeros(n)
+    for _ in range(ticks - 1):
+        p = paper.step(a, np.zeros(n, dtype=np.int64))
+        q = priced.step(a, np.zeros(n, dtype=np.int64))
+        assert np.all(p["terms"][:, d] == 0)
+        np.testing.assert_array_equal(np.delete(p["terms"], [d, d + 1], 1), np.delete(q["terms"], [d, d + 1], 1))
+        cost += q["terms"][:, d]
+    assert np.all(cost < -0.01), cost
+    with pytest.raises(ValueError, match="detour_scale = -1"):
+        murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, detour_scale=-1.0)
 
 
 def test_features_equal_rust_reference_over_an_episode(tmp_path, features_bin):

@@ -3,6 +3,7 @@ checkpoint's hyper-parameters unless a flag overrides them (it once silently fel
 defaults), and bookkeeping flags never carry over."""
 
 import dataclasses
+import math
 
 import pytest
 
@@ -85,6 +86,9 @@ def test_shield_flags_are_checked():
         "--shield-penalty = 0.1: only with --shield-margin (no shield replaces a move)")
     assert train.args_error(dataclasses.replace(base, shield_margin=0.05, shield_penalty=-1.0)) == (
         "--shield-penalty = -1.0: must be a finite number >= 0")
+    assert train.args_error(dataclasses.replace(base, detour_scale=2.0)) is None
+    assert train.args_error(dataclasses.replace(base, detour_scale=math.nan)) == (
+        "--detour-scale = nan: must be a finite number >= 0 (0 = eq. (6))")
 
 
 def test_smoke_and_default_curricula_are_valid():

@@ -125,6 +125,7 @@ fn scenario(args: &[String]) -> Result<(), String> {
                     turn: ev.turn,
                     requests: links[t * agents + i] as u32,
                     obstacle_clearance: world.obstacle_clearance(i),
+                    moved: ev.moved,
                 })
                 .total as f32
             } else {
