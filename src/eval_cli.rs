@@ -146,6 +146,9 @@ fn setups(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
                     setup.channel = channel.clone();
                 }
             }
+            for setup in &mut setups {
+                setup.options.subgoals = a.scenario_args.subgoals;
+            }
             Ok(setups)
         }
         (None, Some(name)) => Ok(vec![eval::Setup {

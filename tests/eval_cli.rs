@@ -387,3 +387,46 @@ fn orca_runs_the_obstacle_seeds_that_used_to_panic() {
         assert_eq!(r["episodes"]["finished"], 40, "{scenario}");
     }
 }
+
+/// `--subgoals` reaches the world of every row (a suite's too) and says so in the results;
+/// on the narrow map ORCA then finds the gap more often than when it is shown the goal.
+#[test]
+fn subgoals_are_shown_and_reported() {
+    let dir = scratch("subgoals");
+    let mut sr = Vec::new();
+    for flag in [None, Some("--subgoals")] {
+        let out = dir.join(flag.unwrap_or("paper"));
+        let o = Command::new(env!("CARGO_BIN_EXE_murmur"))
+            .args(["eval", "--scenario", "narrow", "--policy", "orca"])
+            .args(flag)
+            .args(["--seed", "0", "--seeds", "10", "--no-plot", "--out"])
+            .arg(&out)
+            .output()
+            .expect("spawn murmur");
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+        let md = std::fs::read_to_string(out.join("results.md")).expect("results.md");
+        assert_eq!(md.contains("subgoals=on"), flag.is_some(), "{md}");
+        sr.push(typed_rows(&results(&out)["rows"])[0].scores.sr);
+    }
+    assert!(
+        sr[1] > sr[0] + 0.1,
+        "ORCA's SR on narrow, goal vs subgoal: {sr:?}"
+    );
+    let out = dir.join("suite");
+    let o = murmur(&[
+        "eval",
+        "--suite",
+        "fig5",
+        "--subgoals",
+        "--policy",
+        "orca",
+        "--seeds",
+        "1",
+        "--no-plot",
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let md = std::fs::read_to_string(out.join("results.md")).expect("results.md");
+    assert!(md.contains("subgoals=on"), "{md}");
+}

@@ -100,6 +100,8 @@ class Args:
     detour_scale: float = flag(0.0, "weight of murmur's detour cost, not in eq. (6): -w * r_p * (moved - progress) / d0 "
                                     "per tick, i.e. -w * 0.25 * (path ratio - 1) over an episode; eq. (6) prices only "
                                     "time, and the wide way round a crowd is the faster one (RewardWeights)")
+    subgoals: bool = flag(False, "show every robot a subgoal along a grid route round the obstacles when its goal is "
+                                 "out of straight sight (murmur_world::route; `murmur eval --subgoals`)")
     shield_margin: float = flag(-1.0, "train behind the deployed collision shield (murmur_agent::shield) with this "
                                       "margin, metres: every sampled move passes it before the world applies it, so "
                                       "the policy learns on the dynamics it is deployed with; -1 = no shield")
@@ -368,7 +370,7 @@ def shield_of(margin: float) -> float | None:
 
 def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int, channels: str = "",
                proximity_scale: float = 1.0, action_scale: float = 1.0, collision_scale: float = 1.0,
-               shield_margin: float = -1.0, detour_scale: float = 0.0) -> list:
+               shield_margin: float = -1.0, detour_scale: float = 0.0, subgoals: bool = False) -> list:
     """One BatchEnv per --groups entry (its agents, its robot radius or the scenario's), one
     environment per scenario, environment e under channels[e % len] of --channels, behind the
     shield of --shield-margin if it is >= 0. The seeds lie
@@ -379,7 +381,7 @@ def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int,
                                 max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels),
                                 proximity_scale=proximity_scale, action_scale=action_scale,
                                 collision_scale=collision_scale, shield_margin=shield_of(shield_margin),
-                                detour_scale=detour_scale)
+                                detour_scale=detour_scale, subgoals=subgoals)
             for k, g in enumerate(groups)]
 
 
@@ -390,7 +392,7 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
     if cur.fixed and not groups:
         envs = batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks, args.channels,
                           args.proximity_scale, args.action_scale, args.collision_scale, args.shield_margin,
-                          args.detour_scale)
+                          args.detour_scale, args.subgoals)
         groups = [new_group(env) | dict(label=runs.group_label(grp)) for grp, env in zip(cur.fixed, envs)]
         print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
     elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
@@ -399,7 +401,7 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
                                   max_ticks=args.max_ticks, channels=channel_list(args.channels),
                                   proximity_scale=args.proximity_scale, action_scale=args.action_scale,
                                   collision_scale=args.collision_scale, shield_margin=shield_of(args.shield_margin),
-                                  detour_scale=args.detour_scale)
+                                  detour_scale=args.detour_scale, subgoals=args.subgoals)
         groups = [new_group(env) | dict(label=str(env.agents))]
         print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
               f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")

@@ -14,6 +14,7 @@ pub mod grid;
 pub mod kinematics;
 pub mod metrics;
 pub mod reward;
+pub mod route;
 pub mod scenario;
 pub mod sensing;
 pub mod sim;

@@ -6,6 +6,7 @@ use crate::channel::Channel;
 use crate::geometry::{Shape, Vec2, v2};
 use crate::grid::OccupancyGrid;
 use crate::kinematics::{sanitize_command, unicycle_step};
+use crate::route::Routes;
 use crate::scenario::Scenario;
 use crate::sensing::neighbours;
 use murmur_protocol::{
@@ -61,6 +62,8 @@ pub struct World {
     pub max_ticks: u32,
     /// Decides every link's fate in the observations (ideal unless [`World::with_channel`]).
     pub channel: Channel,
+    /// With [`Scenario::subgoals`] and obstacles: the routes the observed goals lie on.
+    pub routes: Option<Routes>,
 }
 
 impl World {
@@ -85,8 +88,16 @@ impl World {
                     final_tick: None,
                 }
             })
-            .collect();
+            .collect::<Vec<AgentState>>();
+        let routes = if scenario.subgoals {
+            let starts: Vec<Vec2> = agents.iter().map(|a| a.start).collect();
+            let goals: Vec<(Vec2, f64)> = agents.iter().map(|a| (a.goal, a.radius)).collect();
+            Routes::plan(&scenario.obstacles, &starts, &goals)
+        } else {
+            None
+        };
         Self {
+            routes,
             agents,
             obstacles: scenario.obstacles.clone(),
             grid: OccupancyGrid::rasterize(&scenario.obstacles, MAP_RESOLUTION),
@@ -200,6 +211,16 @@ impl World {
                 .any(|s| s.signed_distance(a.position) <= a.radius)
     }
 
+    /// The goal agent `i`'s observation shows: its goal, or with subgoals on the farthest
+    /// point of its route in sight ([`crate::route`]).
+    pub fn shown_goal(&self, i: usize) -> Vec2 {
+        let a = &self.agents[i];
+        match &self.routes {
+            Some(r) if a.status == AgentStatus::Active => r.subgoal(i, a.position, a.goal),
+            _ => a.goal,
+        }
+    }
+
     /// Writes agent `i`'s observation of the current tick into `out` (reused, no allocation
     /// beyond the neighbour sort).
     pub fn observe_into(&self, i: usize, positions: &[Vec2], out: &mut Observation) {
@@ -211,7 +232,7 @@ impl World {
         out.ego = EgoState {
             position: f32x2(a.position),
             velocity: f32x2(a.velocity),
-            goal: f32x2(a.goal),
+            goal: f32x2(self.shown_goal(i)),
             heading: a.heading as f32,
             radius: a.radius as f32,
             v_pref: a.v_pref as f32,
@@ -448,5 +469,35 @@ mod tests {
             "past the neighbour count"
         );
         assert_eq!(obs[0].validate(), Ok(()));
+    }
+
+    #[test]
+    fn with_subgoals_a_goal_behind_a_wall_is_shown_along_the_route() {
+        // The narrow map's wall with its gap at y = 0; the goal straight across from y = 5.
+        let wall = vec![
+            Shape::Rect {
+                center: [0.0, 5.4],
+                size: [0.4, 9.2],
+            },
+            Shape::Rect {
+                center: [0.0, -5.4],
+                size: [0.4, 9.2],
+            },
+        ];
+        let s = Scenario::custom("t", vec![agent([-2.0, 5.0], [2.0, 5.0])], wall);
+        let mut o = Observation::default();
+        let paper = World::new(&s);
+        paper.observe_into(0, &[Vec2::new(-2.0, 5.0)], &mut o);
+        assert_eq!(o.ego.goal, [2.0, 5.0]);
+        let routed = World::new(&s.with_subgoals(true));
+        routed.observe_into(0, &[Vec2::new(-2.0, 5.0)], &mut o);
+        let shown = o.ego.goal;
+        assert!(shown[0] < 0.0 && shown[1].abs() < 0.8, "{shown:?}");
+        // The goal itself, its initial distance and the world's arrival test are unchanged.
+        assert_eq!(routed.agents[0].goal, Vec2::new(2.0, 5.0));
+        assert_eq!(o.ego.initial_goal_distance, 4.0);
+        // An open map has no routes: the observation is the paper's.
+        let open = Scenario::custom("t", vec![agent([0.0, 0.0], [3.0, 0.0])], vec![]);
+        assert!(World::new(&open.with_subgoals(true)).routes.is_none());
     }
 }

@@ -57,6 +57,9 @@ pub struct BatchConfig {
     /// as it would in an agent process: training then learns on the dynamics it is deployed
     /// with, and the reward (turning cost included) is that of the executed action.
     pub shield_margin: Option<f64>,
+    /// Subgoals along grid routes in every observation ([`murmur_world::route`]), as
+    /// `murmur eval --subgoals` shows them.
+    pub subgoals: bool,
 }
 
 /// One finished episode, reported once when its environment restarts.
@@ -160,6 +163,7 @@ fn scenario_for(cfg: &BatchConfig, name: &str, seed: u64) -> Result<Scenario, St
         speed: cfg.speed,
         offset: None,
         seed,
+        subgoals: cfg.subgoals,
     };
     let mut s = builtin(name, &opts).map_err(|e| e.to_string())?;
     if let Some(t) = cfg.max_ticks {
@@ -776,6 +780,7 @@ mod tests {
             channels: Vec::new(),
             reward: RewardWeights::PAPER,
             shield_margin: None,
+            subgoals: false,
         }
     }
 

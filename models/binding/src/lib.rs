@@ -100,7 +100,8 @@ mod python {
     /// none: ideal), with eq. (6)'s proximity term scaled by `proximity_scale`, its turning
     /// cost by `action_scale` and its collision penalty by `collision_scale` (1.0 = the paper;
     /// murmur_world::reward::RewardWeights says why training may change them), plus murmur's
-    /// detour cost at `detour_scale` (0 = the paper); its episode `k` uses scenario (and
+    /// detour cost at `detour_scale` (0 = the paper), with `subgoals` the observation's goal
+    /// along a grid route round the obstacles (`murmur eval --subgoals`); its episode `k` uses scenario (and
     /// channel) seed `seed + e + k * n_envs`. An environment whose agents
     /// are all final restarts by itself inside `step` with its next seed (`env_reset`).
     #[pyclass(module = "murmur_sim")]
@@ -113,7 +114,7 @@ mod python {
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None, detour_scale = 0.0))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None, detour_scale = 0.0, subgoals = false))]
         #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
@@ -129,6 +130,7 @@ mod python {
             collision_scale: f64,
             shield_margin: Option<f64>,
             detour_scale: f64,
+            subgoals: bool,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -146,6 +148,7 @@ mod python {
                     detour: detour_scale,
                 },
                 shield_margin,
+                subgoals,
             })
             .map_err(err)?;
             Ok(Self {

@@ -133,6 +133,21 @@ def test_the_detour_cost_prices_circling_and_leaves_eq6_alone():
         murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, detour_scale=-1.0)
 
 
+def test_subgoals_change_what_robots_see_not_what_happens():
+    """On the narrow map a goal across the wall is shown along the route, so the features (in
+    the goal-aligned ego frame) change, while the world's physics and eq. (6), measured
+    against the true goal, stay those of the paper's observation."""
+    paper = murmur_sim.BatchEnv(["narrow"], n_envs=1, agents=4, seed=0)
+    routed = murmur_sim.BatchEnv(["narrow"], n_envs=1, agents=4, seed=0, subgoals=True)
+    p, q = paper.reset(), routed.reset()
+    assert p["features"].shape == q["features"].shape
+    assert not np.array_equal(p["features"], q["features"])
+    a, links = np.full(4, 22, dtype=np.int64), np.zeros(4, dtype=np.int64)
+    for _ in range(5):
+        p, q = paper.step(a, links), routed.step(a, links)
+        np.testing.assert_array_equal(p["reward"], q["reward"])
+
+
 def test_features_equal_rust_reference_over_an_episode(tmp_path, features_bin):
     """Environment e of a batch runs scenario SCEN[e] with seed `seed + e`: the reference binary
     steps the same episode with murmur_world directly and writes murmur_agent's features."""

@@ -21,6 +21,10 @@ pub struct ScenarioArgs {
     /// Lateral offset x in metres (pair-parallel, pair-opposite).
     #[arg(long)]
     pub offset: Option<f64>,
+    /// Show each robot a subgoal along a grid route round the static obstacles when its goal
+    /// is out of straight sight (every policy alike; off: the paper's observation).
+    #[arg(long)]
+    pub subgoals: bool,
 }
 
 impl ScenarioArgs {
@@ -32,6 +36,7 @@ impl ScenarioArgs {
             speed: self.speed,
             offset: self.offset,
             seed,
+            subgoals: self.subgoals,
         }
     }
 
@@ -41,5 +46,6 @@ impl ScenarioArgs {
             .opt("--radius", self.radius)
             .opt("--speed", self.speed)
             .opt("--offset", self.offset)
+            .switch("--subgoals", self.subgoals)
     }
 }

@@ -32,6 +32,8 @@ pub struct ScenarioOptions {
     /// Lateral offset `x` of the pair scenarios, metres.
     pub offset: Option<f64>,
     pub seed: u64,
+    /// Subgoals along grid routes ([`Scenario::subgoals`]); applies to scenario files too.
+    pub subgoals: bool,
 }
 
 impl ScenarioOptions {
@@ -154,7 +156,7 @@ pub fn builtin(name: &str, o: &ScenarioOptions) -> Result<Scenario, ScenarioErro
     };
     s.params.insert(0, ("seed".into(), o.seed.to_string()));
     s.params.push(("max_ticks".into(), s.max_ticks.to_string()));
-    Ok(s)
+    Ok(s.with_subgoals(o.subgoals))
 }
 
 /// Prepends the parameters every scenario with `n` agents records.
@@ -198,6 +200,7 @@ fn scenario(
             .into_iter()
             .map(|(k, v)| (k.to_string(), v))
             .collect(),
+        subgoals: false,
     }
 }
 

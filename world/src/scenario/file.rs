@@ -89,6 +89,7 @@ pub fn from_toml_str(
         obstacles: f.obstacles,
         max_ticks: f.max_ticks.unwrap_or(MAX_TICKS),
         params: vec![("file".into(), origin.to_string())],
+        subgoals: false,
     };
     s.validate().map_err(|e| match e {
         ScenarioError::Invalid(m) => ScenarioError::Parse {

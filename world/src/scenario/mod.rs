@@ -68,6 +68,10 @@ pub struct Scenario {
     pub max_ticks: u32,
     /// Every parameter the paper does not give, as chosen here, printed with the results.
     pub params: Vec<(String, String)>,
+    /// Show each robot a subgoal along a grid route round the obstacles instead of its goal
+    /// when the goal is out of straight sight ([`crate::route`]); off: the paper's observation.
+    #[serde(default)]
+    pub subgoals: bool,
 }
 
 /// A scenario that cannot be run; the message names the field and the value.
@@ -92,6 +96,7 @@ impl Scenario {
             obstacles,
             max_ticks: MAX_TICKS,
             params: vec![],
+            subgoals: false,
         }
     }
 
@@ -188,6 +193,16 @@ impl Scenario {
         Ok(())
     }
 
+    /// The same scenario with subgoals on or off; on, the parameters say so (`subgoals=on`).
+    pub fn with_subgoals(mut self, on: bool) -> Self {
+        self.subgoals = on;
+        self.params.retain(|(k, _)| k != "subgoals");
+        if on {
+            self.params.push(("subgoals".into(), "on".into()));
+        }
+        self
+    }
+
     /// Parameters as `key=value` pairs on one line, for printing next to results.
     pub fn params_line(&self) -> String {
         self.params
@@ -204,7 +219,7 @@ pub fn resolve(name_or_path: &str, options: &ScenarioOptions) -> Result<Scenario
         builtin(name_or_path, options)?
     } else if name_or_path.ends_with(".toml") || std::path::Path::new(name_or_path).exists() {
         options.refuse_for_files()?;
-        from_toml_file(std::path::Path::new(name_or_path))?
+        from_toml_file(std::path::Path::new(name_or_path))?.with_subgoals(options.subgoals)
     } else {
         return Err(ScenarioError::UnknownName {
             name: name_or_path.to_string(),

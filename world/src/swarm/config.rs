@@ -688,7 +688,15 @@ mod tests {
 
     #[test]
     fn to_args_round_trips() {
-        let c = check(&["--drop-replies", "0.25", "--reply-delay-ms", "3"]).unwrap();
+        let c = check(&[
+            "--drop-replies",
+            "0.25",
+            "--reply-delay-ms",
+            "3",
+            "--subgoals",
+        ])
+        .unwrap();
+        assert!(c.scenario_args.subgoals);
         let mut argv: Vec<OsString> = vec!["t".into()];
         argv.extend(c.to_args());
         let again = RunConfig::parse_and_validate(Cli::try_parse_from(argv).unwrap().args).unwrap();

@@ -153,6 +153,11 @@ pub fn decode(bytes: &[u8]) -> Result<Recording> {
             agents: w.scenario.agents,
             obstacles: w.scenario.obstacles.into_iter().map(from_wire).collect(),
             max_ticks: w.scenario.max_ticks,
+            subgoals: w
+                .scenario
+                .params
+                .iter()
+                .any(|(k, v)| k == "subgoals" && v == "on"),
             params: w.scenario.params,
         },
         dt: w.dt,
