@@ -290,18 +290,11 @@ impl Routes {
 mod tests {
     use super::*;
 
-    /// The narrow map's wall: x = 0, 0.4 m thick, with a 1.6 m gap round y = 0.
+    /// The narrow map's wall: x = 0, 0.4 m thick, from y = ±0.8 to ±10 (a 1.6 m gap).
     fn wall_with_gap() -> Vec<Shape> {
-        vec![
-            Shape::Rect {
-                center: [0.0, 5.4],
-                size: [0.4, 9.2],
-            },
-            Shape::Rect {
-                center: [0.0, -5.4],
-                size: [0.4, 9.2],
-            },
-        ]
+        let narrow = crate::scenario::builtin("narrow", &Default::default()).unwrap();
+        assert!(narrow.params_line().contains("gap_m=1.6"));
+        narrow.obstacles
     }
 
     fn plan(shapes: &[Shape], start: Vec2, goal: Vec2) -> Routes {

@@ -474,16 +474,9 @@ mod tests {
     #[test]
     fn with_subgoals_a_goal_behind_a_wall_is_shown_along_the_route() {
         // The narrow map's wall with its gap at y = 0; the goal straight across from y = 5.
-        let wall = vec![
-            Shape::Rect {
-                center: [0.0, 5.4],
-                size: [0.4, 9.2],
-            },
-            Shape::Rect {
-                center: [0.0, -5.4],
-                size: [0.4, 9.2],
-            },
-        ];
+        let wall = crate::scenario::builtin("narrow", &Default::default())
+            .unwrap()
+            .obstacles;
         let s = Scenario::custom("t", vec![agent([-2.0, 5.0], [2.0, 5.0])], wall);
         let mut o = Observation::default();
         let paper = World::new(&s);
