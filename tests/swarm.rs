@@ -177,16 +177,12 @@ fn summary(out: &Path) -> Summary {
 }
 
 /// The same episode in this process: ORCA per agent, exactly as the in-process runner does it.
-fn in_process(n: usize, seed: u64) -> (murmur_world::Scenario, murmur_world::EpisodeResult) {
-    let scenario = resolve(
-        "circle",
-        &ScenarioOptions {
-            agents: Some(n),
-            seed,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+fn in_process(
+    name: &str,
+    options: &ScenarioOptions,
+) -> (murmur_world::Scenario, murmur_world::EpisodeResult) {
+    let scenario = resolve(name, options).unwrap();
+    let n = scenario.agents.len();
     let mut policies: Vec<_> = (0..n as u32)
         .map(|i| make_policy(PolicyKind::Orca, i, None).expect("orca"))
         .collect();
@@ -200,8 +196,8 @@ fn in_process(n: usize, seed: u64) -> (murmur_world::Scenario, murmur_world::Epi
 }
 
 /// Every tick's positions of the recording equal the in-process runner's, bit for bit.
-fn assert_same_as_in_process(rec: &Recording, n: usize, seed: u64, s: &Summary) {
-    let (scenario, expected) = in_process(n, seed);
+fn assert_same_as_in_process(rec: &Recording, name: &str, options: &ScenarioOptions, s: &Summary) {
+    let (scenario, expected) = in_process(name, options);
     assert_eq!(rec.scenario, scenario, "the swarm ran another scenario");
     let got = rec.trajectory();
     assert_eq!(
@@ -297,7 +293,12 @@ fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
     assert_eq!(s.deadline_misses, 0);
     assert_eq!(s.faults.agents_crashed, 0);
     let rec = recording::read(&out.join("recording.bin")).unwrap();
-    assert_same_as_in_process(&rec, 8, 3, &s);
+    let options = ScenarioOptions {
+        agents: Some(8),
+        seed: 3,
+        ..Default::default()
+    };
+    assert_same_as_in_process(&rec, "circle", &options, &s);
     assert!(out.join("trajectory.png").is_file(), "trajectory.png drawn");
     for i in 0..8 {
         assert!(out.join(format!("agent-{i}.log")).is_file());
@@ -315,6 +316,53 @@ fn a_lockstep_orca_matches_the_in_process_runner_bit_for_bit() {
         .unwrap();
     assert_ok(&o, "murmur replay");
     assert!(png.is_file());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// (a2) `--subgoals` reaches the world process: on the narrow map its lockstep ORCA swarm is
+/// the in-process runner with subgoals, bit for bit, and not the one without them.
+#[test]
+fn a2_subgoals_reach_the_world_process() {
+    let run = run_id("a2");
+    let out = out_dir(&run);
+    let o = murmur_run(
+        &run,
+        &out,
+        &[
+            "--scenario",
+            "narrow",
+            "--subgoals",
+            "--policy",
+            "orca",
+            "--comm",
+            "none",
+            "--seed",
+            "3",
+        ],
+    );
+    assert_ok(&o, "murmur run --subgoals");
+    assert!(text(&o.stdout).contains("subgoals=on"));
+    let s = summary(&out);
+    let rec = recording::read(&out.join("recording.bin")).unwrap();
+    let options = ScenarioOptions {
+        seed: 3,
+        subgoals: true,
+        ..Default::default()
+    };
+    assert_same_as_in_process(&rec, "narrow", &options, &s);
+    let (_, paper) = in_process(
+        "narrow",
+        &ScenarioOptions {
+            subgoals: false,
+            ..options
+        },
+    );
+    assert_ne!(
+        rec.trajectory().positions,
+        paper.trajectory.positions,
+        "the subgoals changed nothing"
+    );
+    assert!(processes_of(&run).is_empty(), "processes of the run left");
     let _ = std::fs::remove_dir_all(&out);
 }
 
@@ -483,7 +531,12 @@ fn f_two_swarms_at_once_do_not_meet() {
         assert_ok(&o, &format!("swarm {k}"));
         let s = summary(&outs[k]);
         let rec = recording::read(&outs[k].join("recording.bin")).unwrap();
-        assert_same_as_in_process(&rec, 5, seeds[k].parse().unwrap(), &s);
+        let options = ScenarioOptions {
+            agents: Some(5),
+            seed: seeds[k].parse().unwrap(),
+            ..Default::default()
+        };
+        assert_same_as_in_process(&rec, "circle", &options, &s);
         assert!(processes_of(&runs[k]).is_empty());
         let _ = std::fs::remove_dir_all(&outs[k]);
     }

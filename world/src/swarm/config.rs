@@ -24,8 +24,8 @@ pub struct RunArgs {
     pub scenario_args: ScenarioArgs,
     /// Policy every agent runs: orca, orca-intent, go-straight, ga3c-cadrl, learned,
     /// learned-unshielded, teacher, teacher-orca.
-    /// (Text here, parsed in [`RunConfig::parse_and_validate`], so that a bad name is
-    /// refused as `--policy = NAME: ...` like every other flag.)
+    // Text here, parsed in `RunConfig::parse_and_validate`, so that a bad name is refused as
+    // `--policy = NAME: ...` like every other flag (a doc comment would show in --help).
     #[arg(long, default_value_t = PolicyKind::default().to_string())]
     pub policy: String,
     /// Model directory of `--policy learned` (default: the shipped model in models/). The
