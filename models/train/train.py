@@ -101,7 +101,8 @@ class Args:
                                     "per tick, i.e. -w * 0.25 * (path ratio - 1) over an episode; eq. (6) prices only "
                                     "time, and the wide way round a crowd is the faster one (RewardWeights)")
     subgoals: bool = flag(False, "show every robot a subgoal along a grid route round the obstacles when its goal is "
-                                 "out of straight sight (murmur_world::route; `murmur eval --subgoals`)")
+                                 "out of straight sight (murmur_world::route; `murmur eval --subgoals`); eq. (6)'s "
+                                 "progress is then measured along the route")
     shield_margin: float = flag(-1.0, "train behind the deployed collision shield (murmur_agent::shield) with this "
                                       "margin, metres: every sampled move passes it before the world applies it, so "
                                       "the policy learns on the dynamics it is deployed with; -1 = no shield")

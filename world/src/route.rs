@@ -284,6 +284,24 @@ impl Routes {
             _ => goal,
         }
     }
+
+    /// Robot `i`'s distance to its goal along its route: straight to its subgoal, then the
+    /// route's length from there (straight to the goal while the goal is in sight, or without
+    /// a route). It is what progress means once the robot is shown subgoals: straight-line
+    /// progress would pay a robot for walking into the wall the subgoal leads it round.
+    pub fn distance(&self, i: usize, p: Vec2, goal: Vec2) -> f64 {
+        match self.routes.get(i) {
+            Some(Some(r)) => {
+                let s = r.subgoal(&self.grid, p);
+                if s == goal {
+                    (goal - p).norm()
+                } else {
+                    (s - p).norm() + r.cost_at(&self.grid, s)
+                }
+            }
+            _ => (goal - p).norm(),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -342,6 +360,25 @@ mod tests {
         assert!(cost > 10.7 && cost < 12.5, "{cost}");
         // Once through the gap, the goal is in sight again.
         assert_eq!(r.subgoal(0, Vec2::new(1.0, 0.5), goal), goal);
+    }
+
+    #[test]
+    fn the_route_distance_is_straight_in_sight_and_round_the_wall_behind_it() {
+        let shapes = wall_with_gap();
+        let (start, goal) = (Vec2::new(-2.0, 5.0), Vec2::new(2.0, 5.0));
+        let r = plan(&shapes, start, goal);
+        // Behind the wall: at least the two straight legs through the gap, 2 * hypot(2, 5) =
+        // 10.8 m, plus what keeping 0.7 m off the wall's ends and the grid's steps add.
+        let d = r.distance(0, start, goal);
+        assert!(d > 10.7 && d < 12.5, "{d}");
+        // In sight: the straight distance, exactly.
+        let p = Vec2::new(1.0, 1.0);
+        assert_eq!(r.distance(0, p, goal), (goal - p).norm());
+        // A step along the way through the gap brings it closer; a step into the wall does not.
+        let toward_gap = Vec2::new(-1.9, 4.8);
+        let into_wall = Vec2::new(-1.9, 5.0);
+        assert!(r.distance(0, toward_gap, goal) < d - 0.1);
+        assert!(r.distance(0, into_wall, goal) > d - 0.05);
     }
 
     #[test]

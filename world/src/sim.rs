@@ -221,6 +221,25 @@ impl World {
         }
     }
 
+    /// Agent `i`'s distance to its goal as training's reward measures progress: along its
+    /// route with subgoals on ([`Routes::distance`]), straight otherwise.
+    pub fn goal_distance(&self, i: usize) -> f64 {
+        let a = &self.agents[i];
+        match &self.routes {
+            Some(r) => r.distance(i, a.position, a.goal),
+            None => (a.goal - a.position).norm(),
+        }
+    }
+
+    /// Agent `i`'s [`World::goal_distance`] from its start (eq. (6)'s d_0).
+    pub fn initial_goal_distance(&self, i: usize) -> f64 {
+        let a = &self.agents[i];
+        match &self.routes {
+            Some(r) => r.distance(i, a.start, a.goal),
+            None => (a.goal - a.start).norm(),
+        }
+    }
+
     /// Writes agent `i`'s observation of the current tick into `out` (reused, no allocation
     /// beyond the neighbour sort).
     pub fn observe_into(&self, i: usize, positions: &[Vec2], out: &mut Observation) {

@@ -139,6 +139,9 @@ struct Slot {
     episode: u64,
     obs: Vec<Observation>,
     returns: Vec<f64>,
+    /// Each agent's d_0 of eq. (6): [`World::initial_goal_distance`] (along its route with
+    /// subgoals on), fixed for the episode.
+    d0: Vec<f64>,
     requests: u64,
     broadcast: u64,
     /// The privileged teacher's intended velocities: (world tick, one per agent), the newest
@@ -287,6 +290,9 @@ impl BatchCore {
                         seed,
                         episode: k,
                         returns: vec![0.0; world.agents.len()],
+                        d0: (0..world.agents.len())
+                            .map(|i| world.initial_goal_distance(i))
+                            .collect(),
                         world,
                         obs,
                         requests: 0,
@@ -524,6 +530,9 @@ impl BatchCore {
             let slot = &mut self.slots[e];
             commands.clear();
             let mut active_before = vec![false; a];
+            // Progress is measured as World::goal_distance does: along the route with
+            // subgoals, else straight (then it equals the events' goal distances exactly).
+            let before: Vec<f64> = (0..a).map(|i| slot.world.goal_distance(i)).collect();
             for (i, obs) in slot.obs.iter().enumerate() {
                 let row = e * a + i;
                 active_before[i] = slot.world.agents[i].status == AgentStatus::Active;
@@ -575,9 +584,9 @@ impl BatchCore {
                     &RewardInput {
                         arrived: ev.arrived,
                         collided: ev.collided,
-                        goal_distance_before: ev.goal_distance_before,
-                        goal_distance_after: ev.goal_distance_after,
-                        initial_goal_distance: (st.goal - st.start).norm(),
+                        goal_distance_before: before[i],
+                        goal_distance_after: slot.world.goal_distance(i),
+                        initial_goal_distance: slot.d0[i],
                         turn: ev.turn,
                         requests: links[row] as u32,
                         obstacle_clearance: slot.world.obstacle_clearance(i),

@@ -101,7 +101,8 @@ mod python {
     /// cost by `action_scale` and its collision penalty by `collision_scale` (1.0 = the paper;
     /// murmur_world::reward::RewardWeights says why training may change them), plus murmur's
     /// detour cost at `detour_scale` (0 = the paper), with `subgoals` the observation's goal
-    /// along a grid route round the obstacles (`murmur eval --subgoals`); its episode `k` uses scenario (and
+    /// along a grid route round the obstacles (`murmur eval --subgoals`) and progress measured
+    /// along that route; its episode `k` uses scenario (and
     /// channel) seed `seed + e + k * n_envs`. An environment whose agents
     /// are all final restarts by itself inside `step` with its next seed (`env_reset`).
     #[pyclass(module = "murmur_sim")]

@@ -133,19 +133,23 @@ def test_the_detour_cost_prices_circling_and_leaves_eq6_alone():
         murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, detour_scale=-1.0)
 
 
-def test_subgoals_change_what_robots_see_not_what_happens():
+def test_subgoals_change_what_robots_see_and_progress_not_the_physics():
     """On the narrow map a goal across the wall is shown along the route, so the features (in
-    the goal-aligned ego frame) change, while the world's physics and eq. (6), measured
-    against the true goal, stay those of the paper's observation."""
+    the goal-aligned ego frame) change, and progress is measured along the route; the world's
+    physics (every row's outcome under the same moves) stays the same."""
     paper = murmur_sim.BatchEnv(["narrow"], n_envs=1, agents=4, seed=0)
     routed = murmur_sim.BatchEnv(["narrow"], n_envs=1, agents=4, seed=0, subgoals=True)
     p, q = paper.reset(), routed.reset()
     assert p["features"].shape == q["features"].shape
     assert not np.array_equal(p["features"], q["features"])
     a, links = np.full(4, 22, dtype=np.int64), np.zeros(4, dtype=np.int64)
+    progress = murmur_sim.REWARD_TERMS.index("progress")
+    differs = False
     for _ in range(5):
         p, q = paper.step(a, links), routed.step(a, links)
-        np.testing.assert_array_equal(p["reward"], q["reward"])
+        np.testing.assert_array_equal(p["outcome"], q["outcome"])
+        differs |= not np.allclose(p["terms"][:, progress], q["terms"][:, progress])
+    assert differs
 
 
 def test_features_equal_rust_reference_over_an_episode(tmp_path, features_bin):
