@@ -14,14 +14,16 @@
 # 2. evaluates exactly those files: `murmur eval --suite paper` (learned, learned-broadcast,
 #    learned-none, orca, ga3c-cadrl; learned-unshielded too with a shield) and `--suite fig5`
 #    (learned, learned-broadcast), seeds 0..SEEDS-1,
-#    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME);
+#    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME), and the obstacle maps
+#    (narrow, intersection, sparse; learned, orca, ga3c-cadrl), each shown the goal and shown
+#    subgoals (`--subgoals`), into RUNS/maps-S and RUNS/maps-S-subgoals;
 # 3. adds OUT/fig5.png (the learned heatmap), OUT/training.png (the checkpoint's lineage, from
 #    the `parent` that forks record; where the runs' logs are not on this machine and OUT holds
 #    the plot of this very checkpoint, that plot is kept, e.g. a fresh clone re-releasing the
 #    shipped checkpoint with a new deployment setting) and OUT/selection.md (from --selection DIR);
 # 4. checks that the ONNX files are byte for byte the evaluated ones and writes the card again
 #    (export.py --card-only, no second export) with '## Evaluation' = the --notes files in order
-#    (your reading of the numbers, deviations), then the two results.md.
+#    (your reading of the numbers, deviations), then the results.md of the suites and maps.
 # Minutes: the paper suite is about 2 min on this 2-core machine with nothing else running.
 set -euo pipefail
 say() { printf 'release_model.sh: %s\n' "$*" >&2; }
@@ -94,6 +96,17 @@ target/release/murmur eval --suite fig5 --policy learned,learned-broadcast \
   --seeds "$SEEDS" --model "$OUT" --out "$RUNS/fig5" >"$RUNS/fig5.log" 2>&1 ||
   die "fig5 evaluation failed (see $RUNS/fig5.log)"
 
+MAPS=(narrow intersection sparse)
+for map in "${MAPS[@]}"; do
+  for sub in "" --subgoals; do
+    dir=$RUNS/maps-$map${sub:+-subgoals}
+    say "$map${sub:+ with subgoals}, $SEEDS seeds -> $dir"
+    target/release/murmur eval --scenario "$map" ${sub:+"$sub"} --policy learned,orca,ga3c-cadrl \
+      --seeds "$SEEDS" --model "$OUT" --no-plot --out "$dir" >"$dir.log" 2>&1 ||
+      die "$map evaluation failed (see $dir.log)"
+  done
+done
+
 cp "$RUNS/fig5/fig5-learned.png" "$OUT/fig5.png"
 # The same training state: update, agent-steps and arguments of the two model.json files.
 same_training() {
@@ -122,6 +135,14 @@ evaluation=("${NOTES[@]}")
   echo "Fig. 5 suite, seeds 0..$((SEEDS - 1)) (\`murmur eval --suite fig5 --policy learned,learned-broadcast --seeds $SEEDS\`; heatmap \`fig5.png\`):"
   echo
   cat "$RUNS/fig5/results.md"
+  for map in "${MAPS[@]}"; do
+    for sub in "" --subgoals; do
+      echo
+      echo "Obstacle map $map${sub:+, shown subgoals along grid routes}, seeds 0..$((SEEDS - 1)) (\`murmur eval --scenario $map${sub:+ $sub} --policy learned,orca,ga3c-cadrl --seeds $SEEDS\`):"
+      echo
+      cat "$RUNS/maps-$map${sub:+-subgoals}/results.md"
+    done
+  done
 } >"$RUNS/evaluation.md"
 evaluation+=("$RUNS/evaluation.md")
 say "writing the card with the evaluation"
