@@ -32,7 +32,8 @@ pub struct EvalArgs {
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
     /// Policies to evaluate, comma separated (orca, orca-intent, go-straight, ga3c-cadrl,
-    /// learned, learned-unshielded, teacher, teacher-orca), each optionally suffixed
+    /// learned, learned-unshielded, learned-sampled, teacher, teacher-orca), each optionally
+    /// suffixed
     /// -selective, -broadcast or -none.
     #[arg(
         long = "policy",

@@ -342,6 +342,9 @@ pub struct Learned {
     /// Whether the model's shield (if it has one) filters the actions: false for
     /// `learned-unshielded`, which runs the bare argmax.
     shielded: bool,
+    /// Whether the move is drawn from the action distribution (`learned-sampled`) instead of
+    /// being its argmax.
+    sampled: bool,
 }
 
 impl std::fmt::Debug for Learned {
@@ -362,6 +365,18 @@ impl Learned {
             flat: Box::new([0.0; FLAT_LEN]),
             planned: None,
             shielded: true,
+            sampled: false,
+        }
+    }
+
+    /// The model drawing its move from softmax(logits), as PPO's rollouts do, behind its
+    /// shield (`learned-sampled`). Greedy agents facing each other in a gap each wait for the
+    /// other for ever; a drawn move breaks the tie. The draw is [`draw`] of agent id and tick,
+    /// so an episode repeats exactly, in-process and over processes alike.
+    pub fn sampled(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
+        Self {
+            sampled: true,
+            ..Self::new(agent_id, model)
         }
     }
 
@@ -393,10 +408,10 @@ fn lock(
 
 impl Policy for Learned {
     fn name(&self) -> &str {
-        if self.shielded {
-            "learned"
-        } else {
-            "learned-unshielded"
+        match (self.shielded, self.sampled) {
+            (_, true) => "learned-sampled",
+            (true, false) => "learned",
+            (false, false) => "learned-unshielded",
         }
     }
 
@@ -426,12 +441,17 @@ impl Policy for Learned {
             let mut m = lock(&self.model)?;
             (m.logits(&encoding, &rows)?, m.shield_margin())
         };
+        let proposed = if self.sampled {
+            sample(&logits, draw(self.agent_id, obs.tick))
+        } else {
+            argmax(&logits)
+        };
         let (index, overrode) = match margin {
             Some(margin) if self.shielded => {
-                let c = crate::shield::choose(obs, &logits, margin);
+                let c = crate::shield::choose_from(obs, &logits, proposed, margin);
                 (c.index, c.overrode)
             }
-            _ => (argmax(&logits), false),
+            _ => (proposed, false),
         };
         // 27 logits, so the index always fits and names an action.
         let mut d = Decision::discrete(obs, index as u8)
@@ -439,6 +459,31 @@ impl Policy for Learned {
         d.shield_overrode = overrode;
         Ok(d)
     }
+}
+
+/// A uniform number in [0, 1) from agent id and tick (SplitMix64's finaliser): the same for the
+/// same agent and tick in every run and every process.
+pub fn draw(agent_id: u32, tick: u32) -> f64 {
+    let mut z = (u64::from(agent_id) << 32 | u64::from(tick)).wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// The index whose softmax(logits) cumulative mass first exceeds `u` in [0, 1).
+pub fn sample(logits: &[f32], u: f64) -> usize {
+    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let w: Vec<f64> = logits.iter().map(|&l| f64::from(l - max).exp()).collect();
+    let total: f64 = w.iter().sum();
+    let mut acc = 0.0;
+    for (i, wi) in w.iter().enumerate() {
+        acc += wi / total;
+        if u < acc {
+            return i;
+        }
+    }
+    logits.len() - 1
 }
 
 #[cfg(test)]
@@ -592,6 +637,67 @@ mod against_torch {
             let silent = m.logits(&e.encoding, &[]).unwrap();
             assert!(max_diff(&silent, &floats(&c["logits_silent"])) < tol);
         }
+    }
+
+    #[test]
+    fn sampling_follows_the_softmax_and_the_draw_repeats() {
+        // softmax([0, ln 3]) = [0.25, 0.75].
+        let l = [0.0f32, 3.0f32.ln()];
+        assert_eq!(sample(&l, 0.0), 0);
+        assert_eq!(sample(&l, 0.2499), 0);
+        assert_eq!(sample(&l, 0.2501), 1);
+        assert_eq!(sample(&l, 0.999_999), 1);
+        // Large logits do not overflow.
+        assert_eq!(sample(&[1000.0, 0.0, -1000.0], 0.5), 0);
+        assert_eq!(draw(3, 17), draw(3, 17));
+        assert_ne!(draw(3, 17), draw(3, 18));
+        assert_ne!(draw(3, 17), draw(4, 17));
+        // Uniform enough: 10 000 ticks of one agent fall into 10 bins of 1000 +- 10 %.
+        let mut bins = [0u32; 10];
+        for t in 0..10_000 {
+            let u = draw(7, t);
+            assert!((0.0..1.0).contains(&u));
+            bins[(u * 10.0) as usize] += 1;
+        }
+        assert!(bins.iter().all(|&b| (900..=1100).contains(&b)), "{bins:?}");
+    }
+
+    #[test]
+    fn the_sampled_policy_draws_behind_the_shield_and_repeats() {
+        let model = Arc::new(Mutex::new(LearnedModel::load(&shipped()).expect("loads")));
+        let margin = lock(&model).unwrap().shield_margin().expect("a shield");
+        let (mut a, mut b) = (
+            Learned::sampled(0, model.clone()),
+            Learned::sampled(0, model.clone()),
+        );
+        assert_eq!(a.name(), "learned-sampled");
+        let mut left_argmax = 0;
+        for tick in 0..400 {
+            // A neighbour ahead, nearer or farther, still or coming: from tight to open.
+            let d = [1.05f32, 1.3, 2.0, 3.0][(tick % 4) as usize];
+            let v = if tick % 8 < 4 { 0.0 } else { -0.5 };
+            let mut o = crate::shield::facing_x(&[([d, 0.3], [v, 0.0])]);
+            o.tick = tick;
+            let (x, y) = (a.act(&o, &[]).unwrap(), b.act(&o, &[]).unwrap());
+            assert_eq!(
+                x.action_index, y.action_index,
+                "tick {tick}: the draw repeats"
+            );
+            // Exactly the shield applied to the drawn move.
+            let logits = {
+                let (enc, _) = a.encode(&o).unwrap();
+                lock(&model).unwrap().logits(&enc.encoding, &[]).unwrap()
+            };
+            let drawn = sample(&logits, draw(0, tick));
+            let want = crate::shield::choose_from(&o, &logits, drawn, margin);
+            assert_eq!(x.action_index, Some(want.index as u8), "tick {tick}");
+            assert_eq!(x.shield_overrode, want.overrode);
+            left_argmax += usize::from(drawn != argmax(&logits));
+        }
+        assert!(
+            left_argmax > 0,
+            "sampling never left the argmax in 400 ticks"
+        );
     }
 
     #[test]

@@ -116,14 +116,18 @@ impl PolicyFactory {
                 };
                 Box::new(move |id| Ok(Box::new(teacher::Teacher::new(id, shared.clone(), options))))
             }
-            PolicyKind::Learned | PolicyKind::LearnedUnshielded => {
+            PolicyKind::Learned | PolicyKind::LearnedUnshielded | PolicyKind::LearnedSampled => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
                     &learned::model_dir(model),
                 )?));
-                if kind == PolicyKind::Learned {
-                    Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
-                } else {
-                    Box::new(move |id| Ok(Box::new(Learned::unshielded(id, shared.clone()))))
+                match kind {
+                    PolicyKind::Learned => {
+                        Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
+                    }
+                    PolicyKind::LearnedSampled => {
+                        Box::new(move |id| Ok(Box::new(Learned::sampled(id, shared.clone()))))
+                    }
+                    _ => Box::new(move |id| Ok(Box::new(Learned::unshielded(id, shared.clone())))),
                 }
             }
         };

@@ -30,7 +30,7 @@ pub struct AgentArgs {
     #[cfg_attr(feature = "cli", arg(long))]
     pub agents: usize,
     /// Policy: orca, orca-intent, go-straight, ga3c-cadrl, learned, learned-unshielded,
-    /// teacher, teacher-orca.
+    /// learned-sampled, teacher, teacher-orca.
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub policy: PolicyKind,
     /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the

@@ -75,6 +75,9 @@ pub enum PolicyKind {
     Learned,
     /// The same model on its argmax alone, without the shield: what the shield adds.
     LearnedUnshielded,
+    /// The same model sampling its move from its action distribution, as in training, behind
+    /// its shield; the draw is a hash of agent id and tick, so runs repeat exactly.
+    LearnedSampled,
     /// The imitation teacher: GA3C-CADRL in open space, ORCA near obstacles, always one of
     /// the 27 actions.
     Teacher,
@@ -90,6 +93,7 @@ named_kind!(PolicyKind, "policy", [
     Ga3cCadrl => "ga3c-cadrl",
     Learned => "learned",
     LearnedUnshielded => "learned-unshielded",
+    LearnedSampled => "learned-sampled",
     Teacher => "teacher",
     TeacherOrca => "teacher-orca",
 ]);
@@ -100,7 +104,10 @@ impl PolicyKind {
     pub fn communicates(self) -> bool {
         matches!(
             self,
-            PolicyKind::OrcaIntent | PolicyKind::Learned | PolicyKind::LearnedUnshielded
+            PolicyKind::OrcaIntent
+                | PolicyKind::Learned
+                | PolicyKind::LearnedUnshielded
+                | PolicyKind::LearnedSampled
         )
     }
 }
@@ -221,7 +228,7 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "unknown policy \"orcaa\"; valid: orca, orca-intent, go-straight, ga3c-cadrl, \
-             learned, learned-unshielded, teacher, teacher-orca"
+             learned, learned-unshielded, learned-sampled, teacher, teacher-orca"
         );
         let e = "sometimes".parse::<CommMode>().unwrap_err();
         assert_eq!(
