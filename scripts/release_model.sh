@@ -15,8 +15,8 @@
 #    learned-none, orca, ga3c-cadrl; learned-unshielded too with a shield) and `--suite fig5`
 #    (learned, learned-broadcast), seeds 0..SEEDS-1,
 #    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME), and the obstacle maps
-#    (narrow, intersection, sparse; learned, orca, ga3c-cadrl), each shown the goal and shown
-#    subgoals (`--subgoals`), into RUNS/maps-S and RUNS/maps-S-subgoals;
+#    (narrow, intersection, sparse; learned, learned-sampled, orca, ga3c-cadrl), each shown
+#    the goal and shown subgoals (`--subgoals`), into RUNS/maps-S and RUNS/maps-S-subgoals;
 # 3. adds OUT/fig5.png (the learned heatmap), OUT/training.png (the checkpoint's lineage, from
 #    the `parent` that forks record; where the runs' logs are not on this machine and OUT holds
 #    the plot of this very checkpoint, that plot is kept, e.g. a fresh clone re-releasing the
@@ -101,7 +101,7 @@ for map in "${MAPS[@]}"; do
   for sub in "" --subgoals; do
     dir=$RUNS/maps-$map${sub:+-subgoals}
     say "$map${sub:+ with subgoals}, $SEEDS seeds -> $dir"
-    target/release/murmur eval --scenario "$map" ${sub:+"$sub"} --policy learned,orca,ga3c-cadrl \
+    target/release/murmur eval --scenario "$map" ${sub:+"$sub"} --policy learned,learned-sampled,orca,ga3c-cadrl \
       --seeds "$SEEDS" --model "$OUT" --no-plot --out "$dir" >"$dir.log" 2>&1 ||
       die "$map evaluation failed (see $dir.log)"
   done
@@ -138,7 +138,7 @@ evaluation=("${NOTES[@]}")
   for map in "${MAPS[@]}"; do
     for sub in "" --subgoals; do
       echo
-      echo "Obstacle map $map${sub:+, shown subgoals along grid routes}, seeds 0..$((SEEDS - 1)) (\`murmur eval --scenario $map${sub:+ $sub} --policy learned,orca,ga3c-cadrl --seeds $SEEDS\`):"
+      echo "Obstacle map $map${sub:+, shown subgoals along grid routes}, seeds 0..$((SEEDS - 1)) (\`murmur eval --scenario $map${sub:+ $sub} --policy learned,learned-sampled,orca,ga3c-cadrl --seeds $SEEDS\`):"
       echo
       cat "$RUNS/maps-$map${sub:+-subgoals}/results.md"
     done
