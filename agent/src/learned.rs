@@ -339,12 +339,19 @@ pub struct Learned {
     flat: Box<[f32; FLAT_LEN]>,
     /// The tick `plan` encoded, with its encoding, so `act` reuses it.
     planned: Option<(u32, Vec<f32>)>,
-    /// Whether the model's shield (if it has one) filters the actions: false for
-    /// `learned-unshielded`, which runs the bare argmax.
-    shielded: bool,
-    /// Whether the move is drawn from the action distribution (`learned-sampled`) instead of
-    /// being its argmax.
-    sampled: bool,
+    /// How the move is chosen from the logits.
+    choice: Choice,
+}
+
+/// How [`Learned`] turns its logits into a move.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Choice {
+    /// The argmax, behind the model's shield if it has one (`learned`).
+    Argmax,
+    /// The argmax alone, whatever shield the model carries (`learned-unshielded`).
+    BareArgmax,
+    /// A draw from softmax(logits), behind the model's shield (`learned-sampled`).
+    Sampled,
 }
 
 impl std::fmt::Debug for Learned {
@@ -364,8 +371,7 @@ impl Learned {
             features: Features::default(),
             flat: Box::new([0.0; FLAT_LEN]),
             planned: None,
-            shielded: true,
-            sampled: false,
+            choice: Choice::Argmax,
         }
     }
 
@@ -375,7 +381,7 @@ impl Learned {
     /// so an episode repeats exactly, in-process and over processes alike.
     pub fn sampled(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
         Self {
-            sampled: true,
+            choice: Choice::Sampled,
             ..Self::new(agent_id, model)
         }
     }
@@ -384,7 +390,7 @@ impl Learned {
     /// (`learned-unshielded`: what the shield adds is measured against it).
     pub fn unshielded(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
         Self {
-            shielded: false,
+            choice: Choice::BareArgmax,
             ..Self::new(agent_id, model)
         }
     }
@@ -408,10 +414,10 @@ fn lock(
 
 impl Policy for Learned {
     fn name(&self) -> &str {
-        match (self.shielded, self.sampled) {
-            (_, true) => "learned-sampled",
-            (true, false) => "learned",
-            (false, false) => "learned-unshielded",
+        match self.choice {
+            Choice::Argmax => "learned",
+            Choice::BareArgmax => "learned-unshielded",
+            Choice::Sampled => "learned-sampled",
         }
     }
 
@@ -441,13 +447,12 @@ impl Policy for Learned {
             let mut m = lock(&self.model)?;
             (m.logits(&encoding, &rows)?, m.shield_margin())
         };
-        let proposed = if self.sampled {
-            sample(&logits, draw(self.agent_id, obs.tick))
-        } else {
-            argmax(&logits)
+        let proposed = match self.choice {
+            Choice::Sampled => sample(&logits, draw(self.agent_id, obs.tick)),
+            Choice::Argmax | Choice::BareArgmax => argmax(&logits),
         };
         let (index, overrode) = match margin {
-            Some(margin) if self.shielded => {
+            Some(margin) if self.choice != Choice::BareArgmax => {
                 let c = crate::shield::choose_from(obs, &logits, proposed, margin);
                 (c.index, c.overrode)
             }

@@ -120,15 +120,12 @@ impl PolicyFactory {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
                     &learned::model_dir(model),
                 )?));
-                match kind {
-                    PolicyKind::Learned => {
-                        Box::new(move |id| Ok(Box::new(Learned::new(id, shared.clone()))))
-                    }
-                    PolicyKind::LearnedSampled => {
-                        Box::new(move |id| Ok(Box::new(Learned::sampled(id, shared.clone()))))
-                    }
-                    _ => Box::new(move |id| Ok(Box::new(Learned::unshielded(id, shared.clone())))),
-                }
+                let build: fn(u32, _) -> Learned = match kind {
+                    PolicyKind::Learned => Learned::new,
+                    PolicyKind::LearnedSampled => Learned::sampled,
+                    _ => Learned::unshielded,
+                };
+                Box::new(move |id| Ok(Box::new(build(id, shared.clone()))))
             }
         };
         Ok(Self { kind, make })

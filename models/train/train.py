@@ -369,20 +369,24 @@ def shield_of(margin: float) -> float | None:
     return None if margin < 0 else margin
 
 
+def env_options(args: Args) -> dict:
+    """The BatchEnv keyword arguments a run's flags set beyond the layout: eq. (6)'s weights,
+    the detour cost, the shield and the subgoals (one place, for every BatchEnv the run makes)."""
+    return dict(proximity_scale=args.proximity_scale, action_scale=args.action_scale,
+                collision_scale=args.collision_scale, detour_scale=args.detour_scale,
+                shield_margin=shield_of(args.shield_margin), subgoals=args.subgoals)
+
+
 def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int, channels: str = "",
-               proximity_scale: float = 1.0, action_scale: float = 1.0, collision_scale: float = 1.0,
-               shield_margin: float = -1.0, detour_scale: float = 0.0, subgoals: bool = False) -> list:
+               **options) -> list:
     """One BatchEnv per --groups entry (its agents, its robot radius or the scenario's), one
-    environment per scenario, environment e under channels[e % len] of --channels, behind the
-    shield of --shield-margin if it is >= 0. The seeds lie
+    environment per scenario, environment e under channels[e % len] of --channels, with
+    `options` (env_options: reward weights, shield, subgoals; none: the paper's). The seeds lie
     far above the evaluation's 0..9 and the model selection's 100..104, and are new on every
     resume or fork (they depend on the update)."""
     base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
     return [murmur_sim.BatchEnv(g.scenarios, n_envs=len(g.scenarios), agents=g.agents, seed=base + 100_000 * k,
-                                max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels),
-                                proximity_scale=proximity_scale, action_scale=action_scale,
-                                collision_scale=collision_scale, shield_margin=shield_of(shield_margin),
-                                detour_scale=detour_scale, subgoals=subgoals)
+                                max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels), **options)
             for k, g in enumerate(groups)]
 
 
@@ -391,18 +395,14 @@ def env_groups(args: Args, cur: Curriculum, st: dict, groups: list[dict]) -> lis
     stage's one BatchEnv, made anew when the stage changes the agent count."""
     s = st["stage"]
     if cur.fixed and not groups:
-        envs = batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks, args.channels,
-                          args.proximity_scale, args.action_scale, args.collision_scale, args.shield_margin,
-                          args.detour_scale, args.subgoals)
+        envs = batch_envs(cur.fixed, args.seed, st["update"], args.max_ticks, args.channels, **env_options(args))
         groups = [new_group(env) | dict(label=runs.group_label(grp)) for grp, env in zip(cur.fixed, envs)]
         print(f"groups: {[(g['env'].agents, g['env'].n_envs) for g in groups]}")
     elif not cur.fixed and (not groups or groups[0]["env"].agents != cur.agents[s]):
         seed = (args.seed * 1_000_003 + st["update"] * 10_007 + s * 7) % (2**62)
         env = murmur_sim.BatchEnv(cur.scenarios, n_envs=cur.envs[s], agents=cur.agents[s], seed=seed,
                                   max_ticks=args.max_ticks, channels=channel_list(args.channels),
-                                  proximity_scale=args.proximity_scale, action_scale=args.action_scale,
-                                  collision_scale=args.collision_scale, shield_margin=shield_of(args.shield_margin),
-                                  detour_scale=args.detour_scale, subgoals=args.subgoals)
+                                  **env_options(args))
         groups = [new_group(env) | dict(label=str(env.agents))]
         print(f"stage {s}: {env.agents} agents x {env.n_envs} envs ({env.n_rows} rows), "
               f"scenarios {env.env_scenarios[:len(cur.scenarios)]}")

@@ -384,23 +384,12 @@ mod tests {
     #[test]
     fn a_walled_in_goal_leaves_the_goal_shown() {
         // A goal inside a closed box: no route, so the robot is shown its goal.
+        let wall = |center: [f64; 2], size: [f64; 2]| Shape::Rect { center, size };
         let boxed = vec![
-            Shape::Rect {
-                center: [5.0, 6.5],
-                size: [4.0, 0.4],
-            },
-            Shape::Rect {
-                center: [5.0, 3.5],
-                size: [4.0, 0.4],
-            },
-            Shape::Rect {
-                center: [3.5, 5.0],
-                size: [0.4, 4.0],
-            },
-            Shape::Rect {
-                center: [6.5, 5.0],
-                size: [0.4, 4.0],
-            },
+            wall([5.0, 6.5], [4.0, 0.4]),
+            wall([5.0, 3.5], [4.0, 0.4]),
+            wall([3.5, 5.0], [0.4, 4.0]),
+            wall([6.5, 5.0], [0.4, 4.0]),
         ];
         let goal = Vec2::new(5.0, 5.0);
         let r = Routes::plan(&boxed, &[Vec2::zeros()], &[(goal, 0.5)]).unwrap();

@@ -224,19 +224,19 @@ impl World {
     /// Agent `i`'s distance to its goal as training's reward measures progress: along its
     /// route with subgoals on ([`Routes::distance`]), straight otherwise.
     pub fn goal_distance(&self, i: usize) -> f64 {
-        let a = &self.agents[i];
-        match &self.routes {
-            Some(r) => r.distance(i, a.position, a.goal),
-            None => (a.goal - a.position).norm(),
-        }
+        self.distance_from(i, self.agents[i].position)
     }
 
     /// Agent `i`'s [`World::goal_distance`] from its start (eq. (6)'s d_0).
     pub fn initial_goal_distance(&self, i: usize) -> f64 {
-        let a = &self.agents[i];
+        self.distance_from(i, self.agents[i].start)
+    }
+
+    fn distance_from(&self, i: usize, p: Vec2) -> f64 {
+        let goal = self.agents[i].goal;
         match &self.routes {
-            Some(r) => r.distance(i, a.start, a.goal),
-            None => (a.goal - a.start).norm(),
+            Some(r) => r.distance(i, p, goal),
+            None => (goal - p).norm(),
         }
     }
 

@@ -142,6 +142,9 @@ struct Slot {
     /// Each agent's d_0 of eq. (6): [`World::initial_goal_distance`] (along its route with
     /// subgoals on), fixed for the episode.
     d0: Vec<f64>,
+    /// Each agent's [`World::goal_distance`] now: the last step's "after" is the next one's
+    /// "before", so a route's subgoal is not searched again for it.
+    distance: Vec<f64>,
     requests: u64,
     broadcast: u64,
     /// The privileged teacher's intended velocities: (world tick, one per agent), the newest
@@ -292,6 +295,9 @@ impl BatchCore {
                         returns: vec![0.0; world.agents.len()],
                         d0: (0..world.agents.len())
                             .map(|i| world.initial_goal_distance(i))
+                            .collect(),
+                        distance: (0..world.agents.len())
+                            .map(|i| world.goal_distance(i))
                             .collect(),
                         world,
                         obs,
@@ -530,9 +536,6 @@ impl BatchCore {
             let slot = &mut self.slots[e];
             commands.clear();
             let mut active_before = vec![false; a];
-            // Progress is measured as World::goal_distance does: along the route with
-            // subgoals, else straight (then it equals the events' goal distances exactly).
-            let before: Vec<f64> = (0..a).map(|i| slot.world.goal_distance(i)).collect();
             for (i, obs) in slot.obs.iter().enumerate() {
                 let row = e * a + i;
                 active_before[i] = slot.world.agents[i].status == AgentStatus::Active;
@@ -580,12 +583,17 @@ impl BatchCore {
                     continue;
                 }
                 let ev = &events[i];
+                // Progress as World::goal_distance measures it: along the route with subgoals,
+                // else straight (then it equals the events' goal distances exactly).
+                let before = slot.distance[i];
+                let after = slot.world.goal_distance(i);
+                slot.distance[i] = after;
                 let t: RewardTerms = reward_weighted(
                     &RewardInput {
                         arrived: ev.arrived,
                         collided: ev.collided,
-                        goal_distance_before: before[i],
-                        goal_distance_after: slot.world.goal_distance(i),
+                        goal_distance_before: before,
+                        goal_distance_after: after,
                         initial_goal_distance: slot.d0[i],
                         turn: ev.turn,
                         requests: links[row] as u32,
