@@ -430,3 +430,35 @@ fn subgoals_are_shown_and_reported() {
     let md = std::fs::read_to_string(out.join("results.md")).expect("results.md");
     assert!(md.contains("subgoals=on"), "{md}");
 }
+
+#[test]
+fn clockwise_orca_breaks_the_formation_jam() {
+    // Formation r 0.5 jams plain ORCA (every agent times out on the paper suite's seeds
+    // 100..104); leaning clockwise turns the jam into a roundabout (models/train/teachers.md).
+    let dir = scratch("orca-cw");
+    let out = dir.join("out");
+    let o = murmur(&[
+        "eval",
+        "--scenario",
+        "formation",
+        "--radius",
+        "0.5",
+        "--policy",
+        "orca,orca-cw",
+        "--seed",
+        "100",
+        "--seeds",
+        "1",
+        "--no-plot",
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let rows = typed_rows(&results(&out)["rows"]);
+    let sr: Vec<f64> = rows.iter().map(|r| r.scores.sr).collect();
+    assert_eq!(
+        sr,
+        vec![0.0, 1.0],
+        "ORCA and clockwise ORCA on formation r 0.5"
+    );
+}

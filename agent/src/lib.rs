@@ -97,6 +97,13 @@ impl PolicyFactory {
     pub fn new(kind: PolicyKind, model: Option<&std::path::Path>) -> Result<Self, PolicyError> {
         let make: MakePolicy = match kind {
             PolicyKind::Orca => Box::new(|id| Ok(Box::new(Orca::new(id)))),
+            PolicyKind::OrcaClockwise => Box::new(|id| {
+                let options = orca::OrcaOptions {
+                    lean: orca::Lean::CLOCKWISE,
+                    ..Default::default()
+                };
+                Ok(Box::new(Orca::with_options(id, options)))
+            }),
             PolicyKind::OrcaIntent => Box::new(|id| Ok(Box::new(OrcaIntent::new(id)))),
             PolicyKind::GoStraight => Box::new(|id| Ok(Box::new(GoStraight::new(id)))),
             PolicyKind::Ga3cCadrl => {
@@ -105,15 +112,11 @@ impl PolicyFactory {
                 )?));
                 Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::new(id, shared.clone()))))
             }
-            PolicyKind::Teacher | PolicyKind::TeacherOrca => {
+            PolicyKind::Teacher | PolicyKind::TeacherOrca | PolicyKind::TeacherCw => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(
                     &ga3c::default_model(),
                 )?));
-                let options = if kind == PolicyKind::TeacherOrca {
-                    teacher::TeacherOptions::orca_unless_slow()
-                } else {
-                    teacher::TeacherOptions::default()
-                };
+                let options = teacher::TeacherOptions::for_kind(kind).unwrap_or_default();
                 Box::new(move |id| Ok(Box::new(teacher::Teacher::new(id, shared.clone(), options))))
             }
             PolicyKind::Learned | PolicyKind::LearnedUnshielded | PolicyKind::LearnedSampled => {

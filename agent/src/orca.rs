@@ -85,6 +85,82 @@ pub struct OrcaOptions {
     pub obstacle_clearance: f64,
     /// Metres added to every neighbour's radius, see [`AGENT_CLEARANCE`].
     pub agent_clearance: f64,
+    /// How the preferred velocity leans off the goal direction: [`Lean::NONE`] (the paper's
+    /// ORCA) or [`Lean::CLOCKWISE`] (`--policy orca-cw`).
+    pub lean: Lean,
+}
+
+/// A clockwise turn of ORCA's preferred velocity, the classic way to break the symmetric
+/// deadlocks of reciprocal avoidance: when every agent leans the same way, head-on pairs pass
+/// on the same side and a dense circle swap turns into a roundabout instead of a jam at its
+/// centre. Stateless, so it stays decentralised: the agent leans harder while its observed
+/// velocity makes little progress toward its goal (it is stalled, usually in a jam).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Lean {
+    /// Clockwise turn, radians, while the agent makes progress.
+    pub cruise: f64,
+    /// Clockwise turn, radians, while its progress is below `stall_progress`.
+    pub stalled: f64,
+    /// Progress toward the goal (observed velocity along the goal direction, as a fraction of
+    /// v_pref) below which the agent counts as stalled.
+    pub stall_progress: f64,
+}
+
+impl Lean {
+    /// No lean: ORCA as the paper runs it.
+    pub const NONE: Lean = Lean {
+        cruise: 0.0,
+        stalled: 0.0,
+        stall_progress: 0.0,
+    };
+
+    /// `--policy orca-cw`. Measured on the paper suite, seeds 100..104 (models/train/
+    /// teachers.md, session 20): a constant 5° lifts circle 32 / 50 SR from 0.59 / 0.27 to
+    /// 1.00 / 0.97 at path ratio 1.12 / 1.11 but leaves the formations jammed; turning 45°
+    /// while progress is below 0.2 of v_pref also solves formations r 0.4 / 0.5 / 0.6 (SR 1.00)
+    /// at path ratio 1.18 / 1.27 / 1.39. Larger constant angles lengthen every path (20°:
+    /// circle 32 at 1.29).
+    pub const CLOCKWISE: Lean = Lean {
+        cruise: 5.0 * PI / 180.0,
+        stalled: 45.0 * PI / 180.0,
+        stall_progress: 0.2,
+    };
+
+    /// `pref` (world frame) turned clockwise by this lean for the agent of `obs`; unturned
+    /// while it observes no neighbour (nobody to pass, so the straight line is the way: a
+    /// lean from the first tick, when every agent is at rest and so counts as stalled, cost
+    /// circle 4 a path ratio of 1.14 instead of 1.00).
+    pub fn apply(&self, obs: &Observation, pref: [f64; 2]) -> [f64; 2] {
+        if obs.neighbors().is_empty() {
+            return pref;
+        }
+        let angle = if progress_fraction(obs) < self.stall_progress {
+            self.stalled
+        } else {
+            self.cruise
+        };
+        if angle == 0.0 {
+            return pref;
+        }
+        let (s, c) = (-angle).sin_cos();
+        [c * pref[0] - s * pref[1], s * pref[0] + c * pref[1]]
+    }
+}
+
+/// The agent's observed velocity along the direction to its goal, as a fraction of v_pref (0
+/// on the goal or with v_pref 0).
+pub fn progress_fraction(obs: &Observation) -> f64 {
+    let e = &obs.ego;
+    let d = [
+        f64::from(e.goal[0]) - f64::from(e.position[0]),
+        f64::from(e.goal[1]) - f64::from(e.position[1]),
+    ];
+    let dist = d[0].hypot(d[1]);
+    let v_pref = f64::from(e.v_pref);
+    if dist < GOAL_DIRECTION_EPS || v_pref <= 0.0 {
+        return 0.0;
+    }
+    (f64::from(e.velocity[0]) * d[0] + f64::from(e.velocity[1]) * d[1]) / dist / v_pref
 }
 
 impl Default for OrcaOptions {
@@ -94,6 +170,7 @@ impl Default for OrcaOptions {
             obstacle_time_horizon: OBSTACLE_TIME_HORIZON,
             obstacle_clearance: OBSTACLE_CLEARANCE,
             agent_clearance: AGENT_CLEARANCE,
+            lean: Lean::NONE,
         }
     }
 }
@@ -352,7 +429,18 @@ impl Orca {
     /// doc), or it returned a non-finite velocity.
     pub fn velocity(&mut self, obs: &Observation) -> Result<Option<[f64; 2]>, PolicyError> {
         check(self.agent_id, obs)?;
-        Ok(self.velocity_unchecked(obs, &[]))
+        Ok(self.velocity_unchecked(obs, &[], self.options.lean))
+    }
+
+    /// As [`Orca::velocity`] with `lean` instead of the options' own (the teacher asks one
+    /// agent's ORCA both ways, depending on where the agent is).
+    pub fn velocity_leaning(
+        &mut self,
+        obs: &Observation,
+        lean: Lean,
+    ) -> Result<Option<[f64; 2]>, PolicyError> {
+        check(self.agent_id, obs)?;
+        Ok(self.velocity_unchecked(obs, &[], lean))
     }
 
     /// As [`Orca::velocity`], with `extra` disks to avoid on top of the observed neighbours
@@ -363,10 +451,15 @@ impl Orca {
         extra: &[Neighbor],
     ) -> Result<Option<[f64; 2]>, PolicyError> {
         check(self.agent_id, obs)?;
-        Ok(self.velocity_unchecked(obs, extra))
+        Ok(self.velocity_unchecked(obs, extra, self.options.lean))
     }
 
-    fn velocity_unchecked(&mut self, obs: &Observation, extra: &[Neighbor]) -> Option<[f64; 2]> {
+    fn velocity_unchecked(
+        &mut self,
+        obs: &Observation,
+        extra: &[Neighbor],
+        lean: Lean,
+    ) -> Option<[f64; 2]> {
         let e = &obs.ego;
         let me = Agent {
             position: Vec2::new(e.position[0], e.position[1]),
@@ -439,7 +532,7 @@ impl Orca {
         let v = me.compute_avoiding_velocity(
             &self.neighbours,
             &self.obstacles,
-            vec2(preferred_velocity(obs)),
+            vec2(lean.apply(obs, preferred_velocity(obs))),
             v_pref as f32,
             time_step,
             &AvoidanceOptions {
@@ -455,7 +548,11 @@ impl Orca {
 
 impl Policy for Orca {
     fn name(&self) -> &str {
-        "orca"
+        if self.options.lean == Lean::NONE {
+            "orca"
+        } else {
+            "orca-cw"
+        }
     }
 
     fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {
@@ -475,14 +572,16 @@ impl Orca {
         if is_finished(obs) {
             return Ok(Decision::stop(obs));
         }
-        Ok(match self.velocity_unchecked(obs, extra) {
-            Some(v) => {
-                let (speed, turn) =
-                    unicycle_command(v, f64::from(obs.ego.heading), f64::from(obs.ego.v_pref));
-                Decision::continuous(obs, speed, turn)
-            }
-            None => Decision::stop(obs),
-        })
+        Ok(
+            match self.velocity_unchecked(obs, extra, self.options.lean) {
+                Some(v) => {
+                    let (speed, turn) =
+                        unicycle_command(v, f64::from(obs.ego.heading), f64::from(obs.ego.v_pref));
+                    Decision::continuous(obs, speed, turn)
+                }
+                None => Decision::stop(obs),
+            },
+        )
     }
 }
 
@@ -749,6 +848,51 @@ mod tests {
         let bots = [Bot::new([0.0, 0.0], [0.05, 0.0])];
         let d = Orca::new(0).decide(&observe(&bots, 0, None)).unwrap();
         assert!((d.speed - 0.5).abs() < 1e-6, "{d:?}");
+    }
+
+    /// Agent 0 at the origin heading for (10, 0) with v_pref 1, moving at `velocity`, with one
+    /// neighbour 3 m up when `neighbour`.
+    fn leaning_case(velocity: [f32; 2], neighbour: bool) -> Observation {
+        let mut o = Observation {
+            neighbor_count: u32::from(neighbour),
+            ..Observation::default()
+        };
+        o.ego.goal = [10.0, 0.0];
+        o.ego.v_pref = 1.0;
+        o.ego.radius = 0.5;
+        o.ego.velocity = velocity;
+        o.neighbors[0].id = 1;
+        o.neighbors[0].position = [0.0, 3.0];
+        o.neighbors[0].radius = 0.5;
+        o
+    }
+
+    #[test]
+    fn the_lean_turns_clockwise_more_when_stalled_and_not_alone() {
+        let pref = [1.0, 0.0];
+        let turned = |deg: f64| {
+            let a = -deg.to_radians();
+            [a.cos(), a.sin()]
+        };
+        let close = |a: [f64; 2], b: [f64; 2]| (a[0] - b[0]).hypot(a[1] - b[1]) < 1e-12;
+        let lean = Lean::CLOCKWISE;
+        // Moving at 0.5 v_pref toward the goal: 5° clockwise.
+        let o = leaning_case([0.5, 0.0], true);
+        assert_eq!(progress_fraction(&o), 0.5);
+        assert!(close(lean.apply(&o, pref), turned(5.0)));
+        // At rest, or moving across the goal line, or away from the goal: stalled, 45°.
+        for v in [[0.0, 0.0], [0.0, 1.0], [-0.5, 0.0]] {
+            let o = leaning_case(v, true);
+            assert!(progress_fraction(&o) < 0.2, "{v:?}");
+            assert!(close(lean.apply(&o, pref), turned(45.0)), "{v:?}");
+        }
+        // Nobody observed: straight. No lean: straight.
+        assert_eq!(lean.apply(&leaning_case([0.0, 0.0], false), pref), pref);
+        assert_eq!(Lean::NONE.apply(&o, pref), pref);
+        // On the goal: progress 0.
+        let mut o = leaning_case([0.5, 0.0], true);
+        o.ego.goal = o.ego.position;
+        assert_eq!(progress_fraction(&o), 0.0);
     }
 
     #[test]

@@ -16,7 +16,7 @@
 //! many observations with one network call, which is what the training binding uses.
 
 use crate::ga3c::{self, Ga3cNetwork, INPUT_LEN};
-use crate::orca::{Orca, unicycle_command};
+use crate::orca::{Lean, Orca, unicycle_command};
 use crate::policy::{Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
 use murmur_protocol::{
     ACTIONS, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, NUM_ACTIONS, Observation, SPEED_FACTORS,
@@ -37,6 +37,9 @@ pub const SWITCH_DISTANCE: f64 = 1.0;
 /// this fraction of v_pref of progress toward the goal.
 pub const MIN_PROGRESS: f64 = 0.5;
 
+/// The shield margin of `--policy teacher-cw` (metres): the shipped learned model's.
+pub const SAMPLED_SHIELD_MARGIN: f64 = 0.05;
+
 /// Who leads in open space (no obstacle within the switch distance).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Crowd {
@@ -50,6 +53,11 @@ pub enum Crowd {
     /// there and hands back once the way is open. Needs no memory: the test is on this tick's
     /// command alone.
     OrcaUnlessSlow { min_progress: f64 },
+    /// ORCA with its preferred velocity leaning clockwise ([`Lean`]; `--policy teacher-cw`):
+    /// the lean turns the symmetric jams of plain ORCA into roundabouts, and its paths stay
+    /// short (paper suite, continuous: path ratio 1.00-1.15 on circles, 1.18-1.39 on the
+    /// formations, SR 0.96-1.00 except circle 50 at 0.86; models/train/teachers.md).
+    OrcaLeaning(Lean),
 }
 
 /// The teacher's parameters.
@@ -59,6 +67,20 @@ pub struct TeacherOptions {
     pub switch_distance: f64,
     /// Who leads in open space.
     pub crowd: Crowd,
+    /// ORCA's command as a distribution over the two nearest speeds times the two nearest
+    /// turns, weighted so that its mean is the command ([`interpolated_target`]), instead of
+    /// all of the mass on the nearest action. Rounding loses ORCA's slow creep through a crowd
+    /// (a speed under ¼ v_pref rounds to standing still), and rounded ORCA jams where ORCA
+    /// does not: paper suite seeds 100..104, clockwise ORCA rounded to the nearest action
+    /// behind the shield, circle 32 SR 0.69 against 1.00 continuous, formations 0.00.
+    pub interpolate: bool,
+    /// How the teacher acts as a policy (`murmur eval --policy teacher-cw`): `None`, on its
+    /// targets' argmax; `Some(margin)`, on a draw from its targets ([`crate::learned::draw`]
+    /// of agent id and tick, so runs repeat) passed through the collision shield at `margin`
+    /// ([`crate::shield`]): the teacher as a stochastic student behind the shield would act.
+    /// Clockwise ORCA on its argmax jams (the interpolated mass rounds back to the nearest
+    /// action) and collides without the shield (circle 32 SR 0.41, CR 0.39).
+    pub act_sampled_margin: Option<f64>,
 }
 
 impl Default for TeacherOptions {
@@ -66,6 +88,8 @@ impl Default for TeacherOptions {
         Self {
             switch_distance: SWITCH_DISTANCE,
             crowd: Crowd::Ga3c,
+            interpolate: false,
+            act_sampled_margin: None,
         }
     }
 }
@@ -77,6 +101,28 @@ impl TeacherOptions {
             crowd: Crowd::OrcaUnlessSlow {
                 min_progress: MIN_PROGRESS,
             },
+            ..Self::default()
+        }
+    }
+
+    /// The options of the teacher `--policy` names `kind`, or `None` when `kind` is no teacher.
+    pub fn for_kind(kind: murmur_protocol::PolicyKind) -> Option<Self> {
+        use murmur_protocol::PolicyKind;
+        match kind {
+            PolicyKind::Teacher => Some(Self::default()),
+            PolicyKind::TeacherOrca => Some(Self::orca_unless_slow()),
+            PolicyKind::TeacherCw => Some(Self::clockwise()),
+            _ => None,
+        }
+    }
+
+    /// The options of `--policy teacher-cw`: plain ORCA near obstacles, clockwise ORCA
+    /// elsewhere, interpolated targets.
+    pub fn clockwise() -> Self {
+        Self {
+            crowd: Crowd::OrcaLeaning(Lean::CLOCKWISE),
+            interpolate: true,
+            act_sampled_margin: Some(SAMPLED_SHIELD_MARGIN),
             ..Self::default()
         }
     }
@@ -117,6 +163,38 @@ pub fn nearest_action(speed: f64, turn: f64, v_pref: f64) -> u8 {
     let k = s * TURN_ANGLES.len() + t;
     debug_assert!(k < NUM_ACTIONS);
     k as u8
+}
+
+/// A distribution over the 27 actions whose mean speed factor and mean turn are those of the
+/// continuous command (`speed` m/s, `turn` rad; clamped to the table's range): linear weights
+/// on the two bracketing speed factors times linear weights on the two bracketing turns. At
+/// most four actions get mass; a command on a table entry is one-hot on it.
+pub fn interpolated_target(speed: f64, turn: f64, v_pref: f64) -> [f32; NUM_ACTIONS] {
+    let factor = if v_pref > 0.0 { speed / v_pref } else { 0.0 };
+    let speeds = bracket(&SPEED_FACTORS, factor);
+    let turns = bracket(&TURN_ANGLES, turn);
+    let mut t = [0.0f32; NUM_ACTIONS];
+    for &(s, ws) in &speeds {
+        for &(k, wt) in &turns {
+            t[s * TURN_ANGLES.len() + k] += (ws * wt) as f32;
+        }
+    }
+    t
+}
+
+/// The two entries of the increasing `table` around `x` with linear weights summing to 1
+/// (`x` clamped to the table's range; NaN counts as its first entry).
+fn bracket(table: &[f64], x: f64) -> [(usize, f64); 2] {
+    let last = table.len() - 1;
+    let x = if x.is_nan() {
+        table[0]
+    } else {
+        x.clamp(table[0], table[last])
+    };
+    let hi = table.iter().position(|&v| v >= x).unwrap_or(last).max(1);
+    let (a, b) = (table[hi - 1], table[hi]);
+    let w = ((x - a) / (b - a)).clamp(0.0, 1.0);
+    [(hi - 1, 1.0 - w), (hi, w)]
 }
 
 /// The 27-action index of GA3C-CADRL's action `k` (one of its 11).
@@ -176,36 +254,58 @@ pub fn with_intents(obs: &Observation, intent: impl Fn(u32) -> Option<[f32; 2]>)
     o
 }
 
-/// ORCA's action when ORCA leads for `obs` (near an obstacle; or, with
-/// [`Crowd::OrcaUnlessSlow`], wherever its action makes enough progress), `None` when
-/// GA3C-CADRL does.
+/// ORCA's target when ORCA leads for `obs` (near an obstacle; with
+/// [`Crowd::OrcaUnlessSlow`], wherever its action makes enough progress; with
+/// [`Crowd::OrcaLeaning`], everywhere), `None` when GA3C-CADRL does.
 fn orca_leads(
     orca: &mut Orca,
     obs: &Observation,
     options: &TeacherOptions,
-) -> Result<Option<u8>, PolicyError> {
+) -> Result<Option<[f32; NUM_ACTIONS]>, PolicyError> {
     if near_obstacle(obs, options) {
-        return Ok(Some(orca_label(orca, obs)?));
+        return Ok(Some(orca_target(
+            orca,
+            obs,
+            Lean::NONE,
+            options.interpolate,
+        )?));
     }
     match options.crowd {
         Crowd::Ga3c => Ok(None),
         Crowd::OrcaUnlessSlow { min_progress } => {
-            let a = orca_label(orca, obs)?;
-            Ok((progress(obs, a) >= min_progress).then_some(a))
+            let t = orca_target(orca, obs, Lean::NONE, options.interpolate)?;
+            Ok((progress(obs, argmax(&t) as u8) >= min_progress).then_some(t))
         }
+        Crowd::OrcaLeaning(lean) => Ok(Some(orca_target(orca, obs, lean, options.interpolate)?)),
     }
 }
 
-/// ORCA's command for `obs`, as one of the 27 actions (stand still when ORCA has none).
-fn orca_label(orca: &mut Orca, obs: &Observation) -> Result<u8, PolicyError> {
-    Ok(match orca.velocity(obs)? {
+/// ORCA's command for `obs` (with `lean`) over the 27 actions: one-hot on the nearest action,
+/// or [`interpolated_target`]; one-hot on standing still when ORCA has no velocity.
+fn orca_target(
+    orca: &mut Orca,
+    obs: &Observation,
+    lean: Lean,
+    interpolate: bool,
+) -> Result<[f32; NUM_ACTIONS], PolicyError> {
+    let v_pref = f64::from(obs.ego.v_pref);
+    Ok(match orca.velocity_leaning(obs, lean)? {
         Some(v) => {
-            let (speed, turn) =
-                unicycle_command(v, f64::from(obs.ego.heading), f64::from(obs.ego.v_pref));
-            nearest_action(speed, turn, f64::from(obs.ego.v_pref))
+            let (speed, turn) = unicycle_command(v, f64::from(obs.ego.heading), v_pref);
+            if interpolate {
+                interpolated_target(speed, turn, v_pref)
+            } else {
+                one_hot(nearest_action(speed, turn, v_pref))
+            }
         }
-        None => STAND_STILL,
+        None => one_hot(STAND_STILL),
     })
+}
+
+fn one_hot(k: u8) -> [f32; NUM_ACTIONS] {
+    let mut t = [0.0f32; NUM_ACTIONS];
+    t[usize::from(k)] = 1.0;
+    t
 }
 
 /// Labels many observations at once: one GA3C-CADRL network call for every observation that
@@ -248,11 +348,6 @@ impl TeacherBatch {
         &mut self,
         observations: &[&Observation],
     ) -> Result<Vec<[f32; NUM_ACTIONS]>, PolicyError> {
-        let one_hot = |k: u8| {
-            let mut t = [0.0f32; NUM_ACTIONS];
-            t[usize::from(k)] = 1.0;
-            t
-        };
         let mut targets = vec![one_hot(STAND_STILL); observations.len()];
         let mut to_network = Vec::new();
         self.inputs.clear();
@@ -264,8 +359,8 @@ impl TeacherBatch {
             while self.orcas.len() <= id {
                 self.orcas.push(Orca::new(self.orcas.len() as u32));
             }
-            if let Some(a) = orca_leads(&mut self.orcas[id], obs, &self.options)? {
-                targets[k] = one_hot(a);
+            if let Some(t) = orca_leads(&mut self.orcas[id], obs, &self.options)? {
+                targets[k] = t;
             } else {
                 to_network.push(k);
                 self.inputs.extend_from_slice(&ga3c::network_input(obs));
@@ -274,11 +369,7 @@ impl TeacherBatch {
         if !to_network.is_empty() {
             let probs = self.network.probabilities_batch(&self.inputs)?;
             for (&k, p) in to_network.iter().zip(&probs) {
-                let mut t = [0.0f32; NUM_ACTIONS];
-                for (a, &pa) in p.iter().enumerate() {
-                    t[usize::from(ga3c_action(a))] += pa;
-                }
-                targets[k] = t;
+                targets[k] = ga3c_target(p);
             }
         }
         Ok(targets)
@@ -303,14 +394,14 @@ impl Teacher {
         }
     }
 
-    /// The teacher's action index for `obs`.
-    pub fn label(&mut self, obs: &Observation) -> Result<u8, PolicyError> {
+    /// The teacher's distribution over the 27 actions for `obs` (as [`TeacherBatch::targets`]).
+    pub fn target(&mut self, obs: &Observation) -> Result<[f32; NUM_ACTIONS], PolicyError> {
         check(self.agent_id, obs)?;
         if is_finished(obs) {
-            return Ok(STAND_STILL);
+            return Ok(one_hot(STAND_STILL));
         }
-        if let Some(a) = orca_leads(&mut self.orca, obs, &self.options)? {
-            return Ok(a);
+        if let Some(t) = orca_leads(&mut self.orca, obs, &self.options)? {
+            return Ok(t);
         }
         let x: [f32; INPUT_LEN] = ga3c::network_input(obs);
         let p = self
@@ -318,8 +409,50 @@ impl Teacher {
             .lock()
             .map_err(|_| PolicyError::Model("GA3C-CADRL network lock poisoned".into()))?
             .probabilities(&x)?;
-        Ok(ga3c_action(argmax(&p)))
+        Ok(ga3c_target(&p))
     }
+
+    /// The teacher's action index for `obs`: its target's argmax, or with
+    /// [`TeacherOptions::act_sampled_margin`] a draw from it behind the shield.
+    pub fn label(&mut self, obs: &Observation) -> Result<u8, PolicyError> {
+        let t = self.target(obs)?;
+        if is_finished(obs) {
+            return Ok(STAND_STILL);
+        }
+        Ok(match self.options.act_sampled_margin {
+            None => argmax(&t) as u8,
+            Some(margin) => {
+                let drawn = draw_index(&t, crate::learned::draw(obs.agent_id, obs.tick));
+                crate::shield::choose_from(obs, &t, drawn, margin).index as u8
+            }
+        })
+    }
+}
+
+/// The index `u` (in [0, 1)) falls on when the probabilities `p` are laid end to end (the last
+/// index with mass if rounding leaves `u` beyond their sum).
+pub fn draw_index(p: &[f32], u: f64) -> usize {
+    let mut acc = 0.0;
+    let mut last = 0;
+    for (i, &pi) in p.iter().enumerate() {
+        if pi > 0.0 {
+            last = i;
+        }
+        acc += f64::from(pi);
+        if u < acc {
+            return i;
+        }
+    }
+    last
+}
+
+/// GA3C-CADRL's softmax over its 11 actions moved onto the 27.
+fn ga3c_target(p: &[f32]) -> [f32; NUM_ACTIONS] {
+    let mut t = [0.0f32; NUM_ACTIONS];
+    for (a, &pa) in p.iter().enumerate() {
+        t[usize::from(ga3c_action(a))] += pa;
+    }
+    t
 }
 
 impl Policy for Teacher {
@@ -327,6 +460,7 @@ impl Policy for Teacher {
         match self.options.crowd {
             Crowd::Ga3c => "teacher",
             Crowd::OrcaUnlessSlow { .. } => "teacher-orca",
+            Crowd::OrcaLeaning(_) => "teacher-cw",
         }
     }
 
@@ -411,6 +545,56 @@ mod tests {
         assert!((progress(&o, 22) + 1.0).abs() < 1e-6);
         o.ego.goal = o.ego.position;
         assert_eq!(progress(&o, 22), 0.0);
+    }
+
+    #[test]
+    fn interpolated_target_has_the_commands_mean_speed_and_turn() {
+        let mean = |t: &[f32; NUM_ACTIONS]| {
+            let total: f64 = t.iter().map(|&p| f64::from(p)).sum();
+            let speed: f64 = (0..NUM_ACTIONS)
+                .map(|k| f64::from(t[k]) * ACTIONS[k].speed_factor)
+                .sum();
+            let turn: f64 = (0..NUM_ACTIONS)
+                .map(|k| f64::from(t[k]) * ACTIONS[k].turn)
+                .sum();
+            (total, speed, turn)
+        };
+        // A quarter of v_pref straight on: half standing still, half at half speed.
+        let t = interpolated_target(0.5, 0.0, 2.0);
+        assert_eq!(t[usize::from(STAND_STILL)], 0.5);
+        assert_eq!(t[13], 0.5);
+        assert_eq!(ACTIONS[13].speed_factor, 0.5);
+        assert_eq!(ACTIONS[13].turn, 0.0);
+        assert_eq!(t.iter().filter(|&&p| p > 0.0).count(), 2);
+        // Between two speeds and two turns: four actions, the command's mean exactly.
+        let (speed, turn) = (0.8, 0.3);
+        let t = interpolated_target(speed, turn, 1.0);
+        let (total, s, w) = mean(&t);
+        assert!((total - 1.0).abs() < 1e-6, "{total}");
+        assert!((s - speed).abs() < 1e-6, "{s}");
+        assert!((w - turn).abs() < 1e-6, "{w}");
+        assert_eq!(t.iter().filter(|&&p| p > 0.0).count(), 4);
+        // On a table entry: one-hot on it, as nearest_action. Beyond the table: clamped.
+        assert_eq!(
+            interpolated_target(1.0, PI / 8.0, 1.0),
+            one_hot(nearest_action(1.0, PI / 8.0, 1.0))
+        );
+        assert_eq!(
+            interpolated_target(3.0, -1.0, 1.0),
+            one_hot(nearest_action(1.0, -PI / 6.0, 1.0))
+        );
+        assert_eq!(interpolated_target(1.0, 0.0, 0.0), one_hot(STAND_STILL));
+    }
+
+    #[test]
+    fn draw_index_lays_the_probabilities_end_to_end() {
+        let p = [0.0, 0.25, 0.0, 0.75, 0.0];
+        assert_eq!(draw_index(&p, 0.0), 1);
+        assert_eq!(draw_index(&p, 0.2499), 1);
+        assert_eq!(draw_index(&p, 0.25), 3);
+        assert_eq!(draw_index(&p, 0.9999), 3);
+        // Mass that rounds short of 1: the last index with mass, never an empty one.
+        assert_eq!(draw_index(&[0.3, 0.3, 0.0], 0.9), 1);
     }
 
     #[test]

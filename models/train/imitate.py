@@ -52,11 +52,12 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from network import MSG_DIM, NUM_ACTIONS, SIZES, Net, param_count  # noqa: E402
+import export  # noqa: E402
 import runs  # noqa: E402
 from plot import write_curves  # noqa: E402
 from runs import flag  # noqa: E402
 from train import (batch_envs, encode_window, neighbour_messages, new_group, record_tick, save_run,  # noqa: E402
-                   within_budget,
+                   shield_of, within_budget,
                    seed_all, tick_buffers)
 
 
@@ -82,6 +83,14 @@ class Args:
     channels: str = flag("", "radio channels drawn per environment, comma separated: presets (ideal, wifi-open, "
                              "wifi-indoor, lossy), drop:P, disk:METRES or TOML files; environment e of a batch gets "
                              "channels[e % len]; empty = ideal")
+    teacher: str = flag("teacher", "who labels, as `murmur eval --policy` names it: teacher (GA3C-CADRL in open space, "
+                                   "ORCA near obstacles), teacher-orca, or teacher-cw (clockwise-leaning ORCA in open "
+                                   "space, its command as a distribution over the neighbouring actions; "
+                                   "models/train/teachers.md)")
+    teacher_act: str = flag("argmax", "the teacher's executed move (probability beta): its targets' argmax, or a draw "
+                                      "from them (sample; teacher-cw's argmax jams where its draws do not)")
+    shield_margin: float = flag(-1.0, "roll out behind the deployed collision shield with this margin, metres "
+                                      "(train.py's flag; -1 = no shield)")
     switch_distance: float = flag(1.0, "teacher: ORCA within this distance of an obstacle (m), GA3C-CADRL beyond")
     teacher_intents: bool = flag(False, "privileged teacher: neighbours move as the teacher chose for them at t-1 "
                                         "(measured: its labels differ from the plain teacher's on 0.1-0.7 % of rows, "
@@ -121,6 +130,20 @@ CSV_FIELDS = [
 def parse_args(argv=None) -> tuple[Args, dict]:
     """The arguments, and the flags actually given (a resume overrides the checkpoint's with those)."""
     return runs.parse_dataclass_args(Args, argv, SMOKE, __doc__.split("\n")[0])
+
+
+TEACHERS = ("teacher", "teacher-orca", "teacher-cw")
+
+
+def args_error(args: Args) -> str | None:
+    """Why these arguments cannot run, naming the flag and its value, or None."""
+    if args.teacher not in TEACHERS:
+        return f"--teacher = {args.teacher!r}: must be one of {', '.join(TEACHERS)}"
+    if args.teacher_act not in ("argmax", "sample"):
+        return f"--teacher-act = {args.teacher_act!r}: must be argmax or sample"
+    if args.shield_margin >= 0 and (msg := export.shield_error(args.shield_margin, "--shield-margin")):
+        return msg
+    return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,8 +195,9 @@ def dagger_rollout(net: Net, g: dict, args: Args, beta: float, prof: dict, tally
         c["K"] = max(c["K"], k)
         t0 = time.time()
         target = torch.from_numpy(env.teacher_targets(switch_distance=args.switch_distance,
-                                                      intents=args.teacher_intents))
+                                                      intents=args.teacher_intents, teacher=args.teacher))
         label = target.argmax(1)
+        executed = torch.multinomial(target, 1)[:, 0] if args.teacher_act == "sample" else label
         prof["teacher"] += time.time() - t0
         c["TARGET"][t] = target
         t0 = time.time()
@@ -183,7 +207,8 @@ def dagger_rollout(net: Net, g: dict, args: Args, beta: float, prof: dict, tally
             m_nb, heard = neighbour_messages(g["prev_msg"], nb, prev_ok, k, c["DELIV"][t])
             base_ok = heard & (mask > 0)
             links = within_budget((p_link > args.link_threshold) & base_ok, c["BUDGET"][t])
-            student = net.actor_logits(enc, nbr, m_nb, links.float()).argmax(1)
+            logits = net.actor_logits(enc, nbr, m_nb, links.float())
+            student = logits.argmax(1)
         prof["forward"] += time.time() - t0
         g["prev_msg"] = msg
         valid = base_ok & active[:, None]
@@ -192,9 +217,13 @@ def dagger_rollout(net: Net, g: dict, args: Args, beta: float, prof: dict, tally
         tally["p_sum"] += float((p_link * valid).sum())
         tally["hits"] += int(((student == label) & active).sum())
         tally["labelled"] += int(active.sum())
-        act = torch.where(torch.rand(N) < beta, label, student)
+        by_teacher = torch.rand(N) < beta
+        act = torch.where(by_teacher, executed, student)
+        # Behind a shield the world needs each row's scores to pick a safe alternative: the
+        # teacher's distribution where the teacher moved, the student's logits elsewhere.
+        scores = torch.where(by_teacher[:, None], target, logits).numpy() if args.shield_margin >= 0 else None
         t0 = time.time()
-        o = env.step(act.numpy().astype(np.int64), (links & valid).sum(1).numpy().astype(np.int64))
+        o = env.step(act.numpy().astype(np.int64), (links & valid).sum(1).numpy().astype(np.int64), scores)
         prof["sim"] += time.time() - t0
         tally["finished"] += env.pop_episodes()
     g["obs"], g["last_x"] = o, c["X"][T].clone()
@@ -296,13 +325,16 @@ def main(argv=None):
     run_dir = runs.run_dir(args.run_name, args.run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     args, source, ck = load_source(args, given, run_dir)
+    if msg := args_error(args):
+        sys.exit(f"imitate.py: {msg}")
     torch.set_num_threads(args.threads)
     groups = runs.parse_groups(args.groups)
     net = Net(SIZES[args.size])
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
     st, window = start_state(args, net, opt, source, ck)
     log = runs.open_log(run_dir, dataclasses.asdict(args), CSV_FIELDS, args.resume)
-    envs = [new_group(env) for env in batch_envs(groups, args.seed, st["update"], args.max_ticks, args.channels)]
+    envs = [new_group(env) for env in batch_envs(groups, args.seed, st["update"], args.max_ticks, args.channels,
+                                                 shield_margin=shield_of(args.shield_margin))]
     agents = max(g.agents for g in groups)
     print(f"run dir {run_dir}; net {args.size} ({param_count(net)} parameters); "
           f"groups {[(g.agents, len(g.scenarios)) for g in groups]}; {sum(g['env'].n_rows for g in envs)} rows per tick")

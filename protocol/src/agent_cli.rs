@@ -29,8 +29,8 @@ pub struct AgentArgs {
     /// Number of agents in the swarm (sizes the iceoryx2 limits).
     #[cfg_attr(feature = "cli", arg(long))]
     pub agents: usize,
-    /// Policy: orca, orca-intent, go-straight, ga3c-cadrl, learned, learned-unshielded,
-    /// learned-sampled, teacher, teacher-orca.
+    /// Policy: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, learned,
+    /// learned-unshielded, learned-sampled, teacher, teacher-orca, teacher-cw.
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub policy: PolicyKind,
     /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the

@@ -64,6 +64,9 @@ pub enum PolicyKind {
     /// Reciprocal velocity obstacles: the paper's non-learned baseline.
     #[default]
     Orca,
+    /// ORCA whose preferred velocity leans clockwise (harder when stalled), so that symmetric
+    /// crowds form a roundabout instead of a jam: a teacher of short paths.
+    OrcaClockwise,
     /// ORCA planning against the intents its chosen peers communicate.
     OrcaIntent,
     /// Heads for the goal ignoring everyone: a sanity baseline.
@@ -84,10 +87,14 @@ pub enum PolicyKind {
     /// The teacher with ORCA leading in open space too, GA3C-CADRL only where ORCA makes too
     /// little progress toward the goal (its deadlocks).
     TeacherOrca,
+    /// ORCA near obstacles and clockwise-leaning ORCA elsewhere, as the 27 actions: the
+    /// teacher of short paths through crowds.
+    TeacherCw,
 }
 
 named_kind!(PolicyKind, "policy", [
     Orca => "orca",
+    OrcaClockwise => "orca-cw",
     OrcaIntent => "orca-intent",
     GoStraight => "go-straight",
     Ga3cCadrl => "ga3c-cadrl",
@@ -96,6 +103,7 @@ named_kind!(PolicyKind, "policy", [
     LearnedSampled => "learned-sampled",
     Teacher => "teacher",
     TeacherOrca => "teacher-orca",
+    TeacherCw => "teacher-cw",
 ]);
 
 impl PolicyKind {
@@ -227,8 +235,8 @@ mod tests {
         let e = "orcaa".parse::<PolicyKind>().unwrap_err();
         assert_eq!(
             e.to_string(),
-            "unknown policy \"orcaa\"; valid: orca, orca-intent, go-straight, ga3c-cadrl, \
-             learned, learned-unshielded, learned-sampled, teacher, teacher-orca"
+            "unknown policy \"orcaa\"; valid: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, \
+             learned, learned-unshielded, learned-sampled, teacher, teacher-orca, teacher-cw"
         );
         let e = "sometimes".parse::<CommMode>().unwrap_err();
         assert_eq!(

@@ -71,15 +71,25 @@ mod python {
     }
 
     /// The batch's teacher, loaded (and its options checked) on first use.
-    fn load_teacher(
-        slot: &mut Option<TeacherBatch>,
+    fn load_teacher<'a>(
+        slot: &'a mut Option<TeacherBatch>,
         switch_distance: Option<f64>,
         model: Option<std::path::PathBuf>,
-    ) -> PyResult<&mut TeacherBatch> {
+        kind: Option<&str>,
+    ) -> PyResult<&'a mut TeacherBatch> {
         if let Some(t) = slot {
             return Ok(t);
         }
-        let mut options = TeacherOptions::default();
+        let name = kind.unwrap_or("teacher");
+        let mut options = name
+            .parse()
+            .ok()
+            .and_then(TeacherOptions::for_kind)
+            .ok_or_else(|| {
+                err(format!(
+                    "teacher = {name:?}: must be teacher, teacher-orca or teacher-cw (murmur eval --policy names)"
+                ))
+            })?;
         if let Some(d) = switch_distance {
             if !d.is_finite() || d < 0.0 {
                 return Err(err(format!(
@@ -281,16 +291,24 @@ mod python {
         /// space, ORCA within `switch_distance` metres of an obstacle; 4 = stand still for
         /// finished rows). The first teacher call loads the GA3C-CADRL network (`model`,
         /// default the shipped `models/ga3c_cadrl/ga3c_cadrl.onnx`) and keeps it and
-        /// `switch_distance`.
-        #[pyo3(signature = (switch_distance = None, model = None))]
+        /// `switch_distance`. `teacher` names the teacher as `murmur eval --policy` does:
+        /// "teacher" (the default), "teacher-orca" or "teacher-cw" (ORCA near obstacles,
+        /// clockwise-leaning ORCA elsewhere, interpolated targets); also kept from the first call.
+        #[pyo3(signature = (switch_distance = None, model = None, teacher = None))]
         fn teacher_actions<'py>(
             &mut self,
             py: Python<'py>,
             switch_distance: Option<f64>,
             model: Option<std::path::PathBuf>,
+            teacher: Option<String>,
         ) -> PyResult<Bound<'py, PyAny>> {
             let core = &self.core;
-            let teacher = load_teacher(&mut self.teacher, switch_distance, model)?;
+            let teacher = load_teacher(
+                &mut self.teacher,
+                switch_distance,
+                model,
+                teacher.as_deref(),
+            )?;
             let labels = py.detach(|| core.teacher_actions(teacher)).map_err(err)?;
             Ok(array1(py, labels.into_iter().map(i64::from).collect()))
         }
@@ -301,16 +319,22 @@ mod python {
         /// is privileged: it sees each neighbour moving with the velocity the teacher chose for
         /// it at the previous tick (call it every tick for that). Other arguments as
         /// `teacher_actions`.
-        #[pyo3(signature = (switch_distance = None, model = None, intents = false))]
+        #[pyo3(signature = (switch_distance = None, model = None, intents = false, teacher = None))]
         fn teacher_targets<'py>(
             &mut self,
             py: Python<'py>,
             switch_distance: Option<f64>,
             model: Option<std::path::PathBuf>,
             intents: bool,
+            teacher: Option<String>,
         ) -> PyResult<Bound<'py, PyAny>> {
             let core = &mut self.core;
-            let teacher = load_teacher(&mut self.teacher, switch_distance, model)?;
+            let teacher = load_teacher(
+                &mut self.teacher,
+                switch_distance,
+                model,
+                teacher.as_deref(),
+            )?;
             let t = py
                 .detach(|| core.teacher_targets(teacher, intents))
                 .map_err(err)?;

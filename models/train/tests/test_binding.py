@@ -232,6 +232,26 @@ def test_teacher_targets_are_distributions_whose_argmax_is_the_label():
         fresh.teacher_targets(switch_distance=-1.0)
 
 
+def test_clockwise_teacher_spreads_orcas_command_over_at_most_four_actions():
+    # teacher-cw: ORCA everywhere (leaning clockwise in open space), its command as a
+    # distribution over the neighbouring speeds x turns; the other teachers' GA3C-CADRL rows
+    # give way to it in crowds.
+    env = murmur_sim.BatchEnv(["crossing", "narrow"], n_envs=2, agents=6, seed=11, max_ticks=40)
+    env.reset()
+    saw_spread = False
+    for _ in range(30):
+        t = env.teacher_targets(teacher="teacher-cw")
+        assert np.allclose(t.sum(1), 1.0, atol=1e-5) and (t >= 0).all()
+        assert ((t > 0).sum(1) <= 4).all()
+        saw_spread |= bool(((t > 0).sum(1) > 1).any())
+        env.step(t.argmax(1), np.zeros(env.n_rows, dtype=np.int64))
+    assert saw_spread
+    # The teacher is named as murmur eval names it; a bad name is refused naming it.
+    fresh = murmur_sim.BatchEnv(["free"], n_envs=1, agents=2, seed=0)
+    with pytest.raises(ValueError, match='teacher = "orca"'):
+        fresh.teacher_targets(teacher="orca")
+
+
 def test_channels_decide_what_each_environment_hears():
     """Environment e hears through channels[e % len]: the ideal one every neighbour, drop:0.5
     about half of them; nothing past the neighbour count; no budget without a bandwidth."""
