@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
 # Ship a checkpoint as a model directory, with the evaluation its card reports.
 #
-#   scripts/release_model.sh --checkpoint CKPT --threshold T [--shield-margin M] [--out models/selcomm_small]
+#   scripts/release_model.sh --checkpoint CKPT --threshold T [--shield-margin M] [--action argmax|sample]
+#                            [--out models/selcomm_small]
 #                            [--name NAME] [--selection DIR] [--notes MD]... [--seeds 10] [--runs DIR]
 #
 # 1. exports CKPT to OUT (encoder.onnx, actor.onnx, model.json, torch_fixture.json, MODEL.md)
 #    with link threshold T (choose it with scripts/select_model.sh, never on the seeds below)
 #    and, with --shield-margin, the collision shield at margin M metres (murmur_agent::shield;
-#    the paper suite then also runs learned-unshielded, the same model without it),
+#    the paper suite then also runs learned-unshielded, the same model without it), and with
+#    --action sample `learned` drawing its move from softmax(logits) (the paper suite then also
+#    runs learned-greedy, the same model on its argmax),
 #    and copies CKPT to OUT/checkpoint.pt (weights, optimiser, counters, arguments and the phases
 #    before it, which the card's phase table needs where the parents' files are gone: a fresh clone
 #    resumes from it, e.g. imitate.py --init-from OUT/checkpoint.pt);
@@ -15,7 +18,8 @@
 #    learned-none, orca, ga3c-cadrl; learned-unshielded too with a shield) and `--suite fig5`
 #    (learned, learned-broadcast), seeds 0..SEEDS-1,
 #    into RUNS/paper and RUNS/fig5 (default RUNS: runs/release-NAME), and the obstacle maps
-#    (narrow, intersection, sparse; learned, learned-sampled, orca, ga3c-cadrl), each shown
+#    (narrow, intersection, sparse; learned, learned-sampled (learned-greedy for a drawing model),
+#    orca, ga3c-cadrl), each shown
 #    the goal and shown subgoals (`--subgoals`), into RUNS/maps-S and RUNS/maps-S-subgoals;
 # 3. adds OUT/fig5.png (the learned heatmap), OUT/training.png (the checkpoint's lineage, from
 #    the `parent` that forks record; where the runs' logs are not on this machine and OUT holds
@@ -30,13 +34,14 @@ say() { printf 'release_model.sh: %s\n' "$*" >&2; }
 die() { printf 'release_model.sh: ERROR: %s\n' "$*" >&2; exit 1; }
 bad() { printf 'release_model.sh: ERROR: %s\n' "$*" >&2; exit 2; }  # bad input
 
-CKPT= THR= SHIELD= OUT=models/selcomm_small NAME= SELECTION= SEEDS=10 RUNS=
+CKPT= THR= SHIELD= ACTION=argmax OUT=models/selcomm_small NAME= SELECTION= SEEDS=10 RUNS=
 NOTES=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --checkpoint) CKPT=${2:?--checkpoint CKPT}; shift 2 ;;
     --threshold) THR=${2:?--threshold T}; shift 2 ;;
     --shield-margin) SHIELD=${2:?--shield-margin M}; shift 2 ;;
+    --action) ACTION=${2:?--action argmax|sample}; shift 2 ;;
     --out) OUT=${2:?--out DIR}; shift 2 ;;
     --name) NAME=${2:?--name NAME}; shift 2 ;;
     --selection) SELECTION=${2:?--selection DIR}; shift 2 ;;
@@ -53,6 +58,7 @@ done
 [[ "$SEEDS" =~ ^[1-9][0-9]*$ ]] || bad "--seeds $SEEDS: expected a positive integer"
 [ -z "$SHIELD" ] || [[ "$SHIELD" =~ ^0(\.[0-9]+)?$ ]] ||
   bad "--shield-margin $SHIELD: expected metres in [0, 1), e.g. 0.05"
+[[ "$ACTION" =~ ^(argmax|sample)$ ]] || bad "--action $ACTION: expected argmax or sample"
 [ -z "$SELECTION" ] || [ -f "$SELECTION/selection.md" ] || bad "--selection $SELECTION: no selection.md in it"
 for f in "${NOTES[@]}"; do [ -f "$f" ] || bad "--notes $f: no such file"; done
 NAME=${NAME:-$(basename "$OUT")}
@@ -82,8 +88,9 @@ SHIELD_ARGS=() POLICIES=learned,learned-broadcast,learned-none,orca,ga3c-cadrl
 if [ -n "$SHIELD" ]; then
   SHIELD_ARGS=(--shield-margin "$SHIELD") POLICIES=learned,learned-unshielded,learned-broadcast,learned-none,orca,ga3c-cadrl
 fi
+[ "$ACTION" = argmax ] || POLICIES=${POLICIES/learned,/learned,learned-greedy,}
 scripts/train.sh --export --checkpoint "$SHIPPED" --record-ancestry --out "$OUT" --name "$NAME" \
-  --link-threshold "$THR" "${SHIELD_ARGS[@]}" >&2
+  --link-threshold "$THR" "${SHIELD_ARGS[@]}" --action "$ACTION" >&2
 sums() { (cd "$OUT" && sha256sum encoder.onnx actor.onnx); }
 evaluated=$(sums)
 
@@ -97,11 +104,14 @@ target/release/murmur eval --suite fig5 --policy learned,learned-broadcast \
   die "fig5 evaluation failed (see $RUNS/fig5.log)"
 
 MAPS=(narrow intersection sparse)
+# The other choice of move beside the model's own: a drawing model's argmax, an argmax model's draws.
+MAP_POLICIES=learned,learned-sampled,orca,ga3c-cadrl
+[ "$ACTION" = argmax ] || MAP_POLICIES=learned,learned-greedy,orca,ga3c-cadrl
 for map in "${MAPS[@]}"; do
   for sub in "" --subgoals; do
     dir=$RUNS/maps-$map${sub:+-subgoals}
     say "$map${sub:+ with subgoals}, $SEEDS seeds -> $dir"
-    target/release/murmur eval --scenario "$map" ${sub:+"$sub"} --policy learned,learned-sampled,orca,ga3c-cadrl \
+    target/release/murmur eval --scenario "$map" ${sub:+"$sub"} --policy "$MAP_POLICIES" \
       --seeds "$SEEDS" --model "$OUT" --no-plot --out "$dir" >"$dir.log" 2>&1 ||
       die "$map evaluation failed (see $dir.log)"
   done

@@ -3,7 +3,7 @@
 #
 #   scripts/select_model.sh [--seed 100] [--seeds 10] [--suite paper] [--thresholds 0.5,0.3]
 #                           [--sr-tolerance 0.005] [--row-tolerance 0.01] [--incumbent CKPT.pt]
-#                           [--shield-margin M] [--out DIR] CKPT.pt...
+#                           [--shield-margin M] [--action argmax|sample] [--out DIR] CKPT.pt...
 #
 # Every checkpoint x threshold is exported (scripts/train.sh --export) to DIR/cand-<n>-t<thr>/
 # and run through `murmur eval --suite SUITE --policy learned` on seeds SEED..SEED+SEEDS-1.
@@ -17,7 +17,9 @@
 # else against the best tied candidate on that row, which over many candidates is a maximum
 # over noise. It names the winner; DIR/selection.json has the same numbers. With --shield-margin
 # every candidate is exported with the collision shield at M metres (the shipped model has one:
-# screen candidates as they would ship, and release with the same margin).
+# screen candidates as they would ship, and release with the same margin). --action sample exports
+# them drawing their move from softmax(logits) (export.py --action), as a model that imitated
+# teacher-cw's distribution ships.
 #
 # Ten seeds screen; they do not rank rows near 0.99: on circle 32 one model's ten-seed blocks
 # range over 0.03-0.04, and a candidate with 1.000 on seeds 100..109 had 0.961 on 100..149
@@ -32,7 +34,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 say() { printf 'select_model.sh: %s\n' "$*" >&2; }
 die() { printf 'select_model.sh: ERROR: %s\n' "$*" >&2; exit 2; }
 
-SEED=100 SEEDS=10 SUITE=paper THRESHOLDS=0.5 SR_TOL=0.005 ROW_TOL=0.01 INCUMBENT= SHIELD= OUT=runs/select-$(date +%s)
+SEED=100 SEEDS=10 SUITE=paper THRESHOLDS=0.5 SR_TOL=0.005 ROW_TOL=0.01 INCUMBENT= SHIELD= ACTION=argmax OUT=runs/select-$(date +%s)
 CKPTS=()
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -44,6 +46,7 @@ while [ $# -gt 0 ]; do
     --row-tolerance) ROW_TOL=${2:?--row-tolerance needs a value}; shift 2 ;;
     --incumbent) INCUMBENT=${2:?--incumbent needs a checkpoint}; shift 2 ;;
     --shield-margin) SHIELD=${2:?--shield-margin needs metres}; shift 2 ;;
+    --action) ACTION=${2:?--action needs argmax or sample}; shift 2 ;;
     --out) OUT=${2:?--out needs a value}; shift 2 ;;
     -h | --help) sed -n '2,/^[^#]/{/^#/p}' "$0"; exit 0 ;;
     -*) die "unknown option $1 (see --help)" ;;
@@ -56,6 +59,7 @@ done
 [[ $SR_TOL =~ ^(0(\.[0-9]+)?|1(\.0+)?)$ ]] || die "--sr-tolerance = $SR_TOL: not a number in [0, 1]"
 [[ $ROW_TOL =~ ^(0(\.[0-9]+)?|1(\.0+)?)$ ]] || die "--row-tolerance = $ROW_TOL: not a number in [0, 1]"
 [ -z "$SHIELD" ] || [[ $SHIELD =~ ^0(\.[0-9]+)?$ ]] || die "--shield-margin = $SHIELD: not metres in [0, 1)"
+[[ $ACTION =~ ^(argmax|sample)$ ]] || die "--action = $ACTION: not argmax or sample"
 [ "$SEED" -ge 10 ] || die "--seed = $SEED: seeds $SEED..$((SEED + SEEDS - 1)) overlap the evaluation seeds 0..9"
 for c in "${CKPTS[@]}"; do [ -f "$c" ] || die "checkpoint $c: no such file"; done
 if [ -n "$INCUMBENT" ]; then
@@ -82,7 +86,7 @@ OUT=$(cd "$OUT" && pwd)
 # A candidate already evaluated in DIR (same checkpoint file, not modified since; same
 # threshold, suite and seeds) is reused, so a selection cut short continues where it stopped.
 done_before() {
-  python3 - "$1" "$2" "$3" "$SUITE" "$SEED" "$SEEDS" "$SHIELD" <<'PY' 2>/dev/null
+  python3 - "$1" "$2" "$3" "$SUITE" "$SEED" "$SEEDS" "$SHIELD" "$ACTION" <<'PY' 2>/dev/null
 import json, sys
 d, ck, t, suite = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
 seed, seeds = int(sys.argv[5]), int(sys.argv[6])
@@ -90,7 +94,7 @@ shield = float(sys.argv[7]) if sys.argv[7] else None
 m = json.load(open(f"{d}/model.json"))
 s = json.load(open(f"{d}/eval/results.json")).get("setup", {})
 ok = (m.get("training", {}).get("checkpoint") == ck and m.get("link_threshold") == t and s.get("suite") == suite
-      and m.get("shield_margin") == shield
+      and m.get("shield_margin") == shield and m.get("action", "argmax") == sys.argv[8]
       and s.get("seeds") == seeds and s.get("seed") == seed and s.get("policies") == ["learned"])
 sys.exit(0 if ok else 1)
 PY
@@ -109,7 +113,7 @@ for c in "${CKPTS[@]}"; do
     say "candidate $n: $c, threshold $t"
     rm -rf "$d/eval"
     "$ROOT/scripts/train.sh" --export --checkpoint "$(realpath "$c")" --out "$d" --name candidate \
-      --link-threshold "$t" ${SHIELD:+--shield-margin "$SHIELD"} >"$d.export.log" 2>&1 || die "export of $c failed (log: $d.export.log)"
+      --link-threshold "$t" ${SHIELD:+--shield-margin "$SHIELD"} --action "$ACTION" >"$d.export.log" 2>&1 || die "export of $c failed (log: $d.export.log)"
     "$BIN/murmur" eval --suite "$SUITE" --policy learned --model "$d" --seeds "$SEEDS" --seed "$SEED" \
       --no-plot --out "$d/eval" >"$d.eval.log" 2>&1 || die "murmur eval of $d failed (log: $d.eval.log)"
   done

@@ -112,11 +112,13 @@ case "$MODE" in
     # DAgger warm start (teacher labels from Rust), its resume, its export, and a PPO fine-tune
     # forked from it: the whole imitation -> RL path on a tiny config.
     nice -n 10 "$PY" "$TRAIN/imitate.py" --smoke --run-dir "$TMP/dagger" || die "smoke imitation failed"
-    nice -n 10 "$PY" "$TRAIN/imitate.py" --smoke --run-dir "$TMP/dagger" --resume --max-iters 2 ||
+    # (resumed with session 20's teacher: clockwise ORCA's distribution, drawn, behind the shield)
+    nice -n 10 "$PY" "$TRAIN/imitate.py" --smoke --run-dir "$TMP/dagger" --resume --max-iters 2 \
+      --teacher teacher-cw --teacher-act sample --shield-margin 0.05 ||
       die "smoke imitation resume failed"
     grep -q '^6,' "$TMP/dagger/train.csv" || die "imitation resume did not continue to iteration 6"
     nice -n 10 "$PY" "$TRAIN/export.py" --checkpoint "$TMP/dagger/latest.pt" --out "$TMP/dagger-model" \
-      --name smoke-dagger || die "export of the imitation checkpoint failed"
+      --name smoke-dagger --shield-margin 0.05 --action sample || die "export of the imitation checkpoint failed"
     nice -n 10 "$PY" "$TRAIN/train.py" --smoke --run-name rl --run-dir "$TMP/rl" \
       --init-from "$TMP/dagger/latest.pt" --groups "2:free+crossing;4:circle" --kl-coef 0.1 \
       --critic-warmup 1 --max-updates 9 || die "PPO fork of the imitation (mixed groups, KL, critic warm-up) failed"
@@ -134,6 +136,16 @@ case "$MODE" in
         --comm broadcast --mode lockstep --run-id "smoke-$$" --out "$TMP/swarm" >/dev/null ||
         die "the swarm could not run the exported model"
       grep -q '"ncr": 1.0' "$TMP/swarm/summary.json" || die "broadcast swarm summary lacks ncr 1.0"
+      # A model exported with --action sample: `learned` is its draw, row for row.
+      "$BIN/murmur" eval --scenario circle --agents 4 --policy learned,learned-sampled,learned-greedy \
+        --model "$TMP/dagger-model" --seeds 2 --no-plot --out "$TMP/eval-drawn" >/dev/null ||
+        die "murmur eval could not run the drawing model"
+      "$PY" - "$TMP/eval-drawn/results.json" <<'PY' || die "learned on a drawing model is not learned-sampled"
+import json, sys
+rows = {r["policy"]: r for r in json.load(open(sys.argv[1]))["rows"]}
+strip = lambda r: {k: r[k] for k in ("sr", "cr", "tr", "path_ratio", "tg_agent", "ticks", "shield_overrides")}
+sys.exit(0 if strip(rows["learned"]) == strip(rows["learned-sampled"]) else 1)
+PY
       say "the exported model ran in murmur eval and in a 2-agent lockstep swarm"
     elif [ "${MURMUR_SMOKE_REQUIRE_RUST:-0}" = 1 ]; then
       die "no murmur binaries in $BIN (cargo build --bins first)"

@@ -32,10 +32,8 @@ pub struct EvalArgs {
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
     /// Policies to evaluate, comma separated (orca, orca-cw, orca-intent, go-straight,
-    /// ga3c-cadrl, learned, learned-unshielded, learned-sampled, teacher, teacher-orca,
-    /// teacher-cw), each optionally
-    /// suffixed
-    /// -selective, -broadcast or -none.
+    /// ga3c-cadrl, learned, learned-unshielded, learned-greedy, learned-sampled, teacher,
+    /// teacher-orca, teacher-cw), each optionally suffixed -selective, -broadcast or -none.
     #[arg(
         long = "policy",
         alias = "policies",

@@ -45,6 +45,9 @@ pub struct LearnedModel {
     encoding_dim: usize,
     link_threshold: f32,
     shield_margin: Option<f64>,
+    /// The encoder's `murmur.action`: whether the model ships drawing its move from its
+    /// action distribution instead of taking the argmax.
+    samples: bool,
 }
 
 impl std::fmt::Debug for LearnedModel {
@@ -54,6 +57,7 @@ impl std::fmt::Debug for LearnedModel {
             .field("encoding_dim", &self.encoding_dim)
             .field("link_threshold", &self.link_threshold)
             .field("shield_margin", &self.shield_margin)
+            .field("samples", &self.samples)
             .finish()
     }
 }
@@ -148,6 +152,17 @@ impl LearnedModel {
                 Some(m)
             }
         };
+        // Optional: absent = argmax, the choice of every model exported before session 20.
+        let samples = match onnx::metadata(&encoder, "murmur.action").as_deref() {
+            None | Some("argmax") => false,
+            Some("sample") => true,
+            Some(other) => {
+                return Err(model_error(
+                    &enc_path,
+                    format!("metadata murmur.action = {other:?}: must be \"argmax\" or \"sample\""),
+                ));
+            }
+        };
         let e = encoding_dim as i64;
         let (flat, msg, k) = (FLAT_LEN as i64, MSG_DIM as i64, MAX_NEIGHBORS as i64);
         let check = |path: &Path, s: &Session, i: &[Port], o: &[Port]| {
@@ -208,6 +223,7 @@ impl LearnedModel {
             encoding_dim,
             link_threshold,
             shield_margin,
+            samples,
         })
     }
 
@@ -224,6 +240,14 @@ impl LearnedModel {
     /// encoder's `murmur.shield_margin` metadata; `None` when the model has no shield.
     pub fn shield_margin(&self) -> Option<f64> {
         self.shield_margin
+    }
+
+    /// Whether `learned` draws the move from softmax(logits) (the encoder's `murmur.action` is
+    /// "sample") rather than taking the argmax: a model imitating a teacher's distribution
+    /// (`teacher-cw`) keeps the teacher's slow creep through a crowd only in its draws, and its
+    /// argmax freezes the crowd (models/train/README.md, session 20).
+    pub fn samples(&self) -> bool {
+        self.samples
     }
 
     pub fn encoding_dim(&self) -> usize {
@@ -346,7 +370,11 @@ pub struct Learned {
 /// How [`Learned`] turns its logits into a move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Choice {
-    /// The argmax, behind the model's shield if it has one (`learned`).
+    /// As the model ships: its argmax, or a draw when its metadata says so
+    /// ([`LearnedModel::samples`]), behind its shield if it has one (`learned`).
+    AsShipped,
+    /// The argmax behind the model's shield, whatever the model's own choice
+    /// (`learned-greedy`).
     Argmax,
     /// The argmax alone, whatever shield the model carries (`learned-unshielded`).
     BareArgmax,
@@ -363,7 +391,8 @@ impl std::fmt::Debug for Learned {
 }
 
 impl Learned {
-    /// The policy as the model ships it: with its collision shield when it has one.
+    /// The policy as the model ships it: its own choice of move (argmax or draw) and its
+    /// collision shield when it has one.
     pub fn new(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
         Self {
             agent_id,
@@ -371,7 +400,16 @@ impl Learned {
             features: Features::default(),
             flat: Box::new([0.0; FLAT_LEN]),
             planned: None,
+            choice: Choice::AsShipped,
+        }
+    }
+
+    /// The model on its argmax behind its shield, whatever it ships with (`learned-greedy`:
+    /// what drawing adds to a model that ships drawing is measured against it).
+    pub fn greedy(agent_id: u32, model: Arc<Mutex<LearnedModel>>) -> Self {
+        Self {
             choice: Choice::Argmax,
+            ..Self::new(agent_id, model)
         }
     }
 
@@ -415,7 +453,8 @@ fn lock(
 impl Policy for Learned {
     fn name(&self) -> &str {
         match self.choice {
-            Choice::Argmax => "learned",
+            Choice::AsShipped => "learned",
+            Choice::Argmax => "learned-greedy",
             Choice::BareArgmax => "learned-unshielded",
             Choice::Sampled => "learned-sampled",
         }
@@ -443,13 +482,14 @@ impl Policy for Learned {
             _ => self.encode(obs)?.0.encoding,
         };
         let rows = reply_rows(&self.features, replies);
-        let (logits, margin) = {
+        let (logits, margin, samples) = {
             let mut m = lock(&self.model)?;
-            (m.logits(&encoding, &rows)?, m.shield_margin())
+            (m.logits(&encoding, &rows)?, m.shield_margin(), m.samples())
         };
         let proposed = match self.choice {
             Choice::Sampled => sample(&logits, draw(self.agent_id, obs.tick)),
-            Choice::Argmax | Choice::BareArgmax => argmax(&logits),
+            Choice::AsShipped if samples => sample(&logits, draw(self.agent_id, obs.tick)),
+            Choice::AsShipped | Choice::Argmax | Choice::BareArgmax => argmax(&logits),
         };
         let (index, overrode) = match margin {
             Some(margin) if self.choice != Choice::BareArgmax => {
@@ -607,6 +647,8 @@ mod against_torch {
         assert_eq!(m.link_threshold(), written);
         // So is the shield's margin (null in model.json: no shield).
         assert_eq!(m.shield_margin(), card["shield_margin"].as_f64());
+        // model.json's `action` (absent before session 20: argmax) is the encoder's.
+        assert_eq!(m.samples(), card["action"].as_str() == Some("sample"));
         let cases = fx["cases"].as_array().expect("cases");
         assert!(cases.len() >= 3);
         for c in cases {
@@ -665,6 +707,26 @@ mod against_torch {
             bins[(u * 10.0) as usize] += 1;
         }
         assert!(bins.iter().all(|&b| (900..=1100).contains(&b)), "{bins:?}");
+    }
+
+    #[test]
+    fn learned_acts_as_the_model_ships_and_greedy_on_its_argmax() {
+        let model = Arc::new(Mutex::new(LearnedModel::load(&shipped()).expect("loads")));
+        let samples = lock(&model).unwrap().samples();
+        let (mut shipped_as, mut greedy, mut drawn) = (
+            Learned::new(0, model.clone()),
+            Learned::greedy(0, model.clone()),
+            Learned::sampled(0, model.clone()),
+        );
+        assert_eq!(greedy.name(), "learned-greedy");
+        for tick in 0..200 {
+            let d = [1.05f32, 1.3, 2.0, 3.0][(tick % 4) as usize];
+            let mut o = crate::shield::facing_x(&[([d, 0.3], [-0.5, 0.0])]);
+            o.tick = tick;
+            let x = shipped_as.act(&o, &[]).unwrap().action_index;
+            let twin = if samples { &mut drawn } else { &mut greedy };
+            assert_eq!(x, twin.act(&o, &[]).unwrap().action_index, "tick {tick}");
+        }
     }
 
     #[test]

@@ -119,13 +119,17 @@ impl PolicyFactory {
                 let options = teacher::TeacherOptions::for_kind(kind).unwrap_or_default();
                 Box::new(move |id| Ok(Box::new(teacher::Teacher::new(id, shared.clone(), options))))
             }
-            PolicyKind::Learned | PolicyKind::LearnedUnshielded | PolicyKind::LearnedSampled => {
+            PolicyKind::Learned
+            | PolicyKind::LearnedUnshielded
+            | PolicyKind::LearnedGreedy
+            | PolicyKind::LearnedSampled => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(LearnedModel::load(
                     &learned::model_dir(model),
                 )?));
                 let build: fn(u32, _) -> Learned = match kind {
                     PolicyKind::Learned => Learned::new,
                     PolicyKind::LearnedSampled => Learned::sampled,
+                    PolicyKind::LearnedGreedy => Learned::greedy,
                     _ => Learned::unshielded,
                 };
                 Box::new(move |id| Ok(Box::new(build(id, shared.clone()))))

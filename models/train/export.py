@@ -244,10 +244,16 @@ def shield_error(m: float | None, name: str = "shield_margin") -> str | None:
     return f"{name} = {m}: must be a finite number of metres in [0, 1)"
 
 
+ACTIONS_CHOICE = ("argmax", "sample")
+
+
 def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "",
-           link_threshold: float = LINK_THRESHOLD, shield_margin: float | None = None) -> dict:
+           link_threshold: float = LINK_THRESHOLD, shield_margin: float | None = None,
+           action: str = "argmax") -> dict:
     if err := threshold_error(link_threshold) or shield_error(shield_margin):
         raise ValueError(err)
+    if action not in ACTIONS_CHOICE:
+        raise ValueError(f"action = {action!r}: must be argmax or sample")
     out.mkdir(parents=True, exist_ok=True)
     net.eval()
     E = net.enc_dim
@@ -267,12 +273,14 @@ def export(net: Net, out: Path, name: str, provenance: dict | None = None, evalu
             "murmur.link_threshold": link_threshold, "murmur.model": name}
     if shield_margin is not None:
         meta["murmur.shield_margin"] = shield_margin
+    meta["murmur.action"] = action
     for p in (enc_path, act_path):
         _set_metadata(p, meta)
     worst = check(net, enc_path, act_path)
     write_fixture(net, out / "torch_fixture.json")
     info = dict(name=name, contract=CONTRACT, opset=OPSET, encoding_dim=E, size=net.size.to_dict(),
                 parameters=param_count(net), link_threshold=link_threshold, shield_margin=shield_margin,
+                action=action,
                 check_max_abs_diff=worst,
                 exported_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
                 sha256={p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (enc_path, act_path)},
@@ -435,10 +443,23 @@ def shield_step(i: dict) -> str:
             "(`--policy learned-unshielded` runs the bare argmax)")
 
 
+def action_step(i: dict) -> str:
+    """The card's words for how deployment picks the move (model.json's `action`)."""
+    if i.get("action", "argmax") == "sample":
+        return ("deployment **draws** the move from Categorical(softmax(logits)), with u = "
+                "`learned::draw(agent_id, tick)` (SplitMix64, so runs repeat; `--policy learned-greedy` takes the "
+                "argmax instead), and passes it")
+    return "deterministic deployment takes argmax"
+
+
 def shield_code(i: dict) -> str:
     m = i.get("shield_margin")
+    drawn = i.get("action", "argmax") == "sample"
     if m is None:
-        return "ACTIONS[argmax(logits)]"
+        return "ACTIONS[sample(logits, draw(id, t))]" if drawn else "ACTIONS[argmax(logits)]"
+    if drawn:
+        return (f"ACTIONS[shield::choose_from(&obs, &logits, sample(logits, draw(id, t)), {m}).index]"
+                f"  // the draw unless it closes within {m} m")
     return f"ACTIONS[shield::choose(&obs, &logits, {m}).index]            // argmax unless it closes within {m} m"
 
 
@@ -486,7 +507,8 @@ Both: ONNX opset {i['opset']} (legacy TorchScript exporter), all tensors **float
 dynamic (`batch`), neighbour axis of the actor dynamic (`k`). Metadata props on both graphs:
 `murmur.contract={i['contract']}`, `murmur.encoding_dim={E}`, `murmur.flat_len=1167`,
 `murmur.msg_dim=32`, `murmur.max_neighbors=32`, `murmur.num_actions=27`,
-`murmur.link_threshold={i['link_threshold']}`{shield_meta(i)} — check them at load time.
+`murmur.link_threshold={i['link_threshold']}`{shield_meta(i)}, `murmur.action={i.get('action', 'argmax')}`
+(optional, absent = argmax) — check them at load time.
 Checked with onnxruntime 1.31.1 against PyTorch on fixed inputs (real simulator features and random
 ones, several batch sizes incl. 1, K = 1/3/7/32): max |diff| {diffs} (limit {TOL:g}).
 
@@ -523,8 +545,8 @@ with nothing received pass K = 1 with mask 0 — any K with an all-zero mask giv
    valid slot; none: no slot. The reward's communication term counted every request made, answered or not.
 4. Requests carry tick t; replies are m_j(t−1) (the previous tick's message, architecture §2). At the
    first tick of an episode nobody has a message yet (`valid == 0`) → mask 0, as in training.
-5. Actor with the rows of the replies that arrived valid → `logits`; deterministic deployment
-   takes argmax{shield_step(i)}. Training sampled Categorical(softmax(logits)).
+5. Actor with the rows of the replies that arrived valid → `logits`; {action_step(i)}{shield_step(i)}.
+   Training sampled Categorical(softmax(logits)).
 6. Finished agents (status ≠ active) do not act.
 
 ```text
@@ -564,6 +586,9 @@ def main(argv=None):
                    help="metres: deployment passes the argmax through the one-step collision shield with this "
                         "clearance margin (murmur_agent::shield; written to the encoder's metadata); default: no "
                         "shield. Choose it on seeds apart from the evaluation's")
+    p.add_argument("--action", choices=ACTIONS_CHOICE, default=None,
+                   help="how `--policy learned` picks the move (written to the metadata as murmur.action): argmax "
+                        "(default) or sample, a draw from softmax(logits) fixed by agent id and tick")
     p.add_argument("--record-ancestry", action="store_true",
                    help="first write the checkpoint's lineage into it (state.ancestry), so that it names its "
                         "phases where its parents' files are gone (release_model.sh, on the shipped copy)")
@@ -573,7 +598,8 @@ def main(argv=None):
     if a.card_only:
         given = [f for f, v in (("--checkpoint", a.checkpoint), ("--run", a.run), ("--run-dir", a.run_dir),
                                 ("--untrained", a.untrained), ("--name", a.name),
-                                ("--link-threshold", a.link_threshold), ("--shield-margin", a.shield_margin))
+                                ("--link-threshold", a.link_threshold), ("--shield-margin", a.shield_margin),
+                                ("--action", a.action))
                  if v is not None]
         if given:
             sys.exit(f"export: --card-only: {', '.join(given)} would change the export; the card "
@@ -584,6 +610,7 @@ def main(argv=None):
         sys.exit(f"export: --link-threshold: {err}")
     if err := shield_error(a.shield_margin):
         sys.exit(f"export: --shield-margin: {err}")
+    a.action = a.action or "argmax"
     evaluation = ""
     if a.evaluation:
         parts = []
@@ -608,7 +635,7 @@ def main(argv=None):
 
         torch.manual_seed(0)
         info = export(Net(SIZES[a.untrained]), out, name, evaluation=evaluation, link_threshold=a.link_threshold,
-                      shield_margin=a.shield_margin)
+                      shield_margin=a.shield_margin, action=a.action)
     else:
         if a.checkpoint:
             ck_path = Path(a.checkpoint)
@@ -635,7 +662,7 @@ def main(argv=None):
             ncr=sum(e["requests"] for e in stw) / bc if bc else float("nan"),
             args=ck["args"], lineage=lineage(ck_path, ck)))
         info = export(net, out, name, prov, evaluation, link_threshold=a.link_threshold,
-                      shield_margin=a.shield_margin)
+                      shield_margin=a.shield_margin, action=a.action)
     print(f"exported {name} to {out}: encoding_dim {info['encoding_dim']}, check {info['check_max_abs_diff']}")
 
 

@@ -30,7 +30,7 @@ pub struct AgentArgs {
     #[cfg_attr(feature = "cli", arg(long))]
     pub agents: usize,
     /// Policy: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, learned,
-    /// learned-unshielded, learned-sampled, teacher, teacher-orca, teacher-cw.
+    /// learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca, teacher-cw.
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub policy: PolicyKind,
     /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the

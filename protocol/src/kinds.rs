@@ -78,6 +78,8 @@ pub enum PolicyKind {
     Learned,
     /// The same model on its argmax alone, without the shield: what the shield adds.
     LearnedUnshielded,
+    /// The same model on its argmax behind its shield, whatever move choice it ships with.
+    LearnedGreedy,
     /// The same model sampling its move from its action distribution, as in training, behind
     /// its shield; the draw is a hash of agent id and tick, so runs repeat exactly.
     LearnedSampled,
@@ -100,6 +102,7 @@ named_kind!(PolicyKind, "policy", [
     Ga3cCadrl => "ga3c-cadrl",
     Learned => "learned",
     LearnedUnshielded => "learned-unshielded",
+    LearnedGreedy => "learned-greedy",
     LearnedSampled => "learned-sampled",
     Teacher => "teacher",
     TeacherOrca => "teacher-orca",
@@ -115,6 +118,7 @@ impl PolicyKind {
             PolicyKind::OrcaIntent
                 | PolicyKind::Learned
                 | PolicyKind::LearnedUnshielded
+                | PolicyKind::LearnedGreedy
                 | PolicyKind::LearnedSampled
         )
     }
@@ -236,7 +240,8 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "unknown policy \"orcaa\"; valid: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, \
-             learned, learned-unshielded, learned-sampled, teacher, teacher-orca, teacher-cw"
+             learned, learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca, \
+             teacher-cw"
         );
         let e = "sometimes".parse::<CommMode>().unwrap_err();
         assert_eq!(

@@ -91,6 +91,27 @@ def test_shield_margin_reaches_the_encoder_metadata_card_and_json(tmp_path):
     assert "ACTIONS[argmax(logits)]" in card
 
 
+def onnx_meta(path):
+    return {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+
+
+def test_the_action_choice_reaches_the_encoder_metadata_card_and_json(tmp_path):
+    import pytest
+
+    export.export(perturbed("small"), tmp_path / "d", "test-drawn", shield_margin=0.05, action="sample")
+    meta = onnx_meta(tmp_path / "d" / "encoder.onnx")
+    assert meta["murmur.action"] == "sample"
+    assert json.loads((tmp_path / "d" / "model.json").read_text())["action"] == "sample"
+    card = (tmp_path / "d" / "MODEL.md").read_text()
+    assert "`murmur.action=sample`" in card and "**draws** the move" in card
+    assert "sample(logits, draw(id, t))" in card
+    export.export(perturbed("small"), tmp_path / "g", "test-greedy")
+    assert onnx_meta(tmp_path / "g" / "encoder.onnx")["murmur.action"] == "argmax"
+    assert "deterministic deployment takes argmax" in (tmp_path / "g" / "MODEL.md").read_text()
+    with pytest.raises(ValueError, match="action = 'mode'"):
+        export.export(perturbed("small"), tmp_path / "x", "test-bad", action="mode")
+
+
 def test_shield_margins_outside_zero_to_one_metre_are_refused(tmp_path):
     import pytest
 

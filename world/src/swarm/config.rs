@@ -23,7 +23,8 @@ pub struct RunArgs {
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
     /// Policy every agent runs: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, learned,
-    /// learned-unshielded, learned-sampled, teacher, teacher-orca, teacher-cw.
+    /// learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca,
+    /// teacher-cw.
     // Text here, parsed in `RunConfig::parse_and_validate`, so that a bad name is refused as
     // `--policy = NAME: ...` like every other flag (a doc comment would show in --help).
     #[arg(long, default_value_t = PolicyKind::default().to_string())]
