@@ -15,13 +15,16 @@
 //! that stops and one that goes on are both covered; an arrived or collided neighbour has zero
 //! velocity, so against those the check is exact). The policy's best action is kept when it is
 //! safe; otherwise its best-scored safe action; when none is safe, the action that keeps the
-//! most clearance. Static obstacles are not checked: on the obstacle maps the learned policy
-//! fails by standing still, not by colliding (session 15).
+//! most clearance. Static obstacles count too ([`wall_clearance`], from the occupancy crop):
+//! session 15's greedy policy failed the obstacle maps by standing still, but a policy that
+//! draws its move (`learned-sampled`, or a model that imitated `teacher-cw`'s distribution)
+//! drives into walls (session 20: a student of `teacher-cw` on intersection, seeds 100..149,
+//! CR 0.30 with a shield blind to walls).
 //!
 //! This is a deviation from the paper, which acts on the policy's argmax alone; the model
 //! card says so, and `learned-unshielded` runs the same model without it.
 
-use murmur_protocol::{ACTIONS, DT, Observation, unicycle};
+use murmur_protocol::{ACTIONS, DT, MAP_CELLS, MAP_RESOLUTION, Observation, unicycle};
 
 /// The shield's choice for one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,16 +35,54 @@ pub struct Shielded {
     pub overrode: bool,
 }
 
-/// Clearance of action `index` for the agent of `obs`: the least, over observed neighbours, of
-/// the distance from the agent's position after the action to the neighbour's position now and
-/// to its position one tick on at its observed velocity, minus the two radii. Metres; +∞ with
-/// no neighbours.
+/// Clearance of action `index` for the agent of `obs`: the least of [`wall_clearance`] and,
+/// over observed neighbours, the distance from the agent's position after the action to the
+/// neighbour's position now and to its position one tick on at its observed velocity, minus the
+/// two radii. Metres; +∞ with no neighbours and an empty crop.
 pub fn clearance(obs: &Observation, index: usize) -> f64 {
+    let q = after(obs, index);
+    agent_clearance(obs, q).min(wall_clearance(obs, index))
+}
+
+/// Where action `index` puts the agent one tick on (world frame).
+fn after(obs: &Observation, index: usize) -> [f64; 2] {
     let e = &obs.ego;
     let a = &ACTIONS[index];
     let speed = a.speed_factor * f64::from(e.v_pref);
     let p = [f64::from(e.position[0]), f64::from(e.position[1])];
-    let (q, _, _) = unicycle(p, f64::from(e.heading), speed, a.turn, DT);
+    unicycle(p, f64::from(e.heading), speed, a.turn, DT).0
+}
+
+/// Clearance of action `index` from the static obstacles the crop shows: the distance from the
+/// agent's position after the action, in this tick's robot frame, to the nearest occupied
+/// cell's square, minus the radius. Metres; +∞ when the crop is empty. The crop is accurate to
+/// about a cell (orca::OBSTACLE_CLEARANCE says why), so a margin below 0.1 m can still graze.
+pub fn wall_clearance(obs: &Observation, index: usize) -> f64 {
+    let e = &obs.ego;
+    let q = after(obs, index);
+    let d = [
+        q[0] - f64::from(e.position[0]),
+        q[1] - f64::from(e.position[1]),
+    ];
+    let (s, c) = f64::from(e.heading).sin_cos();
+    // Robot frame (x ahead, y to the left), in cells from the crop's centre corner.
+    let x = (d[0] * c + d[1] * s) / MAP_RESOLUTION + (MAP_CELLS / 2) as f64;
+    let y = (-d[0] * s + d[1] * c) / MAP_RESOLUTION + (MAP_CELLS / 2) as f64;
+    let mut best = f64::INFINITY;
+    for (i, &cell) in obs.occupancy.iter().enumerate() {
+        if cell == 0 {
+            continue;
+        }
+        let (row, col) = ((i / MAP_CELLS) as f64, (i % MAP_CELLS) as f64);
+        let gap = |v: f64, lo: f64| (lo - v).max(v - (lo + 1.0)).max(0.0);
+        best = best.min(gap(x, col).hypot(gap(y, row)));
+    }
+    best * MAP_RESOLUTION - f64::from(e.radius)
+}
+
+/// The least gap between the agent at `q` and the observed neighbours (see [`clearance`]).
+fn agent_clearance(obs: &Observation, q: [f64; 2]) -> f64 {
+    let e = &obs.ego;
     let count = (obs.neighbor_count as usize).min(obs.neighbors.len());
     obs.neighbors[..count]
         .iter()
@@ -172,6 +213,30 @@ mod tests {
         // Going away: its current position is the nearer one.
         let o = obs(&[([1.5, 0.0], [1.0, 0.0])]);
         assert!((clearance(&o, FULL_STRAIGHT) - 0.4).abs() < 1e-6);
+    }
+
+    #[test]
+    fn walls_in_the_crop_count_from_where_the_step_ends() {
+        let mut o = obs(&[]);
+        // A wall cell 0.7-0.8 m ahead (col 22), on the centre row below the axis (row 14):
+        // its near face is 0.7 m ahead of the centre, touching the axis.
+        o.occupancy[14 * MAP_CELLS + 22] = 1;
+        let c = wall_clearance(&o, FULL_STRAIGHT);
+        // Full speed for one tick moves 0.1 m: 0.7 - 0.1 - radius 0.5 = 0.1.
+        assert!((c - 0.1).abs() < 1e-9, "{c}");
+        assert!((wall_clearance(&o, STOP) - 0.2).abs() < 1e-9);
+        assert_eq!(clearance(&o, FULL_STRAIGHT), c);
+        // Heading +y, the same cell is to the right of the robot: the world move is along +y,
+        // which in the robot frame is straight ahead again, so the clearance is the same.
+        o.ego.heading = std::f32::consts::FRAC_PI_2;
+        assert!((wall_clearance(&o, FULL_STRAIGHT) - 0.1).abs() < 1e-6);
+        // The wall is unsafe at margin 0.15 straight on, so the shield takes the best safe
+        // alternative; an empty crop is clear.
+        assert_ne!(
+            choose(&o, &scores_favouring(FULL_STRAIGHT), 0.15).index,
+            FULL_STRAIGHT
+        );
+        assert_eq!(wall_clearance(&obs(&[]), FULL_STRAIGHT), f64::INFINITY);
     }
 
     #[test]
