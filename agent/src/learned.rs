@@ -774,13 +774,15 @@ mod against_torch {
             .unwrap()
             .shield_margin()
             .expect("the shipped model carries a shield (export.py --shield-margin)");
+        // The argmax behind the shield against the bare argmax (whichever move choice the
+        // shipped model declares: `learned` draws for a model exported with --action sample).
         let (mut shielded, mut bare) = (
-            Learned::new(0, model.clone()),
+            Learned::greedy(0, model.clone()),
             Learned::unshielded(0, model.clone()),
         );
         assert_eq!(
             (shielded.name(), bare.name()),
-            ("learned", "learned-unshielded")
+            ("learned-greedy", "learned-unshielded")
         );
         let mut overrides = 0;
         // Heading for a goal 10 m ahead with one neighbour around it (16 bearings, 1.02 to
