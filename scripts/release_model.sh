@@ -148,7 +148,7 @@ evaluation=("${NOTES[@]}")
   for map in "${MAPS[@]}"; do
     for sub in "" --subgoals; do
       echo
-      echo "Obstacle map $map${sub:+, shown subgoals along grid routes}, seeds 0..$((SEEDS - 1)) (\`murmur eval --scenario $map${sub:+ $sub} --policy learned,learned-sampled,orca,ga3c-cadrl --seeds $SEEDS\`):"
+      echo "Obstacle map $map${sub:+, shown subgoals along grid routes}, seeds 0..$((SEEDS - 1)) (\`murmur eval --scenario $map${sub:+ $sub} --policy $MAP_POLICIES --seeds $SEEDS\`):"
       echo
       cat "$RUNS/maps-$map${sub:+-subgoals}/results.md"
     done

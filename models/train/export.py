@@ -340,18 +340,31 @@ def phases_table(phases: list[dict]) -> str:
 DAGGER_HEADING = "## Training (models/train/imitate.py): DAgger from a teacher, not the paper's GA3C"
 
 
+def teacher_words(args: dict) -> str:
+    """The card's description of the teacher imitate.py ran (its --teacher)."""
+    d = args.get("switch_distance", 1.0)
+    if args.get("teacher", "teacher") == "teacher-cw":
+        return (f"`--policy teacher-cw`: ORCA within {d} m of an obstacle, elsewhere ORCA whose preferred velocity "
+                "leans clockwise (5°, 45° while stalled), its command as a distribution over the neighbouring "
+                "speeds × turns whose mean is the command")
+    if args.get("teacher") == "teacher-orca":
+        return (f"`--policy teacher-orca`: ORCA within {d} m of an obstacle and wherever it makes progress, "
+                "GA3C-CADRL elsewhere, always over the 27 actions")
+    return (f"`murmur_agent::teacher`: the published GA3C-CADRL checkpoint in open space, ORCA within {d} m of an "
+            "obstacle, always over the 27 actions; GA3C-CADRL is uncertain, mean entropy about 1 nat in crowds")
+
+
 def dagger_section(args: dict, heading: str = DAGGER_HEADING) -> str:
     """The DAgger paragraph, from imitate.py's arguments, under `heading`."""
     groups = group_list(args.get("groups", ""))
     return f"""{heading}
 A deviation from the paper, which trained GA3C from scratch on a GPU: PPO from scratch on this
 2-core machine reached circles of 16 agents at most (the previous model), so this one imitates a
-teacher run in murmur's own world (`murmur_agent::teacher`: the published GA3C-CADRL checkpoint in
-open space, ORCA within {args.get('switch_distance', 1.0)} m of an obstacle, always over the 27 actions; the
+teacher run in murmur's own world ({teacher_words(args)}; the
 table that chose it is `models/train/teachers.md`). DAgger: every tick each agent executes the
-teacher's action with probability beta (from {args.get('beta0', 1.0)}, times {args.get('beta_decay', 0.98)} per iteration), else
-its own argmax; every visited state is labelled with the teacher's distribution (soft
-cross-entropy; GA3C-CADRL is uncertain, mean entropy about 1 nat in crowds), and the last
+teacher's {'move drawn from its distribution' if args.get('teacher_act') == 'sample' else 'action'} with probability beta (from {args.get('beta0', 1.0)}, times {args.get('beta_decay', 0.98)} per iteration), else
+its own argmax{' (both behind the collision shield, margin ' + str(args['shield_margin']) + ' m)' if args.get('shield_margin', -1) >= 0 else ''}; every visited state is labelled with the teacher's distribution (soft
+cross-entropy), and the last
 {args.get('buffer_iters')} iterations form the aggregated data set. Messages of the previous tick are
 recomputed in each minibatch as in PPO, so the imitation loss trains what to say; links are a
 relaxed gate (log p_link added to the aggregator's attention score) with a cost of
