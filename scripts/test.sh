@@ -30,6 +30,8 @@ echo "== cargo build --bins (the swarm tests spawn murmur-world and murmur-agent
 cargo build --bins --locked
 echo "== cargo test"
 cargo test --all-targets --locked
+echo "== cargo test -p murmur-py (the binding's own tests, without pyo3: it is not a default member)"
+cargo test -p murmur-py --no-default-features --locked
 if [ "$QUICK" = 1 ]; then
   echo "== Rust tests passed (--quick: the training smoke test was skipped)"
   exit 0

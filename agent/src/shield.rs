@@ -40,8 +40,13 @@ pub struct Shielded {
 /// neighbour's position now and to its position one tick on at its observed velocity, minus the
 /// two radii. Metres; +∞ with no neighbours and an empty crop.
 pub fn clearance(obs: &Observation, index: usize) -> f64 {
+    clearance_within(obs, &Walls::of(obs), index)
+}
+
+/// [`clearance`] against walls already collected from the crop.
+fn clearance_within(obs: &Observation, walls: &Walls, index: usize) -> f64 {
     let q = after(obs, index);
-    agent_clearance(obs, q).min(wall_clearance(obs, index))
+    agent_clearance(obs, q).min(walls.clearance(obs, q))
 }
 
 /// Where action `index` puts the agent one tick on (world frame).
@@ -58,26 +63,50 @@ fn after(obs: &Observation, index: usize) -> [f64; 2] {
 /// cell's square, minus the radius. Metres; +∞ when the crop is empty. The crop is accurate to
 /// about a cell (orca::OBSTACLE_CLEARANCE says why), so a margin below 0.1 m can still graze.
 pub fn wall_clearance(obs: &Observation, index: usize) -> f64 {
-    let e = &obs.ego;
-    let q = after(obs, index);
-    let d = [
-        q[0] - f64::from(e.position[0]),
-        q[1] - f64::from(e.position[1]),
-    ];
-    let (s, c) = f64::from(e.heading).sin_cos();
-    // Robot frame (x ahead, y to the left), in cells from the crop's centre corner.
-    let x = (d[0] * c + d[1] * s) / MAP_RESOLUTION + (MAP_CELLS / 2) as f64;
-    let y = (-d[0] * s + d[1] * c) / MAP_RESOLUTION + (MAP_CELLS / 2) as f64;
-    let mut best = f64::INFINITY;
-    for (i, &cell) in obs.occupancy.iter().enumerate() {
-        if cell == 0 {
-            continue;
-        }
-        let (row, col) = ((i / MAP_CELLS) as f64, (i % MAP_CELLS) as f64);
-        let gap = |v: f64, lo: f64| (lo - v).max(v - (lo + 1.0)).max(0.0);
-        best = best.min(gap(x, col).hypot(gap(y, row)));
+    Walls::of(obs).clearance(obs, after(obs, index))
+}
+
+/// The occupied cells of a crop as (row, column), collected once per decision: a fallback
+/// checks all 27 actions, and scanning the 900 cells for each cost 24 300 cell visits a tick.
+/// Crowd scenarios have an empty crop, and an empty `Vec` does not allocate.
+struct Walls {
+    cells: Vec<(u16, u16)>,
+}
+
+impl Walls {
+    fn of(obs: &Observation) -> Self {
+        let cells = obs
+            .occupancy
+            .iter()
+            .enumerate()
+            .filter(|&(_, &cell)| cell != 0)
+            .map(|(i, _)| ((i / MAP_CELLS) as u16, (i % MAP_CELLS) as u16))
+            .collect();
+        Walls { cells }
     }
-    best * MAP_RESOLUTION - f64::from(e.radius)
+
+    /// Gap from the agent's disk at `q` (world frame) to the nearest occupied cell's square.
+    fn clearance(&self, obs: &Observation, q: [f64; 2]) -> f64 {
+        if self.cells.is_empty() {
+            return f64::INFINITY;
+        }
+        let e = &obs.ego;
+        let d = [
+            q[0] - f64::from(e.position[0]),
+            q[1] - f64::from(e.position[1]),
+        ];
+        let (s, c) = f64::from(e.heading).sin_cos();
+        // Robot frame (x ahead, y to the left), in cells from the crop's centre corner.
+        let x = (d[0] * c + d[1] * s) / MAP_RESOLUTION + (MAP_CELLS / 2) as f64;
+        let y = (-d[0] * s + d[1] * c) / MAP_RESOLUTION + (MAP_CELLS / 2) as f64;
+        let gap = |v: f64, lo: f64| (lo - v).max(v - (lo + 1.0)).max(0.0);
+        let best = self
+            .cells
+            .iter()
+            .map(|&(row, col)| gap(x, f64::from(col)).hypot(gap(y, f64::from(row))))
+            .fold(f64::INFINITY, f64::min);
+        best * MAP_RESOLUTION - f64::from(e.radius)
+    }
 }
 
 /// The least gap between the agent at `q` and the observed neighbours (see [`clearance`]).
@@ -114,13 +143,16 @@ pub fn choose_from(
     proposed: usize,
     margin: f64,
 ) -> Shielded {
-    if clearance(obs, proposed) > margin {
+    let walls = Walls::of(obs);
+    if clearance_within(obs, &walls, proposed) > margin {
         return Shielded {
             index: proposed,
             overrode: false,
         };
     }
-    let clear: Vec<f64> = (0..ACTIONS.len()).map(|k| clearance(obs, k)).collect();
+    let clear: Vec<f64> = (0..ACTIONS.len())
+        .map(|k| clearance_within(obs, &walls, k))
+        .collect();
     let index = if clear.iter().any(|&c| c > margin) {
         // The policy's own argmax over the safe actions only (same tie rule).
         let mut safe = *scores;

@@ -314,7 +314,7 @@ def group_list(spec: str) -> str:
 
 def reward_weights(args: dict) -> str:
     """The reward weights a run set apart from eq. (6), as prose ("" when it used the paper's)."""
-    names = (("proximity_scale", "r_prox"), ("action_scale", "r_a"), ("collision_scale", "r_coll"))
+    names = (("proximity_scale", "r_prox"), ("action_scale", "r_a"), ("collision_scale", "r_coll"), ("comm_scale", "r_c"))
     parts = [f"{term} × {args[k]:g}" for k, term in names if args.get(k, 1.0) != 1.0]
     if args.get("detour_scale", 0.0) > 0:
         parts.append(f"a detour cost × {args['detour_scale']:g} (not in eq. (6))")

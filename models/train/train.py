@@ -100,6 +100,9 @@ class Args:
     detour_scale: float = flag(0.0, "weight of murmur's detour cost, not in eq. (6): -w * r_p * (moved - progress) / d0 "
                                     "per tick, i.e. -w * 0.25 * (path ratio - 1) over an episode; eq. (6) prices only "
                                     "time, and the wide way round a crowd is the faster one (RewardWeights)")
+    comm_scale: float = flag(1.0, "weight of eq. (6)'s cost per requested message r_c (1.0 = the paper's -0.0005; at "
+                                  "that price four requests cost what a full-speed tick earns, and every fork that "
+                                  "reopened the links closed them before a message changed a move: RewardWeights)")
     subgoals: bool = flag(False, "show every robot a subgoal along a grid route round the obstacles when its goal is "
                                  "out of straight sight (murmur_world::route; `murmur eval --subgoals`); eq. (6)'s "
                                  "progress is then measured along the route")
@@ -195,7 +198,7 @@ def args_error(args: Args) -> str | None:
     if args.link_prior > 0 and not args.init_from:
         return f"--link-prior = {args.link_prior}: only with --init-from (it resets a warm start's link head)"
     for flag_name, v in (("--proximity-scale", args.proximity_scale), ("--action-scale", args.action_scale),
-                         ("--collision-scale", args.collision_scale)):
+                         ("--collision-scale", args.collision_scale), ("--comm-scale", args.comm_scale)):
         if not (math.isfinite(v) and v >= 0):
             return f"{flag_name} = {v}: must be a finite number >= 0 (1.0 = eq. (6))"
     if not (math.isfinite(args.detour_scale) and args.detour_scale >= 0):
@@ -374,7 +377,7 @@ def env_options(args: Args) -> dict:
     the detour cost, the shield and the subgoals (one place, for every BatchEnv the run makes)."""
     return dict(proximity_scale=args.proximity_scale, action_scale=args.action_scale,
                 collision_scale=args.collision_scale, detour_scale=args.detour_scale,
-                shield_margin=shield_of(args.shield_margin), subgoals=args.subgoals)
+                comm_scale=args.comm_scale, shield_margin=shield_of(args.shield_margin), subgoals=args.subgoals)
 
 
 def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int, channels: str = "",

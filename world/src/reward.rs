@@ -65,12 +65,20 @@ pub struct RewardTerms {
 /// crowded circle the wide way round the centre is the faster one: every PPO fork of sessions
 /// 10-18 kept circle 32 / 50 at path ratio 1.33-1.42 (models/train/README.md). Waiting costs
 /// nothing here; γ and the timeout still make it cost time.
+///
+/// `comm` scales r_c, the cost per requested message. At eq. (6)'s -0.0005 a request costs a
+/// quarter of a full-speed tick's progress on a 10 m run (+0.002), so four requests a tick cost
+/// as much as the tick earns: every PPO fork that reopened the links (sessions 10 and 13,
+/// models/train/README.md) closed them again before messages had changed any move, and the
+/// shipped policies ask nobody. A smaller weight lets PPO find out whether a message pays
+/// before it has to pay for it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RewardWeights {
     pub proximity: f64,
     pub action: f64,
     pub collision: f64,
     pub detour: f64,
+    pub comm: f64,
 }
 
 impl RewardWeights {
@@ -80,6 +88,7 @@ impl RewardWeights {
         action: 1.0,
         collision: 1.0,
         detour: 0.0,
+        comm: 1.0,
     };
 }
 
@@ -94,8 +103,8 @@ pub fn reward(x: &RewardInput) -> RewardTerms {
     reward_weighted(x, &RewardWeights::PAPER)
 }
 
-/// [`reward`] with r_prox scaled by `w.proximity`, r_a by `w.action` and r_coll by
-/// `w.collision`, plus the detour cost at `w.detour`.
+/// [`reward`] with r_prox scaled by `w.proximity`, r_a by `w.action`, r_coll by
+/// `w.collision` and r_c by `w.comm`, plus the detour cost at `w.detour`.
 pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
     let (progress, detour) = if x.initial_goal_distance > 0.0 {
         let closer = x.goal_distance_before - x.goal_distance_after;
@@ -122,7 +131,7 @@ pub fn reward_weighted(x: &RewardInput, w: &RewardWeights) -> RewardTerms {
             0.0
         },
         action: w.action * R_ACTION * x.turn * x.turn,
-        comm: R_COMM * f64::from(x.requests),
+        comm: w.comm * R_COMM * f64::from(x.requests),
         detour,
         total: 0.0,
     };
@@ -204,6 +213,45 @@ mod tests {
             ..x
         };
         assert_eq!(reward_weighted(&free, &w), reward(&free));
+    }
+
+    #[test]
+    fn the_comm_weight_scales_only_the_request_cost() {
+        let x = RewardInput {
+            goal_distance_before: 10.0,
+            goal_distance_after: 9.9,
+            initial_goal_distance: 10.0,
+            turn: 0.2,
+            requests: 4,
+            obstacle_clearance: 0.05,
+            ..Default::default()
+        };
+        let paper = reward(&x);
+        let w = reward_weighted(
+            &x,
+            &RewardWeights {
+                comm: 0.1,
+                ..RewardWeights::PAPER
+            },
+        );
+        assert!((paper.comm + 0.002).abs() < 1e-15);
+        assert!((w.comm + 0.0002).abs() < 1e-15);
+        assert_eq!(
+            (w.progress, w.goal, w.proximity, w.action),
+            (paper.progress, paper.goal, paper.proximity, paper.action)
+        );
+        assert!((w.total - (paper.total + 0.0018)).abs() < 1e-15);
+        let silent = RewardInput { requests: 0, ..x };
+        assert_eq!(
+            reward_weighted(
+                &silent,
+                &RewardWeights {
+                    comm: 0.1,
+                    ..RewardWeights::PAPER
+                }
+            ),
+            reward(&silent)
+        );
     }
 
     #[test]

@@ -230,6 +230,7 @@ impl BatchCore {
             ("action_scale", w.action),
             ("collision_scale", w.collision),
             ("detour_scale", w.detour),
+            ("comm_scale", w.comm),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 let paper = if name == "detour_scale" { 0.0 } else { 1.0 };
@@ -888,6 +889,63 @@ mod tests {
             }
         }
         assert!(wasted > 0, "the test must waste some motion");
+    }
+
+    #[test]
+    fn the_comm_scale_weighs_only_the_request_cost() {
+        // A circle of 8 where every row asks every neighbour it sees, stepped at eq. (6)'s
+        // weights and with requests at a tenth of the cost: only r_c (and the total) differ.
+        let circle = || BatchConfig {
+            scenarios: vec!["circle".into()],
+            agents: 8,
+            n_envs: 2,
+            ..cfg(3)
+        };
+        let mut paper = BatchCore::new(circle()).unwrap();
+        let mut cheap = BatchCore::new(BatchConfig {
+            reward: RewardWeights {
+                comm: 0.1,
+                ..RewardWeights::PAPER
+            },
+            ..circle()
+        })
+        .unwrap();
+        let n = paper.n_rows();
+        let (mut sp, mut ss) = (StepArrays::new(n, 2), StepArrays::new(n, 2));
+        let mut o = ObsArrays::new(n);
+        let k = REWARD_TERMS.len();
+        let c = REWARD_TERMS.iter().position(|&t| t == "comm").unwrap();
+        let mut asked = 0;
+        for _ in 0..20 {
+            paper.write_obs(o.out()).unwrap();
+            let links: Vec<i64> = o.nbr_count.iter().map(|&c| i64::from(c)).collect();
+            paper.step(&vec![22; n], &links, sp.out()).unwrap();
+            cheap.step(&vec![22; n], &links, ss.out()).unwrap();
+            for (row, &asks) in links.iter().enumerate() {
+                let (p, s) = (
+                    &sp.terms[row * k..(row + 1) * k],
+                    &ss.terms[row * k..(row + 1) * k],
+                );
+                assert!((p[c] + 0.0005 * asks as f32).abs() < 1e-7, "row {row}");
+                assert!((s[c] - 0.1 * p[c]).abs() < 1e-7, "row {row}");
+                for t in (0..k - 1).filter(|&t| t != c) {
+                    assert_eq!(s[t], p[t], "term {t}");
+                }
+                asked += usize::from(asks > 0);
+            }
+        }
+        assert!(asked > 0, "the test must ask someone");
+        let bad = BatchCore::new(BatchConfig {
+            reward: RewardWeights {
+                comm: -1.0,
+                ..RewardWeights::PAPER
+            },
+            ..cfg(0)
+        });
+        assert_eq!(
+            bad.err().unwrap(),
+            "comm_scale = -1: must be a finite number >= 0 (1.0 = eq. (6))"
+        );
     }
 
     #[test]

@@ -70,17 +70,32 @@ mod python {
         Ok(())
     }
 
-    /// The batch's teacher, loaded (and its options checked) on first use.
+    /// What a teacher was loaded with: a call that asks for another one reloads it.
+    #[derive(PartialEq)]
+    struct TeacherKey {
+        name: String,
+        switch_distance: Option<f64>,
+        model: std::path::PathBuf,
+    }
+
+    /// The batch's teacher for these arguments, loaded (and its options checked) on first use
+    /// and again whenever a call names another teacher, distance or model (a batch used to keep
+    /// its first teacher and label with it whatever later calls asked for).
     fn load_teacher<'a>(
-        slot: &'a mut Option<TeacherBatch>,
+        slot: &'a mut Option<(TeacherKey, TeacherBatch)>,
         switch_distance: Option<f64>,
         model: Option<std::path::PathBuf>,
         kind: Option<&str>,
     ) -> PyResult<&'a mut TeacherBatch> {
-        if let Some(t) = slot {
-            return Ok(t);
+        let key = TeacherKey {
+            name: kind.unwrap_or("teacher").to_string(),
+            switch_distance,
+            model: model.unwrap_or_else(murmur_agent::ga3c::default_model),
+        };
+        if slot.as_ref().is_some_and(|(k, _)| *k == key) {
+            return Ok(&mut slot.as_mut().expect("checked just above").1);
         }
-        let name = kind.unwrap_or("teacher");
+        let name = &key.name;
         let mut options = name
             .parse()
             .ok()
@@ -98,9 +113,8 @@ mod python {
             }
             options.switch_distance = d;
         }
-        let path = model.unwrap_or_else(murmur_agent::ga3c::default_model);
-        let t = TeacherBatch::load(&path, options).map_err(|e| err(e.to_string()))?;
-        Ok(slot.insert(t))
+        let t = TeacherBatch::load(&key.model, options).map_err(|e| err(e.to_string()))?;
+        Ok(&mut slot.insert((key, t)).1)
     }
 
     /// A batch of `n_envs` environments with `agents` robots each.
@@ -110,7 +124,7 @@ mod python {
     /// none: ideal), with eq. (6)'s proximity term scaled by `proximity_scale`, its turning
     /// cost by `action_scale` and its collision penalty by `collision_scale` (1.0 = the paper;
     /// murmur_world::reward::RewardWeights says why training may change them), plus murmur's
-    /// detour cost at `detour_scale` (0 = the paper), with `subgoals` the observation's goal
+    /// detour cost at `detour_scale` (0 = the paper) and its cost per request by `comm_scale`, with `subgoals` the observation's goal
     /// along a grid route round the obstacles (`murmur eval --subgoals`) and progress measured
     /// along that route; its episode `k` uses scenario (and
     /// channel) seed `seed + e + k * n_envs`. An environment whose agents
@@ -118,14 +132,15 @@ mod python {
     #[pyclass(module = "murmur_sim")]
     pub struct BatchEnv {
         core: BatchCore,
-        /// Loaded on the first `teacher_actions` call (it needs the ONNX Runtime library).
-        teacher: Option<TeacherBatch>,
+        /// Loaded on the first teacher call (it needs the ONNX Runtime library), with what
+        /// it was asked for.
+        teacher: Option<(TeacherKey, TeacherBatch)>,
     }
 
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None, detour_scale = 0.0, subgoals = false))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None, detour_scale = 0.0, subgoals = false, comm_scale = 1.0))]
         #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
@@ -142,6 +157,7 @@ mod python {
             shield_margin: Option<f64>,
             detour_scale: f64,
             subgoals: bool,
+            comm_scale: f64,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -157,6 +173,7 @@ mod python {
                     action: action_scale,
                     collision: collision_scale,
                     detour: detour_scale,
+                    comm: comm_scale,
                 },
                 shield_margin,
                 subgoals,
@@ -290,10 +307,11 @@ mod python {
         /// [n_rows], indices into `ACTIONS` (`murmur_agent::teacher`: GA3C-CADRL in open
         /// space, ORCA within `switch_distance` metres of an obstacle; 4 = stand still for
         /// finished rows). The first teacher call loads the GA3C-CADRL network (`model`,
-        /// default the shipped `models/ga3c_cadrl/ga3c_cadrl.onnx`) and keeps it and
-        /// `switch_distance`. `teacher` names the teacher as `murmur eval --policy` does:
-        /// "teacher" (the default), "teacher-orca" or "teacher-cw" (ORCA near obstacles,
-        /// clockwise-leaning ORCA elsewhere, interpolated targets); also kept from the first call.
+        /// default the shipped `models/ga3c_cadrl/ga3c_cadrl.onnx`) and keeps it; a later call
+        /// with another `switch_distance`, `model` or `teacher` loads that teacher instead.
+        /// `teacher` names the teacher as `murmur eval --policy` does: "teacher" (the
+        /// default), "teacher-orca" or "teacher-cw" (ORCA near obstacles, clockwise-leaning
+        /// ORCA elsewhere, interpolated targets).
         #[pyo3(signature = (switch_distance = None, model = None, teacher = None))]
         fn teacher_actions<'py>(
             &mut self,

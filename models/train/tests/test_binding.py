@@ -252,6 +252,22 @@ def test_clockwise_teacher_spreads_orcas_command_over_at_most_four_actions():
         fresh.teacher_targets(teacher="orca")
 
 
+def test_a_batch_labels_with_the_teacher_each_call_names():
+    # A batch kept its first teacher and labelled every later call with it, whatever the call
+    # named; now a call naming another one gets that one, as a fresh batch would.
+    def batch():
+        env = murmur_sim.BatchEnv(["crossing"], n_envs=1, agents=6, seed=4, max_ticks=40)
+        env.reset()
+        return env
+    used = batch()
+    cw = used.teacher_targets(teacher="teacher-cw")
+    assert ((cw > 0).sum(1) <= 4).all()
+    ga3c = used.teacher_targets(teacher="teacher")
+    assert np.array_equal(ga3c, batch().teacher_targets(teacher="teacher"))
+    assert ((ga3c > 0).sum(1) > 4).any(), "GA3C-CADRL's softmax spreads over its 11 actions"
+    assert np.array_equal(used.teacher_targets(teacher="teacher-cw"), cw)
+
+
 def test_channels_decide_what_each_environment_hears():
     """Environment e hears through channels[e % len]: the ideal one every neighbour, drop:0.5
     about half of them; nothing past the neighbour count; no budget without a bandwidth."""

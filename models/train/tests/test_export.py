@@ -200,6 +200,8 @@ def test_the_card_names_reward_weights_apart_from_the_paper_and_a_constant_kl():
         "; weighted apart from the paper: r_prox × 0.05, r_coll × 3 (`RewardWeights` says why)")
     assert export.reward_weights(dict(action_scale=8.0, detour_scale=0.0)) == (
         "; weighted apart from the paper: r_a × 8 (`RewardWeights` says why)")
+    assert export.reward_weights(dict(comm_scale=0.1)) == (
+        "; weighted apart from the paper: r_c × 0.1 (`RewardWeights` says why)")
     assert export.reward_weights(dict(detour_scale=2.0)) == (
         "; weighted apart from the paper: a detour cost × 2 (not in eq. (6)) (`RewardWeights` says why)")
     assert export.kl_schedule(dict(kl_steps=1e12, total_steps=5e7)) == "constant"

@@ -127,6 +127,6 @@ def test_a_group_radius_reaches_its_environments():
 
 
 def test_reward_scales_are_checked_by_name():
-    for flag_name in ("--proximity-scale", "--action-scale", "--collision-scale"):
+    for flag_name in ("--proximity-scale", "--action-scale", "--collision-scale", "--comm-scale"):
         args, _ = train.parse_args(["--run-name", "x", flag_name, "-1"])
         assert train.args_error(args).startswith(f"{flag_name} = -1.0")
