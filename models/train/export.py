@@ -363,7 +363,7 @@ A deviation from the paper, which trained GA3C from scratch on a GPU: PPO from s
 teacher run in murmur's own world ({teacher_words(args)}; the
 table that chose it is `models/train/teachers.md`). DAgger: every tick each agent executes the
 teacher's {'move drawn from its distribution' if args.get('teacher_act') == 'sample' else 'action'} with probability beta (from {args.get('beta0', 1.0)}, times {args.get('beta_decay', 0.98)} per iteration), else
-its own argmax{' (both behind the collision shield, margin ' + str(args['shield_margin']) + ' m)' if args.get('shield_margin', -1) >= 0 else ''}; every visited state is labelled with the teacher's distribution (soft
+its own {'move drawn from its softmax' if args.get('student_act') == 'sample' else 'argmax'}{' (both behind the collision shield, margin ' + str(args['shield_margin']) + ' m)' if args.get('shield_margin', -1) >= 0 else ''}; every visited state is labelled with the teacher's distribution (soft
 cross-entropy), and the last
 {args.get('buffer_iters')} iterations form the aggregated data set. Messages of the previous tick are
 recomputed in each minibatch as in PPO, so the imitation loss trains what to say; links are a

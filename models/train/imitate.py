@@ -18,7 +18,8 @@ Method (also in the model card):
     one-hot for ORCA), not only its argmax: a first run on argmax labels alone plateaued at a
     cross-entropy of 1.2-1.4 (accuracy about 0.5) after 80 iterations.
   * DAgger: at every tick every active agent executes the teacher's action with probability
-    beta, else the student's argmax (its deployment action, with hard links p_link > 0.5).
+    beta, else the student's argmax (or, with --student-act sample, a draw from its softmax, as
+    a model exported with --action sample acts), with hard links p_link > 0.5.
     beta decays geometrically per iteration. EVERY visited state is labelled with the teacher's
     action there, whoever acted; the data set aggregates the last `buffer_iters` iterations
     (a bounded DAgger aggregate: older states are forgotten, so memory stays fixed).
@@ -89,6 +90,9 @@ class Args:
                                    "models/train/teachers.md)")
     teacher_act: str = flag("argmax", "the teacher's executed move (probability beta): its targets' argmax, or a draw "
                                       "from them (sample; teacher-cw's argmax jams where its draws do not)")
+    student_act: str = flag("argmax", "the student's executed move (probability 1 - beta): its argmax, or a draw from "
+                                      "softmax(logits) (sample: how a model exported with --action sample acts, so "
+                                      "DAgger visits the states that model reaches)")
     shield_margin: float = flag(-1.0, "roll out behind the deployed collision shield with this margin, metres "
                                       "(train.py's flag; -1 = no shield)")
     switch_distance: float = flag(1.0, "teacher: ORCA within this distance of an obstacle (m), GA3C-CADRL beyond")
@@ -141,6 +145,8 @@ def args_error(args: Args) -> str | None:
         return f"--teacher = {args.teacher!r}: must be one of {', '.join(TEACHERS)}"
     if args.teacher_act not in ("argmax", "sample"):
         return f"--teacher-act = {args.teacher_act!r}: must be argmax or sample"
+    if args.student_act not in ("argmax", "sample"):
+        return f"--student-act = {args.student_act!r}: must be argmax or sample"
     if args.shield_margin >= 0 and (msg := export.shield_error(args.shield_margin, "--shield-margin")):
         return msg
     return None
@@ -185,7 +191,8 @@ def start_state(args: Args, net: Net, opt, source: Path | None, ck: dict | None)
 # ---------------------------------------------------------------------------------------------
 def dagger_rollout(net: Net, g: dict, args: Args, beta: float, prof: dict, tally: dict) -> dict:
     """--rollout ticks of group g: every active agent executes the teacher's action with
-    probability beta, else the student's deployment action (argmax, hard links), and every
+    probability beta, else the student's deployment action (its argmax, or a draw with
+    --student-act sample; hard links), and every
     visited state is labelled with the teacher's distribution there. Returns the chunk for the
     aggregate; adds the timings to `prof` and the counts to `tally`."""
     env, o, N, T = g["env"], g["obs"], g["env"].n_rows, args.rollout
@@ -208,14 +215,16 @@ def dagger_rollout(net: Net, g: dict, args: Args, beta: float, prof: dict, tally
             base_ok = heard & (mask > 0)
             links = within_budget((p_link > args.link_threshold) & base_ok, c["BUDGET"][t])
             logits = net.actor_logits(enc, nbr, m_nb, links.float())
-            student = logits.argmax(1)
+            greedy = logits.argmax(1)
+            student = (torch.multinomial(F.softmax(logits, dim=1), 1)[:, 0] if args.student_act == "sample"
+                       else greedy)
         prof["forward"] += time.time() - t0
         g["prev_msg"] = msg
         valid = base_ok & active[:, None]
         tally["links_on"] += int((links & valid).sum())
         tally["links_valid"] += int(valid.sum())
         tally["p_sum"] += float((p_link * valid).sum())
-        tally["hits"] += int(((student == label) & active).sum())
+        tally["hits"] += int(((greedy == label) & active).sum())
         tally["labelled"] += int(active.sum())
         by_teacher = torch.rand(N) < beta
         act = torch.where(by_teacher, executed, student)

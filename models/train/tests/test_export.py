@@ -215,3 +215,14 @@ def test_the_card_says_when_a_phase_trained_behind_the_shield():
     assert "behind the collision shield** (margin 0.05 m" in bare and "cost" not in bare
     paid = export.shield_training(dict(shield_margin=0.05, shield_penalty=0.1))
     assert "a replaced move cost 0.1" in paid
+
+
+def test_the_dagger_paragraph_names_the_teacher_and_how_each_side_moved():
+    plain = export.dagger_section(dict(buffer_iters=8, link_cost=0.01))
+    assert "published GA3C-CADRL checkpoint" in plain
+    assert "executes the\nteacher's action with" in plain and "else\nits own argmax;" in plain
+    drawn = export.dagger_section(dict(teacher="teacher-cw", teacher_act="sample", student_act="sample",
+                                       shield_margin=0.05, buffer_iters=8, link_cost=0.01))
+    assert "`--policy teacher-cw`" in drawn
+    assert "teacher's move drawn from its distribution" in drawn
+    assert "its own move drawn from its softmax (both behind the collision shield, margin 0.05 m)" in drawn

@@ -108,6 +108,14 @@ def test_help_explains_every_flag(module, capsys):
 
 
 
+def test_imitation_move_choices_are_checked_by_name():
+    for flag_name in ("--teacher-act", "--student-act"):
+        args, _ = imitate.parse_args(["--run-name", "x", flag_name, "mode"])
+        assert imitate.args_error(args) == f"{flag_name} = 'mode': must be argmax or sample"
+        args, _ = imitate.parse_args(["--run-name", "x", flag_name, "sample"])
+        assert imitate.args_error(args) is None
+
+
 def test_groups_take_an_optional_robot_radius():
     g = runs.parse_groups("4:free+narrow; 9@0.6:formation")
     assert g == [runs.Group(4, ["free", "narrow"]), runs.Group(9, ["formation"], 0.6)]
