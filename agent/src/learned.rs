@@ -517,13 +517,16 @@ pub fn draw(agent_id: u32, tick: u32) -> f64 {
 }
 
 /// The index whose softmax(logits) cumulative mass first exceeds `u` in [0, 1).
+///
+/// It runs every agent-tick of a drawing model, so it does not allocate: the weights are
+/// computed twice (the same values both times, so the draw is what it was with a buffer).
 pub fn sample(logits: &[f32], u: f64) -> usize {
     let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let w: Vec<f64> = logits.iter().map(|&l| f64::from(l - max).exp()).collect();
-    let total: f64 = w.iter().sum();
+    let weight = |l: f32| f64::from(l - max).exp();
+    let total: f64 = logits.iter().map(|&l| weight(l)).sum();
     let mut acc = 0.0;
-    for (i, wi) in w.iter().enumerate() {
-        acc += wi / total;
+    for (i, &l) in logits.iter().enumerate() {
+        acc += weight(l) / total;
         if u < acc {
             return i;
         }
