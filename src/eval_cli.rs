@@ -31,8 +31,8 @@ pub struct EvalArgs {
     pub channel: String,
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
-    /// Policies to evaluate, comma separated (orca, orca-cw, orca-intent, go-straight,
-    /// ga3c-cadrl, learned, learned-unshielded, learned-greedy, learned-sampled, teacher,
+    /// Policies to evaluate, comma separated (orca, orca-cw, orca-intent, orca-priority,
+    /// go-straight, ga3c-cadrl, learned, learned-unshielded, learned-greedy, learned-sampled, teacher,
     /// teacher-orca, teacher-cw), each optionally suffixed -selective, -broadcast or -none.
     #[arg(
         long = "policy",

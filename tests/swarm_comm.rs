@@ -468,3 +468,51 @@ fn a_missing_learned_model_is_a_clear_error_at_start() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("/nonexistent/murmur-model"), "{err}");
 }
+
+/// `orca-priority` splits each avoidance by the goal distances its peers send back, so its
+/// moves depend on the replies: across processes it makes the in-process runner's moves, tick
+/// for tick, and asking nobody makes other moves (those of plain ORCA).
+#[test]
+fn orca_priority_moves_on_what_its_peers_answer() {
+    use murmur_agent::{CommMode, PolicyKind};
+
+    let channel = murmur_world::Channel::default();
+    let (asking, out) = swarm_at(
+        "prio-sel",
+        &["--policy", "orca-priority", "--comm", "selective"],
+    );
+    let asked = same_moves_as_in_process(
+        &out,
+        PolicyKind::OrcaPriority,
+        CommMode::Selective,
+        &channel,
+    );
+    let r = &asking.requests;
+    assert!(r.sent > 0 && r.answered == r.sent, "{r:?}");
+    let _ = std::fs::remove_dir_all(&out);
+
+    let (_, out) = swarm_at(
+        "prio-none",
+        &["--policy", "orca-priority", "--comm", "none"],
+    );
+    let silent = same_moves_as_in_process(&out, PolicyKind::OrcaPriority, CommMode::None, &channel);
+    let _ = std::fs::remove_dir_all(&out);
+    let orca = same_moves_as_in_process_of_orca(&silent);
+    assert!(orca, "asking nobody, orca-priority is plain ORCA");
+    assert_ne!(
+        asked.trajectory.positions, silent.trajectory.positions,
+        "the replies changed no move"
+    );
+}
+
+/// Whether `episode` made exactly the moves plain ORCA makes in-process on the same circle.
+fn same_moves_as_in_process_of_orca(episode: &murmur_world::EpisodeResult) -> bool {
+    use murmur::eval::{PolicySpec, run_one};
+    let spec = PolicySpec {
+        kind: murmur_agent::PolicyKind::Orca,
+        comm: murmur_agent::CommMode::None,
+    };
+    let (orca, _) =
+        run_one(&circle6(), &murmur_world::Channel::default(), spec, None).expect("orca episode");
+    orca.trajectory.positions == episode.trajectory.positions
+}

@@ -38,7 +38,7 @@ pub use comm::{Ask, Exchanged, MessageBoard, Settled, Tally, asks, exchange, lin
 pub use features::{FLAT_LEN, FeatureError, Features, OCC_SIGMA_CELLS};
 pub use learned::{Learned, LearnedModel};
 pub use orca::{Orca, OrcaOptions};
-pub use orca_intent::OrcaIntent;
+pub use orca_intent::{IntentUse, OrcaIntent};
 pub use policy::{CommPlan, Decision, GoStraight, Policy, PolicyError, Reply};
 
 pub use murmur_protocol::{CommMode, PolicyKind, TickMode, UnknownName, wrap_angle};
@@ -105,6 +105,9 @@ impl PolicyFactory {
                 Ok(Box::new(Orca::with_options(id, options)))
             }),
             PolicyKind::OrcaIntent => Box::new(|id| Ok(Box::new(OrcaIntent::new(id)))),
+            PolicyKind::OrcaPriority => {
+                Box::new(|id| Ok(Box::new(OrcaIntent::with_use(id, IntentUse::RightOfWay))))
+            }
             PolicyKind::GoStraight => Box::new(|id| Ok(Box::new(GoStraight::new(id)))),
             PolicyKind::Ga3cCadrl => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(
@@ -112,7 +115,10 @@ impl PolicyFactory {
                 )?));
                 Box::new(move |id| Ok(Box::new(ga3c::Ga3cCadrl::new(id, shared.clone()))))
             }
-            PolicyKind::Teacher | PolicyKind::TeacherOrca | PolicyKind::TeacherCw => {
+            PolicyKind::Teacher
+            | PolicyKind::TeacherOrca
+            | PolicyKind::TeacherCw
+            | PolicyKind::TeacherPriority => {
                 let shared = std::sync::Arc::new(std::sync::Mutex::new(ga3c::Ga3cNetwork::load(
                     &ga3c::default_model(),
                 )?));

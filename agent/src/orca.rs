@@ -394,6 +394,9 @@ fn vec2(v: [f64; 2]) -> Vec2 {
     Vec2::new(v[0] as f32, v[1] as f32)
 }
 
+/// Each agent's share of avoiding a neighbour in plain (reciprocal) ORCA.
+pub const RECIPROCAL_SHARE: f64 = 0.5;
+
 /// The ORCA policy of one agent. Stateless from tick to tick apart from reused buffers.
 #[derive(Debug, Clone)]
 pub struct Orca {
@@ -429,7 +432,7 @@ impl Orca {
     /// doc), or it returned a non-finite velocity.
     pub fn velocity(&mut self, obs: &Observation) -> Result<Option<[f64; 2]>, PolicyError> {
         check(self.agent_id, obs)?;
-        Ok(self.velocity_unchecked(obs, &[], self.options.lean))
+        Ok(self.velocity_unchecked(obs, &[], self.options.lean, &[]))
     }
 
     /// As [`Orca::velocity`] with `lean` instead of the options' own (the teacher asks one
@@ -440,7 +443,20 @@ impl Orca {
         lean: Lean,
     ) -> Result<Option<[f64; 2]>, PolicyError> {
         check(self.agent_id, obs)?;
-        Ok(self.velocity_unchecked(obs, &[], lean))
+        Ok(self.velocity_unchecked(obs, &[], lean, &[]))
+    }
+
+    /// As [`Orca::velocity_leaning`], with `shares[k]` this agent's share of the avoidance of
+    /// its `k`-th observed neighbour instead of the reciprocal half ([`RECIPROCAL_SHARE`]; a
+    /// neighbour past the end of `shares` gets it). See [`Orca::decide_sharing`].
+    pub fn velocity_sharing(
+        &mut self,
+        obs: &Observation,
+        lean: Lean,
+        shares: &[f64],
+    ) -> Result<Option<[f64; 2]>, PolicyError> {
+        check(self.agent_id, obs)?;
+        Ok(self.velocity_unchecked(obs, &[], lean, shares))
     }
 
     /// As [`Orca::velocity`], with `extra` disks to avoid on top of the observed neighbours
@@ -451,7 +467,7 @@ impl Orca {
         extra: &[Neighbor],
     ) -> Result<Option<[f64; 2]>, PolicyError> {
         check(self.agent_id, obs)?;
-        Ok(self.velocity_unchecked(obs, extra, self.options.lean))
+        Ok(self.velocity_unchecked(obs, extra, self.options.lean, &[]))
     }
 
     fn velocity_unchecked(
@@ -459,6 +475,7 @@ impl Orca {
         obs: &Observation,
         extra: &[Neighbor],
         lean: Lean,
+        shares: &[f64],
     ) -> Option<[f64; 2]> {
         let e = &obs.ego;
         let me = Agent {
@@ -469,16 +486,29 @@ impl Orca {
         };
         let time_step = solver_time_step();
         self.neighbours.clear();
-        for n in obs.neighbors().iter().chain(extra) {
+        let observed = obs.neighbors().len();
+        for (k, n) in obs.neighbors().iter().chain(extra).enumerate() {
             // Already collided (the world freezes such agents anyway): stand still.
             if touching(obs, n) {
                 return None;
             }
             // Mean velocity and zero responsibility: RVO2's reciprocal half (module doc); the
-            // clearance widens the disk the solver keeps out of.
+            // clearance widens the disk the solver keeps out of. Another share s blends the
+            // two velocities by s instead ([`Orca::decide_sharing`]).
+            let seen = Vec2::new(n.velocity[0], n.velocity[1]);
+            let share = if k < observed {
+                shares.get(k).copied().unwrap_or(RECIPROCAL_SHARE)
+            } else {
+                RECIPROCAL_SHARE
+            };
+            let velocity = if share == RECIPROCAL_SHARE {
+                (me.velocity + seen) * 0.5
+            } else {
+                me.velocity * (1.0 - share) as f32 + seen * share as f32
+            };
             let other = Agent {
                 position: Vec2::new(n.position[0], n.position[1]),
-                velocity: (me.velocity + Vec2::new(n.velocity[0], n.velocity[1])) * 0.5,
+                velocity,
                 radius: n.radius + self.options.agent_clearance as f32,
                 avoidance_responsibility: 0.0,
             };
@@ -568,12 +598,38 @@ impl Orca {
         obs: &Observation,
         extra: &[Neighbor],
     ) -> Result<Decision, PolicyError> {
+        self.decide_unchecked(obs, extra, &[])
+    }
+
+    /// The unicycle command with unequal shares of the avoidance: `shares[k]` is this agent's
+    /// share of the correction that clears its `k`-th observed neighbour (reciprocal ORCA is
+    /// ½ each; [`RECIPROCAL_SHARE`] for a neighbour past the end of `shares`).
+    ///
+    /// Through the same similarity as the reciprocal half (module doc): handing the solver the
+    /// blend `(1 − s)·v_i + s·v_j` makes the relative velocity `s·(v_i − v_j)`, and with the
+    /// doubled horizon 2τ the agent takes `s` of the correction that clears `VO_{2sτ}`. So the
+    /// agent that yields (s > ½) both takes more of the correction and looks farther ahead,
+    /// and the one with the right of way (s < ½) reacts less and later; s = ½ is exactly RVO2.
+    pub fn decide_sharing(
+        &mut self,
+        obs: &Observation,
+        shares: &[f64],
+    ) -> Result<Decision, PolicyError> {
+        self.decide_unchecked(obs, &[], shares)
+    }
+
+    fn decide_unchecked(
+        &mut self,
+        obs: &Observation,
+        extra: &[Neighbor],
+        shares: &[f64],
+    ) -> Result<Decision, PolicyError> {
         check(self.agent_id, obs)?;
         if is_finished(obs) {
             return Ok(Decision::stop(obs));
         }
         Ok(
-            match self.velocity_unchecked(obs, extra, self.options.lean) {
+            match self.velocity_unchecked(obs, extra, self.options.lean, shares) {
                 Some(v) => {
                     let (speed, turn) =
                         unicycle_command(v, f64::from(obs.ego.heading), f64::from(obs.ego.v_pref));
@@ -927,6 +983,79 @@ mod tests {
         }
         assert!(turned, "the pair never swerved to the same side");
         assert!(bots.iter().all(|b| b.arrived));
+    }
+
+    #[test]
+    fn equal_shares_are_plain_orca_bit_for_bit() {
+        let bots = || {
+            [
+                Bot::new([-1.5, 0.1], [3.0, 0.0]),
+                Bot::new([1.5, 0.0], [-3.0, 0.0]),
+            ]
+        };
+        let mut moving = bots();
+        moving[0].speed = 1.0;
+        moving[1].speed = 0.7;
+        for b in [bots(), moving] {
+            let o = observe(&b, 0, None);
+            let plain = Orca::new(0).decide(&o).unwrap();
+            assert_eq!(Orca::new(0).decide_sharing(&o, &[]).unwrap(), plain);
+            assert_eq!(
+                Orca::new(0)
+                    .decide_sharing(&o, &[RECIPROCAL_SHARE])
+                    .unwrap(),
+                plain
+            );
+        }
+    }
+
+    #[test]
+    fn the_agent_that_yields_swerves_more_and_earlier() {
+        // Head-on at 1 m/s each, 4 m apart, slightly offset: how far ORCA's velocity departs
+        // from the preferred one grows with the agent's share.
+        let mut bots = [
+            Bot::new([-2.0, 0.05], [5.0, 0.05]),
+            Bot::new([2.0, 0.0], [-5.0, 0.0]),
+        ];
+        bots[0].speed = 1.0;
+        bots[1].speed = 1.0;
+        let o = observe(&bots, 0, None);
+        let departure = |share: f64| {
+            let v = Orca::new(0)
+                .velocity_sharing(&o, Lean::NONE, &[share])
+                .unwrap()
+                .unwrap();
+            (v[0] - 1.0).hypot(v[1])
+        };
+        let (bold, even, yielding) = (departure(0.2), departure(0.5), departure(0.8));
+        assert!(bold < even && even < yielding, "{bold} {even} {yielding}");
+
+        // Played out with shares 0.8 / 0.2, the pair passes and the one that yields makes the
+        // longer path.
+        let shares = [[0.8], [0.2]];
+        let mut policies = [Orca::new(0), Orca::new(1)];
+        let mut length = [0.0f64; 2];
+        for _ in 0..200 {
+            let obs = [observe(&bots, 0, None), observe(&bots, 1, None)];
+            let d: Vec<Decision> = (0..2)
+                .map(|i| {
+                    if bots[i].arrived {
+                        Decision::stop(&obs[i])
+                    } else {
+                        policies[i].decide_sharing(&obs[i], &shares[i]).unwrap()
+                    }
+                })
+                .collect();
+            for (i, (b, d)) in bots.iter_mut().zip(&d).enumerate() {
+                let before = b.p;
+                b.step(d);
+                length[i] += (b.p[0] - before[0]).hypot(b.p[1] - before[1]);
+            }
+            let dist = (bots[0].p[0] - bots[1].p[0]).hypot(bots[0].p[1] - bots[1].p[1]);
+            assert!(dist > 1.0, "collision at {dist}");
+        }
+        assert!(bots.iter().all(|b| b.arrived));
+        assert!(length[0] > length[1] + 0.01, "{length:?}");
     }
 
     fn wall_ahead(w: [f64; 2]) -> bool {

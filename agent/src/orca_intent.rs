@@ -12,8 +12,17 @@
 //!
 //! Links (whom to ask): a neighbour whose disk is within [`LINK_DISTANCE`] of ours, or that
 //! would touch us within [`LINK_TTC`] at the current observed velocities.
+//!
+//! What a requester does with the replies is the variant's ([`IntentUse`]):
+//! - `orca-intent` plans against each answering peer's preferred velocity as an extra disk;
+//! - `orca-priority` splits each avoidance by right of way instead: the agent nearer its goal
+//!   has it ([`priority_share`]), so of two agents that meet, one yields and the other keeps
+//!   on. Plain ORCA splits every avoidance in equal halves, which is what lets a symmetric
+//!   crowd jam; the goal distance that breaks the tie is private (a robot sees where its
+//!   neighbours are, not where they are going), so only a message can carry it. A peer that
+//!   does not answer gets the equal half, so asking nobody is plain ORCA.
 
-use crate::orca::{Orca, preferred_velocity};
+use crate::orca::{Orca, RECIPROCAL_SHARE, preferred_velocity};
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply, check, is_finished};
 use murmur_protocol::{MSG_DIM, Neighbor, Observation};
 
@@ -76,25 +85,92 @@ pub fn intent_message(obs: &Observation) -> [f32; MSG_DIM] {
     m
 }
 
+/// Largest departure of [`priority_share`] from the equal half: the agent that yields takes
+/// 0.8 of the avoidance, the one with the right of way 0.2, so it still reacts to a neighbour
+/// that does not yield (one that did not ask, or lost the reply).
+pub const PRIORITY_SPREAD: f64 = 0.3;
+
+/// Goal-distance difference (metres) over which [`priority_share`] turns from equal to full
+/// priority. Smooth rather than a step, so that two agents at nearly the same distance do not
+/// flip who yields from tick to tick.
+pub const PRIORITY_SCALE: f64 = 0.25;
+
+/// Goal distance (metres) that a lower id is worth in [`priority_share`]: it breaks the ties
+/// of symmetric layouts, where two robots are exactly as far from their goals and equal
+/// shares would jam them as in plain ORCA.
+pub const ID_TIE_BREAK: f64 = 0.1;
+
+/// This agent's share of avoiding a neighbour when this agent (id `me`) is `mine` metres from
+/// its goal and the neighbour (id `them`) `theirs`: the one nearer its goal has the right of
+/// way (it is about to leave the crowd, and a finished robot standing on its goal cannot yield
+/// at all), and the lower id when the distances are (nearly) equal.
+/// `0.5 + PRIORITY_SPREAD · tanh((mine − theirs ± ID_TIE_BREAK) / PRIORITY_SCALE)`, `+` when
+/// `me > them`, so the two shares of a pair always add up to 1.
+pub fn priority_share(me: u32, mine: f64, them: u32, theirs: f64) -> f64 {
+    let tie = match me.cmp(&them) {
+        std::cmp::Ordering::Greater => ID_TIE_BREAK,
+        std::cmp::Ordering::Less => -ID_TIE_BREAK,
+        std::cmp::Ordering::Equal => 0.0,
+    };
+    RECIPROCAL_SHARE + PRIORITY_SPREAD * ((mine - theirs + tie) / PRIORITY_SCALE).tanh()
+}
+
+/// What a requester does with its peers' intents (module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IntentUse {
+    /// `orca-intent`: each answering peer's preferred velocity is one more disk to avoid.
+    Velocity,
+    /// `orca-priority`: each answering peer's goal distance decides who yields.
+    RightOfWay,
+}
+
 /// ORCA over communicated intents; see the module doc.
 #[derive(Debug, Clone)]
 pub struct OrcaIntent {
     agent_id: u32,
     orca: Orca,
+    use_: IntentUse,
+    shares: Vec<f64>,
 }
 
 impl OrcaIntent {
     pub fn new(agent_id: u32) -> Self {
+        Self::with_use(agent_id, IntentUse::Velocity)
+    }
+
+    pub fn with_use(agent_id: u32, use_: IntentUse) -> Self {
         Self {
             agent_id,
             orca: Orca::new(agent_id),
+            use_,
+            shares: Vec::with_capacity(murmur_protocol::MAX_NEIGHBORS),
         }
     }
 }
 
+/// This agent's share of the avoidance of each observed neighbour (in observation order)
+/// given the replies: [`priority_share`] of the goal distances for a peer that answered, the
+/// equal half for the others.
+pub fn right_of_way_shares(obs: &Observation, replies: &[Reply], out: &mut Vec<f64>) {
+    let e = &obs.ego;
+    let mine = f64::from(e.goal[0] - e.position[0]).hypot(f64::from(e.goal[1] - e.position[1]));
+    out.clear();
+    out.extend(obs.neighbors().iter().map(|n| {
+        replies
+            .iter()
+            .find(|r| r.sender == n.id)
+            .map_or(RECIPROCAL_SHARE, |r| {
+                priority_share(obs.agent_id, mine, n.id, f64::from(r.message[5]))
+            })
+    }));
+}
+
 impl Policy for OrcaIntent {
     fn name(&self) -> &str {
-        "orca-intent"
+        match self.use_ {
+            IntentUse::Velocity => "orca-intent",
+            IntentUse::RightOfWay => "orca-priority",
+        }
     }
 
     fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
@@ -121,6 +197,10 @@ impl Policy for OrcaIntent {
         check(self.agent_id, obs)?;
         if is_finished(obs) {
             return Ok(Decision::stop(obs));
+        }
+        if self.use_ == IntentUse::RightOfWay {
+            right_of_way_shares(obs, replies, &mut self.shares);
+            return self.orca.decide_sharing(obs, &self.shares);
         }
         // Plan against what the peers that answered intend *as well as* what they were seen
         // doing: an intent alone ignores the peer's own avoidance (replacing the observed
@@ -213,24 +293,89 @@ mod tests {
     }
 
     #[test]
+    fn priority_share_by_hand() {
+        // Equal distances: the lower id has the right of way, by the 0.1 m tie-break.
+        let t = 0.3 * (0.1f64 / 0.25).tanh();
+        assert_eq!(priority_share(0, 5.0, 1, 5.0), 0.5 - t);
+        assert_eq!(priority_share(1, 5.0, 0, 5.0), 0.5 + t);
+        // Same id (never two agents): the equal half.
+        assert_eq!(priority_share(3, 2.0, 3, 2.0), 0.5);
+        // 1 m farther from the goal than the neighbour: this one yields, nearly fully.
+        let y = priority_share(0, 6.0, 1, 5.0);
+        assert_eq!(y, 0.5 + 0.3 * (0.9f64 / 0.25).tanh());
+        assert!(y > 0.79 && y < 0.8);
+        // The two shares of any pair add up to 1.
+        for (a, b) in [(0.0, 7.0), (3.2, 3.25), (4.0, 1.0)] {
+            let sum = priority_share(2, a, 9, b) + priority_share(9, b, 2, a);
+            assert!((sum - 1.0).abs() < 1e-15, "{a} {b}: {sum}");
+        }
+    }
+
+    #[test]
+    fn only_a_neighbour_that_answered_gets_a_share_off_the_half() {
+        let mut o = pair([3.0, 0.2], [0.0, 0.0]);
+        o.neighbors[1] = Neighbor {
+            id: 7,
+            position: [-3.0, 0.0],
+            velocity: [0.0, 0.0],
+            radius: 0.5,
+        };
+        o.neighbor_count = 2;
+        let mut shares = Vec::new();
+        right_of_way_shares(&o, &[reply_with(7, 4.0)], &mut shares);
+        // Agent 0 is 10 m from its goal, agent 7 says 4 m: agent 0 yields to 7.
+        assert_eq!(shares, vec![0.5, priority_share(0, 10.0, 7, 4.0)]);
+        right_of_way_shares(&o, &[], &mut shares);
+        assert_eq!(shares, vec![0.5, 0.5]);
+    }
+
+    #[test]
+    fn orca_priority_asking_nobody_is_plain_orca() {
+        use crate::orca::Orca;
+        for o in [pair([3.0, 0.2], [-1.0, 0.0]), pair([1.5, -0.4], [0.0, 0.5])] {
+            let mut p = OrcaIntent::with_use(0, IntentUse::RightOfWay);
+            assert_eq!(p.name(), "orca-priority");
+            assert_eq!(p.plan(&o).unwrap().message, Some(intent_message(&o)));
+            assert_eq!(p.act(&o, &[]).unwrap(), Orca::new(0).act(&o, &[]).unwrap());
+        }
+    }
+
+    #[test]
+    fn a_reply_that_takes_the_right_of_way_changes_the_move() {
+        // The neighbour, 3 m ahead and coming at us, is 1 m from its goal (we are 10 m from
+        // ours): we take 0.8 of the avoidance instead of half.
+        let o = pair([3.0, 0.2], [-1.0, 0.0]);
+        let mut p = OrcaIntent::with_use(0, IntentUse::RightOfWay);
+        let silent = p.act(&o, &[]).unwrap();
+        let told = p.act(&o, &[reply_with(5, 1.0)]).unwrap();
+        assert_ne!(silent, told);
+        // Yielding, it turns away harder than with the equal half.
+        assert!(told.turn.abs() > silent.turn.abs(), "{told:?} {silent:?}");
+    }
+
+    /// A reply from neighbour `sender` whose message holds `value` at index `k` (0 elsewhere).
+    fn reply_at(sender: u32, k: usize, value: f32) -> Reply {
+        let mut message = [0.0f32; MSG_DIM];
+        message[k] = value;
+        Reply {
+            sender,
+            tick: 0,
+            message,
+        }
+    }
+
+    fn reply_with(sender: u32, goal_distance: f32) -> Reply {
+        reply_at(sender, 5, goal_distance)
+    }
+
+    #[test]
     fn a_reply_replaces_the_observed_velocity() {
         // The neighbour is seen standing 3 m ahead, but says it is coming at us at 1 m/s:
         // with the reply the agent must not keep full speed straight on.
         let o = pair([3.0, 0.2], [0.0, 0.0]);
         let mut p = OrcaIntent::new(0);
         let silent = p.act(&o, &[]).unwrap();
-        let mut msg = [0.0f32; MSG_DIM];
-        msg[0] = -1.0;
-        let told = p
-            .act(
-                &o,
-                &[Reply {
-                    sender: 5,
-                    tick: 0,
-                    message: msg,
-                }],
-            )
-            .unwrap();
+        let told = p.act(&o, &[reply_at(5, 0, -1.0)]).unwrap();
         assert_ne!(silent, told);
     }
 }

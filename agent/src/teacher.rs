@@ -17,7 +17,7 @@
 
 use crate::ga3c::{self, Ga3cNetwork, INPUT_LEN};
 use crate::orca::{Lean, Orca, unicycle_command};
-use crate::policy::{Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
+use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
 use murmur_protocol::{
     ACTIONS, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, NUM_ACTIONS, Observation, SPEED_FACTORS,
     TURN_ANGLES,
@@ -58,6 +58,13 @@ pub enum Crowd {
     /// short (paper suite, continuous: path ratio 1.00-1.15 on circles, 1.18-1.39 on the
     /// formations, SR 0.96-1.00 except circle 50 at 0.86; models/train/teachers.md).
     OrcaLeaning(Lean),
+    /// ORCA splitting each avoidance by right of way, the agent nearer its goal first
+    /// ([`crate::orca_intent::priority_share`]; `--policy teacher-priority`), near obstacles
+    /// too. The goal distances are private, so the teacher needs its neighbours' messages
+    /// (as a policy it asks for them as `orca-priority` does; in training the batch knows
+    /// them): a student can match it only by asking, which gives links and messages something
+    /// real to carry. With no answers it is plain ORCA.
+    OrcaPriority,
 }
 
 /// The teacher's parameters.
@@ -112,6 +119,7 @@ impl TeacherOptions {
             PolicyKind::Teacher => Some(Self::default()),
             PolicyKind::TeacherOrca => Some(Self::orca_unless_slow()),
             PolicyKind::TeacherCw => Some(Self::clockwise()),
+            PolicyKind::TeacherPriority => Some(Self::priority()),
             _ => None,
         }
     }
@@ -124,6 +132,17 @@ impl TeacherOptions {
             interpolate: true,
             act_sampled_margin: Some(SAMPLED_SHIELD_MARGIN),
             ..Self::default()
+        }
+    }
+}
+
+impl TeacherOptions {
+    /// The options of `--policy teacher-priority`: ORCA by right of way everywhere,
+    /// interpolated targets, drawn behind the shield as `teacher-cw`.
+    pub fn priority() -> Self {
+        Self {
+            crowd: Crowd::OrcaPriority,
+            ..Self::clockwise()
         }
     }
 }
@@ -257,26 +276,48 @@ pub fn with_intents(obs: &Observation, intent: impl Fn(u32) -> Option<[f32; 2]>)
 /// ORCA's target when ORCA leads for `obs` (near an obstacle; with
 /// [`Crowd::OrcaUnlessSlow`], wherever its action makes enough progress; with
 /// [`Crowd::OrcaLeaning`], everywhere), `None` when GA3C-CADRL does.
+/// `shares` are the agent's shares of avoiding each observed neighbour (used by
+/// [`Crowd::OrcaPriority`] only; empty = the equal halves of plain ORCA).
 fn orca_leads(
     orca: &mut Orca,
     obs: &Observation,
     options: &TeacherOptions,
+    shares: &[f64],
 ) -> Result<Option<[f32; NUM_ACTIONS]>, PolicyError> {
+    let shares = if options.crowd == Crowd::OrcaPriority {
+        shares
+    } else {
+        &[]
+    };
     if near_obstacle(obs, options) {
         return Ok(Some(orca_target(
             orca,
             obs,
             Lean::NONE,
             options.interpolate,
+            shares,
         )?));
     }
     match options.crowd {
         Crowd::Ga3c => Ok(None),
         Crowd::OrcaUnlessSlow { min_progress } => {
-            let t = orca_target(orca, obs, Lean::NONE, options.interpolate)?;
+            let t = orca_target(orca, obs, Lean::NONE, options.interpolate, &[])?;
             Ok((progress(obs, argmax(&t) as u8) >= min_progress).then_some(t))
         }
-        Crowd::OrcaLeaning(lean) => Ok(Some(orca_target(orca, obs, lean, options.interpolate)?)),
+        Crowd::OrcaLeaning(lean) => Ok(Some(orca_target(
+            orca,
+            obs,
+            lean,
+            options.interpolate,
+            &[],
+        )?)),
+        Crowd::OrcaPriority => Ok(Some(orca_target(
+            orca,
+            obs,
+            Lean::NONE,
+            options.interpolate,
+            shares,
+        )?)),
     }
 }
 
@@ -287,9 +328,10 @@ fn orca_target(
     obs: &Observation,
     lean: Lean,
     interpolate: bool,
+    shares: &[f64],
 ) -> Result<[f32; NUM_ACTIONS], PolicyError> {
     let v_pref = f64::from(obs.ego.v_pref);
-    Ok(match orca.velocity_leaning(obs, lean)? {
+    Ok(match orca.velocity_sharing(obs, lean, shares)? {
         Some(v) => {
             let (speed, turn) = unicycle_command(v, f64::from(obs.ego.heading), v_pref);
             if interpolate {
@@ -348,6 +390,23 @@ impl TeacherBatch {
         &mut self,
         observations: &[&Observation],
     ) -> Result<Vec<[f32; NUM_ACTIONS]>, PolicyError> {
+        self.targets_sharing(observations, &[])
+    }
+
+    /// The options the batch labels with.
+    pub fn options(&self) -> &TeacherOptions {
+        &self.options
+    }
+
+    /// As [`TeacherBatch::targets`], with `shares[k]` observation `k`'s shares of avoiding
+    /// each of its neighbours, for [`Crowd::OrcaPriority`] (the privileged teacher of
+    /// training: the batch knows every agent's goal distance). Empty, or shorter than
+    /// `observations`: the equal halves for the rest.
+    pub fn targets_sharing(
+        &mut self,
+        observations: &[&Observation],
+        shares: &[Vec<f64>],
+    ) -> Result<Vec<[f32; NUM_ACTIONS]>, PolicyError> {
         let mut targets = vec![one_hot(STAND_STILL); observations.len()];
         let mut to_network = Vec::new();
         self.inputs.clear();
@@ -359,7 +418,8 @@ impl TeacherBatch {
             while self.orcas.len() <= id {
                 self.orcas.push(Orca::new(self.orcas.len() as u32));
             }
-            if let Some(t) = orca_leads(&mut self.orcas[id], obs, &self.options)? {
+            let s = shares.get(k).map_or(&[][..], Vec::as_slice);
+            if let Some(t) = orca_leads(&mut self.orcas[id], obs, &self.options, s)? {
                 targets[k] = t;
             } else {
                 to_network.push(k);
@@ -382,6 +442,9 @@ pub struct Teacher {
     network: Arc<Mutex<Ga3cNetwork>>,
     orca: Orca,
     options: TeacherOptions,
+    /// This tick's shares of avoiding each neighbour ([`Crowd::OrcaPriority`]), from the
+    /// replies.
+    shares: Vec<f64>,
 }
 
 impl Teacher {
@@ -391,6 +454,7 @@ impl Teacher {
             network,
             orca: Orca::new(agent_id),
             options,
+            shares: Vec::new(),
         }
     }
 
@@ -400,7 +464,7 @@ impl Teacher {
         if is_finished(obs) {
             return Ok(one_hot(STAND_STILL));
         }
-        if let Some(t) = orca_leads(&mut self.orca, obs, &self.options)? {
+        if let Some(t) = orca_leads(&mut self.orca, obs, &self.options, &self.shares)? {
             return Ok(t);
         }
         let x: [f32; INPUT_LEN] = ga3c::network_input(obs);
@@ -461,10 +525,20 @@ impl Policy for Teacher {
             Crowd::Ga3c => "teacher",
             Crowd::OrcaUnlessSlow { .. } => "teacher-orca",
             Crowd::OrcaLeaning(_) => "teacher-cw",
+            Crowd::OrcaPriority => "teacher-priority",
         }
     }
 
-    fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {
+    /// Only the right-of-way teacher talks: its message and links are `orca-priority`'s.
+    fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
+        if self.options.crowd != Crowd::OrcaPriority {
+            return Ok(CommPlan::default());
+        }
+        crate::orca_intent::OrcaIntent::new(self.agent_id).plan(obs)
+    }
+
+    fn act(&mut self, obs: &Observation, replies: &[Reply]) -> Result<Decision, PolicyError> {
+        crate::orca_intent::right_of_way_shares(obs, replies, &mut self.shares);
         let k = self.label(obs)?;
         if is_finished(obs) {
             return Ok(Decision::stop(obs));

@@ -86,8 +86,9 @@ class Args:
                              "channels[e % len]; empty = ideal")
     teacher: str = flag("teacher", "who labels, as `murmur eval --policy` names it: teacher (GA3C-CADRL in open space, "
                                    "ORCA near obstacles), teacher-orca, or teacher-cw (clockwise-leaning ORCA in open "
-                                   "space, its command as a distribution over the neighbouring actions; "
-                                   "models/train/teachers.md)")
+                                   "space, its command as a distribution over the neighbouring actions) or "
+                                   "teacher-priority (ORCA by right of way from every neighbour's goal distance: "
+                                   "privileged, measured and not trained with); models/train/teachers.md")
     teacher_act: str = flag("argmax", "the teacher's executed move (probability beta): its targets' argmax, or a draw "
                                       "from them (sample; teacher-cw's argmax jams where its draws do not)")
     student_act: str = flag("argmax", "the student's executed move (probability 1 - beta): its argmax, or a draw from "

@@ -29,7 +29,7 @@ pub struct AgentArgs {
     /// Number of agents in the swarm (sizes the iceoryx2 limits).
     #[cfg_attr(feature = "cli", arg(long))]
     pub agents: usize,
-    /// Policy: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, learned,
+    /// Policy: orca, orca-cw, orca-intent, orca-priority, go-straight, ga3c-cadrl, learned,
     /// learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca, teacher-cw.
     #[cfg_attr(feature = "cli", arg(long, default_value_t))]
     pub policy: PolicyKind,

@@ -69,6 +69,9 @@ pub enum PolicyKind {
     OrcaClockwise,
     /// ORCA planning against the intents its chosen peers communicate.
     OrcaIntent,
+    /// ORCA whose avoidance of each peer that answers is split by right of way (the robot
+    /// nearer its goal goes first), from the goal distances the peers communicate.
+    OrcaPriority,
     /// Heads for the goal ignoring everyone: a sanity baseline.
     GoStraight,
     /// GA3C-CADRL from its published checkpoint (ONNX).
@@ -92,12 +95,17 @@ pub enum PolicyKind {
     /// ORCA near obstacles and clockwise-leaning ORCA elsewhere, as the 27 actions: the
     /// teacher of short paths through crowds.
     TeacherCw,
+    /// ORCA by right of way (the robot nearer its goal first) everywhere, as the 27 actions,
+    /// asking its peers for their goal distances as `orca-priority` does: the teacher whose
+    /// labels depend on what only messages carry.
+    TeacherPriority,
 }
 
 named_kind!(PolicyKind, "policy", [
     Orca => "orca",
     OrcaClockwise => "orca-cw",
     OrcaIntent => "orca-intent",
+    OrcaPriority => "orca-priority",
     GoStraight => "go-straight",
     Ga3cCadrl => "ga3c-cadrl",
     Learned => "learned",
@@ -107,6 +115,7 @@ named_kind!(PolicyKind, "policy", [
     Teacher => "teacher",
     TeacherOrca => "teacher-orca",
     TeacherCw => "teacher-cw",
+    TeacherPriority => "teacher-priority",
 ]);
 
 impl PolicyKind {
@@ -116,6 +125,8 @@ impl PolicyKind {
         matches!(
             self,
             PolicyKind::OrcaIntent
+                | PolicyKind::OrcaPriority
+                | PolicyKind::TeacherPriority
                 | PolicyKind::Learned
                 | PolicyKind::LearnedUnshielded
                 | PolicyKind::LearnedGreedy
@@ -239,9 +250,9 @@ mod tests {
         let e = "orcaa".parse::<PolicyKind>().unwrap_err();
         assert_eq!(
             e.to_string(),
-            "unknown policy \"orcaa\"; valid: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, \
-             learned, learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca, \
-             teacher-cw"
+            "unknown policy \"orcaa\"; valid: orca, orca-cw, orca-intent, orca-priority, go-straight, \
+             ga3c-cadrl, learned, learned-unshielded, learned-greedy, learned-sampled, teacher, \
+             teacher-orca, teacher-cw, teacher-priority"
         );
         let e = "sometimes".parse::<CommMode>().unwrap_err();
         assert_eq!(

@@ -358,7 +358,52 @@ impl BatchCore {
     /// with what the teacher would have done there.
     pub fn teacher_actions(&self, teacher: &mut TeacherBatch) -> Result<Vec<u8>, String> {
         let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
-        teacher.labels(&all).map_err(|e| format!("teacher: {e}"))
+        let shares = self.shares_for(teacher);
+        Ok(teacher
+            .targets_sharing(&all, &shares)
+            .map_err(|e| format!("teacher: {e}"))?
+            .iter()
+            .map(|t| murmur_agent::policy::argmax(t) as u8)
+            .collect())
+    }
+
+    /// Every row's shares of avoiding each of its neighbours for the right-of-way teacher
+    /// (`teacher-priority`), empty for the other teachers. Privileged: the goal distances come
+    /// from the neighbours' own observations, exactly what their intent messages carry
+    /// (`murmur_agent::orca_intent::intent_message`), without the tick of delay a reply has.
+    fn shares_for(&self, teacher: &TeacherBatch) -> Vec<Vec<f64>> {
+        if teacher.options().crowd == murmur_agent::teacher::Crowd::OrcaPriority {
+            self.right_of_way()
+        } else {
+            Vec::new()
+        }
+    }
+
+    /// Every row's shares of avoiding each of its neighbours by right of way, in row and
+    /// neighbour order (see [`BatchCore::shares_for`]).
+    fn right_of_way(&self) -> Vec<Vec<f64>> {
+        use murmur_agent::orca_intent::{intent_message, priority_share};
+        let goal_distance = |o: &Observation| {
+            let e = &o.ego;
+            f64::from(e.goal[0] - e.position[0]).hypot(f64::from(e.goal[1] - e.position[1]))
+        };
+        let mut out = Vec::with_capacity(self.n_rows());
+        for slot in &self.slots {
+            for o in &slot.obs {
+                let mine = goal_distance(o);
+                out.push(
+                    o.neighbors()
+                        .iter()
+                        .map(|n| {
+                            // Through the message, so its f32 rounding is the deployed one.
+                            let theirs = f64::from(intent_message(&slot.obs[n.id as usize])[5]);
+                            priority_share(o.agent_id, mine, n.id, theirs)
+                        })
+                        .collect(),
+                );
+            }
+        }
+        out
     }
 
     /// The teacher's distribution over the 27 actions for every row, flat `[n_rows * 27]`
@@ -375,9 +420,12 @@ impl BatchCore {
         intents: bool,
     ) -> Result<Vec<f32>, String> {
         use murmur_agent::teacher::{action_velocity, with_intents};
+        let shares = self.shares_for(teacher);
         if !intents {
             let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
-            let t = teacher.targets(&all).map_err(|e| format!("teacher: {e}"))?;
+            let t = teacher
+                .targets_sharing(&all, &shares)
+                .map_err(|e| format!("teacher: {e}"))?;
             return Ok(t.into_iter().flatten().collect());
         }
         let mut seen: Vec<Observation> = Vec::with_capacity(self.n_rows());
@@ -398,7 +446,7 @@ impl BatchCore {
         }
         let refs: Vec<&Observation> = seen.iter().collect();
         let t = teacher
-            .targets(&refs)
+            .targets_sharing(&refs, &shares)
             .map_err(|e| format!("teacher: {e}"))?;
         let a = self.cfg.agents;
         for (e, slot) in self.slots.iter_mut().enumerate() {
@@ -1048,6 +1096,90 @@ mod tests {
     }
 
     /// Drives a batch with a fixed action pattern and returns every array it produced.
+    #[test]
+    fn the_right_of_way_is_what_the_intent_messages_would_give() {
+        // The privileged shares of teacher-priority equal those a deployed agent computes
+        // from its neighbours' replies (each an intent message), row for row, on a crowd as it
+        // moves.
+        use murmur_agent::orca_intent::{intent_message, right_of_way_shares};
+        use murmur_agent::policy::Reply;
+        let mut c = cfg(5);
+        c.scenarios = vec!["circle".into()];
+        c.agents = 8;
+        let mut core = BatchCore::new(c).expect("batch");
+        let n = core.n_rows();
+        let mut arrays = StepArrays::new(n, 3);
+        let mut off_half = 0;
+        for _ in 0..30 {
+            let got = core.right_of_way();
+            assert_eq!(got.len(), n);
+            for (row, shares) in got.iter().enumerate() {
+                let o = core.observation(row);
+                let env = row / core.cfg.agents;
+                let replies: Vec<Reply> = o
+                    .neighbors()
+                    .iter()
+                    .map(|nb| Reply {
+                        sender: nb.id,
+                        tick: o.tick,
+                        message: intent_message(&core.slots[env].obs[nb.id as usize]),
+                    })
+                    .collect();
+                let mut want = Vec::new();
+                right_of_way_shares(o, &replies, &mut want);
+                assert_eq!(shares, &want, "row {row}");
+                off_half += shares.iter().filter(|&&s| s != 0.5).count();
+            }
+            let actions = vec![22i64; n];
+            core.step(&actions, &vec![0; n], arrays.out())
+                .expect("step");
+        }
+        assert!(off_half > 0);
+    }
+
+    #[test]
+    fn the_right_of_way_teacher_labels_with_the_shares_and_the_others_without() {
+        use murmur_agent::teacher::{TeacherBatch, TeacherOptions};
+        let model = murmur_agent::ga3c::default_model();
+        let mut c = cfg(5);
+        c.scenarios = vec!["circle".into()];
+        c.agents = 8;
+        let mut core = BatchCore::new(c).expect("batch");
+        let n = core.n_rows();
+        let mut priority = TeacherBatch::load(&model, TeacherOptions::priority()).expect("teacher");
+        let mut plain = TeacherBatch::load(&model, TeacherOptions::priority()).expect("teacher");
+        let mut cw = TeacherBatch::load(&model, TeacherOptions::clockwise()).expect("teacher");
+        let mut arrays = StepArrays::new(n, 3);
+        let mut differed = 0;
+        for _ in 0..30 {
+            let all: Vec<Observation> = (0..n).map(|r| *core.observation(r)).collect();
+            let refs: Vec<&Observation> = all.iter().collect();
+            let got = core.teacher_targets(&mut priority, false).expect("targets");
+            let shared = plain
+                .targets_sharing(&refs, &core.right_of_way())
+                .expect("targets");
+            assert_eq!(got, shared.iter().flatten().copied().collect::<Vec<f32>>());
+            let even = plain.targets(&refs).expect("targets");
+            differed += shared.iter().zip(&even).filter(|(a, b)| a != b).count();
+            // Another teacher gets no shares: teacher-cw's targets are its own.
+            let cw_got = core.teacher_targets(&mut cw, false).expect("targets");
+            let cw_own: Vec<f32> = cw
+                .targets(&refs)
+                .expect("targets")
+                .into_iter()
+                .flatten()
+                .collect();
+            assert_eq!(cw_got, cw_own);
+            let actions: Vec<i64> = got
+                .chunks(NUM_ACTIONS)
+                .map(|t| murmur_agent::policy::argmax(t) as i64)
+                .collect();
+            core.step(&actions, &vec![0; n], arrays.out())
+                .expect("step");
+        }
+        assert!(differed > 0, "the shares never changed a target");
+    }
+
     fn roll(seed: u64, ticks: usize) -> (Vec<ObsArrays>, Vec<StepArrays>, Vec<EpisodeSummary>) {
         let mut b = BatchCore::new(cfg(seed)).unwrap();
         let n = b.n_rows();

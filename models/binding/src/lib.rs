@@ -102,7 +102,7 @@ mod python {
             .and_then(TeacherOptions::for_kind)
             .ok_or_else(|| {
                 err(format!(
-                    "teacher = {name:?}: must be teacher, teacher-orca or teacher-cw (murmur eval --policy names)"
+                    "teacher = {name:?}: must be teacher, teacher-orca, teacher-cw or teacher-priority (murmur eval --policy names)"
                 ))
             })?;
         if let Some(d) = switch_distance {
@@ -310,8 +310,9 @@ mod python {
         /// default the shipped `models/ga3c_cadrl/ga3c_cadrl.onnx`) and keeps it; a later call
         /// with another `switch_distance`, `model` or `teacher` loads that teacher instead.
         /// `teacher` names the teacher as `murmur eval --policy` does: "teacher" (the
-        /// default), "teacher-orca" or "teacher-cw" (ORCA near obstacles, clockwise-leaning
-        /// ORCA elsewhere, interpolated targets).
+        /// default), "teacher-orca", "teacher-cw" (ORCA near obstacles, clockwise-leaning
+        /// ORCA elsewhere, interpolated targets) or "teacher-priority" (ORCA by right of way,
+        /// from every neighbour's goal distance, which the batch knows: privileged).
         #[pyo3(signature = (switch_distance = None, model = None, teacher = None))]
         fn teacher_actions<'py>(
             &mut self,

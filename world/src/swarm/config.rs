@@ -22,7 +22,7 @@ pub struct RunArgs {
     pub scenario: String,
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
-    /// Policy every agent runs: orca, orca-cw, orca-intent, go-straight, ga3c-cadrl, learned,
+    /// Policy every agent runs: orca, orca-cw, orca-intent, orca-priority, go-straight, ga3c-cadrl, learned,
     /// learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca,
     /// teacher-cw.
     // Text here, parsed in `RunConfig::parse_and_validate`, so that a bad name is refused as
