@@ -57,8 +57,8 @@ import export  # noqa: E402
 import runs  # noqa: E402
 from plot import write_curves  # noqa: E402
 from runs import flag  # noqa: E402
-from train import (batch_envs, encode_window, neighbour_messages, new_group, record_tick, save_run,  # noqa: E402
-                   shield_of, within_budget,
+from train import (batch_envs, encode_window, neighbour_messages, new_group, record_parent, record_tick,  # noqa: E402
+                   save_run, shield_of, within_budget,
                    seed_all, tick_buffers)
 
 
@@ -168,10 +168,11 @@ def load_source(args: Args, given: dict, run_dir: Path) -> tuple[Args, Path | No
     return args, source, ck
 
 
-def start_state(args: Args, net: Net, opt, source: Path | None, ck: dict | None):
+def start_state(args: Args, run_dir: Path, net: Net, opt, source: Path | None, ck: dict | None):
     """The run's counters and episode window, with `net` and `opt` loaded from the checkpoint if
-    there is one (a resume continues its counters, --init-from starts them at 0), and the random
-    generators seeded anew from the update, so a resume draws new samples."""
+    there is one (a resume continues its counters, --init-from starts them at 0 and records the
+    parent and its phases, as a PPO fork does), and the random generators seeded anew from the
+    update, so a resume draws new samples."""
     st = dict(update=0, global_step=0, stage=0, stage_step=0, wall=0.0, episodes=0, phase="dagger")
     window = deque(maxlen=args.episodes_window)
     if ck is not None:
@@ -182,6 +183,8 @@ def start_state(args: Args, net: Net, opt, source: Path | None, ck: dict | None)
         if args.resume:
             st = ck["state"]
             window.extend(ck["window"])
+        elif args.init_from:
+            record_parent(st, run_dir, source, ck)
         print(f"{'resumed' if args.resume else 'initialised from'} {source} at update {ck['state']['update']}")
     seed_all(args.seed * 1_000_003 + st["update"])
     return st, window
@@ -341,7 +344,7 @@ def main(argv=None):
     groups = runs.parse_groups(args.groups)
     net = Net(SIZES[args.size])
     opt = torch.optim.Adam(net.parameters(), lr=args.lr, eps=1e-5)
-    st, window = start_state(args, net, opt, source, ck)
+    st, window = start_state(args, run_dir, net, opt, source, ck)
     log = runs.open_log(run_dir, dataclasses.asdict(args), CSV_FIELDS, args.resume)
     envs = [new_group(env) for env in batch_envs(groups, args.seed, st["update"], args.max_ticks, args.channels,
                                                  shield_margin=shield_of(args.shield_margin))]

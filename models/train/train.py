@@ -273,16 +273,7 @@ def start_state(args: Args, run_dir: Path, net: Net, opt, source: Path | None, c
         print(f"{'resumed' if args.resume else 'initialised from'} {source} at update {st['update']}, "
               f"{st['global_step']} agent-steps, stage {st['stage']}")
         if args.init_from:
-            # A copy in this run's directory: the parent run rotates its numbered checkpoints
-            # away, and the lineage (plot.py --lineage, model cards) must still find it.
-            # Its phases too, for where that copy is gone as well (another machine); read
-            # before st, which is the parent's own state dict, takes the new parent.
-            phases = export.recorded(export.lineage(source, ck))
-            parent = run_dir / "parent.pt"
-            if source.resolve() != parent.resolve():
-                shutil.copyfile(source, parent)
-            st["parent"] = str(parent)
-            st["ancestry"] = phases
+            record_parent(st, run_dir, source, ck)
             # The KL decay and the critic warm-up are this run's: a fork inherits its parent's
             # counters, but their starts would make it skip both (its parent's KL may long be 0).
             st.pop("kl_from", None)
@@ -294,6 +285,20 @@ def start_state(args: Args, run_dir: Path, net: Net, opt, source: Path | None, c
         reopen_links(net, opt, args.link_prior)
         print(f"--link-prior {args.link_prior}: link head reset, every valid slot linked with p = {args.link_prior}")
     return st, window
+
+
+def record_parent(st: dict, run_dir: Path, source: Path, ck: dict) -> None:
+    """Makes the fork's state `st` name its parent checkpoint `source` (loaded as `ck`): a copy in
+    this run's directory, because the parent run rotates its numbered checkpoints away and the
+    lineage (plot.py --lineage, model cards) must still find it; and the parent's phases, for
+    where that copy is gone as well (another machine). The phases are read first, as `st` may
+    be the parent's own state dict."""
+    phases = export.recorded(export.lineage(source, ck))
+    parent = run_dir / "parent.pt"
+    if source.resolve() != parent.resolve():
+        shutil.copyfile(source, parent)
+    st["parent"] = str(parent)
+    st["ancestry"] = phases
 
 
 def reopen_links(net: Net, opt, p: float) -> None:

@@ -92,8 +92,8 @@ mod python {
             switch_distance,
             model: model.unwrap_or_else(murmur_agent::ga3c::default_model),
         };
-        if slot.as_ref().is_some_and(|(k, _)| *k == key) {
-            return Ok(&mut slot.as_mut().expect("checked just above").1);
+        if let Some(kept) = slot.take().filter(|(k, _)| *k == key) {
+            return Ok(&mut slot.insert(kept).1);
         }
         let name = &key.name;
         let mut options = name

@@ -145,3 +145,26 @@ def test_a_fork_starts_its_own_kl_decay_and_critic_warm_up(tmp_path):
     st, _ = train.start_state(resumed, tmp_path, net, opt, src, ck)
     kl, warm = train.schedule(resumed, st, opt)
     assert kl == 0.0 and not warm
+
+
+def test_an_imitation_fork_records_its_parent_as_a_ppo_fork_does(tmp_path):
+    """imitate.py --init-from used to start the counters at 0 and name no parent, so the model
+    card's phase table began at the DAgger run and lost every phase before it."""
+    import imitate
+
+    net = Net(SIZES["small"])
+    opt = torch.optim.Adam(net.parameters(), lr=1e-4)
+    ck = dict(net=net.state_dict(), opt=opt.state_dict(), window=[], args=dict(run_name="rlcw2"),
+              state=dict(update=278, global_step=2_743_672, stage=0, stage_step=0, wall=1.0, episodes=9))
+    src = tmp_path / "shipped.pt"
+    torch.save(ck, src)
+    run = tmp_path / "run"
+    run.mkdir()
+    args = imitate.Args(init_from=str(src))
+    st, _ = imitate.start_state(args, run, net, opt, src, torch.load(src, weights_only=False))
+    assert (st["update"], st["global_step"], st["phase"]) == (0, 0, "dagger")
+    assert st["parent"] == str(run / "parent.pt") and (run / "parent.pt").is_file()
+    assert [(ph["update"], ph["agent_steps"]) for ph in st["ancestry"]] == [(278, 2_743_672)]
+    # A run without --init-from names none.
+    st, _ = imitate.start_state(imitate.Args(), run, net, opt, None, None)
+    assert "parent" not in st and "ancestry" not in st
