@@ -165,6 +165,27 @@ pub fn right_of_way_shares(obs: &Observation, replies: &[Reply], out: &mut Vec<f
     }));
 }
 
+/// The message and links of `orca-intent` and `orca-priority` (module doc): the intent
+/// message, and the neighbours close enough or converging fast enough to matter.
+pub fn intent_plan(obs: &Observation) -> CommPlan {
+    let links = obs
+        .neighbors()
+        .iter()
+        .filter(|n| {
+            let e = &obs.ego;
+            let gap = f64::from(n.position[0] - e.position[0])
+                .hypot(f64::from(n.position[1] - e.position[1]))
+                - f64::from(e.radius + n.radius);
+            gap < LINK_DISTANCE || time_to_collision(obs, n) < LINK_TTC
+        })
+        .map(|n| n.id)
+        .collect();
+    CommPlan {
+        message: Some(intent_message(obs)),
+        links,
+    }
+}
+
 impl Policy for OrcaIntent {
     fn name(&self) -> &str {
         match self.use_ {
@@ -175,22 +196,7 @@ impl Policy for OrcaIntent {
 
     fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
         check(self.agent_id, obs)?;
-        let links = obs
-            .neighbors()
-            .iter()
-            .filter(|n| {
-                let e = &obs.ego;
-                let gap = f64::from(n.position[0] - e.position[0])
-                    .hypot(f64::from(n.position[1] - e.position[1]))
-                    - f64::from(e.radius + n.radius);
-                gap < LINK_DISTANCE || time_to_collision(obs, n) < LINK_TTC
-            })
-            .map(|n| n.id)
-            .collect();
-        Ok(CommPlan {
-            message: Some(intent_message(obs)),
-            links,
-        })
+        Ok(intent_plan(obs))
     }
 
     fn act(&mut self, obs: &Observation, replies: &[Reply]) -> Result<Decision, PolicyError> {

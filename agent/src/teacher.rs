@@ -534,7 +534,8 @@ impl Policy for Teacher {
         if self.options.crowd != Crowd::OrcaPriority {
             return Ok(CommPlan::default());
         }
-        crate::orca_intent::OrcaIntent::new(self.agent_id).plan(obs)
+        check(self.agent_id, obs)?;
+        Ok(crate::orca_intent::intent_plan(obs))
     }
 
     fn act(&mut self, obs: &Observation, replies: &[Reply]) -> Result<Decision, PolicyError> {
