@@ -436,19 +436,10 @@ impl Orca {
     }
 
     /// As [`Orca::velocity`] with `lean` instead of the options' own (the teacher asks one
-    /// agent's ORCA both ways, depending on where the agent is).
-    pub fn velocity_leaning(
-        &mut self,
-        obs: &Observation,
-        lean: Lean,
-    ) -> Result<Option<[f64; 2]>, PolicyError> {
-        check(self.agent_id, obs)?;
-        Ok(self.velocity_unchecked(obs, &[], lean, &[]))
-    }
-
-    /// As [`Orca::velocity_leaning`], with `shares[k]` this agent's share of the avoidance of
-    /// its `k`-th observed neighbour instead of the reciprocal half ([`RECIPROCAL_SHARE`]; a
-    /// neighbour past the end of `shares` gets it). See [`Orca::decide_sharing`].
+    /// agent's ORCA both ways, depending on where the agent is), and with `shares[k]` this
+    /// agent's share of the avoidance of its `k`-th observed neighbour instead of the
+    /// reciprocal half ([`RECIPROCAL_SHARE`]; empty, or a neighbour past the end of `shares`:
+    /// the half). See [`Orca::decide_sharing`].
     pub fn velocity_sharing(
         &mut self,
         obs: &Observation,

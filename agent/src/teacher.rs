@@ -134,9 +134,7 @@ impl TeacherOptions {
             ..Self::default()
         }
     }
-}
 
-impl TeacherOptions {
     /// The options of `--policy teacher-priority`: ORCA by right of way everywhere,
     /// interpolated targets, drawn behind the shield as `teacher-cw`.
     pub fn priority() -> Self {
@@ -275,8 +273,8 @@ pub fn with_intents(obs: &Observation, intent: impl Fn(u32) -> Option<[f32; 2]>)
 
 /// ORCA's target when ORCA leads for `obs` (near an obstacle; with
 /// [`Crowd::OrcaUnlessSlow`], wherever its action makes enough progress; with
-/// [`Crowd::OrcaLeaning`], everywhere), `None` when GA3C-CADRL does.
-/// `shares` are the agent's shares of avoiding each observed neighbour (used by
+/// [`Crowd::OrcaLeaning`] and [`Crowd::OrcaPriority`], everywhere), `None` when GA3C-CADRL
+/// does. `shares` are the agent's shares of avoiding each observed neighbour (used by
 /// [`Crowd::OrcaPriority`] only; empty = the equal halves of plain ORCA).
 fn orca_leads(
     orca: &mut Orca,
