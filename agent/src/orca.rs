@@ -942,6 +942,41 @@ mod tests {
         assert_eq!(progress_fraction(&o), 0.0);
     }
 
+    /// Plays the pair for 200 ticks, each bot that has not arrived moving as `decide(i, its
+    /// observation)` says (an arrived one stands), and asserts that they never touch; `seen`
+    /// gets every tick's decisions. Returns each bot's path length.
+    fn play_pair(
+        bots: &mut [Bot; 2],
+        mut decide: impl FnMut(usize, &Observation) -> Decision,
+        mut seen: impl FnMut(&[Decision]),
+    ) -> [f64; 2] {
+        let mut length = [0.0f64; 2];
+        for _ in 0..200 {
+            let obs = [observe(bots, 0, None), observe(bots, 1, None)];
+            let d: Vec<Decision> = (0..2)
+                .map(|i| {
+                    if bots[i].arrived {
+                        Decision::stop(&obs[i])
+                    } else {
+                        decide(i, &obs[i])
+                    }
+                })
+                .collect();
+            seen(&d);
+            for (i, (b, d)) in bots.iter_mut().zip(&d).enumerate() {
+                let before = b.p;
+                b.step(d);
+                length[i] += (b.p[0] - before[0]).hypot(b.p[1] - before[1]);
+            }
+            let dist = (bots[0].p[0] - bots[1].p[0]).hypot(bots[0].p[1] - bots[1].p[1]);
+            assert!(
+                dist > bots[0].radius + bots[1].radius,
+                "collision at {dist}"
+            );
+        }
+        length
+    }
+
     #[test]
     fn head_on_pair_passes_without_collision() {
         let mut bots = [
@@ -950,28 +985,15 @@ mod tests {
         ];
         let mut policies = [Orca::new(0), Orca::new(1)];
         let mut turned = false;
-        for _ in 0..200 {
-            let obs = [observe(&bots, 0, None), observe(&bots, 1, None)];
-            let d: Vec<Decision> = (0..2)
-                .map(|i| {
-                    if bots[i].arrived {
-                        Decision::stop(&obs[i])
-                    } else {
-                        policies[i].decide(&obs[i]).unwrap()
-                    }
-                })
-                .collect();
-            turned |=
-                d[0].turn != 0.0 && d[1].turn != 0.0 && d[0].turn.signum() == d[1].turn.signum();
-            for (b, d) in bots.iter_mut().zip(&d) {
-                b.step(d);
-            }
-            let dist = (bots[0].p[0] - bots[1].p[0]).hypot(bots[0].p[1] - bots[1].p[1]);
-            assert!(
-                dist > bots[0].radius + bots[1].radius,
-                "collision at {dist}"
-            );
-        }
+        play_pair(
+            &mut bots,
+            |i, o| policies[i].decide(o).unwrap(),
+            |d| {
+                turned |= d[0].turn != 0.0
+                    && d[1].turn != 0.0
+                    && d[0].turn.signum() == d[1].turn.signum();
+            },
+        );
         assert!(turned, "the pair never swerved to the same side");
         assert!(bots.iter().all(|b| b.arrived));
     }
@@ -1025,26 +1047,11 @@ mod tests {
         // longer path.
         let shares = [[0.8], [0.2]];
         let mut policies = [Orca::new(0), Orca::new(1)];
-        let mut length = [0.0f64; 2];
-        for _ in 0..200 {
-            let obs = [observe(&bots, 0, None), observe(&bots, 1, None)];
-            let d: Vec<Decision> = (0..2)
-                .map(|i| {
-                    if bots[i].arrived {
-                        Decision::stop(&obs[i])
-                    } else {
-                        policies[i].decide_sharing(&obs[i], &shares[i]).unwrap()
-                    }
-                })
-                .collect();
-            for (i, (b, d)) in bots.iter_mut().zip(&d).enumerate() {
-                let before = b.p;
-                b.step(d);
-                length[i] += (b.p[0] - before[0]).hypot(b.p[1] - before[1]);
-            }
-            let dist = (bots[0].p[0] - bots[1].p[0]).hypot(bots[0].p[1] - bots[1].p[1]);
-            assert!(dist > 1.0, "collision at {dist}");
-        }
+        let length = play_pair(
+            &mut bots,
+            |i, o| policies[i].decide_sharing(o, &shares[i]).unwrap(),
+            |_| {},
+        );
         assert!(bots.iter().all(|b| b.arrived));
         assert!(length[0] > length[1] + 0.01, "{length:?}");
     }

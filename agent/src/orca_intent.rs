@@ -61,6 +61,13 @@ pub fn time_to_collision(obs: &Observation, n: &Neighbor) -> f64 {
     (-b - disc.sqrt()) / a
 }
 
+/// The distance from `obs`'s agent to its (shown) goal, metres: index 5 of its intent message,
+/// and what the right of way compares.
+pub fn goal_distance(obs: &Observation) -> f64 {
+    let e = &obs.ego;
+    f64::from(e.goal[0] - e.position[0]).hypot(f64::from(e.goal[1] - e.position[1]))
+}
+
 /// The intent message of `obs`'s agent (layout in the module doc).
 pub fn intent_message(obs: &Observation) -> [f32; MSG_DIM] {
     let e = &obs.ego;
@@ -69,7 +76,7 @@ pub fn intent_message(obs: &Observation) -> [f32; MSG_DIM] {
         f64::from(e.goal[0] - e.position[0]),
         f64::from(e.goal[1] - e.position[1]),
     ];
-    let dist = d[0].hypot(d[1]);
+    let dist = goal_distance(obs);
     let dir = if dist > 0.0 {
         [d[0] / dist, d[1] / dist]
     } else {
@@ -152,16 +159,32 @@ impl OrcaIntent {
 /// given the replies: [`priority_share`] of the goal distances for a peer that answered, the
 /// equal half for the others.
 pub fn right_of_way_shares(obs: &Observation, replies: &[Reply], out: &mut Vec<f64>) {
-    let e = &obs.ego;
-    let mine = f64::from(e.goal[0] - e.position[0]).hypot(f64::from(e.goal[1] - e.position[1]));
+    right_of_way_shares_from(
+        obs,
+        |id| {
+            replies
+                .iter()
+                .find(|r| r.sender == id)
+                .map(|r| r.message[5])
+        },
+        out,
+    );
+}
+
+/// As [`right_of_way_shares`], with `said(id)` the goal distance neighbour `id` sent (its
+/// message's f32 field), `None` for one that did not answer. The training binding, which knows
+/// every agent's message, passes those directly.
+pub fn right_of_way_shares_from(
+    obs: &Observation,
+    said: impl Fn(u32) -> Option<f32>,
+    out: &mut Vec<f64>,
+) {
+    let mine = goal_distance(obs);
     out.clear();
     out.extend(obs.neighbors().iter().map(|n| {
-        replies
-            .iter()
-            .find(|r| r.sender == n.id)
-            .map_or(RECIPROCAL_SHARE, |r| {
-                priority_share(obs.agent_id, mine, n.id, f64::from(r.message[5]))
-            })
+        said(n.id).map_or(RECIPROCAL_SHARE, |theirs| {
+            priority_share(obs.agent_id, mine, n.id, f64::from(theirs))
+        })
     }));
 }
 

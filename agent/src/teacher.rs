@@ -370,10 +370,15 @@ impl TeacherBatch {
     }
 
     /// The teacher's action index for every observation, in order; [`STAND_STILL`] for agents
-    /// whose episode is over. The argmax of [`TeacherBatch::targets`].
-    pub fn labels(&mut self, observations: &[&Observation]) -> Result<Vec<u8>, PolicyError> {
+    /// whose episode is over. The argmax of [`TeacherBatch::targets_sharing`] (`shares` as
+    /// there; empty for every teacher but the right-of-way one).
+    pub fn labels(
+        &mut self,
+        observations: &[&Observation],
+        shares: &[Vec<f64>],
+    ) -> Result<Vec<u8>, PolicyError> {
         Ok(self
-            .targets(observations)?
+            .targets_sharing(observations, shares)?
             .iter()
             .map(|t| argmax(t) as u8)
             .collect())
@@ -537,7 +542,9 @@ impl Policy for Teacher {
     }
 
     fn act(&mut self, obs: &Observation, replies: &[Reply]) -> Result<Decision, PolicyError> {
-        crate::orca_intent::right_of_way_shares(obs, replies, &mut self.shares);
+        if self.options.crowd == Crowd::OrcaPriority {
+            crate::orca_intent::right_of_way_shares(obs, replies, &mut self.shares);
+        }
         let k = self.label(obs)?;
         if is_finished(obs) {
             return Ok(Decision::stop(obs));

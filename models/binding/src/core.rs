@@ -359,12 +359,9 @@ impl BatchCore {
     pub fn teacher_actions(&self, teacher: &mut TeacherBatch) -> Result<Vec<u8>, String> {
         let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
         let shares = self.shares_for(teacher);
-        Ok(teacher
-            .targets_sharing(&all, &shares)
-            .map_err(|e| format!("teacher: {e}"))?
-            .iter()
-            .map(|t| murmur_agent::policy::argmax(t) as u8)
-            .collect())
+        teacher
+            .labels(&all, &shares)
+            .map_err(|e| format!("teacher: {e}"))
     }
 
     /// Every row's shares of avoiding each of its neighbours for the right-of-way teacher
@@ -382,25 +379,16 @@ impl BatchCore {
     /// Every row's shares of avoiding each of its neighbours by right of way, in row and
     /// neighbour order (see [`BatchCore::shares_for`]).
     fn right_of_way(&self) -> Vec<Vec<f64>> {
-        use murmur_agent::orca_intent::{intent_message, priority_share};
-        let goal_distance = |o: &Observation| {
-            let e = &o.ego;
-            f64::from(e.goal[0] - e.position[0]).hypot(f64::from(e.goal[1] - e.position[1]))
-        };
+        use murmur_agent::orca_intent::{intent_message, right_of_way_shares_from};
         let mut out = Vec::with_capacity(self.n_rows());
         for slot in &self.slots {
+            // What each agent's message says, once per agent: through the message, so its
+            // f32 rounding is the deployed one.
+            let said: Vec<f32> = slot.obs.iter().map(|o| intent_message(o)[5]).collect();
             for o in &slot.obs {
-                let mine = goal_distance(o);
-                out.push(
-                    o.neighbors()
-                        .iter()
-                        .map(|n| {
-                            // Through the message, so its f32 rounding is the deployed one.
-                            let theirs = f64::from(intent_message(&slot.obs[n.id as usize])[5]);
-                            priority_share(o.agent_id, mine, n.id, theirs)
-                        })
-                        .collect(),
-                );
+                let mut shares = Vec::with_capacity(o.neighbors().len());
+                right_of_way_shares_from(o, |id| said.get(id as usize).copied(), &mut shares);
+                out.push(shares);
             }
         }
         out
