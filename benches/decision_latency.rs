@@ -59,19 +59,25 @@ fn main() -> Result<()> {
             let ids: Vec<u32> = (0..agents as u32).collect();
             let mut policies = make_policies(kind, &ids, None)?;
             let mut board = MessageBoard::new(agents);
-            run_episode(&scenario, &murmur_world::Channel::default(), |obs| {
-                let t = Instant::now();
-                let done = exchange(policies[obs.agent_id as usize].as_mut(), obs, comm, |l| {
-                    l.iter()
-                        .filter_map(|a| board.serve(a.peer, obs.tick))
-                        .collect()
-                })?;
-                samples[k].push(t.elapsed().as_micros() as u32);
-                if let Some(m) = done.message {
-                    board.post(obs.agent_id, obs.tick, m);
-                }
-                Ok::<_, anyhow::Error>(done.decision.to_action(obs))
-            })?;
+            run_episode(
+                &scenario,
+                &murmur_world::Channel::default(),
+                &murmur_world::Sensing::default(),
+                |obs, _| {
+                    let t = Instant::now();
+                    let done =
+                        exchange(policies[obs.agent_id as usize].as_mut(), obs, comm, |l| {
+                            l.iter()
+                                .filter_map(|a| board.serve(a.peer, obs.tick))
+                                .collect()
+                        })?;
+                    samples[k].push(t.elapsed().as_micros() as u32);
+                    if let Some(m) = done.message {
+                        board.post(obs.agent_id, obs.tick, m);
+                    }
+                    Ok::<_, anyhow::Error>(done.decision.to_action(obs))
+                },
+            )?;
         }
         // In the same seed loop as the policies, so that VM drift between loops cannot make
         // a graph alone look slower than the whole decision that contains it.

@@ -5,25 +5,29 @@ use crate::plot;
 use crate::report::{self, Row};
 use anyhow::{Context, Result, anyhow};
 use indicatif::{ProgressBar, ProgressStyle};
+use murmur_agent::shield::{self, ShieldedPolicy};
 use murmur_agent::{
-    CommMode, MessageBoard, PolicyFactory, PolicyKind, Tally, exchange, make_policies,
+    CommMode, MessageBoard, Policy, PolicyFactory, PolicyKind, Tally, exchange, make_policies,
 };
 use murmur_protocol::DEFAULT_COMM_DEADLINE_MS;
-use murmur_world::metrics::CommByDistance;
+use murmur_world::metrics::{CommByDistance, senses_more};
 use murmur_world::scenario::{ScenarioOptions, resolve};
-use murmur_world::{Channel, ChannelConfig, EpisodeResult, Scenario, run_episode};
+use murmur_world::{
+    Channel, ChannelConfig, EpisodeResult, Scenario, Sensing, SensingConfig, run_episode,
+};
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// One table row's setup: a scenario with its options (the seed varies per episode), under a
-/// channel (seeded by the episode's seed).
+/// channel and a sensing model (both seeded by the episode's seed).
 #[derive(Debug, Clone)]
 pub struct Setup {
     pub scenario: String,
     pub options: ScenarioOptions,
     pub channel: ChannelConfig,
+    pub sensing: SensingConfig,
 }
 
 /// The `--suite paper` setups: Table II (circle, 4 to 50 agents) and Table III (formation of
@@ -38,6 +42,7 @@ pub fn paper_suite() -> Vec<Setup> {
                 ..Default::default()
             },
             channel: ChannelConfig::ideal(),
+            sensing: SensingConfig::full(),
         })
         .collect();
     v.extend([0.4, 0.5, 0.6].iter().map(|&r| Setup {
@@ -47,6 +52,7 @@ pub fn paper_suite() -> Vec<Setup> {
             ..Default::default()
         },
         channel: ChannelConfig::ideal(),
+        sensing: SensingConfig::full(),
     }));
     v
 }
@@ -67,6 +73,7 @@ pub fn fig5_suite() -> Vec<Setup> {
                         ..Default::default()
                     },
                     channel: ChannelConfig::ideal(),
+                    sensing: SensingConfig::full(),
                 });
             }
         }
@@ -112,10 +119,42 @@ pub fn robustness_suite() -> Vec<Setup> {
                     ..Default::default()
                 },
                 channel,
+                sensing: SensingConfig::full(),
             });
         }
     }
     v
+}
+
+/// The layouts of `--suite partial` with their agent counts: walls hide robots from each other,
+/// and a robot's nearest danger is often seen by a neighbour it can see (architecture §15).
+pub const PARTIAL_LAYOUTS: [(&str, usize); 6] = [
+    ("blind-l", 12),
+    ("blind-t", 12),
+    ("doorway", 8),
+    ("warehouse", 24),
+    ("intersection", 12),
+    ("narrow", 8),
+];
+
+/// `--suite partial`: [`PARTIAL_LAYOUTS`] under `lidar` sensing (walls block sight), with
+/// subgoals along grid routes: every goal lies round a corner or behind a wall, and a robot
+/// steering straight at it meets the wall, whatever it senses of the others.
+pub fn partial_suite() -> Vec<Setup> {
+    let lidar = SensingConfig::preset("lidar").unwrap_or_default();
+    PARTIAL_LAYOUTS
+        .iter()
+        .map(|&(scenario, n)| Setup {
+            scenario: scenario.into(),
+            options: ScenarioOptions {
+                agents: Some(n),
+                subgoals: true,
+                ..Default::default()
+            },
+            channel: ChannelConfig::ideal(),
+            sensing: lidar.clone(),
+        })
+        .collect()
 }
 
 pub fn suite(name: &str) -> Result<Vec<Setup>, BadInput> {
@@ -123,37 +162,64 @@ pub fn suite(name: &str) -> Result<Vec<Setup>, BadInput> {
         "paper" => Ok(paper_suite()),
         "fig5" => Ok(fig5_suite()),
         "robustness" => Ok(robustness_suite()),
+        "partial" => Ok(partial_suite()),
         other => Err(BadInput(format!(
-            "--suite = {other}: unknown suite, expected one of: paper, fig5, robustness"
+            "--suite = {other}: unknown suite, expected one of: paper, fig5, robustness, partial"
         ))),
     }
 }
 
 /// A policy as the command line names it: `NAME` (its own link choice, i.e. selective) or
-/// `NAME-broadcast` / `NAME-none` / `NAME-selective` for the communication variants.
+/// `NAME-broadcast` / `NAME-none` / `NAME-selective` for the communication variants, each
+/// optionally followed by `-shielded`: behind the one-step collision shield
+/// ([`murmur_agent::shield::ShieldedPolicy`], margin [`murmur_agent::shield::BASELINE_MARGIN`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PolicySpec {
     pub kind: PolicyKind,
     pub comm: CommMode,
+    pub shielded: bool,
 }
 
 impl PolicySpec {
     pub fn parse(s: &str) -> Result<Self, BadInput> {
+        let (base, shielded) = match s.strip_suffix("-shielded") {
+            Some(b) => (b, true),
+            None => (s, false),
+        };
+        let mut spec = Self::parse_unshielded(base)?;
+        if shielded {
+            if spec.kind.name().starts_with("learned") {
+                return Err(BadInput(format!(
+                    "--policy = {s}: the learned policies choose their own shield (learned is \
+                     behind it, learned-unshielded is not)"
+                )));
+            }
+            spec.shielded = true;
+        }
+        Ok(spec)
+    }
+
+    fn parse_unshielded(s: &str) -> Result<Self, BadInput> {
         for mode in CommMode::ALL {
             if let Some(base) = s.strip_suffix(&format!("-{}", mode.name()))
                 && let Ok(kind) = base.parse::<PolicyKind>()
             {
-                return Ok(Self { kind, comm: mode });
+                return Ok(Self {
+                    kind,
+                    comm: mode,
+                    shielded: false,
+                });
             }
         }
         let kind = s.parse::<PolicyKind>().map_err(|e| {
             BadInput(format!(
-                "--policy: {e} (optionally suffixed -selective, -broadcast or -none)"
+                "--policy: {e} (optionally suffixed -selective, -broadcast or -none, then -shielded)"
             ))
         })?;
         Ok(Self {
             kind,
             comm: CommMode::Selective,
+            shielded: false,
         })
     }
 }
@@ -163,11 +229,18 @@ struct Job {
     seed: u64,
     scenario: Scenario,
     channel: Channel,
+    sensing: Sensing,
 }
 
 /// One row's setup: its first scenario (for names, parameters and the figure), its policy as
-/// parsed, and as the user wrote it, and its channel.
-type RowMeta = (Scenario, PolicySpec, String, ChannelConfig);
+/// parsed, and as the user wrote it, its channel and its sensing model.
+struct RowMeta {
+    scenario: Scenario,
+    spec: PolicySpec,
+    policy: String,
+    channel: ChannelConfig,
+    sensing: SensingConfig,
+}
 
 /// An episode that ran but did not finish: its error, or the message of the panic it raised.
 /// Reported on stderr and in results.json, and left out of its row's figures.
@@ -257,7 +330,7 @@ fn collate(
             Some(Err(error)) => failed.push(FailedEpisode {
                 scenario: job.scenario.name.clone(),
                 agents: job.scenario.agents.len(),
-                policy: rows_meta[job.row].2.clone(),
+                policy: rows_meta[job.row].policy.clone(),
                 seed: job.seed,
                 error,
             }),
@@ -271,7 +344,13 @@ fn collate(
 /// with `plots` the figure of the first of them, drawn on the scenario of its own seed.
 fn finish_row(
     jobs: &[Job],
-    (scenario, spec, policy, channel): RowMeta,
+    RowMeta {
+        scenario,
+        spec,
+        policy,
+        channel,
+        sensing,
+    }: RowMeta,
     done: Finished,
     seed_base: u64,
     out: &Path,
@@ -285,13 +364,14 @@ fn finish_row(
     let mut row = Row::from_episodes(&scenario, &policy, seed_base, episodes, &seeds_done);
     row.comm = spec.comm.name().to_string();
     row.channel = channel;
+    row.sensing = sensing;
     if spec.comm != CommMode::None && spec.kind.communicates() {
         row.comm_by_distance = Some(done.comm);
     }
     if plots {
         let file = out.join(format!("{}.png", row.stem()));
         let title = format!(
-            "{} · {} agents · {}{} · seed {} · SR {:.2}",
+            "{} · {} agents · {}{}{} · seed {} · SR {:.2}",
             scenario.name,
             scenario.agents.len(),
             policy,
@@ -299,6 +379,11 @@ fn finish_row(
                 String::new()
             } else {
                 format!(" · {}", row.channel.name)
+            },
+            if row.sensing.is_full() {
+                String::new()
+            } else {
+                format!(" · sensing {}", row.sensing.name)
             },
             seeds_done[0],
             report::metrics_of(&episodes[..1]).scores.sr
@@ -357,14 +442,16 @@ fn plan(
                     seed,
                     scenario,
                     channel: Channel::new(setup.channel.clone(), seed),
+                    sensing: Sensing::new(setup.sensing.clone(), seed),
                 });
             }
-            rows_meta.push((
-                first.context("no seeds")?,
-                *kind,
-                policies[p].clone(),
-                setup.channel.clone(),
-            ));
+            rows_meta.push(RowMeta {
+                scenario: first.context("no seeds")?,
+                spec: *kind,
+                policy: policies[p].clone(),
+                channel: setup.channel.clone(),
+                sensing: setup.sensing.clone(),
+            });
         }
     }
     Ok((jobs, rows_meta))
@@ -453,7 +540,7 @@ impl Queue<'_> {
         while !self.stop.load(Ordering::Relaxed) {
             let k = self.next.fetch_add(1, Ordering::Relaxed);
             let Some(job) = self.jobs.get(k) else { break };
-            let (_, spec, policy, _) = &self.rows_meta[job.row];
+            let RowMeta { spec, policy, .. } = &self.rows_meta[job.row];
             let outcome = run_isolated(job, *spec, self.model, &mut factories);
             if let Err(e) = &outcome {
                 self.bar.suspend(|| {
@@ -485,7 +572,7 @@ fn run_isolated(
     let run = std::panic::catch_unwind(AssertUnwindSafe(|| {
         failpoint(job.seed);
         factory(&mut *factories, spec.kind, model)
-            .and_then(|f| run_with(&job.scenario, &job.channel, spec.comm, f))
+            .and_then(|f| run_with(&job.scenario, &job.channel, &job.sensing, spec, f))
     }));
     match run {
         Ok(Ok(r)) => Ok(r),
@@ -525,17 +612,20 @@ fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
 
 /// One episode in this process, with the same exchange (plan, links, replies of the previous
 /// tick, act) as an agent process, served from an in-process board, through `channel` with
-/// the default comm deadline simulated. Also returns who asked whom by distance (Table IV).
+/// the default comm deadline simulated, observing through `sensing`. Also returns who asked
+/// whom by distance (Table IV).
 pub fn run_one(
     scenario: &Scenario,
     channel: &Channel,
+    sensing: &Sensing,
     spec: PolicySpec,
     model: Option<&Path>,
 ) -> Result<(EpisodeResult, CommByDistance)> {
     run_with(
         scenario,
         channel,
-        spec.comm,
+        sensing,
+        spec,
         &PolicyFactory::new(spec.kind, model)?,
     )
 }
@@ -560,16 +650,26 @@ fn factory<'a>(
 fn run_with(
     scenario: &Scenario,
     channel: &Channel,
-    mode: CommMode,
+    sensing: &Sensing,
+    spec: PolicySpec,
     factory: &PolicyFactory,
 ) -> Result<(EpisodeResult, CommByDistance)> {
     let n = scenario.agents.len();
     let ids: Vec<u32> = (0..n as u32).collect();
+    let mode = spec.comm;
     let mut policies = factory.make(&ids)?;
+    if spec.shielded {
+        policies = policies
+            .into_iter()
+            .map(|p| {
+                Box::new(ShieldedPolicy::new(p, shield::BASELINE_MARGIN)) as Box<dyn Policy + Send>
+            })
+            .collect();
+    }
     let mut board = MessageBoard::new(n);
     let mut comm = CommByDistance::default();
     let deadline_us = (DEFAULT_COMM_DEADLINE_MS * 1000) as u32;
-    let result = run_episode(scenario, channel, |obs| {
+    let result = run_episode(scenario, channel, sensing, |obs, all| {
         let policy = policies[obs.agent_id as usize].as_mut();
         let mut tally = Tally::default();
         let done = exchange(policy, obs, mode, |asks| {
@@ -579,7 +679,12 @@ fn run_with(
         for nb in obs.neighbors() {
             let d = f64::from(nb.position[0] - p[0]).hypot(f64::from(nb.position[1] - p[1]));
             // Table IV is about whom the policy chose to ask, whatever the channel did.
-            comm.record(d, done.links.contains(&nb.id));
+            let asked = done.links.contains(&nb.id);
+            comm.record(d, asked);
+            let sees_more = all
+                .get(nb.id as usize)
+                .is_some_and(|theirs| senses_more(obs, theirs));
+            comm.record_view(sees_more, asked);
         }
         if let Some(m) = done.message {
             board.post(obs.agent_id, obs.tick, m);

@@ -5,8 +5,8 @@
 use crate::{BadInput, eval, report};
 use anyhow::{Context, Result};
 use clap::Args;
-use murmur_world::ChannelConfig;
 use murmur_world::scenario::ScenarioArgs;
+use murmur_world::{ChannelConfig, SensingConfig};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
@@ -21,7 +21,9 @@ pub struct EvalArgs {
     /// `fig5` = pair-parallel and pair-opposite at x 2/3 m and v 1/0.2 m/s, with an NCR heatmap
     /// per policy (fig5-<policy>.png); `robustness` = circle 16/32 and formation under loss
     /// 0–70 %, disk ranges 2/4/8 m and the channel presets, with SR-versus-channel curves
-    /// (robustness-*.png) and robustness.md.
+    /// (robustness-*.png) and robustness.md; `partial` = layouts where walls hide robots from
+    /// each other (blind-l, blind-t, doorway, warehouse, intersection 12, narrow 8), with
+    /// subgoals, under `lidar` sensing unless --sensing says otherwise.
     #[arg(long)]
     pub suite: Option<String>,
     /// The radio channel: a preset (ideal, wifi-open, wifi-indoor, lossy), drop:P,
@@ -29,11 +31,18 @@ pub struct EvalArgs {
     /// --suite robustness, which sets its own.
     #[arg(long, default_value = "ideal")]
     pub channel: String,
+    /// What robots sense of each other: a preset (full, lidar, lidar-robots, camera) or a TOML
+    /// file (architecture §15); noise seeded by each episode's seed. Default: `full` (the
+    /// paper's), or `lidar` for --suite partial.
+    #[arg(long)]
+    pub sensing: Option<String>,
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
     /// Policies to evaluate, comma separated (orca, orca-cw, orca-intent, orca-priority,
     /// go-straight, ga3c-cadrl, learned, learned-unshielded, learned-greedy, learned-sampled, teacher,
-    /// teacher-orca, teacher-cw), each optionally suffixed -selective, -broadcast or -none.
+    /// teacher-orca, teacher-cw), each optionally suffixed -selective, -broadcast or -none, and
+    /// then -shielded (behind the learned model's one-step collision shield, margin 0.05 m; not
+    /// for the learned policies, which have their own).
     #[arg(
         long = "policy",
         alias = "policies",
@@ -120,8 +129,21 @@ pub fn eval(a: EvalArgs) -> Result<()> {
 }
 
 /// The scenarios to evaluate: a suite, or one scenario with the flags' overrides, under
-/// `--channel`.
+/// `--channel` and `--sensing`.
 fn setups(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
+    let mut setups = setups_of_channel(a)?;
+    if let Some(spec) = &a.sensing {
+        let sensing = SensingConfig::resolve(spec)
+            .map_err(|e| BadInput(format!("--sensing = {spec}: {e}")))?;
+        for setup in &mut setups {
+            setup.sensing = sensing.clone();
+        }
+    }
+    Ok(setups)
+}
+
+/// [`setups`] under `--channel`, each with its suite's sensing.
+fn setups_of_channel(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
     let channel = ChannelConfig::resolve(&a.channel)
         .map_err(|e| BadInput(format!("--channel = {}: {e}", a.channel)))?;
     match (&a.suite, &a.scenario) {
@@ -147,7 +169,7 @@ fn setups(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
                 }
             }
             for setup in &mut setups {
-                setup.options.subgoals = a.scenario_args.subgoals;
+                setup.options.subgoals |= a.scenario_args.subgoals;
             }
             Ok(setups)
         }
@@ -155,6 +177,7 @@ fn setups(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
             scenario: name.clone(),
             options: a.scenario_args.options(0),
             channel,
+            sensing: SensingConfig::full(),
         }]),
         (None, None) => Err(BadInput("--scenario or --suite is required".into()).into()),
     }
@@ -188,6 +211,12 @@ fn tables(rows: &[report::Row]) -> String {
             "\nCommunication likelihood by inter-agent distance (Table IV; circle rows pooled):\n\n{likelihood}"
         );
     }
+    let split = report::view_split_markdown(rows);
+    if !split.is_empty() {
+        table += &format!(
+            "\nRequest likelihood by what the neighbour senses (every talking row):\n\n{split}"
+        );
+    }
     table
 }
 
@@ -203,6 +232,7 @@ fn results_json(a: &EvalArgs, e: &eval::Evaluation, wall_s: f64) -> serde_json::
             "seed": a.seed,
             "seeds": a.seeds,
             "channel": a.channel,
+            "sensing": a.sensing,
             "model": a.model.as_ref().map(|m| m.display().to_string()),
         },
         "wall_s": wall_s,

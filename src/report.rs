@@ -2,7 +2,9 @@
 
 use murmur_protocol::DT;
 use murmur_world::metrics::{CommByDistance, RESAMPLES, mean_interval};
-use murmur_world::{ChannelConfig, EpisodeResult, Metrics, Scenario, Scores, metrics};
+use murmur_world::{
+    ChannelConfig, EpisodeResult, Metrics, Scenario, Scores, SensingConfig, metrics,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -48,6 +50,9 @@ pub struct Row {
     /// The radio channel (architecture §13), seeded per episode by its scenario seed.
     #[serde(default)]
     pub channel: ChannelConfig,
+    /// What the robots sense of each other (architecture §15), seeded like the channel.
+    #[serde(default)]
+    pub sensing: SensingConfig,
     /// First seed; the row covers `seeds` consecutive seeds.
     pub seed: u64,
     pub seeds: usize,
@@ -127,6 +132,7 @@ impl Row {
             comm: "none".into(),
             mode: "in-process".into(),
             channel: ChannelConfig::ideal(),
+            sensing: SensingConfig::full(),
             seed,
             seeds: episodes.len(),
             ticks: m.ticks,
@@ -162,31 +168,34 @@ impl Row {
         }
     }
 
-    /// File-name stem for this row's figures (the channel only when not ideal, so the
-    /// names of existing figures do not change).
+    /// File-name stem for this row's figures (the channel and the sensing only when not ideal
+    /// and full, so the names of existing figures do not change).
     pub fn stem(&self) -> String {
-        let stem = format!(
+        let mut stem = format!(
             "{}-n{}-r{}-{}",
             self.scenario, self.agents, self.radius, self.policy
         );
-        if self.channel.is_ideal() {
-            stem
-        } else {
-            let ch: String = self
-                .channel
-                .name
-                .chars()
-                .map(|c| {
-                    if c.is_ascii_alphanumeric() || c == '.' {
-                        c
-                    } else {
-                        '-'
-                    }
-                })
-                .collect();
-            format!("{stem}-{ch}")
+        if !self.channel.is_ideal() {
+            stem = format!("{stem}-{}", file_safe(&self.channel.name));
         }
+        if !self.sensing.is_full() {
+            stem = format!("{stem}-sense-{}", file_safe(&self.sensing.name));
+        }
+        stem
     }
+}
+
+/// `name` with everything but ASCII letters, digits and dots replaced by `-`.
+fn file_safe(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '.' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .collect()
 }
 
 fn opt(v: Option<f64>, digits: usize) -> String {
@@ -194,18 +203,26 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 }
 
 /// The paper's table layout (Table II columns; Table III is its SR/CR/TR part), with a
-/// Channel column and the delivered share of the requests when any row's channel is not ideal.
+/// Channel column and the delivered share of the requests when any row's channel is not ideal,
+/// and a Sensing column when any row's sensing is not `full`.
 pub fn markdown(rows: &[Row]) -> String {
     let channels = rows.iter().any(|r| !r.channel.is_ideal());
+    let sensings = rows.iter().any(|r| !r.sensing.is_full());
     let mut s = String::from(
         "| Scenario | Agents | Radius | Policy | SR | CR | TR | T_g total | T_g agent | Path ratio | NCR |",
     );
     if channels {
         s += " Channel | Delivered |";
     }
+    if sensings {
+        s += " Sensing |";
+    }
     s += "\n|---|---:|---:|---|---:|---:|---:|---:|---:|---:|---:|";
     if channels {
         s += "---|---:|";
+    }
+    if sensings {
+        s += "---|";
     }
     s.push('\n');
     for r in rows {
@@ -234,6 +251,9 @@ pub fn markdown(rows: &[Row]) -> String {
             let q = &r.requests;
             let delivered = (q.sent > 0).then(|| q.answered as f64 / q.sent as f64);
             s += &format!(" {} | {} |", r.channel.name, opt(delivered, 2));
+        }
+        if sensings {
+            s += &format!(" {} |", r.sensing.name);
         }
         s.push('\n');
     }
@@ -283,6 +303,42 @@ pub fn sr_interval_markdown(rows: &[Row]) -> String {
 /// every row of that policy that recorded it (e.g. all circle sizes). Bins with fewer than
 /// `min_points` observations are shown with their count in parentheses, as the paper only
 /// reports bins with at least 1000 points. Empty when no row recorded any.
+/// Request likelihood split by what the neighbour knows, per talking row: when it senses a robot
+/// the asker does not, and when it does not (issue 33's evidence that a policy asks *because*
+/// of hidden information), with the number of (agent, neighbour, tick) triples of each side.
+/// Empty when no row talked.
+pub fn view_split_markdown(rows: &[Row]) -> String {
+    let talking: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.comm_by_distance.as_ref().is_some_and(|c| !c.is_empty()))
+        .collect();
+    if talking.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "| Scenario | Agents | Policy | Sensing | P(ask \\| it senses a robot I do not) | triples | P(ask \\| it does not) | triples |\n|---|---:|---|---|---:|---:|---:|---:|\n",
+    );
+    for r in talking {
+        let Some(c) = &r.comm_by_distance else {
+            continue;
+        };
+        let v = c.by_view;
+        let (more, none) = v.likelihoods();
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            label(r),
+            r.agents,
+            r.policy,
+            r.sensing.name,
+            opt(more, 3),
+            v.sees_more_observed,
+            opt(none, 3),
+            v.sees_no_more_observed
+        );
+    }
+    s
+}
+
 pub fn comm_likelihood_markdown(rows: &[Row], scenario: &str, min_points: u64) -> String {
     let mut per_policy: Vec<(String, CommByDistance)> = Vec::new();
     for r in rows.iter().filter(|r| r.scenario == scenario) {
@@ -353,6 +409,7 @@ mod tests {
             comm: "selective".into(),
             mode: "in-process".into(),
             channel: ChannelConfig::ideal(),
+            sensing: SensingConfig::full(),
             seed: 100,
             seeds,
             ticks: 300.0,

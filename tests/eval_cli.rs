@@ -99,7 +99,19 @@ fn too_many_agents_and_bad_flags_exit_2() {
     )
     .unwrap();
     let bad_channel = bad_channel.to_str().unwrap();
-    let cases: [(&[&str], &str); 9] = [
+    let cases: [(&[&str], &str); 12] = [
+        (
+            &["--scenario", "circle", "--sensing", "sonar"],
+            "--sensing = sonar: unknown sensing \"sonar\"",
+        ),
+        (
+            &["--scenario", "circle", "--policy", "learned-shielded"],
+            "--policy = learned-shielded: the learned policies choose their own shield",
+        ),
+        (
+            &["--scenario", "circle", "--policy", "orca-shieldd"],
+            "orca-shieldd",
+        ),
         (
             &["--scenario", "circle", "--agents", "129"],
             "protocol carries at most 128",
@@ -460,5 +472,59 @@ fn clockwise_orca_breaks_the_formation_jam() {
         sr,
         vec![0.0, 1.0],
         "ORCA and clockwise ORCA on formation r 0.5"
+    );
+}
+
+/// `--sensing` reaches every row and the table, `-shielded` puts a baseline behind the shield,
+/// and under `lidar` the blind corner's robots see fewer neighbours, so ORCA's moves change
+/// (seed 0: SR 1.00 under `full`, 0.62 with two collisions under `lidar`).
+#[test]
+fn sensing_and_shielded_baselines_reach_the_rows() {
+    let dir = scratch("sensing");
+    let run = |sensing: &str, policy: &str| {
+        let out = dir.join(format!("{sensing}-{policy}"));
+        let o = murmur(&[
+            "eval",
+            "--scenario",
+            "blind-t",
+            "--agents",
+            "8",
+            "--subgoals",
+            "--policy",
+            policy,
+            "--sensing",
+            sensing,
+            "--seeds",
+            "1",
+            "--no-plot",
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{sensing} {policy}: {}", stderr(&o));
+        let r = results(&out);
+        let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+        (typed_rows(&r["rows"]).remove(0), md)
+    };
+    let (full, full_md) = run("full", "orca");
+    let (lidar, lidar_md) = run("lidar", "orca");
+    assert_eq!(
+        (full.sensing.name.as_str(), lidar.sensing.name.as_str()),
+        ("full", "lidar")
+    );
+    assert!(!full_md.contains("Sensing"), "{full_md}");
+    assert!(
+        lidar_md.contains("| Sensing |") && lidar_md.contains(" lidar |"),
+        "{lidar_md}"
+    );
+    assert_ne!(
+        full.episodes, lidar.episodes,
+        "the same episode under both: the walls hid nobody"
+    );
+    let (shielded, _) = run("lidar", "orca-shielded");
+    assert_eq!(shielded.policy, "orca-shielded");
+    assert!(
+        shielded.shield_overrides > 0,
+        "the shield never acted: {:?}",
+        shielded.shield_overrides
     );
 }

@@ -186,11 +186,16 @@ fn in_process(
     let mut policies: Vec<_> = (0..n as u32)
         .map(|i| make_policy(PolicyKind::Orca, i, None).expect("orca"))
         .collect();
-    let result = run_episode(&scenario, &murmur_world::Channel::default(), |obs| {
-        policies[obs.agent_id as usize]
-            .decide(obs)
-            .map(|d| d.to_action(obs))
-    })
+    let result = run_episode(
+        &scenario,
+        &murmur_world::Channel::default(),
+        &murmur_world::Sensing::default(),
+        |obs, _| {
+            policies[obs.agent_id as usize]
+                .decide(obs)
+                .map(|d| d.to_action(obs))
+        },
+    )
     .unwrap();
     (scenario, result)
 }
@@ -239,7 +244,9 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "phases_us",
     "ports",
     "channel",
+    "sensing",
     "shield",
+    "interrupted",
 ];
 
 /// (a) Lockstep ORCA over processes = the in-process runner, every tick, exactly.
@@ -868,6 +875,130 @@ fn j_garbage_requests_from_a_rogue_process_are_refused_and_cost_nothing() {
         max_fds <= fds_before + 16,
         "agent 0's descriptors grew from {fds_before} to {max_fds} under {sent} garbage requests"
     );
+    assert!(processes_of(&run).is_empty(), "processes of the run left");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `murmur run` of a 4-agent ORCA circle in realtime (about 16 s of wall time), to be signalled.
+fn realtime_circle4(run: &str, out: &Path) -> Command {
+    world_bin();
+    agent_bin();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_murmur"));
+    cmd.args([
+        "run",
+        "--scenario",
+        "circle",
+        "--agents",
+        "4",
+        "--policy",
+        "orca",
+        "--comm",
+        "none",
+        "--mode",
+        "realtime",
+        "--seed",
+        "1",
+        "--run-id",
+        run,
+        "--out",
+    ])
+    .arg(out)
+    .stdout(Stdio::null());
+    cmd
+}
+
+/// The pid of the run's world process, once it is there.
+fn world_process(run: &str) -> Option<u32> {
+    processes_of(run).into_iter().find(|&p| {
+        std::fs::read(format!("/proc/{p}/comm"))
+            .is_ok_and(|c| String::from_utf8_lossy(&c).trim() == "murmur-world")
+    })
+}
+
+/// Issue 35: a pause is not a crash. SIGSTOP then SIGCONT (Ctrl-Z and `fg`, `docker pause`, a
+/// debugger) interrupts the blocked iceoryx2 waits with EINTR; a realtime run whose agent, and
+/// then whose world, is paused for a while still finishes with exit 0, nobody crashed, and the
+/// pause shows only as missed deadlines.
+#[test]
+fn k_a_paused_agent_or_world_is_not_a_crash() {
+    let run = run_id("k");
+    let out = out_dir(&run);
+    let mut cmd = realtime_circle4(&run, &out);
+    cmd.stderr(Stdio::piped());
+    let mut child = cmd.spawn().expect("spawn murmur run");
+    let until = Instant::now() + Duration::from_secs(20);
+    let agent = |id: u32| {
+        processes_of(&run).into_iter().find(|&p| {
+            std::fs::read(format!("/proc/{p}/cmdline")).is_ok_and(|c| {
+                let c = String::from_utf8_lossy(&c);
+                c.contains("murmur-agent") && c.contains(&format!("--id\u{0}{id}\u{0}"))
+            })
+        })
+    };
+    let world = || world_process(&run);
+    let a1 = retry_until(until, "agent 1's process", || agent(1).ok_or(()));
+    let w = retry_until(until, "the world's process", || world().ok_or(()));
+    // Let the episode start ticking, then pause agent 1 for 0.3 s and the world for 0.5 s.
+    std::thread::sleep(Duration::from_secs(2));
+    for (pid, pause) in [(a1, 300), (w, 500)] {
+        // SAFETY: plain kill(2) on a pid of this test's run.
+        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(pause));
+        unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let mut stderr = child.stderr.take().expect("stderr");
+    let err = std::thread::spawn(move || {
+        let mut v = vec![];
+        std::io::Read::read_to_end(&mut stderr, &mut v).ok();
+        v
+    });
+    let status = wait_for(&mut child, Duration::from_secs(120), "murmur run");
+    let err = text(&err.join().unwrap_or_default());
+    assert!(status.success(), "murmur run after pauses: {status}\n{err}");
+    let s = summary(&out);
+    assert_eq!(s.faults.agents_crashed, 0, "{err}");
+    assert_eq!(s.scores.crashed, 0.0);
+    assert!(!s.interrupted);
+    // The paused world missed the cycle it was stopped in (every agent's action of that tick
+    // came late or not at all). Whether the robots then still arrive is the policy's business:
+    // four ORCA robots that all stood still for one tick can jam at the centre (seen here).
+    assert!(s.deadline_misses > 0, "the pause left no trace: {err}");
+    assert!(processes_of(&run).is_empty(), "processes of the run left");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Issue 35: Ctrl-C of a running swarm takes the interrupted path: the agents are stopped, the
+/// ticks that ran are written (summary.json marked `interrupted`, recording.bin), and
+/// `murmur run` exits 130. It used to exit 1 with nothing written.
+#[test]
+fn l_ctrl_c_of_a_running_swarm_writes_what_ran_and_exits_130() {
+    let run = run_id("l");
+    let out = out_dir(&run);
+    let mut cmd = realtime_circle4(&run, &out);
+    let mut child = cmd.stderr(Stdio::null()).spawn().expect("spawn murmur run");
+    let until = Instant::now() + Duration::from_secs(20);
+    retry_until(until, "the world's process", || {
+        world_process(&run).ok_or(())
+    });
+    std::thread::sleep(Duration::from_secs(4));
+    // SAFETY: plain kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let status = wait_for(
+        &mut child,
+        Duration::from_secs(30),
+        "murmur run after SIGINT",
+    );
+    assert_eq!(status.code(), Some(130), "{status}");
+    let s = summary(&out);
+    assert!(s.interrupted);
+    assert!(s.ticks > 0 && s.ticks < 150, "ticks {}", s.ticks);
+    let rec = recording::read(&out.join("recording.bin")).expect("recording.bin written");
+    assert_eq!(rec.frames.len(), s.ticks as usize + 1);
+    let until = Instant::now() + Duration::from_secs(5);
+    while !processes_of(&run).is_empty() && Instant::now() < until {
+        std::thread::sleep(Duration::from_millis(50));
+    }
     assert!(processes_of(&run).is_empty(), "processes of the run left");
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -45,8 +45,19 @@ fn same_moves_as_in_process(
     channel: &murmur_world::Channel,
 ) -> murmur_world::EpisodeResult {
     use murmur::eval::{PolicySpec, run_one};
-    let spec = PolicySpec { kind, comm };
-    let (expected, _) = run_one(&circle6(), channel, spec, None).expect("in-process episode");
+    let spec = PolicySpec {
+        kind,
+        comm,
+        shielded: false,
+    };
+    let (expected, _) = run_one(
+        &circle6(),
+        channel,
+        &murmur_world::Sensing::default(),
+        spec,
+        None,
+    )
+    .expect("in-process episode");
     let rec =
         murmur_world::swarm::recording::read(&out.join("recording.bin")).expect("recording.bin");
     let got = rec.trajectory();
@@ -511,8 +522,102 @@ fn same_moves_as_in_process_of_orca(episode: &murmur_world::EpisodeResult) -> bo
     let spec = PolicySpec {
         kind: murmur_agent::PolicyKind::Orca,
         comm: murmur_agent::CommMode::None,
+        shielded: false,
     };
-    let (orca, _) =
-        run_one(&circle6(), &murmur_world::Channel::default(), spec, None).expect("orca episode");
+    let (orca, _) = run_one(
+        &circle6(),
+        &murmur_world::Channel::default(),
+        &murmur_world::Sensing::default(),
+        spec,
+        None,
+    )
+    .expect("orca episode");
     orca.trajectory.positions == episode.trajectory.positions
+}
+
+/// Sensing is the world's: a lockstep swarm under `camera` (a 120° cone, walls and robots
+/// occluding, seeded noise) makes exactly the in-process runner's moves on a map whose walls
+/// hide robots, and those moves are not the ones `full` sensing gives (so the flag reached the
+/// world's observations and was not ignored).
+#[test]
+fn a_lockstep_swarm_under_occluding_noisy_sensing_equals_the_in_process_runner() {
+    use murmur::eval::{PolicySpec, run_one};
+    use murmur_world::scenario::{ScenarioOptions, resolve};
+    use murmur_world::{Channel, Sensing, SensingConfig};
+    let tag = "sense";
+    let out = std::env::temp_dir().join(format!("murmur-comm-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let run_id = format!("tc-{}-{tag}", std::process::id());
+    let args = [
+        "--scenario",
+        "blind-t",
+        "--agents",
+        "8",
+        "--seed",
+        "3",
+        "--mode",
+        "lockstep",
+        "--policy",
+        "orca-intent",
+        "--comm",
+        "broadcast",
+        "--sensing",
+        "camera",
+        "--run-id",
+        &run_id,
+        "--out",
+        out.to_str().expect("utf-8 path"),
+    ];
+    let o = Command::new(bin("murmur-world"))
+        .args(args)
+        .output()
+        .expect("spawn murmur-world");
+    assert!(
+        o.status.success(),
+        "murmur-world {args:?} failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    let summary: Summary = serde_json::from_str(&text).expect("summary.json parses");
+    assert_eq!(summary.sensing.name, "camera");
+    let scenario = resolve(
+        "blind-t",
+        &ScenarioOptions {
+            agents: Some(8),
+            seed: 3,
+            ..Default::default()
+        },
+    )
+    .expect("blind-t resolves");
+    let spec = PolicySpec {
+        kind: murmur_agent::PolicyKind::OrcaIntent,
+        comm: murmur_agent::CommMode::Broadcast,
+        shielded: false,
+    };
+    let camera = Sensing::new(SensingConfig::preset("camera").expect("a preset"), 3);
+    let run = |sensing: &Sensing| {
+        run_one(&scenario, &Channel::default(), sensing, spec, None)
+            .expect("in-process episode")
+            .0
+            .trajectory
+    };
+    let expected = run(&camera);
+    let got = murmur_world::swarm::recording::read(&out.join("recording.bin"))
+        .expect("recording.bin")
+        .trajectory();
+    assert_eq!(
+        got.positions.len(),
+        expected.positions.len(),
+        "episode length"
+    );
+    for (t, (a, b)) in got.positions.iter().zip(&expected.positions).enumerate() {
+        assert_eq!(a, b, "positions differ at tick {t}");
+    }
+    assert_eq!(got.final_status, expected.final_status);
+    assert_ne!(
+        run(&Sensing::default()).positions,
+        expected.positions,
+        "full sensing made the same moves: the layout does not test sensing"
+    );
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -304,8 +304,16 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
     let spec = PolicySpec {
         kind: PolicyKind::OrcaIntent,
         comm: CommMode::Broadcast,
+        shielded: false,
     };
-    let (expected, _) = run_one(&scenario, &channel, spec, None).expect("in-process");
+    let (expected, _) = run_one(
+        &scenario,
+        &channel,
+        &murmur_world::Sensing::default(),
+        spec,
+        None,
+    )
+    .expect("in-process");
     let rec = recording::read(&s.out.join("recording.bin")).expect("recording.bin");
     let got = rec.trajectory();
     assert_eq!(got.positions, expected.trajectory.positions, "positions");

@@ -216,7 +216,7 @@ impl LearnedModel {
                 shape: &[-1, ACTIONS.len() as i64],
             }],
         )?;
-        Ok(Self {
+        let mut model = Self {
             dir: dir.to_path_buf(),
             encoder,
             actor,
@@ -224,7 +224,16 @@ impl LearnedModel {
             link_threshold,
             shield_margin,
             samples,
-        })
+        };
+        // The first inference, at load: output widths (and an actor that cannot choose) are
+        // load errors, i.e. exit 2 before any episode, not a failure of every agent's first tick.
+        let probe = model
+            .encode(&[0.0; FLAT_LEN])
+            .map_err(|e| model_error(dir, e.to_string()))?;
+        model
+            .logits(&probe.encoding, &[])
+            .map_err(|e| model_error(dir, e.to_string()))?;
+        Ok(model)
     }
 
     pub fn dir(&self) -> &Path {
@@ -254,27 +263,31 @@ impl LearnedModel {
         self.encoding_dim
     }
 
-    /// The encoder at batch 1 on one flat feature vector.
+    /// The encoder at batch 1 on one flat feature vector. An output narrower than the contract
+    /// says (a graph whose declared shapes are right but whose real ones are not) is an error
+    /// naming it, not a slice out of range.
     pub fn encode(&mut self, flat: &[f32; FLAT_LEN]) -> Result<Encoded, PolicyError> {
         let dim = self.encoding_dim;
-        let run = |s: &mut Session| -> ort::Result<Encoded> {
+        let run = |s: &mut Session| -> ort::Result<[Vec<f32>; 3]> {
             let out = s.run(ort::inputs![
                 "features" => TensorRef::from_array_view(([1usize, FLAT_LEN], &flat[..]))?
             ])?;
-            let (_, m) = out["message"].try_extract_tensor::<f32>()?;
-            let (_, p) = out["link_prob"].try_extract_tensor::<f32>()?;
-            let (_, e) = out["encoding"].try_extract_tensor::<f32>()?;
-            let mut message = [0.0; MSG_DIM];
-            message.copy_from_slice(&m[..MSG_DIM]);
-            let mut link_prob = [0.0; MAX_NEIGHBORS];
-            link_prob.copy_from_slice(&p[..MAX_NEIGHBORS]);
-            Ok(Encoded {
-                message,
-                link_prob,
-                encoding: e[..dim].to_vec(),
-            })
+            let take = |name: &str| -> ort::Result<Vec<f32>> {
+                Ok(out[name].try_extract_tensor::<f32>()?.1.to_vec())
+            };
+            Ok([take("message")?, take("link_prob")?, take("encoding")?])
         };
-        run(&mut self.encoder).map_err(|e| PolicyError::Model(format!("encoder inference: {e}")))
+        let [m, p, e] = run(&mut self.encoder)
+            .map_err(|e| PolicyError::Model(format!("encoder inference: {e}")))?;
+        let mut message = [0.0; MSG_DIM];
+        message.copy_from_slice(output("encoder", "message", &m, MSG_DIM)?);
+        let mut link_prob = [0.0; MAX_NEIGHBORS];
+        link_prob.copy_from_slice(output("encoder", "link_prob", &p, MAX_NEIGHBORS)?);
+        Ok(Encoded {
+            message,
+            link_prob,
+            encoding: output("encoder", "encoding", &e, dim)?.to_vec(),
+        })
     }
 
     /// The actor at batch 1: `rows` are (receiver's neighbour row of the sender, message).
@@ -301,20 +314,44 @@ impl LearnedModel {
             mask[i] = 1.0;
         }
         let dim = self.encoding_dim;
-        let run = |s: &mut Session| -> ort::Result<[f32; 27]> {
+        let run = |s: &mut Session| -> ort::Result<Vec<f32>> {
             let out = s.run(ort::inputs![
                 "encoding" => TensorRef::from_array_view(([1usize, dim], encoding))?,
                 "nbr_features" => TensorRef::from_array_view(([1usize, k, OBS_LEN], &nbr[..]))?,
                 "messages" => TensorRef::from_array_view(([1usize, k, MSG_DIM], &msgs[..]))?,
                 "msg_mask" => TensorRef::from_array_view(([1usize, k], &mask[..]))?,
             ])?;
-            let (_, l) = out["logits"].try_extract_tensor::<f32>()?;
-            let mut logits = [0.0f32; 27];
-            logits.copy_from_slice(&l[..27]);
-            Ok(logits)
+            Ok(out["logits"].try_extract_tensor::<f32>()?.1.to_vec())
         };
-        run(&mut self.actor).map_err(|e| PolicyError::Model(format!("actor inference: {e}")))
+        let l = run(&mut self.actor)
+            .map_err(|e| PolicyError::Model(format!("actor inference: {e}")))?;
+        let mut logits = [0.0f32; 27];
+        logits.copy_from_slice(output("actor", "logits", &l, ACTIONS.len())?);
+        if logits.iter().all(|x| !x.is_finite()) {
+            return Err(PolicyError::Model(
+                "actor output `logits`: all 27 values are NaN or infinite; the model cannot choose"
+                    .into(),
+            ));
+        }
+        Ok(logits)
     }
+}
+
+/// The first `width` floats of output `name` of `graph`, or the error that names the output and
+/// the width it has at run time (issue 35: such a model passed the load checks and panicked
+/// in every agent on its first tick).
+pub fn output<'a>(
+    graph: &str,
+    name: &str,
+    values: &'a [f32],
+    width: usize,
+) -> Result<&'a [f32], PolicyError> {
+    values.get(..width).ok_or_else(|| {
+        PolicyError::Model(format!(
+            "{graph} output `{name}` has {} floats at run time, the contract {CONTRACT} says {width}",
+            values.len()
+        ))
+    })
 }
 
 /// The model directory `--model` names, or the shipped default under [`crate::models_dir`].
@@ -539,6 +576,19 @@ mod tests {
     use super::*;
     use crate::features::FLAT_NEIGHBORS;
     use murmur_protocol::{EgoState, Neighbor};
+
+    #[test]
+    fn an_output_narrower_than_the_contract_is_named_with_its_width() {
+        let short = [0.0f32; 5];
+        assert_eq!(
+            output("encoder", "message", &short, MSG_DIM)
+                .unwrap_err()
+                .to_string(),
+            "encoder output `message` has 5 floats at run time, the contract murmur-selcomm-v1 says 32"
+        );
+        let wide = [1.0f32; 30];
+        assert_eq!(output("actor", "logits", &wide, 27).unwrap(), &wide[..27]);
+    }
 
     fn obs() -> Observation {
         let mut o = Observation {

@@ -24,6 +24,7 @@
 //! This is a deviation from the paper, which acts on the policy's argmax alone; the model
 //! card says so, and `learned-unshielded` runs the same model without it.
 
+use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply};
 use murmur_protocol::{ACTIONS, DT, MAP_CELLS, MAP_RESOLUTION, Observation, unicycle};
 
 /// The shield's choice for one tick.
@@ -171,6 +172,74 @@ pub fn choose_from(
     }
 }
 
+/// The margin [`ShieldedPolicy`] gives a baseline: the one the shipped learned model is
+/// deployed with (its card), so `orca-shielded` and `learned` stand behind the same shield.
+pub const BASELINE_MARGIN: f64 = 0.05;
+
+/// Any policy behind the shield (`murmur eval --policy orca-shielded`, ...), so that the tables
+/// show what the shield buys each policy, not only the learned one (issue 33, item 6).
+///
+/// The policy's own command is kept when the point it reaches in one tick keeps more than
+/// `margin` of clearance (the same test as for an action, [`clearance`]); a continuous command
+/// (ORCA's) is not snapped to the 27 actions unless it is unsafe. Otherwise the shield picks
+/// among the 27 actions as [`choose`] does, scoring each by how close its one-tick end point is
+/// to the command's, so the replacement is the safe action nearest to what the policy wanted.
+pub struct ShieldedPolicy {
+    inner: Box<dyn Policy + Send>,
+    margin: f64,
+    name: String,
+}
+
+impl ShieldedPolicy {
+    pub fn new(inner: Box<dyn Policy + Send>, margin: f64) -> Self {
+        let name = format!("{}-shielded", inner.name());
+        Self {
+            inner,
+            margin,
+            name,
+        }
+    }
+}
+
+impl Policy for ShieldedPolicy {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
+        self.inner.plan(obs)
+    }
+
+    fn act(&mut self, obs: &Observation, replies: &[Reply]) -> Result<Decision, PolicyError> {
+        let d = self.inner.act(obs, replies)?;
+        Ok(shield_decision(obs, d, self.margin))
+    }
+}
+
+/// [`ShieldedPolicy`]'s rule on one decision.
+pub fn shield_decision(obs: &Observation, mut d: Decision, margin: f64) -> Decision {
+    let e = &obs.ego;
+    let p = [f64::from(e.position[0]), f64::from(e.position[1])];
+    let speed = d.speed.clamp(0.0, f64::from(e.v_pref));
+    let wanted = unicycle(p, f64::from(e.heading), speed, d.turn, DT).0;
+    let walls = Walls::of(obs);
+    if agent_clearance(obs, wanted).min(walls.clearance(obs, wanted)) > margin {
+        return d;
+    }
+    let mut scores = [0f32; ACTIONS.len()];
+    for (k, s) in scores.iter_mut().enumerate() {
+        let q = after(obs, k);
+        *s = -((q[0] - wanted[0]).hypot(q[1] - wanted[1]) as f32);
+    }
+    let pick = choose(obs, &scores, margin);
+    let a = &ACTIONS[pick.index];
+    d.speed = a.speed_factor * f64::from(e.v_pref);
+    d.turn = a.turn;
+    d.action_index = Some(pick.index as u8);
+    d.shield_overrode = true;
+    d
+}
+
 /// Why a margin cannot be used, or `None`: it is metres of clearance, so finite, at least 0
 /// and below 1 m (a margin of a robot's diameter would forbid ordinary passing).
 pub fn margin_error(margin: f64) -> Option<String> {
@@ -216,6 +285,30 @@ pub(crate) fn facing_x(neighbors: &[([f32; 2], [f32; 2])]) -> Observation {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shielded_policy_keeps_a_safe_command_and_replaces_an_unsafe_one() {
+        let straight = |speed| Decision {
+            speed,
+            turn: 0.0,
+            action_index: None,
+            requests_sent: 0,
+            neighbors_observed: 1,
+            shield_overrode: false,
+        };
+        // A neighbour standing 2.1 m ahead: full speed ends 1.0 m from its disk: kept.
+        let obs = facing_x(&[([2.1, 0.0], [0.0, 0.0])]);
+        assert_eq!(shield_decision(&obs, straight(1.0), 0.05), straight(1.0));
+        // 1.12 m ahead: full speed ends 0.02 m from its disk, under the margin; stopping keeps
+        // 0.12 m, so a safe action exists.
+        let obs = facing_x(&[([1.12, 0.0], [0.0, 0.0])]);
+        let d = shield_decision(&obs, straight(1.0), 0.05);
+        assert!(d.shield_overrode);
+        let k = d.action_index.expect("an action") as usize;
+        assert!(clearance(&obs, k) > 0.05, "the replacement is safe");
+        assert_eq!(d.speed, ACTIONS[k].speed_factor * 1.0);
+        assert_eq!((d.requests_sent, d.neighbors_observed), (0, 1));
+    }
 
     /// Action indices: 9 · speed index + turn index (turn index 4 is straight on).
     const STOP: usize = 4;

@@ -49,27 +49,34 @@ def stop_on_signals(step: str) -> tuple[list[str], Callable[[], None]]:
 @dataclasses.dataclass(frozen=True)
 class Group:
     """One --groups entry: a BatchEnv of `agents` robots, one environment per scenario, at robot
-    radius `radius` (None: the scenario's own, 0.5 m for the crowds)."""
+    radius `radius` (None: the scenario's own, 0.5 m for the crowds), its robots sensing each
+    other through `sensing` (a `murmur eval --sensing` preset: full, lidar, ...)."""
 
     agents: int
     scenarios: list[str]
     radius: float | None = None
+    sensing: str = "full"
 
     def __str__(self) -> str:
         at = f" (radius {self.radius:g} m)" if self.radius is not None else ""
-        return f"{self.agents} agents on {' / '.join(self.scenarios)}{at}"
+        sees = f" under {self.sensing} sensing" if self.sensing != "full" else ""
+        return f"{self.agents} agents on {' / '.join(self.scenarios)}{at}{sees}"
 
 
 def parse_groups(spec: str) -> list[Group]:
-    """`"4:free+narrow;9@0.6:formation"` -> [Group(4, ["free", "narrow"]), Group(9, ["formation"],
-    0.6)]: one BatchEnv per group, one environment per scenario, `@R` sets the robot radius (the
-    formations of the paper suite run at 0.4-0.6 m). Exits naming the bad part."""
+    """`"4:free+narrow;9@0.6:formation;16/lidar:doorway"` -> [Group(4, ["free", "narrow"]),
+    Group(9, ["formation"], 0.6), Group(16, ["doorway"], None, "lidar")]: one BatchEnv per group,
+    one environment per scenario, `@R` sets the robot radius (the formations of the paper suite
+    run at 0.4-0.6 m), `/SENSING` the sensing model (default full; the binding checks the name).
+    Exits naming the bad part."""
     out = []
     for part in filter(None, (p.strip() for p in spec.split(";"))):
         head, _, scen = part.partition(":")
+        head, slash, sensing = head.partition("/")
         agents, at, radius = head.partition("@")
-        if not agents.isdigit() or int(agents) < 1 or not scen or (at and not radius):
-            sys.exit(f"--groups: {part!r} is not AGENTS[@RADIUS]:scenario+scenario")
+        if (not agents.isdigit() or int(agents) < 1 or not scen or (at and not radius)
+                or (slash and not sensing)):
+            sys.exit(f"--groups: {part!r} is not AGENTS[@RADIUS][/SENSING]:scenario+scenario")
         r = None
         if at:
             try:
@@ -78,7 +85,7 @@ def parse_groups(spec: str) -> list[Group]:
                 r = math.nan
             if not (math.isfinite(r) and r > 0):
                 sys.exit(f"--groups: {part!r}: radius {radius!r} is not a number of metres > 0")
-        out.append(Group(int(agents), scen.split("+"), r))
+        out.append(Group(int(agents), scen.split("+"), r, sensing or "full"))
     if not out:
         sys.exit("--groups: empty")
     return out
@@ -198,8 +205,9 @@ def group_sort_key(key: str) -> tuple:
 
 
 def group_label(g: Group) -> str:
-    """A group as --groups writes it, without its scenarios: "9@0.6", "16"."""
-    return f"{g.agents}@{g.radius:g}" if g.radius is not None else str(g.agents)
+    """A group as --groups writes it, without its scenarios: "9@0.6", "16", "16/lidar"."""
+    label = f"{g.agents}@{g.radius:g}" if g.radius is not None else str(g.agents)
+    return label if g.sensing == "full" else f"{label}/{g.sensing}"
 
 
 def window_metrics(window) -> dict:

@@ -138,8 +138,9 @@ class Args:
     max_updates: int = flag(0, "stop after this many updates in total (0 = until --total-steps)")
     smoke: bool = flag(False, "tiny configuration for tests (SMOKE in train.py): a few updates of a few ticks")
     # mixed crowds and the warm start (a fine-tune of imitate.py's student)
-    groups: str = flag("", '"AGENTS[@RADIUS]:scen+scen;...": one BatchEnv per group, all stepped every update '
-                           "(no curriculum); @RADIUS sets its robots' radius in metres; groups.csv / groups.png "
+    groups: str = flag("", '"AGENTS[@RADIUS][/SENSING]:scen+scen;...": one BatchEnv per group, all stepped every '
+                           "update (no curriculum); @RADIUS sets its robots' radius in metres, /SENSING their "
+                           "sensing (full, lidar, ...; the teacher always senses full); groups.csv / groups.png "
                            "show each group's rolling SR")
     kl_coef: float = flag(0.0, "weight of KL(warm start || policy) on the move, decaying linearly to 0 ...")
     kl_steps: float = flag(2e6, "... over this many agent-steps from the start of this run")
@@ -388,13 +389,14 @@ def env_options(args: Args) -> dict:
 def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int, channels: str = "",
                **options) -> list:
     """One BatchEnv per --groups entry (its agents, its robot radius or the scenario's), one
-    environment per scenario, environment e under channels[e % len] of --channels, with
+    environment per scenario, under the group's sensing, environment e under channels[e % len] of --channels, with
     `options` (env_options: reward weights, shield, subgoals; none: the paper's). The seeds lie
     far above the evaluation's 0..9 and the model selection's 100..104, and are new on every
     resume or fork (they depend on the update)."""
     base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
     return [murmur_sim.BatchEnv(g.scenarios, n_envs=len(g.scenarios), agents=g.agents, seed=base + 100_000 * k,
-                                max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels), **options)
+                                max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels),
+                                sensing=g.sensing, **options)
             for k, g in enumerate(groups)]
 
 

@@ -218,6 +218,38 @@ pub fn listener_timeout(d: std::time::Duration) -> std::time::Duration {
     d.max(std::time::Duration::from_micros(1))
 }
 
+#[cfg(test)]
+mod wait_tests {
+    use super::wait_result;
+    use iceoryx2::port::listener::ListenerWaitError;
+
+    #[test]
+    fn an_interrupted_wait_is_a_timeout_and_other_errors_stay_errors() {
+        assert_eq!(wait_result(Err(ListenerWaitError::InterruptSignal)), Ok(0));
+        assert_eq!(wait_result(Ok(3)), Ok(3));
+        assert_eq!(
+            wait_result(Err(ListenerWaitError::InternalFailure)),
+            Err(ListenerWaitError::InternalFailure)
+        );
+    }
+}
+
+/// The result of a listener wait with an interrupting signal counted as a timeout (no
+/// notification, 0 events). iceoryx2 returns `InterruptSignal` when the wait's `recv` fails with
+/// EINTR, which is what a SIGSTOP/SIGCONT pause (Ctrl-Z then `fg`, `docker pause`, a cgroup
+/// freeze, a debugger) or a signal caught by the stop flag does to a blocked wait: neither is
+/// a failure of the channel. Every caller loops on its own deadline and checks its stop flag, so
+/// a spurious early return costs one more turn of its loop (issue 35: a 0.1 s pause of one agent
+/// killed it, and Ctrl-C made the world exit 1 instead of taking its interrupted path).
+pub fn wait_result(
+    r: Result<u64, iceoryx2::port::listener::ListenerWaitError>,
+) -> Result<u64, iceoryx2::port::listener::ListenerWaitError> {
+    match r {
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(0),
+        other => other,
+    }
+}
+
 /// Whether the node `id` is still alive (false when dead or gone).
 pub fn node_alive(cfg: &Config, id: UniqueNodeId) -> bool {
     matches!(

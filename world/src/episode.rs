@@ -4,6 +4,7 @@
 use crate::channel::Channel;
 use crate::metrics::{AgentOutcome, EpisodeOutcome, LinkCounts};
 use crate::scenario::Scenario;
+use crate::sensing::Sensing;
 use crate::sim::{Command, World};
 use murmur_protocol::{Action, AgentStatus, Observation};
 
@@ -57,15 +58,20 @@ pub fn outcome(world: &World) -> EpisodeOutcome {
     }
 }
 
-/// Runs one episode in this process, its links decided by `channel`. `decide(obs)` is called
-/// for every active agent at every tick, in agent order, and returns that agent's action; an
-/// error stops the episode.
+/// Runs one episode in this process, its links decided by `channel` and its observations made
+/// through `sensing`. `decide(obs, all)` is called for every active agent at every tick, in agent
+/// order, with every agent's observation of the tick beside its own (an evaluator's record of
+/// what each neighbour knew, never for a policy: a policy sees only `obs`), and returns that
+/// agent's action; an error stops the episode.
 pub fn run_episode<E>(
     scenario: &Scenario,
     channel: &Channel,
-    mut decide: impl FnMut(&Observation) -> Result<Action, E>,
+    sensing: &Sensing,
+    mut decide: impl FnMut(&Observation, &[Observation]) -> Result<Action, E>,
 ) -> Result<EpisodeResult, E> {
-    let mut world = World::new(scenario).with_channel(channel.clone());
+    let mut world = World::new(scenario)
+        .with_channel(channel.clone())
+        .with_sensing(sensing.clone());
     let mut links = LinkCounts::default();
     let mut trajectory = Trajectory::default();
     trajectory.record(&world);
@@ -80,7 +86,7 @@ pub fn run_episode<E>(
             if world.agents[i].status != AgentStatus::Active {
                 continue;
             }
-            let action = decide(obs)?;
+            let action = decide(obs, &observations)?;
             sent += u64::from(action.requests_sent);
             possible += u64::from(action.neighbors_observed);
             decisions += 1;
@@ -132,7 +138,7 @@ mod tests {
         // 1 m/s, 0.1 s ticks, goal 4.95 m away, tolerance 0.2 m: within 0.2 m from 4.75 m on,
         // i.e. at tick 48 (0.15 m short); the margin keeps float rounding out of the answer.
         let s = one_agent_to([4.95, 0.0]);
-        let r = run_episode(&s, &Channel::default(), |o| {
+        let r = run_episode(&s, &Channel::default(), &Sensing::default(), |o, _| {
             Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 22, 1.0, 0.0))
         })
         .unwrap();
@@ -147,7 +153,7 @@ mod tests {
     fn shield_overrides_are_counted_per_decision() {
         let s = one_agent_to([4.95, 0.0]);
         // Say the shield stepped in on every even tick: 24 of the 48 decisions.
-        let r = run_episode(&s, &Channel::default(), |o| {
+        let r = run_episode(&s, &Channel::default(), &Sensing::default(), |o, _| {
             let mut a = Action::new(o.tick, o.agent_id, 22, 1.0, 0.0);
             a.shield_overrides = u32::from(o.tick % 2 == 0);
             Ok::<_, Infallible>(a)
@@ -159,7 +165,7 @@ mod tests {
     #[test]
     fn standing_still_times_out() {
         let s = one_agent_to([5.0, 0.0]);
-        let r = run_episode(&s, &Channel::default(), |o| {
+        let r = run_episode(&s, &Channel::default(), &Sensing::default(), |o, _| {
             Ok::<_, Infallible>(Action::new(o.tick, o.agent_id, 4, 0.0, 0.0))
         })
         .unwrap();

@@ -32,4 +32,5 @@ pub use episode::{EpisodeResult, Trajectory, run_episode};
 pub use geometry::{Shape, Vec2};
 pub use metrics::{AgentOutcome, EpisodeOutcome, LinkCounts, Metrics, Scores, metrics};
 pub use scenario::{AgentSpec, Scenario, ScenarioError, ScenarioOptions};
+pub use sensing::{Sensing, SensingConfig, SensingError};
 pub use sim::{AgentState, Command, World};

@@ -183,6 +183,45 @@ pub struct CommByDistance {
     pub observed: Vec<u64>,
     /// Per bin: how many of those asked the neighbour for its message.
     pub requested: Vec<u64>,
+    /// The same triples split by what the neighbour knows: whether it senses a robot the asker
+    /// does not (the evidence that a policy asks *because* of hidden information).
+    #[serde(default)]
+    pub by_view: ViewSplit,
+}
+
+/// Observed and asked (agent, neighbour, tick) triples, by whether the neighbour senses a
+/// robot that the agent does not ([`CommByDistance::by_view`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct ViewSplit {
+    pub sees_more_observed: u64,
+    pub sees_more_requested: u64,
+    pub sees_no_more_observed: u64,
+    pub sees_no_more_requested: u64,
+}
+
+impl ViewSplit {
+    /// (likelihood when the neighbour senses a robot the agent does not, when it does not);
+    /// `None` for an empty side.
+    pub fn likelihoods(&self) -> (Option<f64>, Option<f64>) {
+        let l = |r: u64, o: u64| (o > 0).then(|| r as f64 / o as f64);
+        (
+            l(self.sees_more_requested, self.sees_more_observed),
+            l(self.sees_no_more_requested, self.sees_no_more_observed),
+        )
+    }
+}
+
+/// Whether the observer of `neighbour` (a neighbour of the observer of `me`) senses a robot
+/// that `me`'s observer does not: any id in `neighbour`'s list that is neither `me`'s own nor
+/// in `me`'s list.
+pub fn senses_more(
+    me: &murmur_protocol::Observation,
+    neighbour: &murmur_protocol::Observation,
+) -> bool {
+    neighbour
+        .neighbors()
+        .iter()
+        .any(|k| k.id != me.agent_id && !me.neighbors().iter().any(|m| m.id == k.id))
 }
 
 impl CommByDistance {
@@ -201,8 +240,25 @@ impl CommByDistance {
         self.requested[bin] += u64::from(requested);
     }
 
+    /// One observed neighbour, asked or not, on the side of [`ViewSplit`] that `sees_more` says.
+    pub fn record_view(&mut self, sees_more: bool, requested: bool) {
+        let v = &mut self.by_view;
+        if sees_more {
+            v.sees_more_observed += 1;
+            v.sees_more_requested += u64::from(requested);
+        } else {
+            v.sees_no_more_observed += 1;
+            v.sees_no_more_requested += u64::from(requested);
+        }
+    }
+
     /// Adds another episode's counts.
     pub fn merge(&mut self, other: &CommByDistance) {
+        let (a, b) = (&mut self.by_view, &other.by_view);
+        a.sees_more_observed += b.sees_more_observed;
+        a.sees_more_requested += b.sees_more_requested;
+        a.sees_no_more_observed += b.sees_no_more_observed;
+        a.sees_no_more_requested += b.sees_no_more_requested;
         let n = self.observed.len().max(other.observed.len());
         self.observed.resize(n, 0);
         self.requested.resize(n, 0);
@@ -258,6 +314,40 @@ pub fn mean_interval(xs: &[f64], resamples: usize, seed: u64) -> Option<(f64, f6
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_neighbour_senses_more_when_it_lists_a_robot_the_agent_does_not() {
+        use murmur_protocol::{Neighbor, Observation};
+        let with = |me: u32, ids: &[u32]| {
+            let mut o = Observation {
+                agent_id: me,
+                neighbor_count: ids.len() as u32,
+                ..Observation::default()
+            };
+            for (slot, &id) in ids.iter().enumerate() {
+                o.neighbors[slot] = Neighbor {
+                    id,
+                    ..Neighbor::default()
+                };
+            }
+            o
+        };
+        // 0 sees 1 and 2; 1 sees 0 and 2: nothing new. 2 sees 0, 1 and 3: 3 is new to 0.
+        let (a, b, c) = (with(0, &[1, 2]), with(1, &[0, 2]), with(2, &[0, 1, 3]));
+        assert!(!senses_more(&a, &b));
+        assert!(senses_more(&a, &c));
+        assert!(!senses_more(&c, &a), "0 knows nobody 2 does not");
+        let mut comm = CommByDistance::default();
+        comm.record_view(true, true);
+        comm.record_view(true, false);
+        comm.record_view(false, false);
+        let mut all = CommByDistance::default();
+        all.merge(&comm);
+        all.merge(&comm);
+        assert_eq!(all.by_view.sees_more_observed, 4);
+        assert_eq!(all.by_view.likelihoods(), (Some(0.5), Some(0.0)));
+        assert_eq!(ViewSplit::default().likelihoods(), (None, None));
+    }
     use AgentStatus::*;
 
     fn a(status: AgentStatus, tick: u32, path: f64, line: f64) -> AgentOutcome {

@@ -8,7 +8,7 @@ use crate::grid::OccupancyGrid;
 use crate::kinematics::{sanitize_command, unicycle_step};
 use crate::route::Routes;
 use crate::scenario::Scenario;
-use crate::sensing::neighbours;
+use crate::sensing::Sensing;
 use murmur_protocol::{
     AgentStatus, DT, EgoState, GOAL_TOLERANCE, LinkState, MAP_RESOLUTION, Neighbor, Observation,
     PROTOCOL_VERSION,
@@ -62,6 +62,9 @@ pub struct World {
     pub max_ticks: u32,
     /// Decides every link's fate in the observations (ideal unless [`World::with_channel`]).
     pub channel: Channel,
+    /// Decides which neighbours each observation holds (the paper's `full` unless
+    /// [`World::with_sensing`]).
+    pub sensing: Sensing,
     /// With [`Scenario::subgoals`] and obstacles: the routes the observed goals lie on.
     pub routes: Option<Routes>,
 }
@@ -104,7 +107,14 @@ impl World {
             tick: 0,
             max_ticks: scenario.max_ticks,
             channel: Channel::default(),
+            sensing: Sensing::default(),
         }
+    }
+
+    /// The same world with its observations made through `sensing`.
+    pub fn with_sensing(mut self, sensing: Sensing) -> Self {
+        self.sensing = sensing;
+        self
     }
 
     /// The same world with its links decided by `channel`.
@@ -241,8 +251,20 @@ impl World {
     }
 
     /// Writes agent `i`'s observation of the current tick into `out` (reused, no allocation
-    /// beyond the neighbour sort).
+    /// beyond the neighbour sort), its neighbours as the world's sensing model perceives them.
     pub fn observe_into(&self, i: usize, positions: &[Vec2], out: &mut Observation) {
+        self.observe_with(i, positions, &self.sensing, out);
+    }
+
+    /// [`World::observe_into`] through another sensing model: the training binding's
+    /// privileged teacher observes the same tick through `full` while its student does not.
+    pub fn observe_with(
+        &self,
+        i: usize,
+        positions: &[Vec2],
+        sensing: &Sensing,
+        out: &mut Observation,
+    ) {
         let a = &self.agents[i];
         out.version = PROTOCOL_VERSION;
         out.tick = self.tick;
@@ -257,16 +279,23 @@ impl World {
             v_pref: a.v_pref as f32,
             initial_goal_distance: (a.goal - a.start).norm() as f32,
         };
-        let seen = neighbours(i, positions);
+        let seen = if sensing.is_full() {
+            sensing.sensed(i, positions, &[], a.heading, &[])
+        } else {
+            let radii: Vec<f64> = self.agents.iter().map(|b| b.radius).collect();
+            sensing.sensed(i, positions, &radii, a.heading, &self.obstacles)
+        };
         out.neighbor_count = seen.len() as u32;
         for (slot, n) in out.neighbors.iter_mut().enumerate() {
             *n = match seen.get(slot) {
                 Some(&j) => {
                     let b = &self.agents[j];
+                    let (position, velocity) =
+                        sensing.perceive(self.tick, i, j, b.position, b.velocity);
                     Neighbor {
                         id: j as u32,
-                        position: f32x2(b.position),
-                        velocity: f32x2(b.velocity),
+                        position: f32x2(position),
+                        velocity: f32x2(velocity),
                         radius: b.radius as f32,
                     }
                 }
@@ -488,6 +517,55 @@ mod tests {
             "past the neighbour count"
         );
         assert_eq!(obs[0].validate(), Ok(()));
+    }
+
+    #[test]
+    fn under_lidar_a_robot_behind_a_wall_is_not_observed_and_cannot_be_asked() {
+        use crate::sensing::SensingConfig;
+        // A wall between agents 0 and 1; agent 2 in the open sees both.
+        let agents = vec![
+            agent([0.0, 0.0], [0.0, 5.0]),
+            agent([4.0, 0.0], [4.0, 5.0]),
+            agent([2.0, 4.0], [2.0, 9.0]),
+        ];
+        let wall = vec![Shape::Rect {
+            center: [2.0, 0.0],
+            size: [0.2, 2.0],
+        }];
+        let mut obs = vec![];
+        world(agents.clone(), wall.clone()).observe_all(&mut obs);
+        assert_eq!(
+            obs[0].neighbors().iter().map(|n| n.id).collect::<Vec<_>>(),
+            [1, 2]
+        );
+        let lidar = Sensing::new(SensingConfig::preset("lidar").unwrap(), 0);
+        let w = world(agents, wall).with_sensing(lidar);
+        w.observe_all(&mut obs);
+        assert_eq!(
+            obs[0].neighbors().iter().map(|n| n.id).collect::<Vec<_>>(),
+            [2]
+        );
+        assert_eq!(
+            obs[1].neighbors().iter().map(|n| n.id).collect::<Vec<_>>(),
+            [2]
+        );
+        assert_eq!(obs[2].neighbor_count, 2);
+        assert_eq!(
+            obs[0].links[1],
+            LinkState::default(),
+            "past the neighbour count"
+        );
+        assert_eq!(obs[0].validate(), Ok(()));
+        // The occupancy crop is the same under either sensing.
+        let mut full = Observation::default();
+        w.observe_with(
+            0,
+            &[v2([0.0, 0.0]), v2([4.0, 0.0]), v2([2.0, 4.0])],
+            &Sensing::default(),
+            &mut full,
+        );
+        assert_eq!(full.occupancy, obs[0].occupancy);
+        assert_eq!(full.neighbor_count, 2);
     }
 
     #[test]

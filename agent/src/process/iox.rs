@@ -18,7 +18,9 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
-use murmur_protocol::ipc::{IpcError, config, listener_timeout, node, node_alive, service_name};
+use murmur_protocol::ipc::{
+    IpcError, config, listener_timeout, node, node_alive, service_name, wait_result,
+};
 use murmur_protocol::{Action, Control, MsgReply, MsgRequest, Observation, RunId};
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
@@ -286,9 +288,11 @@ impl AgentPorts for IoxPorts {
                 .try_wait(|_| woken = true)
                 .map_err(|e| ipc("draining observations", &e))?;
         } else {
-            self.obs_event
-                .timed_wait(|_| woken = true, listener_timeout(timeout))
-                .map_err(|e| ipc("waiting for observations", &e))?;
+            wait_result(
+                self.obs_event
+                    .timed_wait(|_| woken = true, listener_timeout(timeout)),
+            )
+            .map_err(|e| ipc("waiting for observations", &e))?;
         }
         let _ = self.control_event.try_wait(|_| woken = true);
         Ok(woken)
@@ -367,8 +371,7 @@ impl AgentPorts for IoxPorts {
                 .try_wait(|_| {})
                 .map_err(|e| ipc("draining replies", &e))?;
         } else {
-            self.replies
-                .timed_wait(|_| {}, listener_timeout(timeout))
+            wait_result(self.replies.timed_wait(|_| {}, listener_timeout(timeout)))
                 .map_err(|e| ipc("waiting for replies", &e))?;
         }
         Ok(())
@@ -457,8 +460,7 @@ impl RequestServer for IoxServer {
         timeout: Duration,
         answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
     ) -> Result<usize> {
-        self.requests
-            .timed_wait(|_| {}, listener_timeout(timeout))
+        wait_result(self.requests.timed_wait(|_| {}, listener_timeout(timeout)))
             .map_err(|e| IpcError::new(format!("agent {}: waiting for requests", self.id), e))?;
         self.answer_received(answer)
     }

@@ -19,7 +19,7 @@ use murmur_protocol::{
 };
 use murmur_world::reward::{RewardInput, RewardTerms, RewardWeights, reward_weighted};
 use murmur_world::scenario::{BUILTIN_NAMES, ScenarioOptions, builtin};
-use murmur_world::{Channel, ChannelConfig, Command, Scenario, World};
+use murmur_world::{Channel, ChannelConfig, Command, Scenario, Sensing, SensingConfig, World};
 
 /// Names of the reward components, in the column order of [`StepOut::terms`].
 pub const REWARD_TERMS: [&str; 8] = [
@@ -50,6 +50,10 @@ pub struct BatchConfig {
     /// Radio channels (`--channel` values: presets, `drop:P`, `disk:M`, TOML files);
     /// environment `e` uses `channels[e % len]`, seeded by its episode's seed. Empty: ideal.
     pub channels: Vec<String>,
+    /// What the robots sense of each other (`--sensing` values: presets or a TOML file), for
+    /// every environment of the batch, noise seeded by its episode's seed. The teacher is
+    /// privileged: it always observes through `full` ([`BatchCore::teacher_view`]).
+    pub sensing: String,
     /// How the reward weighs eq. (6)'s terms ([`RewardWeights::PAPER`] = as published).
     pub reward: RewardWeights,
     /// The deployed collision shield's margin, metres ([`murmur_agent::shield`]), or `None`.
@@ -157,6 +161,8 @@ pub struct BatchCore {
     cfg: BatchConfig,
     /// `cfg.channels` resolved (one ideal channel when none is given).
     channels: Vec<ChannelConfig>,
+    /// `cfg.sensing` resolved.
+    sensing: SensingConfig,
     slots: Vec<Slot>,
     finished: Vec<EpisodeSummary>,
     features: Features,
@@ -247,8 +253,11 @@ impl BatchCore {
         if channels.is_empty() {
             channels.push(ChannelConfig::ideal());
         }
+        let sensing = SensingConfig::resolve(&cfg.sensing)
+            .map_err(|e| format!("sensing = {}: {e}", cfg.sensing))?;
         let mut core = Self {
             channels,
+            sensing,
             slots: Vec::with_capacity(cfg.n_envs),
             cfg,
             finished: Vec::new(),
@@ -286,7 +295,9 @@ impl BatchCore {
             match scenario_for(&self.cfg, &scenario, seed) {
                 Ok(s) => {
                     let channel = self.channels[env % self.channels.len()].clone();
-                    let world = World::new(&s).with_channel(Channel::new(channel, seed));
+                    let world = World::new(&s)
+                        .with_channel(Channel::new(channel, seed))
+                        .with_sensing(Sensing::new(self.sensing.clone(), seed));
                     let mut obs = Vec::new();
                     world.observe_all(&mut obs);
                     return Ok(Slot {
@@ -357,20 +368,46 @@ impl BatchCore {
     /// label of DAgger: whatever action the student then takes, the state it visits is labelled
     /// with what the teacher would have done there.
     pub fn teacher_actions(&self, teacher: &mut TeacherBatch) -> Result<Vec<u8>, String> {
-        let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
-        let shares = self.shares_for(teacher);
+        let view = self.teacher_view();
+        let all: Vec<&Observation> = view.iter().collect();
+        let shares = self.shares_for(teacher, &view);
         teacher
             .labels(&all, &shares)
             .map_err(|e| format!("teacher: {e}"))
+    }
+
+    /// Every row's observation as the privileged teacher sees it: through `full` sensing, so it
+    /// sees every robot within 8 m, walls or not, exactly; the student's own observation when
+    /// the batch's sensing is `full`. A student that senses through `lidar` can match such a
+    /// teacher where a hidden robot matters only by asking a neighbour who sees it.
+    pub fn teacher_view(&self) -> Vec<Observation> {
+        let full = Sensing::default();
+        let mut out = Vec::with_capacity(self.n_rows());
+        for slot in &self.slots {
+            if self.sensing.is_full() {
+                out.extend_from_slice(&slot.obs);
+                continue;
+            }
+            let positions: Vec<_> = slot.world.agents.iter().map(|a| a.position).collect();
+            for (i, o) in slot.obs.iter().enumerate() {
+                let mut seen = *o;
+                slot.world.observe_with(i, &positions, &full, &mut seen);
+                // Keep what is not about the neighbours as the student's (the same values).
+                seen.status = o.status;
+                out.push(seen);
+            }
+        }
+        out
     }
 
     /// Every row's shares of avoiding each of its neighbours for the right-of-way teacher
     /// (`teacher-priority`), empty for the other teachers. Privileged: the goal distances come
     /// from the neighbours' own observations, exactly what their intent messages carry
     /// (`murmur_agent::orca_intent::intent_message`), without the tick of delay a reply has.
-    fn shares_for(&self, teacher: &TeacherBatch) -> Vec<Vec<f64>> {
+    /// `view` is [`BatchCore::teacher_view`]: the shares follow its neighbour order.
+    fn shares_for(&self, teacher: &TeacherBatch, view: &[Observation]) -> Vec<Vec<f64>> {
         if teacher.options().crowd == murmur_agent::teacher::Crowd::OrcaPriority {
-            self.right_of_way()
+            self.right_of_way(view)
         } else {
             Vec::new()
         }
@@ -378,14 +415,14 @@ impl BatchCore {
 
     /// Every row's shares of avoiding each of its neighbours by right of way, in row and
     /// neighbour order (see [`BatchCore::shares_for`]).
-    fn right_of_way(&self) -> Vec<Vec<f64>> {
+    fn right_of_way(&self, view: &[Observation]) -> Vec<Vec<f64>> {
         use murmur_agent::orca_intent::{intent_message, right_of_way_shares_from};
         let mut out = Vec::with_capacity(self.n_rows());
-        for slot in &self.slots {
+        for env in view.chunks(self.cfg.agents) {
             // What each agent's message says, once per agent: through the message, so its
             // f32 rounding is the deployed one.
-            let said: Vec<f32> = slot.obs.iter().map(|o| intent_message(o)[5]).collect();
-            for o in &slot.obs {
+            let said: Vec<f32> = env.iter().map(|o| intent_message(o)[5]).collect();
+            for o in env {
                 let mut shares = Vec::with_capacity(o.neighbors().len());
                 right_of_way_shares_from(o, |id| said.get(id as usize).copied(), &mut shares);
                 out.push(shares);
@@ -408,16 +445,18 @@ impl BatchCore {
         intents: bool,
     ) -> Result<Vec<f32>, String> {
         use murmur_agent::teacher::{action_velocity, with_intents};
-        let shares = self.shares_for(teacher);
+        let view = self.teacher_view();
+        let shares = self.shares_for(teacher, &view);
         if !intents {
-            let all: Vec<&Observation> = self.slots.iter().flat_map(|s| s.obs.iter()).collect();
+            let all: Vec<&Observation> = view.iter().collect();
             let t = teacher
                 .targets_sharing(&all, &shares)
                 .map_err(|e| format!("teacher: {e}"))?;
             return Ok(t.into_iter().flatten().collect());
         }
         let mut seen: Vec<Observation> = Vec::with_capacity(self.n_rows());
-        for slot in &self.slots {
+        let a = self.cfg.agents;
+        for (e, slot) in self.slots.iter().enumerate() {
             let tick = slot.world.tick;
             let prev = slot
                 .intents
@@ -425,7 +464,7 @@ impl BatchCore {
                 .flatten()
                 .find(|(t, _)| tick > 0 && *t + 1 == tick)
                 .map(|(_, v)| v);
-            for o in &slot.obs {
+            for o in &view[e * a..(e + 1) * a] {
                 seen.push(match prev {
                     Some(v) => with_intents(o, |id| v.get(id as usize).copied()),
                     None => *o,
@@ -436,7 +475,6 @@ impl BatchCore {
         let t = teacher
             .targets_sharing(&refs, &shares)
             .map_err(|e| format!("teacher: {e}"))?;
-        let a = self.cfg.agents;
         for (e, slot) in self.slots.iter_mut().enumerate() {
             let tick = slot.world.tick;
             let new: Vec<[f32; 2]> = slot
@@ -832,10 +870,54 @@ mod tests {
             radius: None,
             speed: None,
             channels: Vec::new(),
+            sensing: "full".into(),
             reward: RewardWeights::PAPER,
             shield_margin: None,
             subgoals: false,
         }
+    }
+
+    #[test]
+    fn a_lidar_batch_hides_robots_behind_walls_from_the_student_not_from_its_teacher() {
+        let lidar = || BatchConfig {
+            scenarios: vec!["blind-t".into(), "doorway".into()],
+            n_envs: 2,
+            agents: 8,
+            sensing: "lidar".into(),
+            ..cfg(3)
+        };
+        let b = BatchCore::new(lidar()).unwrap();
+        let view = b.teacher_view();
+        let full = BatchCore::new(BatchConfig {
+            sensing: "full".into(),
+            ..lidar()
+        })
+        .unwrap();
+        let (mut fewer, mut more) = (0, 0);
+        for (row, teacher) in view.iter().enumerate() {
+            let student = b.observation(row);
+            // The privileged view is exactly what full sensing observes of the same tick.
+            assert_eq!(teacher, full.observation(row), "row {row}");
+            let ids = |o: &Observation| o.neighbors().iter().map(|n| n.id).collect::<Vec<_>>();
+            assert!(ids(student).iter().all(|id| ids(teacher).contains(id)));
+            assert_eq!(student.occupancy, teacher.occupancy);
+            fewer += usize::from(student.neighbor_count < teacher.neighbor_count);
+            more += usize::from(student.neighbor_count > teacher.neighbor_count);
+        }
+        assert!(fewer > 0, "the walls hide some robot from someone");
+        assert_eq!(more, 0);
+        // Under full sensing the teacher sees what the student sees.
+        let view = full.teacher_view();
+        assert!((0..full.n_rows()).all(|r| &view[r] == full.observation(r)));
+        let bad = BatchCore::new(BatchConfig {
+            sensing: "sonar".into(),
+            ..cfg(3)
+        });
+        assert!(
+            bad.err()
+                .unwrap()
+                .starts_with("sensing = sonar: unknown sensing")
+        );
     }
 
     /// Steps a batch at eq. (6)'s weights and one at `weights` alike, with `action` on every
@@ -1099,7 +1181,7 @@ mod tests {
         let mut arrays = StepArrays::new(n, 3);
         let mut off_half = 0;
         for _ in 0..30 {
-            let got = core.right_of_way();
+            let got = core.right_of_way(&core.teacher_view());
             assert_eq!(got.len(), n);
             for (row, shares) in got.iter().enumerate() {
                 let o = core.observation(row);
@@ -1144,7 +1226,7 @@ mod tests {
             let refs: Vec<&Observation> = all.iter().collect();
             let got = core.teacher_targets(&mut priority, false).expect("targets");
             let shared = plain
-                .targets_sharing(&refs, &core.right_of_way())
+                .targets_sharing(&refs, &core.right_of_way(&core.teacher_view()))
                 .expect("targets");
             assert_eq!(got, shared.iter().flatten().copied().collect::<Vec<f32>>());
             let even = plain.targets(&refs).expect("targets");

@@ -126,8 +126,9 @@ mod python {
     /// murmur_world::reward::RewardWeights says why training may change them), plus murmur's
     /// detour cost at `detour_scale` (0 = the paper) and its cost per request by `comm_scale`, with `subgoals` the observation's goal
     /// along a grid route round the obstacles (`murmur eval --subgoals`) and progress measured
-    /// along that route; its episode `k` uses scenario (and
-    /// channel) seed `seed + e + k * n_envs`. An environment whose agents
+    /// along that route, every observation made through `sensing` (a `--sensing` preset or
+    /// TOML file; the teacher always observes through `full`); its episode `k` uses scenario (and
+    /// channel and sensing) seed `seed + e + k * n_envs`. An environment whose agents
     /// are all final restarts by itself inside `step` with its next seed (`env_reset`).
     #[pyclass(module = "murmur_sim")]
     pub struct BatchEnv {
@@ -140,7 +141,7 @@ mod python {
     #[pymethods]
     impl BatchEnv {
         #[new]
-        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None, detour_scale = 0.0, subgoals = false, comm_scale = 1.0))]
+        #[pyo3(signature = (scenarios, n_envs, agents, seed = 0, max_ticks = None, radius = None, speed = None, channels = Vec::new(), proximity_scale = 1.0, action_scale = 1.0, collision_scale = 1.0, shield_margin = None, detour_scale = 0.0, subgoals = false, comm_scale = 1.0, sensing = String::from("full")))]
         #[allow(clippy::too_many_arguments)]
         fn new(
             scenarios: Vec<String>,
@@ -158,6 +159,7 @@ mod python {
             detour_scale: f64,
             subgoals: bool,
             comm_scale: f64,
+            sensing: String,
         ) -> PyResult<Self> {
             let core = BatchCore::new(BatchConfig {
                 scenarios,
@@ -168,6 +170,7 @@ mod python {
                 radius,
                 speed,
                 channels,
+                sensing,
                 reward: RewardWeights {
                     proximity: proximity_scale,
                     action: action_scale,

@@ -126,6 +126,29 @@ def test_groups_take_an_optional_robot_radius():
             runs.parse_groups(bad)
 
 
+def test_groups_take_an_optional_sensing_model():
+    g = runs.parse_groups("16/lidar:doorway+blind-l; 9@0.6/full:formation")
+    assert g == [runs.Group(16, ["doorway", "blind-l"], None, "lidar"), runs.Group(9, ["formation"], 0.6)]
+    assert str(g[0]) == "16 agents on doorway / blind-l under lidar sensing"
+    assert [runs.group_label(x) for x in g] == ["16/lidar", "9@0.6"]
+    with pytest.raises(SystemExit, match="is not AGENTS"):
+        runs.parse_groups("16/:doorway")
+
+
+def test_a_group_sensing_reaches_its_environments():
+    """Under lidar the narrow map's wall hides robots from each other, so some rows observe fewer
+    neighbours than the same episode under full sensing; an unknown name is the binding's error."""
+    # One group each, so both are the first group and step the same episodes.
+    [full] = train.batch_envs(runs.parse_groups("8:narrow"), seed=0, update=0, max_ticks=5)
+    [lidar] = train.batch_envs(runs.parse_groups("8/lidar:narrow"), seed=0, update=0, max_ticks=5)
+    seen = {}
+    for name, env in (("full", full), ("lidar", lidar)):
+        seen[name] = env.observe()["nbr_count"]
+    assert (seen["lidar"] <= seen["full"]).all() and (seen["lidar"] < seen["full"]).any()
+    with pytest.raises(ValueError, match="sensing = sonar"):
+        murmur_sim.BatchEnv(["narrow"], n_envs=1, agents=4, sensing="sonar")
+
+
 def test_a_group_radius_reaches_its_environments():
     envs = train.batch_envs(runs.parse_groups("4:free;9@0.6:formation"), seed=0, update=0, max_ticks=5)
     assert [e.agents for e in envs] == [4, 9]

@@ -76,6 +76,24 @@ fn main() -> ExitCode {
                 out.summary_path.display(),
                 out.recording_path.display()
             );
+            if out.summary.interrupted {
+                eprintln!(
+                    "murmur-world: interrupted (SIGINT/SIGTERM) at tick {}: the ticks that ran are written, marked \"interrupted\"",
+                    out.summary.ticks
+                );
+                return ExitCode::from(130);
+            }
+            let n = out.summary.agents;
+            if n > 0 && out.summary.faults.agents_crashed as usize == n {
+                // Every robot's process died: the run measured nothing (issue 35: a model that
+                // panicked in every agent made `murmur run` exit 0).
+                let first = cfg.out.join("agent-0.log");
+                eprintln!(
+                    "error: every one of the {n} agents crashed; {}",
+                    swarm::log_tail(&first)
+                );
+                return ExitCode::from(1);
+            }
             ExitCode::SUCCESS
         }
         Err(e) => {

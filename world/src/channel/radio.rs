@@ -14,6 +14,11 @@ pub enum Stream {
     PacketError = 4,
     JitterA = 5,
     JitterB = 6,
+    /// The sensing model's noise ([`crate::sensing`]): two draws per 2-D quantity.
+    SensePositionA = 7,
+    SensePositionB = 8,
+    SenseVelocityA = 9,
+    SenseVelocityB = 10,
 }
 
 /// A uniform draw in [0, 1), a pure function of (seed, tick, sender, receiver, stream): a run

@@ -2,7 +2,7 @@
 //! written in the generator's doc comment, and recorded in [`Scenario::params`] so that it is
 //! printed with every result.
 
-use super::{AgentSpec, Scenario, ScenarioError};
+use super::{AgentSpec, Scenario, ScenarioError, partial};
 use crate::geometry::{Shape, v2};
 use murmur_protocol::{DEFAULT_RADIUS, DEFAULT_V_PREF, MAX_TICKS};
 use rand_chacha::ChaCha8Rng;
@@ -20,6 +20,10 @@ pub const BUILTIN_NAMES: &[&str] = &[
     "crossing",
     "pair-parallel",
     "pair-opposite",
+    "blind-l",
+    "blind-t",
+    "doorway",
+    "warehouse",
 ];
 
 /// The knobs a user may turn on a built-in scenario; `None` takes the scenario's default.
@@ -57,10 +61,10 @@ impl ScenarioOptions {
 
 /// Uniform draws from a seeded ChaCha8 stream: the same seed gives the same scenario on every
 /// machine (no thread-local randomness anywhere in murmur).
-struct Draw(ChaCha8Rng);
+pub(super) struct Draw(ChaCha8Rng);
 
 impl Draw {
-    fn new(seed: u64, salt: u64) -> Self {
+    pub(super) fn new(seed: u64, salt: u64) -> Self {
         Self(ChaCha8Rng::seed_from_u64(
             seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15),
         ))
@@ -68,10 +72,10 @@ impl Draw {
     fn unit(&mut self) -> f64 {
         (self.0.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
-    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+    pub(super) fn range(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.unit()
     }
-    fn index(&mut self, n: usize) -> usize {
+    pub(super) fn index(&mut self, n: usize) -> usize {
         ((self.unit() * n as f64) as usize).min(n - 1)
     }
 }
@@ -133,6 +137,10 @@ pub fn builtin(name: &str, o: &ScenarioOptions) -> Result<Scenario, ScenarioErro
             random_map(name, shapes, o.agents.unwrap_or(4), radius, v_pref, o.seed)?
         }
         "crossing" => crossing(o.agents.unwrap_or(16), radius, v_pref, o.seed)?,
+        "blind-l" => partial::blind_l(o.agents.unwrap_or(12), radius, v_pref, o.seed)?,
+        "blind-t" => partial::blind_t(o.agents.unwrap_or(12), radius, v_pref, o.seed)?,
+        "doorway" => partial::doorway(o.agents.unwrap_or(8), radius, v_pref, o.seed)?,
+        "warehouse" => partial::warehouse(o.agents.unwrap_or(24), radius, v_pref, o.seed)?,
         "pair-parallel" | "pair-opposite" => {
             if let Some(n) = o.agents
                 && n != 2
@@ -160,7 +168,7 @@ pub fn builtin(name: &str, o: &ScenarioOptions) -> Result<Scenario, ScenarioErro
 }
 
 /// Prepends the parameters every scenario with `n` agents records.
-fn with_common(
+pub(super) fn with_common(
     n: usize,
     radius: f64,
     v_pref: f64,
@@ -175,7 +183,7 @@ fn with_common(
     v
 }
 
-fn spec(start: [f64; 2], goal: [f64; 2], radius: f64, v_pref: f64) -> AgentSpec {
+pub(super) fn spec(start: [f64; 2], goal: [f64; 2], radius: f64, v_pref: f64) -> AgentSpec {
     AgentSpec {
         start,
         goal,
@@ -185,7 +193,7 @@ fn spec(start: [f64; 2], goal: [f64; 2], radius: f64, v_pref: f64) -> AgentSpec 
     }
 }
 
-fn scenario(
+pub(super) fn scenario(
     name: &str,
     agents: Vec<AgentSpec>,
     obstacles: Vec<Shape>,

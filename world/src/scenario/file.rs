@@ -115,6 +115,71 @@ pub fn from_toml_file(path: &Path) -> Result<Scenario, ScenarioError> {
     from_toml_str(&text, &shown, stem)
 }
 
+/// Writes `s` in the format [`from_toml_str`] reads, which gives back its name, `max_ticks`,
+/// agents (every agent with its own radius and speed, its heading when set) and obstacles
+/// exactly: numbers are written as the shortest text that parses to the same `f64`. The
+/// parameters and `subgoals` are not part of the format.
+pub fn to_toml_string(s: &Scenario) -> String {
+    use std::fmt::Write;
+    fn num(x: f64) -> String {
+        match x {
+            x if x.is_nan() => "nan".into(),
+            x if x.is_infinite() => if x > 0.0 { "inf" } else { "-inf" }.into(),
+            x => format!("{x:?}"),
+        }
+    }
+    fn pair(p: [f64; 2]) -> String {
+        format!("[{}, {}]", num(p[0]), num(p[1]))
+    }
+    let mut name = String::from('"');
+    for c in s.name.chars() {
+        match c {
+            '"' => name.push_str("\\\""),
+            '\\' => name.push_str("\\\\"),
+            c if c.is_control() => write!(name, "\\u{:04X}", c as u32).unwrap(),
+            c => name.push(c),
+        }
+    }
+    name.push('"');
+    let mut t = format!("name = {name}\nmax_ticks = {}\n", s.max_ticks);
+    for a in &s.agents {
+        t += &format!(
+            "\n[[agents]]\nstart = {}\ngoal = {}\nradius = {}\nv_pref = {}\n",
+            pair(a.start),
+            pair(a.goal),
+            num(a.radius),
+            num(a.v_pref)
+        );
+        if let Some(h) = a.heading {
+            t += &format!("heading = {}\n", num(h));
+        }
+    }
+    for o in &s.obstacles {
+        t += "\n[[obstacles]]\n";
+        match o {
+            Shape::Rect { center, size } => {
+                t += &format!(
+                    "kind = \"rect\"\ncenter = {}\nsize = {}\n",
+                    pair(*center),
+                    pair(*size)
+                )
+            }
+            Shape::Circle { center, radius } => {
+                t += &format!(
+                    "kind = \"circle\"\ncenter = {}\nradius = {}\n",
+                    pair(*center),
+                    num(*radius)
+                )
+            }
+            Shape::Polygon { vertices } => {
+                let v: Vec<String> = vertices.iter().map(|&p| pair(p)).collect();
+                t += &format!("kind = \"polygon\"\nvertices = [{}]\n", v.join(", "));
+            }
+        }
+    }
+    t
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,6 +231,52 @@ radius = 1.0
         assert!(e.contains("missing field `goal`"), "{e}");
         let e = err(&GOOD.replace("kind = \"circle\"", "kind = \"blob\""));
         assert!(e.contains("blob"), "{e}");
+    }
+
+    #[test]
+    fn written_files_read_back_the_same_scenario() {
+        let agent = |start, goal, heading| AgentSpec {
+            start,
+            goal,
+            radius: 0.35,
+            v_pref: 0.1 + 0.2,
+            heading,
+        };
+        let s = Scenario {
+            name: "odd \"name\" \\ é\ttab".into(),
+            agents: vec![
+                agent([0.0, -0.0], [1e-7, 6.25], None),
+                agent(
+                    [-3.000000000000001, 1e16 / 1e15],
+                    [7.0, 1.0 / 3.0],
+                    Some(-2.75),
+                ),
+            ],
+            obstacles: vec![
+                Shape::Rect {
+                    center: [3.0, 2.5],
+                    size: [1.0, 0.1],
+                },
+                Shape::Circle {
+                    center: [-4.0, 4.0],
+                    radius: 2.0 / 3.0,
+                },
+                Shape::Polygon {
+                    vertices: vec![[10.0, 10.0], [12.5, 10.0], [11.0, 12.0 + 1e-9]],
+                },
+            ],
+            max_ticks: 321,
+            params: vec![],
+            subgoals: false,
+        };
+        let text = to_toml_string(&s);
+        let back = from_toml_str(&text, "w.toml", "w").unwrap();
+        assert_eq!(back.name, s.name);
+        assert_eq!(back.agents, s.agents);
+        assert_eq!(back.obstacles, s.obstacles);
+        assert_eq!(back.max_ticks, s.max_ticks);
+        assert!(text.contains("heading = -2.75\n") && text.matches("heading").count() == 1);
+        assert!(text.contains("kind = \"polygon\"\nvertices = [[10.0, 10.0], [12.5, 10.0], "));
     }
 
     #[test]

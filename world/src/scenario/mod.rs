@@ -9,6 +9,7 @@
 mod args;
 pub mod builtin;
 pub mod file;
+mod partial;
 
 use crate::geometry::{Shape, v2};
 use murmur_protocol::{MAX_AGENTS, MAX_TICKS};

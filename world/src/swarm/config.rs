@@ -5,6 +5,7 @@
 pub use crate::BadInput;
 use crate::channel::{ChannelConfig, Model};
 use crate::scenario::{Scenario, ScenarioArgs, ScenarioOptions, resolve};
+use crate::sensing::SensingConfig;
 use murmur_protocol::agent_cli::{AgentArgs, MAX_SPIN_US};
 use murmur_protocol::argv::Argv;
 use murmur_protocol::{CommMode, MAX_TICKS, PolicyKind, RunId, SchedPolicy, TickMode, Transport};
@@ -84,6 +85,10 @@ pub struct RunArgs {
     /// drop:P, disk:METRES, or a TOML file (architecture §13). Seeded by --seed.
     #[arg(long, default_value = "ideal")]
     pub channel: String,
+    /// What robots sense of each other: a preset (full, lidar, lidar-robots, camera) or a TOML
+    /// file (architecture §15); noise seeded by --seed.
+    #[arg(long, default_value = "full")]
+    pub sensing: String,
     /// Fault: lose each exchange with this probability (sets the channel's uniform `loss`).
     #[arg(long)]
     pub drop_replies: Option<f64>,
@@ -142,6 +147,9 @@ pub struct RunConfig {
     /// `--channel` as given, and the channel it resolved to with the fault flags applied.
     pub channel_arg: String,
     pub channel: ChannelConfig,
+    /// `--sensing` as given, and the model it resolved to.
+    pub sensing_arg: String,
+    pub sensing: SensingConfig,
     pub drop_replies: Option<f64>,
     pub reply_delay_ms: Option<u64>,
     pub kills: Vec<Kill>,
@@ -226,6 +234,8 @@ impl RunConfig {
         check_timing(&a)?;
         check_faults(&a)?;
         let channel = channel_with_faults(&a)?;
+        let sensing = SensingConfig::resolve(&a.sensing)
+            .map_err(|e| BadInput(format!("--sensing = {}: {e}", a.sensing)))?;
         let zenoh_listen = zenoh_endpoints(&a)?;
         let remote = parse_remote(a.remote_agents.as_deref(), agents, a.no_spawn)?;
         let kills = parse_kills(&a.kill_agent, agents, &remote, a.transport)?;
@@ -265,6 +275,8 @@ impl RunConfig {
             agent_bin,
             remote,
             channel_arg: a.channel,
+            sensing_arg: a.sensing,
+            sensing,
             channel,
             drop_replies: a.drop_replies,
             reply_delay_ms: a.reply_delay_ms,
@@ -309,6 +321,7 @@ impl RunConfig {
                     .then(|| self.remote_ids().join(",")),
             )
             .flag("--channel", &self.channel_arg)
+            .flag("--sensing", &self.sensing_arg)
             .opt("--drop-replies", self.drop_replies)
             .opt("--reply-delay-ms", self.reply_delay_ms)
             .each(

@@ -284,9 +284,8 @@ impl WorldPorts for IoxWorld {
     }
 
     fn wait(&mut self, timeout: Duration) -> Result<()> {
-        self.ports()?
-            .actions_ready
-            .timed_wait(|_| {}, mipc::listener_timeout(timeout))
+        let ready = &self.ports()?.actions_ready;
+        mipc::wait_result(ready.timed_wait(|_| {}, mipc::listener_timeout(timeout)))
             .map_err(|e| IpcError::new("waiting for actions", e))?;
         Ok(())
     }

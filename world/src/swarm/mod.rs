@@ -42,9 +42,13 @@ const NODE_CHECK: Duration = Duration::from_millis(250);
 /// How long agents get to exit by themselves after `Control{Shutdown}`.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
 
-/// Why a run stopped early on request.
+/// Why a run stopped early on request, before its episode started (during start-up nothing is
+/// there to write). A stop once ticking ends the episode where it is and writes it, marked
+/// `interrupted` ([`RunOutcome::summary`]).
 #[derive(Debug, thiserror::Error)]
-#[error("interrupted (SIGINT/SIGTERM): the agents were shut down and nothing was written")]
+#[error(
+    "interrupted (SIGINT/SIGTERM) during start-up: the agents were shut down and nothing was written"
+)]
 pub struct Interrupted;
 
 /// What a finished run produced.
@@ -56,7 +60,7 @@ pub struct RunOutcome {
 }
 
 /// The last lines of an agent's log, for error messages.
-fn log_tail(path: &std::path::Path) -> String {
+pub fn log_tail(path: &std::path::Path) -> String {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let lines: Vec<&str> = text.lines().collect();
     let tail = &lines[lines.len().saturating_sub(8)..];
@@ -211,10 +215,15 @@ enum Received {
 
 impl<P: WorldPorts> Exchange<'_, P> {
     fn check_stop(&self) -> Result<()> {
-        if self.stop.load(Ordering::Relaxed) {
+        if self.stopping() {
             return Err(Interrupted.into());
         }
         Ok(())
+    }
+
+    /// SIGINT/SIGTERM arrived: the episode ends after the tick in progress.
+    fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
     }
 
     /// Waits for a wake-up on `world/actions` or at most `timeout` (capped at [`POLL`]).
@@ -434,12 +443,17 @@ impl<P: WorldPorts> Exchange<'_, P> {
         let ticking = Instant::now();
 
         let mut world = World::new(&self.cfg.scenario)
-            .with_channel(crate::Channel::new(self.cfg.channel.clone(), self.cfg.seed));
+            .with_channel(crate::Channel::new(self.cfg.channel.clone(), self.cfg.seed))
+            .with_sensing(crate::Sensing::new(self.cfg.sensing.clone(), self.cfg.seed));
         let mut frames = vec![Frame::of(&world)];
         let mut commands: Vec<Option<Command>> = vec![None; self.cfg.agents];
         let mut cycle_start = Instant::now();
         let mut announced_gone = 0;
         while !world.is_done() {
+            if self.stopping() {
+                self.stats.interrupted = true;
+                break;
+            }
             self.start_tick(kids, &mut world, &mut announced_gone)?;
             let t = Instant::now();
             self.publish(&world)?;
@@ -519,10 +533,9 @@ impl<P: WorldPorts> Exchange<'_, P> {
             let waiting: Vec<usize> = (0..n)
                 .filter(|&i| expected[i] && commands[i].is_none())
                 .collect();
-            if waiting.is_empty() {
+            if waiting.is_empty() || self.stopping() {
                 return Ok(());
             }
-            self.check_stop()?;
             let now = Instant::now();
             let timeout = match self.cfg.mode {
                 TickMode::Realtime => {
@@ -593,9 +606,8 @@ impl<P: WorldPorts> Exchange<'_, P> {
         loop {
             self.drain_late()?;
             self.reap(kids, world, false);
-            self.check_stop()?;
             let now = Instant::now();
-            if now >= next || world.is_done() {
+            if now >= next || world.is_done() || self.stopping() {
                 return Ok(());
             }
             self.wait(next - now)?;

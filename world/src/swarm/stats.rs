@@ -62,6 +62,8 @@ pub struct Stats {
     /// themselves (first publish to the last step), seconds.
     pub startup_s: f64,
     pub ticking_s: f64,
+    /// SIGINT/SIGTERM ended the episode before every robot was done.
+    pub interrupted: bool,
     /// Agents by the scheduling class their message server got, and their decision thread
     /// while waiting for replies (from the ready samples).
     pub server_sched: BTreeMap<&'static str, u64>,
@@ -97,6 +99,7 @@ impl Default for Stats {
             agents_killed: 0,
             startup_s: 0.0,
             ticking_s: 0.0,
+            interrupted: false,
             server_sched: Default::default(),
             requester_sched: Default::default(),
         }
@@ -364,6 +367,10 @@ pub struct Summary {
     pub scores: Scores,
     pub requests: Requests,
     pub channel: ChannelSummary,
+    /// The sensing model of the run (architecture §15), seeded by the run's seed (absent in
+    /// summaries written before it existed: `full`).
+    #[serde(default)]
+    pub sensing: crate::sensing::SensingConfig,
     pub sched: Sched,
     pub refused: Refused,
     pub latency_us: Latency,
@@ -391,6 +398,10 @@ pub struct Summary {
     pub startup_s: f64,
     pub ticking_s: f64,
     pub faults: Faults,
+    /// SIGINT/SIGTERM ended the episode early: the figures are of the ticks that ran, and the
+    /// robots still active count as neither arrived nor collided.
+    #[serde(default)]
+    pub interrupted: bool,
 }
 
 /// The summary of a finished run.
@@ -429,6 +440,7 @@ pub fn summary(
             over_budget: stats.links.over_budget,
         },
         channel: ChannelSummary::of(&cfg.channel, cfg.seed),
+        sensing: cfg.sensing.clone(),
         sched: Sched {
             requested: cfg.sched.name().to_string(),
             server: names(&stats.server_sched),
@@ -487,6 +499,7 @@ pub fn summary(
         wall_s,
         startup_s: stats.startup_s,
         ticking_s: stats.ticking_s,
+        interrupted: stats.interrupted,
         faults: Faults {
             agents_killed: stats.agents_killed,
             agents_crashed,
@@ -607,6 +620,7 @@ mod summary_tests {
         "deadline_misses_by_tick",
         "decision_us",
         "faults",
+        "interrupted",
         "latency_us",
         "mode",
         "ncr",
@@ -619,6 +633,7 @@ mod summary_tests {
         "scenario",
         "sched",
         "seed",
+        "sensing",
         "shield",
         "sr",
         "startup_s",
@@ -686,6 +701,8 @@ mod summary_tests {
         assert_eq!(v["channel"]["name"], "wifi-indoor");
         assert_eq!(v["channel"]["path_loss"]["wall_db"], 10.0);
         assert_eq!(v["channel"]["budget_per_tick"], 20);
+        assert_eq!(v["sensing"]["name"], "full");
+        assert_eq!(v["sensing"]["occlusion"], "none");
         assert_eq!(
             (
                 v["shield"]["actions"].as_u64(),
