@@ -541,7 +541,12 @@ impl Queue<'_> {
             let k = self.next.fetch_add(1, Ordering::Relaxed);
             let Some(job) = self.jobs.get(k) else { break };
             let RowMeta { spec, policy, .. } = &self.rows_meta[job.row];
-            let outcome = run_isolated(job, *spec, self.model, &mut factories);
+            let outcome = run_isolated(job, *spec, self.model, &mut factories, self.stop);
+            if self.stop.load(Ordering::Relaxed) && outcome.as_ref().is_err_and(|e| e == STOPPED) {
+                // Cut short by SIGINT/SIGTERM: neither finished nor failed (the row counts
+                // it as not run, like the episodes never started).
+                break;
+            }
             if let Err(e) = &outcome {
                 self.bar.suspend(|| {
                     eprintln!(
@@ -561,6 +566,9 @@ impl Queue<'_> {
     }
 }
 
+/// The error of an episode cut short by the stop flag.
+const STOPPED: &str = "stopped by SIGINT/SIGTERM";
+
 /// One episode under `catch_unwind`: its result, or its error or panic (with where it
 /// happened, from the hook of [`run_jobs`]) as its failure. A panic also empties `factories`.
 fn run_isolated(
@@ -568,11 +576,12 @@ fn run_isolated(
     spec: PolicySpec,
     model: Option<&Path>,
     factories: &mut Vec<PolicyFactory>,
+    stop: &AtomicBool,
 ) -> Result<(EpisodeResult, CommByDistance), String> {
     let run = std::panic::catch_unwind(AssertUnwindSafe(|| {
         failpoint(job.seed);
         factory(&mut *factories, spec.kind, model)
-            .and_then(|f| run_with(&job.scenario, &job.channel, &job.sensing, spec, f))
+            .and_then(|f| run_with(&job.scenario, &job.channel, &job.sensing, spec, f, stop))
     }));
     match run {
         Ok(Ok(r)) => Ok(r),
@@ -627,6 +636,7 @@ pub fn run_one(
         sensing,
         spec,
         &PolicyFactory::new(spec.kind, model)?,
+        &AtomicBool::new(false),
     )
 }
 
@@ -653,6 +663,7 @@ fn run_with(
     sensing: &Sensing,
     spec: PolicySpec,
     factory: &PolicyFactory,
+    stop: &AtomicBool,
 ) -> Result<(EpisodeResult, CommByDistance)> {
     let n = scenario.agents.len();
     let ids: Vec<u32> = (0..n as u32).collect();
@@ -670,6 +681,12 @@ fn run_with(
     let mut comm = CommByDistance::default();
     let deadline_us = (DEFAULT_COMM_DEADLINE_MS * 1000) as u32;
     let result = run_episode(scenario, channel, sensing, |obs, all| {
+        // Checked every decision: SIGINT/SIGTERM ends an episode in flight within a tick, so
+        // what finished is written at once (issue 35: the first signal used to wait 154 s for
+        // three long episodes, and a second one exited with nothing written).
+        if stop.load(Ordering::Relaxed) {
+            return Err(anyhow!(STOPPED));
+        }
         let policy = policies[obs.agent_id as usize].as_mut();
         let mut tally = Tally::default();
         let done = exchange(policy, obs, mode, |asks| {

@@ -183,13 +183,13 @@ fn setups_of_channel(a: &EvalArgs) -> Result<Vec<eval::Setup>> {
     }
 }
 
-/// SIGINT/SIGTERM: finish the episodes in flight, then write what finished (marked
-/// interrupted); a second signal exits at once.
+/// SIGINT/SIGTERM: stop the episodes in flight within a tick and write what finished (marked
+/// interrupted). A second signal changes nothing: the first one already ends the evaluation
+/// within a tick of each running episode, and exiting at once would discard every finished one.
 fn stop_on_signals() -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register_conditional_shutdown(sig, 130, Arc::clone(&stop))
-            .and_then(|_| signal_hook::flag::register(sig, Arc::clone(&stop)))
+        signal_hook::flag::register(sig, Arc::clone(&stop))
             .with_context(|| format!("installing the handler of signal {sig}"))?;
     }
     Ok(stop)

@@ -373,6 +373,46 @@ fn an_interrupted_eval_writes_what_finished() {
     assert_eq!(typed_rows(&r["rows"])[0].seeds as u64, finished);
 }
 
+/// Long episodes in flight do not hold a stop: the first SIGINT ends them within a tick, and a
+/// second one right after does not discard the results (issue 35: the first signal waited for
+/// the episodes in flight, 154 s for three long ones, and a second exited 130 with nothing).
+#[test]
+fn a_stop_ends_the_episodes_in_flight_and_a_second_signal_keeps_the_results() {
+    let dir = scratch("stop-in-flight");
+    let out = dir.join("out");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_murmur"))
+        .args(["eval", "--scenario", "circle", "--agents", "50"])
+        .args(["--policy", "orca", "--seeds", "40", "--no-plot", "--out"])
+        .arg(&out)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn murmur");
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let signalled = std::time::Instant::now();
+    // SAFETY: signalling our own child, twice.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(
+            signalled.elapsed() < std::time::Duration::from_secs(10),
+            "eval did not stop within 10 s of SIGINT"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    assert_eq!(status.code(), Some(1), "{status}");
+    let r = results(&out);
+    assert_eq!(r["interrupted"], true);
+    assert_eq!(
+        r["episodes"]["failed"], 0,
+        "a stopped episode is not a failure"
+    );
+    assert!(r["episodes"]["finished"].as_u64().expect("finished") < 40);
+}
+
 /// Seeds on which ORCA's solver (dodgy_2d) used to panic with "min > max, or either was NaN"
 /// (exit 101, no results): narrow 1, 3, 4, 6, 15 (orca) and 1, 6, 8, 10, 14, 15, 19
 /// (orca-intent); obstacles 2, 5, 19 (orca) and 0, 4, 6 (orca-intent), found among seeds 0..19.

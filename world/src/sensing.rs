@@ -216,8 +216,9 @@ impl SensingConfig {
 }
 
 /// Reads at most `limit` bytes of `path` as UTF-8; a longer file is an error, not a hang (a
-/// path linked to /dev/zero must not be read until memory runs out).
-fn read_bounded(path: &Path, limit: u64) -> Result<String, String> {
+/// path linked to /dev/zero must not be read until memory runs out). Shared by every input file
+/// the world reads: scenarios, channels, sensing models.
+pub fn read_bounded(path: &Path, limit: u64) -> Result<String, String> {
     use std::io::Read;
     let f = std::fs::File::open(path).map_err(|e| e.to_string())?;
     let mut text = String::new();
@@ -225,7 +226,9 @@ fn read_bounded(path: &Path, limit: u64) -> Result<String, String> {
         .read_to_string(&mut text)
         .map_err(|e| e.to_string())?;
     if text.len() as u64 > limit {
-        return Err(format!("longer than {limit} bytes: not a sensing model"));
+        return Err(format!(
+            "longer than {limit} bytes, the most this file may have"
+        ));
     }
     Ok(text)
 }

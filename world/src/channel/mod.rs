@@ -241,7 +241,8 @@ impl ChannelConfig {
             path: path.display().to_string(),
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| file(e.to_string()))?;
+        // A channel is a few dozen lines: 64 KiB is plenty, and /dev/zero is refused.
+        let text = crate::sensing::read_bounded(path, 64 * 1024).map_err(file)?;
         let mut cfg: Self = toml::from_str(&text).map_err(|e| file(e.to_string()))?;
         if cfg.name.is_empty() {
             cfg.name = path

@@ -101,12 +101,14 @@ pub fn from_toml_str(
     Ok(s)
 }
 
-/// Reads and parses a scenario file.
+/// Reads and parses a scenario file, at most [`super::MAX_FILE_BYTES`] of it.
 pub fn from_toml_file(path: &Path) -> Result<Scenario, ScenarioError> {
     let shown = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::Io {
-        path: shown.clone(),
-        reason: e.to_string(),
+    let text = crate::sensing::read_bounded(path, super::MAX_FILE_BYTES).map_err(|reason| {
+        ScenarioError::Io {
+            path: shown.clone(),
+            reason,
+        }
     })?;
     let stem = path
         .file_stem()

@@ -32,6 +32,18 @@ pub const MAX_SPEED_MPS: f64 = 100.0;
 /// Largest episode limit, ticks (200 times the paper's 500; the trajectories of 128 agents
 /// over it take about 1.6 GB, past which memory, not the limit, would stop the run).
 pub const MAX_EPISODE_TICKS: u32 = 100_000;
+/// Most vertices of one polygon obstacle, and of all the obstacles of a scenario. Every
+/// segment test (a collision check, a line of sight, the channel's wall count) walks them, so a
+/// map of 100 000-vertex polygons made three episodes take 154 s (issue 35); a building's
+/// floor plan needs hundreds.
+pub const MAX_POLYGON_VERTICES: usize = 1_000;
+pub const MAX_TOTAL_VERTICES: usize = 20_000;
+/// Largest |heading| a scenario may give, radians: the world wraps it, and beyond a few
+/// thousand the f32 the observation carries has lost the angle's fraction.
+pub const MAX_HEADING_RAD: f64 = 1_000.0;
+/// Largest scenario file read, bytes (a scenario of 128 agents and a detailed map is tens of
+/// kB; a path linked to /dev/zero must not be read until memory runs out).
+pub const MAX_FILE_BYTES: u64 = 4 * 1024 * 1024;
 
 /// A number as an error message should show it: plain, or in exponent form when huge or tiny
 /// (`1e308` rather than 309 digits).
@@ -121,9 +133,26 @@ impl Scenario {
                 self.max_ticks
             ));
         }
+        let mut vertices = 0usize;
         for (i, s) in self.obstacles.iter().enumerate() {
             let field = format!("obstacles[{i}]");
             s.validate(&field).map_err(ScenarioError::Invalid)?;
+            if let Shape::Polygon { vertices: v } = s {
+                if v.len() > MAX_POLYGON_VERTICES {
+                    return bad(format!(
+                        "{field}.vertices: {} vertices; a polygon may have at most {MAX_POLYGON_VERTICES}",
+                        v.len()
+                    ));
+                }
+                vertices += v.len();
+            } else {
+                vertices += 4;
+            }
+            if vertices > MAX_TOTAL_VERTICES {
+                return bad(format!(
+                    "obstacles: more than {MAX_TOTAL_VERTICES} vertices in all (counting 4 per rect and circle) by obstacles[{i}]"
+                ));
+            }
             let (lo, hi) = s.bounds();
             if ![lo.x, lo.y, hi.x, hi.y]
                 .iter()
@@ -170,9 +199,12 @@ impl Scenario {
                 }
             }
             if let Some(h) = a.heading
-                && !h.is_finite()
+                && !within(h, -MAX_HEADING_RAD, MAX_HEADING_RAD)
             {
-                return bad(format!("agents[{i}].heading = {h}: must be finite"));
+                return bad(format!(
+                    "agents[{i}].heading = {}: must be finite and within ±{MAX_HEADING_RAD} rad",
+                    num(h)
+                ));
             }
         }
         for i in 0..n {
@@ -233,6 +265,60 @@ pub fn resolve(name_or_path: &str, options: &ScenarioOptions) -> Result<Scenario
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn values_the_runtime_cannot_carry_and_maps_too_detailed_are_refused_by_name() {
+        let one = |heading| {
+            let mut s = Scenario::custom("t", vec![a([0.0, 0.0], [3.0, 0.0])], vec![]);
+            s.agents[0].heading = Some(heading);
+            s.validate().map_err(|e| e.to_string())
+        };
+        // f64-finite, f32-infinite: the runtimes used to disagree on it (issue 35).
+        assert_eq!(
+            one(1e308),
+            Err("agents[0].heading = 1e308: must be finite and within ±1000 rad".into())
+        );
+        assert_eq!(
+            one(3.5e38).unwrap_err().split(':').next(),
+            Some("agents[0].heading = 3.5e38")
+        );
+        assert_eq!(one(-3.0), Ok(()));
+        let ring = |n: usize| Shape::Polygon {
+            vertices: (0..n)
+                .map(|k| {
+                    let t = std::f64::consts::TAU * k as f64 / n as f64;
+                    [10.0 + t.cos(), 10.0 + t.sin()]
+                })
+                .collect(),
+        };
+        let map = |obstacles| {
+            Scenario::custom("t", vec![a([0.0, 0.0], [3.0, 0.0])], obstacles)
+                .validate()
+                .map_err(|e| e.to_string())
+        };
+        assert_eq!(map(vec![ring(MAX_POLYGON_VERTICES)]), Ok(()));
+        assert_eq!(
+            map(vec![ring(MAX_POLYGON_VERTICES + 1)]),
+            Err("obstacles[0].vertices: 1001 vertices; a polygon may have at most 1000".into())
+        );
+        let e = map(vec![ring(MAX_POLYGON_VERTICES); 21]).unwrap_err();
+        assert!(
+            e.starts_with("obstacles: more than 20000 vertices in all"),
+            "{e}"
+        );
+        assert!(e.ends_with("by obstacles[20]"), "{e}");
+    }
+
+    #[test]
+    fn a_scenario_file_is_read_to_a_bounded_size() {
+        let e = from_toml_file(std::path::Path::new("/dev/zero"))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "cannot read scenario file /dev/zero: longer than 4194304 bytes, the most this file may have"
+        );
+    }
 
     fn a(start: [f64; 2], goal: [f64; 2]) -> AgentSpec {
         AgentSpec {
