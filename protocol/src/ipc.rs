@@ -87,17 +87,26 @@ pub fn max_nodes(agents: usize) -> usize {
 /// 2-core machine (ext4 `/tmp`, 50 nodes): opening an event service 573 → 295 µs, a notifier
 /// 253 → 36 µs, an event service with a listener 867 → 192 µs; a 50-agent lockstep swarm's
 /// start-up, which opens about 2 500 ports, took 5.0 s before.
-pub const ROOT_PATH: &str = "/dev/shm/iceoryx2/";
+///
+/// One directory per user (`/dev/shm/murmur-iceoryx2-<euid>/`): iceoryx2 creates its root 0750,
+/// so once root had run a swarm in a shared `/dev/shm/iceoryx2/`, another user's `murmur run`
+/// failed with "NodeCreationFailure::InternalError" (issue 35). On one host the boundary of a
+/// swarm is the Unix user anyway (its segments are 0600): two users' swarms never meet.
+pub fn root_path() -> String {
+    // SAFETY: geteuid has no failure mode and touches no memory.
+    let uid = unsafe { libc::geteuid() };
+    format!("/dev/shm/murmur-iceoryx2-{uid}/")
+}
 
 /// A configuration whose defaults fit a swarm of `agents` (iceoryx2's defaults, 8 clients and
-/// 20 nodes per service, are too few for 64 agents), with its files under [`ROOT_PATH`].
+/// 20 nodes per service, are too few for 64 agents), with its files under [`root_path`].
 /// Passing it explicitly also avoids the config-file lookup and its warning. Every murmur
 /// process must use it: processes with other root paths do not see each other.
 pub fn config(agents: usize) -> Config {
     let n = max_nodes(agents);
     let mut cfg = Config::default();
     if std::path::Path::new("/dev/shm").is_dir()
-        && let Ok(root) = iceoryx2::prelude::Path::new(ROOT_PATH.as_bytes())
+        && let Ok(root) = iceoryx2::prelude::Path::new(root_path().as_bytes())
     {
         cfg.global.set_root_path(&root);
     }
@@ -222,6 +231,16 @@ pub fn listener_timeout(d: std::time::Duration) -> std::time::Duration {
 mod wait_tests {
     use super::wait_result;
     use iceoryx2::port::listener::ListenerWaitError;
+
+    #[test]
+    fn each_user_has_its_own_root() {
+        // SAFETY: as in root_path.
+        let uid = unsafe { libc::geteuid() };
+        assert_eq!(
+            super::root_path(),
+            format!("/dev/shm/murmur-iceoryx2-{uid}/")
+        );
+    }
 
     #[test]
     fn an_interrupted_wait_is_a_timeout_and_other_errors_stay_errors() {
