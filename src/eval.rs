@@ -126,29 +126,32 @@ pub fn robustness_suite() -> Vec<Setup> {
     v
 }
 
-/// The layouts of `--suite partial` with their agent counts: walls hide robots from each other,
-/// and a robot's nearest danger is often seen by a neighbour it can see (architecture §15).
-pub const PARTIAL_LAYOUTS: [(&str, usize); 6] = [
-    ("blind-l", 12),
-    ("blind-t", 12),
-    ("doorway", 8),
-    ("warehouse", 24),
-    ("intersection", 12),
-    ("narrow", 8),
+/// The layouts of `--suite partial` with their agent counts and whether their robots are
+/// shown subgoals: walls hide robots from each other, and a robot's nearest danger is often
+/// seen by a neighbour it can see (architecture §15). The four new layouts put most goals round
+/// a corner or behind a wall, where a robot steering straight at its goal meets the wall
+/// whatever it senses, so they route; intersection and narrow were built without (their goals
+/// are reachable straight on), and with subgoals narrow's robots all meet at the gap's mouth
+/// (the shipped model: 0.85 without, 0.01 with, under full sensing).
+pub const PARTIAL_LAYOUTS: [(&str, usize, bool); 6] = [
+    ("blind-l", 12, true),
+    ("blind-t", 12, true),
+    ("doorway", 8, true),
+    ("warehouse", 24, true),
+    ("intersection", 12, false),
+    ("narrow", 8, false),
 ];
 
-/// `--suite partial`: [`PARTIAL_LAYOUTS`] under `lidar` sensing (walls block sight), with
-/// subgoals along grid routes: every goal lies round a corner or behind a wall, and a robot
-/// steering straight at it meets the wall, whatever it senses of the others.
+/// `--suite partial`: [`PARTIAL_LAYOUTS`] under `lidar` sensing (walls block sight).
 pub fn partial_suite() -> Vec<Setup> {
     let lidar = SensingConfig::preset("lidar").unwrap_or_default();
     PARTIAL_LAYOUTS
         .iter()
-        .map(|&(scenario, n)| Setup {
+        .map(|&(scenario, n, subgoals)| Setup {
             scenario: scenario.into(),
             options: ScenarioOptions {
                 agents: Some(n),
-                subgoals: true,
+                subgoals,
                 ..Default::default()
             },
             channel: ChannelConfig::ideal(),

@@ -22,8 +22,8 @@ pub struct EvalArgs {
     /// per policy (fig5-<policy>.png); `robustness` = circle 16/32 and formation under loss
     /// 0–70 %, disk ranges 2/4/8 m and the channel presets, with SR-versus-channel curves
     /// (robustness-*.png) and robustness.md; `partial` = layouts where walls hide robots from
-    /// each other (blind-l, blind-t, doorway, warehouse, intersection 12, narrow 8), with
-    /// subgoals, under `lidar` sensing unless --sensing says otherwise.
+    /// each other (blind-l, blind-t, doorway, warehouse with subgoals; intersection 12, narrow 8
+    /// without), under `lidar` sensing unless --sensing says otherwise.
     #[arg(long)]
     pub suite: Option<String>,
     /// The radio channel: a preset (ideal, wifi-open, wifi-indoor, lossy), drop:P,

@@ -56,27 +56,39 @@ class Group:
     scenarios: list[str]
     radius: float | None = None
     sensing: str = "full"
+    subgoals: bool | None = None  # None: the run's --subgoals
 
     def __str__(self) -> str:
         at = f" (radius {self.radius:g} m)" if self.radius is not None else ""
         sees = f" under {self.sensing} sensing" if self.sensing != "full" else ""
-        return f"{self.agents} agents on {' / '.join(self.scenarios)}{at}{sees}"
+        routed = " with subgoals" if self.subgoals else ""
+        return f"{self.agents} agents on {' / '.join(self.scenarios)}{at}{sees}{routed}"
 
 
 def parse_groups(spec: str) -> list[Group]:
-    """`"4:free+narrow;9@0.6:formation;16/lidar:doorway"` -> [Group(4, ["free", "narrow"]),
-    Group(9, ["formation"], 0.6), Group(16, ["doorway"], None, "lidar")]: one BatchEnv per group,
-    one environment per scenario, `@R` sets the robot radius (the formations of the paper suite
-    run at 0.4-0.6 m), `/SENSING` the sensing model (default full; the binding checks the name).
+    """`"4:free+narrow;9@0.6:formation;16/lidar,subgoals:doorway"` -> [Group(4, ["free", "narrow"]),
+    Group(9, ["formation"], 0.6), Group(16, ["doorway"], None, "lidar", True)]: one BatchEnv per
+    group, one environment per scenario, `@R` sets the robot radius (the formations of the paper
+    suite run at 0.4-0.6 m), `/OPTIONS` (comma separated) the sensing model (default full; the
+    binding checks the name) and `subgoals` / `nosubgoals` (default: the run's --subgoals: with
+    subgoals on every map, narrow's robots all met at the gap's mouth, session 23).
     Exits naming the bad part."""
     out = []
     for part in filter(None, (p.strip() for p in spec.split(";"))):
         head, _, scen = part.partition(":")
-        head, slash, sensing = head.partition("/")
+        head, slash, options = head.partition("/")
         agents, at, radius = head.partition("@")
+        opts = [o.strip() for o in options.split(",")] if slash else []
         if (not agents.isdigit() or int(agents) < 1 or not scen or (at and not radius)
-                or (slash and not sensing)):
-            sys.exit(f"--groups: {part!r} is not AGENTS[@RADIUS][/SENSING]:scenario+scenario")
+                or (slash and not all(opts))):
+            sys.exit(f"--groups: {part!r} is not AGENTS[@RADIUS][/OPTION,...]:scenario+scenario")
+        subgoals = None
+        sensing = "full"
+        for o in opts:
+            if o in ("subgoals", "nosubgoals"):
+                subgoals = o == "subgoals"
+            else:
+                sensing = o
         r = None
         if at:
             try:
@@ -85,7 +97,7 @@ def parse_groups(spec: str) -> list[Group]:
                 r = math.nan
             if not (math.isfinite(r) and r > 0):
                 sys.exit(f"--groups: {part!r}: radius {radius!r} is not a number of metres > 0")
-        out.append(Group(int(agents), scen.split("+"), r, sensing or "full"))
+        out.append(Group(int(agents), scen.split("+"), r, sensing, subgoals))
     if not out:
         sys.exit("--groups: empty")
     return out
@@ -207,7 +219,9 @@ def group_sort_key(key: str) -> tuple:
 def group_label(g: Group) -> str:
     """A group as --groups writes it, without its scenarios: "9@0.6", "16", "16/lidar"."""
     label = f"{g.agents}@{g.radius:g}" if g.radius is not None else str(g.agents)
-    return label if g.sensing == "full" else f"{label}/{g.sensing}"
+    opts = ([g.sensing] if g.sensing != "full" else []) + (
+        [] if g.subgoals is None else ["subgoals" if g.subgoals else "nosubgoals"])
+    return f"{label}/{','.join(opts)}" if opts else label
 
 
 def window_metrics(window) -> dict:

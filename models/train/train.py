@@ -139,8 +139,9 @@ class Args:
     smoke: bool = flag(False, "tiny configuration for tests (SMOKE in train.py): a few updates of a few ticks")
     # mixed crowds and the warm start (a fine-tune of imitate.py's student)
     groups: str = flag("", '"AGENTS[@RADIUS][/SENSING]:scen+scen;...": one BatchEnv per group, all stepped every '
-                           "update (no curriculum); @RADIUS sets its robots' radius in metres, /SENSING their "
-                           "sensing (full, lidar, ...; the teacher always senses full); groups.csv / groups.png "
+                           "update (no curriculum); @RADIUS sets its robots' radius in metres, /OPTION,... their "
+                           "sensing (full, lidar, ...; the teacher always senses full) and subgoals / nosubgoals "
+                           "(default: --subgoals); groups.csv / groups.png "
                            "show each group's rolling SR")
     kl_coef: float = flag(0.0, "weight of KL(warm start || policy) on the move, decaying linearly to 0 ...")
     kl_steps: float = flag(2e6, "... over this many agent-steps from the start of this run")
@@ -394,9 +395,11 @@ def batch_envs(groups: list[runs.Group], seed: int, update: int, max_ticks: int,
     far above the evaluation's 0..9 and the model selection's 100..104, and are new on every
     resume or fork (they depend on the update)."""
     base = 10_000_000 + (seed * 1_000_003 + update * 10_007) % (2**40)
+    def own(g: runs.Group) -> dict:
+        return options if g.subgoals is None else options | dict(subgoals=g.subgoals)
     return [murmur_sim.BatchEnv(g.scenarios, n_envs=len(g.scenarios), agents=g.agents, seed=base + 100_000 * k,
                                 max_ticks=max_ticks, radius=g.radius, channels=channel_list(channels),
-                                sensing=g.sensing, **options)
+                                sensing=g.sensing, **own(g))
             for k, g in enumerate(groups)]
 
 

@@ -5,6 +5,7 @@ defaults), and bookkeeping flags never carry over."""
 import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 import imitate
@@ -133,6 +134,21 @@ def test_groups_take_an_optional_sensing_model():
     assert [runs.group_label(x) for x in g] == ["16/lidar", "9@0.6"]
     with pytest.raises(SystemExit, match="is not AGENTS"):
         runs.parse_groups("16/:doorway")
+    g = runs.parse_groups("12/lidar,subgoals:blind-l;4/nosubgoals:narrow")
+    assert g == [runs.Group(12, ["blind-l"], None, "lidar", True), runs.Group(4, ["narrow"], None, "full", False)]
+    assert [runs.group_label(x) for x in g] == ["12/lidar,subgoals", "4/nosubgoals"]
+    assert str(g[0]) == "12 agents on blind-l under lidar sensing with subgoals"
+
+
+def test_a_group_subgoals_option_overrides_the_runs():
+    """A routed group shows subgoals round the walls (the observed goal moves off the real one
+    for some row), a group without keeps every robot's goal, whatever the run's --subgoals."""
+    [routed, plain] = [train.batch_envs(runs.parse_groups(spec), seed=0, update=0, max_ticks=5, subgoals=False)[0]
+                       for spec in ("8/lidar,subgoals:blind-t", "8/lidar:blind-t")]
+    goals = [np.asarray(e.world_state(0)["goal"]) for e in (routed, plain)]
+    assert (goals[0] == goals[1]).all(), "the world's goals are the same"
+    feats = [np.asarray(e.observe()["features"]) for e in (routed, plain)]
+    assert not np.array_equal(feats[0], feats[1]), "subgoals changed what some robot is shown"
 
 
 def test_a_group_sensing_reaches_its_environments():
