@@ -42,6 +42,28 @@ const NODE_CHECK: Duration = Duration::from_millis(250);
 /// How long agents get to exit by themselves after `Control{Shutdown}`.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
 
+/// How often a running episode says where it is (stderr, a plain line: it goes to logs and
+/// terminals alike).
+const PROGRESS_EVERY: Duration = Duration::from_secs(5);
+
+/// Where a running episode is: its tick, the robots arrived and collided so far, the SR so
+/// far, and the deadline misses.
+fn progress_line(world: &World, stats: &Stats) -> String {
+    use murmur_protocol::AgentStatus;
+    let n = world.agents.len().max(1);
+    let count = |s: AgentStatus| world.agents.iter().filter(|a| a.status == s).count();
+    let arrived = count(AgentStatus::Arrived);
+    let misses: u64 = stats.miss_ticks.iter().map(|m| m.agents).sum();
+    format!(
+        "tick {}/{}: {arrived} arrived (SR so far {:.2}), {} collided, {} crashed, {misses} deadline misses",
+        world.tick,
+        world.max_ticks,
+        arrived as f64 / n as f64,
+        count(AgentStatus::Collided),
+        count(AgentStatus::Crashed),
+    )
+}
+
 /// Why a run stopped early on request, before its episode started (during start-up nothing is
 /// there to write). A stop once ticking ends the episode where it is and writes it, marked
 /// `interrupted` ([`RunOutcome::summary`]).
@@ -449,10 +471,15 @@ impl<P: WorldPorts> Exchange<'_, P> {
         let mut commands: Vec<Option<Command>> = vec![None; self.cfg.agents];
         let mut cycle_start = Instant::now();
         let mut announced_gone = 0;
+        let mut last_progress = Instant::now();
         while !world.is_done() {
             if self.stopping() {
                 self.stats.interrupted = true;
                 break;
+            }
+            if last_progress.elapsed() >= PROGRESS_EVERY {
+                eprintln!("murmur-world: {}", progress_line(&world, &self.stats));
+                last_progress = Instant::now();
             }
             self.start_tick(kids, &mut world, &mut announced_gone)?;
             let t = Instant::now();
@@ -658,4 +685,33 @@ impl<P: WorldPorts> Exchange<'_, P> {
 
 fn micros_since(t: Instant) -> u64 {
     u64::try_from(t.elapsed().as_micros()).unwrap_or(u64::MAX)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{ScenarioOptions, builtin};
+
+    #[test]
+    fn the_progress_line_says_tick_outcomes_and_misses() {
+        let s = builtin(
+            "circle",
+            &ScenarioOptions {
+                agents: Some(4),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let mut w = World::new(&s);
+        w.tick = 42;
+        w.agents[0].status = murmur_protocol::AgentStatus::Arrived;
+        w.agents[1].status = murmur_protocol::AgentStatus::Collided;
+        let mut stats = Stats::default();
+        stats.add_misses(7, 3);
+        stats.add_misses(9, 2);
+        assert_eq!(
+            progress_line(&w, &stats),
+            "tick 42/500: 1 arrived (SR so far 0.25), 1 collided, 0 crashed, 5 deadline misses"
+        );
+    }
 }
