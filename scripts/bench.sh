@@ -10,6 +10,9 @@
 #                                     # benches/swarm_scaling.rs, e.g. --agents 4,16, or
 #                                     # --policies orca-intent,learned (~13 min)
 #   scripts/bench.sh latency [ARGS]   # per-agent decision latency of every policy (~1 min)
+#   scripts/bench.sh soak [ARGS]      # one 10-minute realtime swarm of 50 agents with memory,
+#                                     # descriptors and misses sampled every 10 s (~11 min; not
+#                                     # in `all`); ARGS go to benches/soak.sh, e.g. --minutes 2
 #
 # CARGO_TARGET_DIR defaults to /work/target-transport (outside the repo, so these release builds
 # do not block other builds); override it in the environment.
@@ -60,6 +63,14 @@ latency() {
     cargo bench -j "$JOBS" --bench decision_latency -- --out "$OUT" "$@"
 }
 
+soak() {
+    scripts/setup_ort.sh >&2
+    echo "== building the swarm (release)" >&2
+    nice -n 10 cargo build --release -j "$JOBS" --bins >&2
+    echo "== soak (results -> $OUT/soak)" >&2
+    MURMUR_BIN="$CARGO_TARGET_DIR/release/murmur" benches/soak.sh --out "$OUT/soak" "$@"
+}
+
 mkdir -p "$OUT"
 what="${1:-all}"
 [ $# -gt 0 ] && shift
@@ -68,6 +79,7 @@ case "$what" in
     transport) transport "$@" ;;
     scaling) scaling "$@" ;;
     latency) latency "$@" ;;
+    soak) soak "$@" ;;
     all) transport; scaling; latency ;;
-    *) echo "bench.sh: unknown benchmark \"$what\" (expected transport, scaling, latency or nothing for all)" >&2; exit 2 ;;
+    *) echo "bench.sh: unknown benchmark \"$what\" (expected transport, scaling, latency, soak or nothing for all but soak)" >&2; exit 2 ;;
 esac
