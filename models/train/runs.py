@@ -71,7 +71,7 @@ def parse_groups(spec: str) -> list[Group]:
     group, one environment per scenario, `@R` sets the robot radius (the formations of the paper
     suite run at 0.4-0.6 m), `/OPTIONS` (comma separated) the sensing model (default full; the
     binding checks the name) and `subgoals` / `nosubgoals` (default: the run's --subgoals: with
-    subgoals on every map, narrow's robots all met at the gap's mouth, session 23).
+    subgoals on every map, narrow's robots all met at the gap's mouth).
     Exits naming the bad part."""
     out = []
     for part in filter(None, (p.strip() for p in spec.split(";"))):
