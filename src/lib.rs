@@ -3,6 +3,7 @@
 //! `murmur replay`). It is a library beside the binary so that the integration tests can run
 //! the very in-process runner the command uses and compare it with the swarm, tick for tick.
 
+pub mod certs;
 pub mod eval;
 pub mod eval_cli;
 pub mod plot;

@@ -28,6 +28,9 @@ enum Command {
     Run(murmur_world::swarm::RunArgs),
     /// Draw the trajectory figure of a recorded run again.
     Replay(run::ReplayArgs),
+    /// Make a CA and one certificate per process (world, agent-0 … agent-N-1) for a swarm
+    /// across hosts over mutual TLS (`--zenoh-tls DIR`; SECURITY.md).
+    Certs(murmur::certs::CertsArgs),
 }
 
 fn main() -> ExitCode {
@@ -36,6 +39,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval_cli::eval(a),
         Command::Run(a) => run::run(a),
         Command::Replay(a) => run::replay(a),
+        Command::Certs(a) => murmur::certs::certs(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -284,10 +284,11 @@ fn wire_decoders_and_their_checks_never_panic() {
             let _ = a.check(3);
         }
         if let Some(r) = from_bytes::<MsgReply>(input) {
-            let _ = r.check(3, 5);
+            let _ = r.check(3, 5, 1.0);
         }
         if let Some(c) = from_bytes::<Control>(input) {
             let _ = (0..200).filter(|&i| c.is_gone(i)).count();
+            let _ = c.check(8);
         }
         let _ = from_bytes::<MsgRequest>(input);
         ok

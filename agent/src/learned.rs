@@ -98,6 +98,116 @@ fn parse_property<T: std::str::FromStr>(
     })
 }
 
+/// What a model's metadata says beyond the contract's fixed properties.
+struct Metadata {
+    encoding_dim: usize,
+    link_threshold: f32,
+    shield_margin: Option<f64>,
+    samples: bool,
+}
+
+/// Checks both graphs' contract properties and reads the ones murmur acts on.
+fn read_metadata(
+    dir: &Path,
+    (enc_path, encoder): (&Path, &Session),
+    (act_path, actor): (&Path, &Session),
+) -> Result<Metadata, PolicyError> {
+    for (path, session) in [(enc_path, encoder), (act_path, actor)] {
+        for (key, want) in required_metadata() {
+            let got = property(path, session, key)?;
+            if got != want {
+                return Err(model_error(
+                    path,
+                    format!("metadata `{key}` is {got:?}, expected {want:?}"),
+                ));
+            }
+        }
+    }
+    let encoding_dim: usize = parse_property(enc_path, encoder, "murmur.encoding_dim")?;
+    let actor_dim: usize = parse_property(act_path, actor, "murmur.encoding_dim")?;
+    if actor_dim != encoding_dim {
+        return Err(model_error(
+            dir,
+            format!(
+                "encoder encoding_dim {encoding_dim} but actor encoding_dim {actor_dim}: the two graphs come from different models"
+            ),
+        ));
+    }
+    let link_threshold: f32 = parse_property(enc_path, encoder, "murmur.link_threshold")?;
+    if !(0.0..=1.0).contains(&link_threshold) {
+        return Err(model_error(
+            enc_path,
+            format!("murmur.link_threshold = {link_threshold} is outside [0, 1]"),
+        ));
+    }
+    // Optional: models exported before the shield have none and act on their argmax alone,
+    // as they were evaluated.
+    let shield_margin = match onnx::metadata(encoder, "murmur.shield_margin") {
+        None => None,
+        Some(_) => {
+            let m: f64 = parse_property(enc_path, encoder, "murmur.shield_margin")?;
+            if let Some(why) = crate::shield::margin_error(m) {
+                return Err(model_error(enc_path, format!("metadata {why}")));
+            }
+            Some(m)
+        }
+    };
+    // Optional: absent = argmax, the choice of every model exported before sampling existed.
+    let samples = match onnx::metadata(encoder, "murmur.action").as_deref() {
+        None | Some("argmax") => false,
+        Some("sample") => true,
+        Some(other) => {
+            return Err(model_error(
+                enc_path,
+                format!("metadata murmur.action = {other:?}: must be \"argmax\" or \"sample\""),
+            ));
+        }
+    };
+    Ok(Metadata {
+        encoding_dim,
+        link_threshold,
+        shield_margin,
+        samples,
+    })
+}
+
+/// Checks both graphs' declared inputs and outputs against [`CONTRACT`]'s names and shapes.
+fn check_ports(
+    (enc_path, encoder): (&Path, &Session),
+    (act_path, actor): (&Path, &Session),
+    encoding_dim: usize,
+) -> Result<(), PolicyError> {
+    fn port<'a>(name: &'a str, shape: &'a [i64]) -> Port<'a> {
+        Port { name, shape }
+    }
+    let e = encoding_dim as i64;
+    let (flat, msg, k) = (FLAT_LEN as i64, MSG_DIM as i64, MAX_NEIGHBORS as i64);
+    let check = |path: &Path, s: &Session, i: &[Port], o: &[Port]| {
+        onnx::check_contract(path, s, i, o).map_err(|e| PolicyError::Model(e.to_string()))
+    };
+    check(
+        enc_path,
+        encoder,
+        &[port("features", &[-1, flat])],
+        &[
+            port("message", &[-1, msg]),
+            port("link_prob", &[-1, k]),
+            port("encoding", &[-1, e]),
+        ],
+    )?;
+    check(
+        act_path,
+        actor,
+        &[
+            port("encoding", &[-1, e]),
+            port("nbr_features", &[-1, -1, OBS_LEN as i64]),
+            port("messages", &[-1, -1, msg]),
+            port("msg_mask", &[-1, -1]),
+        ],
+        &[port("logits", &[-1, ACTIONS.len() as i64])],
+    )
+}
+
 impl LearnedModel {
     /// Loads `dir/encoder.onnx` and `dir/actor.onnx` and checks them against [`CONTRACT`].
     pub fn load(dir: &Path) -> Result<Self, PolicyError> {
@@ -112,128 +222,32 @@ impl LearnedModel {
         let open = |p: &Path| onnx::open(p).map_err(|e| PolicyError::Model(e.to_string()));
         let encoder = open(&enc_path)?;
         let actor = open(&act_path)?;
-        for (path, session) in [(&enc_path, &encoder), (&act_path, &actor)] {
-            for (key, want) in required_metadata() {
-                let got = property(path, session, key)?;
-                if got != want {
-                    return Err(model_error(
-                        path,
-                        format!("metadata `{key}` is {got:?}, expected {want:?}"),
-                    ));
-                }
-            }
-        }
-        let encoding_dim: usize = parse_property(&enc_path, &encoder, "murmur.encoding_dim")?;
-        let actor_dim: usize = parse_property(&act_path, &actor, "murmur.encoding_dim")?;
-        if actor_dim != encoding_dim {
-            return Err(model_error(
-                dir,
-                format!(
-                    "encoder encoding_dim {encoding_dim} but actor encoding_dim {actor_dim}: the two graphs come from different models"
-                ),
-            ));
-        }
-        let link_threshold: f32 = parse_property(&enc_path, &encoder, "murmur.link_threshold")?;
-        if !(0.0..=1.0).contains(&link_threshold) {
-            return Err(model_error(
-                &enc_path,
-                format!("murmur.link_threshold = {link_threshold} is outside [0, 1]"),
-            ));
-        }
-        // Optional: models exported before the shield (session 17) have none and act on
-        // their argmax alone, as they were evaluated.
-        let shield_margin = match onnx::metadata(&encoder, "murmur.shield_margin") {
-            None => None,
-            Some(_) => {
-                let m: f64 = parse_property(&enc_path, &encoder, "murmur.shield_margin")?;
-                if let Some(why) = crate::shield::margin_error(m) {
-                    return Err(model_error(&enc_path, format!("metadata {why}")));
-                }
-                Some(m)
-            }
-        };
-        // Optional: absent = argmax, the choice of every model exported before session 20.
-        let samples = match onnx::metadata(&encoder, "murmur.action").as_deref() {
-            None | Some("argmax") => false,
-            Some("sample") => true,
-            Some(other) => {
-                return Err(model_error(
-                    &enc_path,
-                    format!("metadata murmur.action = {other:?}: must be \"argmax\" or \"sample\""),
-                ));
-            }
-        };
-        let e = encoding_dim as i64;
-        let (flat, msg, k) = (FLAT_LEN as i64, MSG_DIM as i64, MAX_NEIGHBORS as i64);
-        let check = |path: &Path, s: &Session, i: &[Port], o: &[Port]| {
-            onnx::check_contract(path, s, i, o).map_err(|e| PolicyError::Model(e.to_string()))
-        };
-        check(
-            &enc_path,
-            &encoder,
-            &[Port {
-                name: "features",
-                shape: &[-1, flat],
-            }],
-            &[
-                Port {
-                    name: "message",
-                    shape: &[-1, msg],
-                },
-                Port {
-                    name: "link_prob",
-                    shape: &[-1, k],
-                },
-                Port {
-                    name: "encoding",
-                    shape: &[-1, e],
-                },
-            ],
-        )?;
-        check(
-            &act_path,
-            &actor,
-            &[
-                Port {
-                    name: "encoding",
-                    shape: &[-1, e],
-                },
-                Port {
-                    name: "nbr_features",
-                    shape: &[-1, -1, OBS_LEN as i64],
-                },
-                Port {
-                    name: "messages",
-                    shape: &[-1, -1, msg],
-                },
-                Port {
-                    name: "msg_mask",
-                    shape: &[-1, -1],
-                },
-            ],
-            &[Port {
-                name: "logits",
-                shape: &[-1, ACTIONS.len() as i64],
-            }],
-        )?;
+        let (enc, act) = ((enc_path.as_path(), &encoder), (act_path.as_path(), &actor));
+        let meta = read_metadata(dir, enc, act)?;
+        check_ports(enc, act, meta.encoding_dim)?;
         let mut model = Self {
             dir: dir.to_path_buf(),
             encoder,
             actor,
-            encoding_dim,
-            link_threshold,
-            shield_margin,
-            samples,
+            encoding_dim: meta.encoding_dim,
+            link_threshold: meta.link_threshold,
+            shield_margin: meta.shield_margin,
+            samples: meta.samples,
         };
-        // The first inference, at load: output widths (and an actor that cannot choose) are
-        // load errors, i.e. exit 2 before any episode, not a failure of every agent's first tick.
-        let probe = model
-            .encode(&[0.0; FLAT_LEN])
-            .map_err(|e| model_error(dir, e.to_string()))?;
-        model
-            .logits(&probe.encoding, &[])
-            .map_err(|e| model_error(dir, e.to_string()))?;
+        model.probe()?;
         Ok(model)
+    }
+
+    /// The first inference, at load: output widths (and an actor that cannot choose) are load
+    /// errors, i.e. exit 2 before any episode, not a failure of every agent's first tick.
+    fn probe(&mut self) -> Result<(), PolicyError> {
+        let dir = self.dir.clone();
+        let probe = self
+            .encode(&[0.0; FLAT_LEN])
+            .map_err(|e| model_error(&dir, e.to_string()))?;
+        self.logits(&probe.encoding, &[])
+            .map_err(|e| model_error(&dir, e.to_string()))?;
+        Ok(())
     }
 
     pub fn dir(&self) -> &Path {

@@ -83,7 +83,7 @@ impl Decision {
             self.turn as f32,
         );
         a.requests_sent = self.requests_sent;
-        a.shield_overrides = u32::from(self.shield_overrode);
+        a.shield_overrides = u16::from(self.shield_overrode);
         a.neighbors_observed = self.neighbors_observed;
         a
     }

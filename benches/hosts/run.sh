@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One swarm on one host (iceoryx2) beside the same swarm split over two network namespaces
-# (Zenoh over a veth pair): the world and agents 0..N/2-1 in one, agents N/2..N-1 in the
+# (Zenoh, mutual TLS over QUIC, over a veth pair): the world and agents 0..N/2-1 in one,
+# agents N/2..N-1 in the
 # other, started by scripts/agents.sh. Needs root (ip netns). Addresses 198.18.77.0/24 exist
 # only inside the two namespaces; everything is removed on exit, also on failure.
 #   benches/hosts/run.sh [OUT] [AGENTS] [murmur flags...]
@@ -22,12 +23,15 @@ ip -n $W addr add 198.18.77.1/24 dev vw$$; ip -n $A addr add 198.18.77.2/24 dev 
 for ns in $W $A; do ip -n $ns link set lo up; done
 ip -n $W link set vw$$ up; ip -n $A link set va$$ up
 mkdir -p "$OUT"
+# Mutual TLS over QUIC, as across real hosts (SECURITY.md): certificates for this run.
+target/release/murmur certs --out "$OUT/certs" --agents "$N" --world-host 198.18.77.1 >&2
 echo "== iceoryx2, one host" >&2
 target/release/murmur-world --scenario circle --agents "$N" "${FLAGS[@]}" --out "$OUT/iox" --run-id hx$$ >/dev/null
 echo "== zenoh, two namespaces" >&2
 HALF=$((N / 2))
 ip netns exec $W target/release/murmur-world --scenario circle --agents "$N" "${FLAGS[@]}" \
-  --transport zenoh --zenoh-listen tcp/198.18.77.1:7447 --remote-agents "$HALF-$((N - 1))" \
+  --transport zenoh --zenoh-listen quic/198.18.77.1:7447 --zenoh-tls "$OUT/certs" \
+  --remote-agents "$HALF-$((N - 1))" \
   --run-id hz$$ --out "$OUT/zenoh" >/dev/null &
 WORLD=$!
 # The agents get the policy flags the world was given (all but the scenario's and the seed).
@@ -37,7 +41,7 @@ for f in "${FLAGS[@]}"; do
   case "$f" in --policy|--comm|--mode|--comm-deadline-ms|--model|--sched) AFLAGS+=("$f"); skip=1 ;; esac
 done
 ip netns exec $A scripts/agents.sh --run-id hz$$ --agents "$N" --ids "$HALF-$((N - 1))" \
-  --connect tcp/198.18.77.1:7447 -- "${AFLAGS[@]}" &
+  --connect quic/198.18.77.1:7447 --tls "$OUT/certs" -- "${AFLAGS[@]}" &
 wait $WORLD
 python3 - "$OUT" <<'PY'
 import json, sys

@@ -71,6 +71,10 @@ pub struct AgentArgs {
     /// tcp/198.18.0.1:7447.
     #[cfg_attr(feature = "cli", arg(long = "zenoh-connect", value_name = "ENDPOINT"))]
     pub zenoh_connect: Vec<String>,
+    /// With `--transport zenoh`: mutual TLS with DIR/ca.pem and this agent's own
+    /// DIR/agent-ID.pem / .key (`murmur certs`); the endpoints are then quic/HOST:PORT.
+    #[cfg_attr(feature = "cli", arg(long = "zenoh-tls", value_name = "DIR"))]
+    pub zenoh_tls: Option<std::path::PathBuf>,
 }
 
 /// Longest reply poll before blocking (`--spin-us`), microseconds: beyond a few ms spinning
@@ -95,6 +99,7 @@ impl AgentArgs {
             .flag("--port-idle-ticks", self.port_idle_ticks)
             .flag("--transport", self.transport)
             .each("--zenoh-connect", self.zenoh_connect.iter())
+            .opt_path("--zenoh-tls", self.zenoh_tls.as_deref())
             .into_vec()
     }
 }
@@ -120,11 +125,16 @@ mod tests {
             port_idle_ticks: 7,
             transport: Transport::Zenoh,
             zenoh_connect: vec!["tcp/198.18.0.1:7447".into(), "tcp/[fd00::1]:7447".into()],
+            zenoh_tls: Some("/etc/murmur certs".into()),
         };
         let mut argv = vec![OsString::from("murmur-agent")];
         argv.extend(a.to_argv());
         assert_eq!(AgentArgs::try_parse_from(argv).unwrap(), a);
-        let b = AgentArgs { model: None, ..a };
+        let b = AgentArgs {
+            model: None,
+            zenoh_tls: None,
+            ..a
+        };
         let mut argv = vec![OsString::from("murmur-agent")];
         argv.extend(b.to_argv());
         assert_eq!(AgentArgs::try_parse_from(argv).unwrap(), b);

@@ -121,6 +121,19 @@ named_kind!(PolicyKind, "policy", [
 impl PolicyKind {
     /// Whether the policy makes messages and chooses links (the others never ask anyone, so
     /// their communication statistics are empty by construction).
+    /// Largest |value| a message float of this policy can have: the learned model's messages
+    /// are tanh outputs, so anything beyond 1 in a reply is not its peer's (refused and
+    /// counted); the ORCA messages carry velocities and distances.
+    pub fn message_bound(self) -> f32 {
+        match self {
+            PolicyKind::Learned
+            | PolicyKind::LearnedUnshielded
+            | PolicyKind::LearnedGreedy
+            | PolicyKind::LearnedSampled => 1.0,
+            _ => crate::MAX_MESSAGE_ABS,
+        }
+    }
+
     pub fn communicates(self) -> bool {
         matches!(
             self,

@@ -9,6 +9,7 @@
 //! | `murmur/R/agent/i/replies` | event | servers → agent i (wakes i when a reply is in) |
 //! | `murmur/R/world/actions` | event | agents → world (an action was published) |
 //! | `murmur/R/control` | publish-subscribe + event | world → all |
+//! | `murmur/R/agent/i/msg/j` | Zenoh query | agent j → agent i (Zenoh only: the requester in the key) |
 //!
 //! iceoryx2's request-response has no wake-up of its own (0.10), hence the event services
 //! beside it: nobody busy-polls.
@@ -47,6 +48,21 @@ impl RunId {
     }
     pub fn msg(&self, agent: u32) -> String {
         format!("murmur/{}/agent/{agent}/msg", self.0)
+    }
+    /// Over Zenoh, agent `requester`'s requests to agent `peer`: the message key with the
+    /// requester as its last chunk, so that the world's access control lets each robot ask
+    /// only in its own name ([`crate::zenoh_link::access_control`]) and the server reads from
+    /// the key, not from the payload, who asks.
+    pub fn msg_query(&self, peer: u32, requester: u32) -> String {
+        format!("murmur/{}/agent/{peer}/msg/{requester}", self.0)
+    }
+    /// Every request to agent `peer` over Zenoh: what its queryable declares.
+    pub fn msg_queries_to(&self, peer: u32) -> String {
+        format!("murmur/{}/agent/{peer}/msg/*", self.0)
+    }
+    /// Every request agent `requester` may send over Zenoh.
+    pub fn msg_queries_by(&self, requester: u32) -> String {
+        format!("murmur/{}/agent/*/msg/{requester}", self.0)
     }
     pub fn replies(&self, agent: u32) -> String {
         format!("murmur/{}/agent/{agent}/replies", self.0)

@@ -362,7 +362,10 @@ pub struct Action {
     pub requester_sched: u16,
     /// 1 when the learned policy's collision shield replaced the policy's own best action this
     /// tick, else 0 (protocol v6), so that a run says how often it stepped in.
-    pub shield_overrides: u32,
+    pub shield_overrides: u16,
+    /// Control samples this agent refused since its previous action ([`Control::check`]:
+    /// a kind it does not know, or a mask naming agents outside the run; protocol v7).
+    pub controls_refused: u16,
 }
 
 /// Bytes of [`Action::refusal`]: room for a reason naming a long model path.
@@ -489,6 +492,7 @@ impl Action {
             server_sched: 0,
             requester_sched: 0,
             shield_overrides: 0,
+            controls_refused: 0,
         }
     }
 
@@ -569,8 +573,12 @@ pub enum ReplyError {
     Valid(u32),
     #[error("message of tick {tick} answers a request of tick {request}")]
     Tick { tick: u32, request: u32 },
-    #[error("message[{index}] = {value} is not finite within ±{MAX_MESSAGE_ABS}")]
-    Message { index: usize, value: f32 },
+    #[error("message[{index}] = {value} is not finite within ±{bound}")]
+    Message {
+        index: usize,
+        value: f32,
+        bound: f32,
+    },
 }
 
 impl ReplyError {
@@ -588,8 +596,11 @@ impl ReplyError {
 
 impl MsgReply {
     /// Checks a reply from `asked` to a request of `request_tick` before anything is taken
-    /// from it; on success, its `valid` value ([`REPLY_MESSAGE`] or [`REPLY_EMPTY`]). A message must be of an earlier tick (architecture §2) and finite.
-    pub fn check(&self, asked: u32, request_tick: u32) -> Result<u32, ReplyError> {
+    /// from it; on success, its `valid` value ([`REPLY_MESSAGE`] or [`REPLY_EMPTY`]). A
+    /// message must be of an earlier tick (architecture §2), finite and within `bound`
+    /// ([`crate::PolicyKind::message_bound`] of the run's policy, at most [`MAX_MESSAGE_ABS`]).
+    pub fn check(&self, asked: u32, request_tick: u32, bound: f32) -> Result<u32, ReplyError> {
+        let bound = bound.min(MAX_MESSAGE_ABS);
         if self.version != PROTOCOL_VERSION {
             return Err(ReplyError::Version(self.version));
         }
@@ -612,9 +623,13 @@ impl MsgReply {
                     .message
                     .iter()
                     .enumerate()
-                    .find(|(_, v)| !(v.is_finite() && v.abs() <= MAX_MESSAGE_ABS))
+                    .find(|(_, v)| !(v.is_finite() && v.abs() <= bound))
                 {
-                    return Err(ReplyError::Message { index, value });
+                    return Err(ReplyError::Message {
+                        index,
+                        value,
+                        bound,
+                    });
                 }
                 Ok(REPLY_MESSAGE)
             }
@@ -654,7 +669,43 @@ pub struct Control {
     pub gone: [u32; MAX_AGENTS / 32],
 }
 
+/// Why an agent refused a control sample (counted, never obeyed).
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error("kind {0} is not shutdown (1), peers-gone (2) or kill (3)")]
+    Kind(u32),
+    #[error("its mask names agent {0}, outside this run of {1}")]
+    Mask(u32, usize),
+    #[error("a kill naming nobody")]
+    EmptyKill,
+}
+
 impl Control {
+    /// Checks a control sample of a run of `agents`: a known kind, and a mask naming only
+    /// agents of the run (a kill with every bit set, once obeyed by every robot of any run
+    /// that saw it, names agents beyond the run's count, so it is refused whole).
+    pub fn check(&self, agents: usize) -> Result<(), ControlError> {
+        let kind = self.kind;
+        if ![
+            ControlKind::Shutdown as u32,
+            ControlKind::PeersGone as u32,
+            ControlKind::Kill as u32,
+        ]
+        .contains(&kind)
+        {
+            return Err(ControlError::Kind(kind));
+        }
+        if let Some(i) =
+            (agents.min(MAX_AGENTS) as u32..MAX_AGENTS as u32).find(|&i| self.is_gone(i))
+        {
+            return Err(ControlError::Mask(i, agents));
+        }
+        if kind == ControlKind::Kill as u32 && self.gone.iter().all(|&w| w == 0) {
+            return Err(ControlError::EmptyKill);
+        }
+        Ok(())
+    }
+
     /// Whether agent `i` is marked gone.
     pub fn is_gone(&self, i: u32) -> bool {
         let (w, b) = ((i / 32) as usize, i % 32);
@@ -687,6 +738,34 @@ const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn control_samples_naming_agents_outside_the_run_are_refused() {
+        let mut c = Control {
+            version: PROTOCOL_VERSION,
+            kind: ControlKind::Kill as u32,
+            ..Control::default()
+        };
+        assert_eq!(c.check(8), Err(ControlError::EmptyKill));
+        c.set_gone(7);
+        assert_eq!(c.check(8), Ok(()));
+        c.set_gone(8);
+        assert_eq!(c.check(8), Err(ControlError::Mask(8, 8)));
+        let all = Control {
+            gone: [u32::MAX; MAX_AGENTS / 32],
+            ..c
+        };
+        assert_eq!(all.check(8), Err(ControlError::Mask(8, 8)));
+        assert_eq!(all.check(MAX_AGENTS), Ok(()));
+        let odd = Control { kind: 9, ..c };
+        assert_eq!(odd.check(16), Err(ControlError::Kind(9)));
+        let shutdown = Control {
+            kind: ControlKind::Shutdown as u32,
+            gone: [0; MAX_AGENTS / 32],
+            ..c
+        };
+        assert_eq!(shutdown.check(1), Ok(()));
+    }
 
     #[test]
     fn a_ready_refusal_carries_its_reason_and_fits() {
@@ -738,14 +817,14 @@ mod tests {
             valid: REPLY_MESSAGE,
             ..MsgReply::default()
         };
-        assert_eq!(good.check(3, 10), Ok(REPLY_MESSAGE));
+        assert_eq!(good.check(3, 10, MAX_MESSAGE_ABS), Ok(REPLY_MESSAGE));
         let empty = MsgReply {
             valid: REPLY_EMPTY,
             tick: 0,
             ..good
         };
-        assert_eq!(empty.check(3, 0), Ok(REPLY_EMPTY));
-        let bad = |r: MsgReply| r.check(3, 10).unwrap_err();
+        assert_eq!(empty.check(3, 0, MAX_MESSAGE_ABS), Ok(REPLY_EMPTY));
+        let bad = |r: MsgReply| r.check(3, 10, MAX_MESSAGE_ABS).unwrap_err();
         assert_eq!(bad(MsgReply { version: 9, ..good }), ReplyError::Version(9));
         assert_eq!(
             bad(MsgReply { sender: 4, ..good }),
@@ -764,6 +843,19 @@ mod tests {
         assert!(matches!(bad(m), ReplyError::Message { index: 5, .. }));
         m.message[5] = 1e30;
         assert_eq!(bad(m).cause(), "message");
+        // A learned model's message is a tanh output: 9 999 passes the ORCA bound, not its.
+        m.message[5] = 9_999.0;
+        assert_eq!(m.check(3, 10, MAX_MESSAGE_ABS), Ok(REPLY_MESSAGE));
+        assert_eq!(
+            m.check(3, 10, 1.0),
+            Err(ReplyError::Message {
+                index: 5,
+                value: 9_999.0,
+                bound: 1.0
+            })
+        );
+        m.message[5] = -1.0;
+        assert_eq!(m.check(3, 10, 1.0), Ok(REPLY_MESSAGE));
     }
 
     #[test]

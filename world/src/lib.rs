@@ -33,4 +33,4 @@ pub use geometry::{Shape, Vec2};
 pub use metrics::{AgentOutcome, EpisodeOutcome, LinkCounts, Metrics, Scores, metrics};
 pub use scenario::{AgentSpec, Scenario, ScenarioError, ScenarioOptions};
 pub use sensing::{Sensing, SensingConfig, SensingError};
-pub use sim::{AgentState, Command, World};
+pub use sim::{AgentState, Bodies, Command, World};

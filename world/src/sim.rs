@@ -250,10 +250,20 @@ impl World {
         }
     }
 
+    /// Every robot's position and radius now, taken once per tick so that each observation of
+    /// the tick reads them without collecting them again.
+    pub fn bodies(&self) -> Bodies {
+        Bodies {
+            positions: self.agents.iter().map(|a| a.position).collect(),
+            radii: self.agents.iter().map(|a| a.radius).collect(),
+        }
+    }
+
     /// Writes agent `i`'s observation of the current tick into `out` (reused, no allocation
     /// beyond the neighbour sort), its neighbours as the world's sensing model perceives them.
-    pub fn observe_into(&self, i: usize, positions: &[Vec2], out: &mut Observation) {
-        self.observe_with(i, positions, &self.sensing, out);
+    /// `bodies` is [`World::bodies`] of this tick.
+    pub fn observe_into(&self, i: usize, bodies: &Bodies, out: &mut Observation) {
+        self.observe_with(i, bodies, &self.sensing, out);
     }
 
     /// [`World::observe_into`] through another sensing model: the training binding's
@@ -261,7 +271,7 @@ impl World {
     pub fn observe_with(
         &self,
         i: usize,
-        positions: &[Vec2],
+        bodies: &Bodies,
         sensing: &Sensing,
         out: &mut Observation,
     ) {
@@ -279,12 +289,13 @@ impl World {
             v_pref: a.v_pref as f32,
             initial_goal_distance: (a.goal - a.start).norm() as f32,
         };
-        let seen = if sensing.is_full() {
-            sensing.sensed(i, positions, &[], a.heading, &[])
-        } else {
-            let radii: Vec<f64> = self.agents.iter().map(|b| b.radius).collect();
-            sensing.sensed(i, positions, &radii, a.heading, &self.obstacles)
-        };
+        let seen = sensing.sensed(
+            i,
+            &bodies.positions,
+            &bodies.radii,
+            a.heading,
+            &self.obstacles,
+        );
         out.neighbor_count = seen.len() as u32;
         for (slot, n) in out.neighbors.iter_mut().enumerate() {
             *n = match seen.get(slot) {
@@ -309,8 +320,8 @@ impl World {
                     self.tick,
                     j as u32,
                     i as u32,
-                    positions[j],
-                    positions[i],
+                    bodies.positions[j],
+                    bodies.positions[i],
                     &self.obstacles,
                 ),
                 _ => LinkState::default(),
@@ -322,12 +333,20 @@ impl World {
 
     /// Every agent's observation of the current tick.
     pub fn observe_all(&self, out: &mut Vec<Observation>) {
-        let positions: Vec<Vec2> = self.agents.iter().map(|a| a.position).collect();
+        let bodies = self.bodies();
         out.resize(self.agents.len(), Observation::default());
         for (i, o) in out.iter_mut().enumerate() {
-            self.observe_into(i, &positions, o);
+            self.observe_into(i, &bodies, o);
         }
     }
+}
+
+/// Every robot's position and radius at one tick ([`World::bodies`]), what sensing needs of
+/// the others.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Bodies {
+    pub positions: Vec<Vec2>,
+    pub radii: Vec<f64>,
 }
 
 fn f32x2(v: Vec2) -> [f32; 2] {
@@ -558,12 +577,7 @@ mod tests {
         assert_eq!(obs[0].validate(), Ok(()));
         // The occupancy crop is the same under either sensing.
         let mut full = Observation::default();
-        w.observe_with(
-            0,
-            &[v2([0.0, 0.0]), v2([4.0, 0.0]), v2([2.0, 4.0])],
-            &Sensing::default(),
-            &mut full,
-        );
+        w.observe_with(0, &w.bodies(), &Sensing::default(), &mut full);
         assert_eq!(full.occupancy, obs[0].occupancy);
         assert_eq!(full.neighbor_count, 2);
     }
@@ -577,10 +591,10 @@ mod tests {
         let s = Scenario::custom("t", vec![agent([-2.0, 5.0], [2.0, 5.0])], wall);
         let mut o = Observation::default();
         let paper = World::new(&s);
-        paper.observe_into(0, &[Vec2::new(-2.0, 5.0)], &mut o);
+        paper.observe_into(0, &paper.bodies(), &mut o);
         assert_eq!(o.ego.goal, [2.0, 5.0]);
         let routed = World::new(&s.with_subgoals(true));
-        routed.observe_into(0, &[Vec2::new(-2.0, 5.0)], &mut o);
+        routed.observe_into(0, &routed.bodies(), &mut o);
         let shown = o.ego.goal;
         assert!(shown[0] < 0.0 && shown[1].abs() < 0.8, "{shown:?}");
         // The goal itself, its initial distance and the world's arrival test are unchanged.

@@ -27,7 +27,7 @@ use murmur_protocol::{
     TickMode, Transport,
 };
 use server::ServerStats;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use transport::{AgentPorts, RequestServer};
@@ -124,8 +124,9 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
         Transport::Zenoh => {
             // One session for the ports and the server (its queryable is declared from the
             // server thread). A refusal publishes through it too.
+            let tls = zenoh_tls(args)?;
             let (ports, session) =
-                zenoh::ZenohPorts::open(&run, id, &args.zenoh_connect, WORLD_WAIT)?;
+                zenoh::ZenohPorts::open(&run, id, &args.zenoh_connect, tls, WORLD_WAIT)?;
             let ports = std::cell::RefCell::new(Some(ports));
             run_over(
                 s,
@@ -139,6 +140,31 @@ pub fn run(args: &AgentArgs) -> Result<&'static str> {
             )
         }
     }
+}
+
+/// This agent's TLS files (`--zenoh-tls DIR`: ca.pem and its own agent-ID.pem / .key), with
+/// endpoints of the matching scheme: quic/ with them, tcp/ without.
+fn zenoh_tls(args: &AgentArgs) -> Result<Option<murmur_protocol::zenoh_link::TlsFiles>> {
+    use murmur_protocol::zenoh_link::{TlsFiles, agent_cert_name};
+    let scheme = if args.zenoh_tls.is_some() {
+        "quic/"
+    } else {
+        "tcp/"
+    };
+    if let Some(e) = args.zenoh_connect.iter().find(|e| !e.starts_with(scheme)) {
+        bail!(
+            "--zenoh-connect = {e}: expected {scheme}HOST:PORT ({})",
+            if args.zenoh_tls.is_some() {
+                "with --zenoh-tls every link is TLS 1.3 over QUIC"
+            } else {
+                "a quic/ endpoint needs --zenoh-tls DIR"
+            }
+        );
+    }
+    args.zenoh_tls
+        .as_deref()
+        .map(|dir| TlsFiles::in_dir(dir, &agent_cert_name(args.id)).map_err(anyhow::Error::msg))
+        .transpose()
 }
 
 /// [`run`] over a transport: `open(wait)` opens the ports to the world and the peers
@@ -174,6 +200,7 @@ fn run_over<P: AgentPorts, S: RequestServer>(
     let slots = Arc::new(Mutex::new(MessageBoard::new(1)));
     let stats = Arc::new(ServerStats::default());
     let stop = Arc::new(AtomicBool::new(false));
+    let now = Arc::new(AtomicU32::new(0));
     let cfg = server::ServerConfig {
         id: s.id,
         agents: s.agents,
@@ -181,6 +208,8 @@ fn run_over<P: AgentPorts, S: RequestServer>(
         stats: stats.clone(),
         stop: stop.clone(),
         sched: s.sched,
+        tick: now.clone(),
+        rate: Arc::new(Mutex::new(server::RequestRate::new(s.agents))),
     };
     // Lockstep, default scheduling: the decision thread answers requests from its own waits
     // where the transport can, with no server thread (fewer hand-offs per tick; nothing has a
@@ -228,8 +257,10 @@ fn run_over<P: AgentPorts, S: RequestServer>(
         last_tick: None,
         refused_obs: 0,
         refused_total: 0,
+        controls_refused: 0,
         slots,
         stats,
+        now,
     };
     let parent = unsafe { libc::getppid() };
     let result = agent.run_ticks(&mut ports, parent);
@@ -254,9 +285,13 @@ struct Agent {
     /// Refused observations since the last action, and in all (for the log).
     refused_obs: u32,
     refused_total: u64,
+    /// Control samples refused since the last action ([`Control::check`]).
+    controls_refused: u16,
     /// This agent's messages, served by the server thread.
     slots: Arc<Mutex<MessageBoard>>,
     stats: Arc<ServerStats>,
+    /// The newest observed tick, for the server's [`server::RequestRate`].
+    now: Arc<AtomicU32>,
 }
 
 impl Agent {
@@ -312,6 +347,14 @@ impl Agent {
                     c.version
                 ))));
             }
+            if let Err(e) = c.check(self.s.agents) {
+                // Not from this run's world (a stale or forged sample): never obeyed.
+                self.controls_refused = self.controls_refused.saturating_add(1);
+                if self.controls_refused.is_power_of_two() {
+                    eprintln!("murmur-agent {}: refused a control sample: {e}", self.s.id);
+                }
+                continue;
+            }
             if c.kind == ControlKind::Shutdown as u32 {
                 return Ok(Some(Ok("shutdown")));
             }
@@ -365,6 +408,9 @@ impl Agent {
             }
             return Ok(None);
         }
+        // The server's clock follows the world also once this robot is done: an arrived robot
+        // still answers its peers, and a frozen clock would refuse them as too far ahead.
+        self.now.fetch_max(obs.tick, Ordering::Relaxed);
         if self.last_tick.is_some_and(|t| obs.tick <= t)
             || obs.status() != Some(AgentStatus::Active)
         {
@@ -440,6 +486,7 @@ impl Agent {
         action.replies_served = served;
         action.requests_refused = refused;
         action.observations_refused = std::mem::take(&mut self.refused_obs);
+        action.controls_refused = std::mem::take(&mut self.controls_refused);
         Ok(action)
     }
 }
@@ -608,7 +655,7 @@ fn fetch<P: AgentPorts>(
             {
                 // Checked before anything is taken from it: a garbage reply counts as no
                 // reply (timed out) and as invalid, and never reaches the policy.
-                match r.check(*j, tick) {
+                match r.check(*j, tick, s.kind.message_bound()) {
                     Ok(valid) if *due <= now => accept(&r, valid, *sent, outcome),
                     Ok(valid) => held.push((*due, *sent, r, valid)),
                     Err(_) => outcome.invalid += 1,
@@ -633,6 +680,17 @@ fn fetch<P: AgentPorts>(
         }
         let until = held.iter().map(|h| h.0).fold(deadline, Instant::min);
         ports.wait_replies(until.saturating_duration_since(now))?;
+    }
+    if !realtime {
+        // In lockstep only a stalled or dead peer, or a transport that lost the request,
+        // leaves one unanswered for this long: worth a line in the log.
+        for (j, ..) in pending.iter().flatten() {
+            eprintln!(
+                "murmur-agent {}: no reply from agent {j} to the request of tick {tick} within {:.1} s",
+                s.id,
+                s.deadline.as_secs_f64()
+            );
+        }
     }
     // Still held at the deadline: the peer answered, and the channel's delay was under the
     // deadline (longer ones were settled late above and never sent), so the request was sent

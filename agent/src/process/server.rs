@@ -36,6 +36,44 @@ pub fn acceptable(req: &MsgRequest, server: u32, agents: usize) -> bool {
     req.version == PROTOCOL_VERSION && req.requester != server && (req.requester as usize) < agents
 }
 
+/// How far past this agent's newest observation a request's tick may be: an honest peer is
+/// at most a tick or two ahead (lockstep: one; realtime: a late agent), so ten is a second of
+/// slack at 10 Hz and anything further is made up.
+pub const MAX_TICKS_AHEAD: u32 = 10;
+
+/// Each requester's last answered tick: an honest peer asks this agent at most once per
+/// tick, in increasing ticks, so a second request of the same or an older tick, or one too far
+/// ahead, is refused before it costs a reply. That bounds what one peer (an authenticated but
+/// misbehaving one over Zenoh) can make this agent send to one reply per tick, whatever it
+/// sends.
+#[derive(Debug, Default)]
+pub struct RequestRate {
+    last: Vec<Option<u32>>,
+}
+
+impl RequestRate {
+    pub fn new(agents: usize) -> Self {
+        Self {
+            last: vec![None; agents],
+        }
+    }
+
+    /// Whether `req` (acceptable) may be answered now that this agent's newest observed tick
+    /// is `now`; records it when it may.
+    pub fn admit(&mut self, req: &MsgRequest, now: u32) -> bool {
+        let Some(last) = self.last.get_mut(req.requester as usize) else {
+            return false;
+        };
+        let fresh = last.is_none_or(|t| req.tick > t);
+        if fresh && req.tick <= now.saturating_add(MAX_TICKS_AHEAD) {
+            *last = Some(req.tick);
+            true
+        } else {
+            false
+        }
+    }
+}
+
 #[derive(Clone)]
 pub struct ServerConfig {
     pub id: u32,
@@ -46,6 +84,9 @@ pub struct ServerConfig {
     pub stop: Arc<AtomicBool>,
     /// How to schedule the server thread (see [`super::sched`]).
     pub sched: SchedPolicy,
+    /// This agent's newest observed tick (the decision loop sets it), for [`RequestRate`].
+    pub tick: Arc<AtomicU32>,
+    pub rate: Arc<Mutex<RequestRate>>,
 }
 
 /// Starts the server thread, which opens its ports with `open` (in the thread: iceoryx2 ports
@@ -75,7 +116,10 @@ pub fn spawn<S: RequestServer>(
 /// The reply to an acceptable request: this agent's newest message of a tick before the
 /// request's, or "empty" when it has none yet.
 pub fn answer(c: &ServerConfig, req: &MsgRequest) -> Option<MsgReply> {
-    if !acceptable(req, c.id, c.agents) {
+    let now = c.tick.load(Ordering::Relaxed);
+    let admitted =
+        acceptable(req, c.id, c.agents) && c.rate.lock().is_ok_and(|mut r| r.admit(req, now));
+    if !admitted {
         c.stats.refused.fetch_add(1, Ordering::Relaxed);
         return None;
     }
@@ -118,6 +162,13 @@ fn serve<S: RequestServer>(
         // The timeout only bounds how late the stop flag is seen.
         let n = server.serve(Duration::from_millis(100), &mut |req| answer(c, req))?;
         c.count_served(n);
+        let dropped = server.take_dropped();
+        if dropped > 0 {
+            c.stats.refused.fetch_add(
+                u32::try_from(dropped).unwrap_or(u32::MAX),
+                Ordering::Relaxed,
+            );
+        }
     }
     Ok(())
 }
@@ -138,5 +189,29 @@ mod tests {
         assert!(!acceptable(&req(PROTOCOL_VERSION, 4), 0, 4), "out of range");
         assert!(!acceptable(&req(PROTOCOL_VERSION, u32::MAX), 0, 4));
         assert!(!acceptable(&req(PROTOCOL_VERSION + 1, 1), 0, 4), "version");
+    }
+
+    #[test]
+    fn a_peer_is_answered_once_per_tick_in_increasing_ticks_and_not_far_ahead() {
+        let req = |requester, tick| MsgRequest {
+            version: PROTOCOL_VERSION,
+            requester,
+            tick,
+        };
+        let mut r = RequestRate::new(4);
+        assert!(r.admit(&req(1, 5), 5));
+        assert!(!r.admit(&req(1, 5), 5), "twice in one tick");
+        assert!(!r.admit(&req(1, 4), 5), "an older tick");
+        assert!(r.admit(&req(2, 5), 5), "another requester has its own");
+        assert!(r.admit(&req(1, 6), 5), "one ahead");
+        assert!(r.admit(&req(1, 5 + MAX_TICKS_AHEAD), 5));
+        assert!(!r.admit(&req(3, 6 + MAX_TICKS_AHEAD), 5), "too far ahead");
+        assert!(!r.admit(&req(9, 1), 5), "out of range");
+        // A flood of 100 000 requests from one peer with every trick earns it one reply a tick.
+        let mut r = RequestRate::new(4);
+        let admitted = (0..100_000u32)
+            .filter(|k| r.admit(&req(3, k % 50), 20))
+            .count();
+        assert_eq!(admitted, 31);
     }
 }

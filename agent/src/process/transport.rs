@@ -64,4 +64,10 @@ pub trait RequestServer {
         timeout: Duration,
         answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
     ) -> Result<usize>;
+
+    /// Requests dropped unread since the last call because the transport's queue was full (a
+    /// flood), counted with the refused ones; 0 where the transport has no such queue.
+    fn take_dropped(&mut self) -> u64 {
+        0
+    }
 }

@@ -11,15 +11,13 @@ use super::transport::{AgentPorts, RequestServer};
 use anyhow::{Result, anyhow, bail};
 use murmur_protocol::zenoh_link::zenoh::Session;
 use murmur_protocol::zenoh_link::zenoh::Wait;
-use murmur_protocol::zenoh_link::zenoh::handlers::FifoChannelHandler;
+use murmur_protocol::zenoh_link::zenoh::key_expr::KeyExpr;
 use murmur_protocol::zenoh_link::zenoh::liveliness::LivelinessToken;
 use murmur_protocol::zenoh_link::zenoh::pubsub::{Publisher, Subscriber};
 use murmur_protocol::zenoh_link::zenoh::qos::CongestionControl;
-use murmur_protocol::zenoh_link::zenoh::query::{
-    ConsolidationMode, Querier, Query, QueryTarget, Queryable,
-};
+use murmur_protocol::zenoh_link::zenoh::query::{ConsolidationMode, Query, QueryTarget, Queryable};
 use murmur_protocol::zenoh_link::zenoh::sample::SampleKind;
-use murmur_protocol::zenoh_link::{Role, ZenohError, agent_token, open, world_token};
+use murmur_protocol::zenoh_link::{Role, TlsFiles, ZenohError, agent_token, open, world_token};
 use murmur_protocol::{
     Action, Control, MsgReply, MsgRequest, Observation, RunId, from_bytes, from_bytes_or_refused,
     to_bytes,
@@ -39,10 +37,14 @@ fn z(what: &str) -> impl FnOnce(murmur_protocol::zenoh_link::zenoh::Error) -> an
     move |e| ZenohError::new(what, e).into()
 }
 
+/// Samples from the world held before the newest are dropped.
+const INBOX: usize = 256;
+
 /// One agent's Zenoh session and ports.
 pub struct ZenohPorts {
     session: Session,
     run: RunId,
+    id: u32,
     inbox: mpsc::Receiver<Inbound>,
     observations: VecDeque<Vec<u8>>,
     controls: VecDeque<Vec<u8>>,
@@ -52,7 +54,9 @@ pub struct ZenohPorts {
     _token: LivelinessToken,
     world: Arc<AtomicBool>,
     _world_watch: Subscriber<()>,
-    queriers: HashMap<u32, Querier<'static>>,
+    /// Each asked peer's query key in this agent's name (not a declared querier; see
+    /// [`ZenohPorts::querier`]).
+    queriers: HashMap<u32, KeyExpr<'static>>,
     replies_tx: mpsc::Sender<(u64, Vec<u8>)>,
     replies: mpsc::Receiver<(u64, Vec<u8>)>,
     arrived: HashMap<u64, Vec<u8>>,
@@ -60,12 +64,13 @@ pub struct ZenohPorts {
 }
 
 impl ZenohPorts {
-    /// Connects agent `id` of run `run` to the world at `connect`, waiting at most `wait` for
-    /// the world to be there.
+    /// Connects agent `id` of run `run` to the world at `connect` (presenting its certificate
+    /// with `tls`), waiting at most `wait` for the world to be there.
     pub fn open(
         run: &RunId,
         id: u32,
         connect: &[String],
+        tls: Option<TlsFiles>,
         wait: Duration,
     ) -> Result<(ZenohPorts, Session)> {
         if connect.is_empty() {
@@ -75,6 +80,7 @@ impl ZenohPorts {
         let session = open(
             &Role::Client {
                 connect: connect.to_vec(),
+                tls,
             },
             wait,
         )?;
@@ -87,19 +93,21 @@ impl ZenohPorts {
             .callback(move |s| w.store(s.kind() == SampleKind::Put, Ordering::SeqCst))
             .wait()
             .map_err(z("watching the world's liveliness"))?;
-        let (tx, inbox) = mpsc::channel();
+        // Bounded: the world sends one observation a tick and the rare control sample, so a
+        // full queue is a flood, whose newest samples are dropped rather than kept in memory.
+        let (tx, inbox) = mpsc::sync_channel(INBOX);
         let t = tx.clone();
         let obs = session
             .declare_subscriber(run.obs(id))
             .callback(move |s| {
-                let _ = t.send(Inbound::Observation(s.payload().to_bytes().into_owned()));
+                let _ = t.try_send(Inbound::Observation(s.payload().to_bytes().into_owned()));
             })
             .wait()
             .map_err(z("subscribing to the observations"))?;
         let control = session
             .declare_subscriber(run.control())
             .callback(move |s| {
-                let _ = tx.send(Inbound::Control(s.payload().to_bytes().into_owned()));
+                let _ = tx.try_send(Inbound::Control(s.payload().to_bytes().into_owned()));
             })
             .wait()
             .map_err(z("subscribing to control"))?;
@@ -130,6 +138,7 @@ impl ZenohPorts {
             ZenohPorts {
                 session: session.clone(),
                 run: run.clone(),
+                id,
                 inbox,
                 observations: VecDeque::new(),
                 controls: VecDeque::new(),
@@ -168,18 +177,16 @@ impl ZenohPorts {
         }
     }
 
-    /// The querier of `peer`'s message key, declared on first use.
+    /// `peer`'s query key in this agent's name, made on first use. Plain session queries,
+    /// not a declared `Querier`: a querier's first query can overtake the declaration it
+    /// refers to (QUIC carries each priority on its own stream), and the router drops it; in
+    /// lockstep over QUIC 1-5 of 268 first requests then waited out the 2 s deadline. A full
+    /// key costs some 30 bytes a request.
     fn querier(&mut self, peer: u32) -> Result<()> {
         if !self.queriers.contains_key(&peer) {
-            let q = self
-                .session
-                .declare_querier(self.run.msg(peer))
-                .target(QueryTarget::All)
-                .consolidation(ConsolidationMode::None)
-                .express(true)
-                .wait()
-                .map_err(z("declaring a querier"))?;
-            self.queriers.insert(peer, q);
+            let k = KeyExpr::try_from(self.run.msg_query(peer, self.id))
+                .map_err(z("making a query key"))?;
+            self.queriers.insert(peer, k);
         }
         Ok(())
     }
@@ -241,8 +248,12 @@ impl AgentPorts for ZenohPorts {
         let seq = self.next_request;
         self.next_request += 1;
         let tx = self.replies_tx.clone();
-        let sent = self.queriers[&peer]
-            .get()
+        let sent = self
+            .session
+            .get(&self.queriers[&peer])
+            .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
+            .express(true)
             .payload(to_bytes(req).to_vec())
             .callback(move |reply| {
                 if let Ok(s) = reply.result() {
@@ -274,28 +285,61 @@ impl AgentPorts for ZenohPorts {
     }
 }
 
-/// An agent's message server over Zenoh: a queryable on its message key, read by the server
-/// thread.
+/// An agent's message server over Zenoh: a queryable on every requester's key to it
+/// (`murmur/R/agent/i/msg/*`), read by the server thread.
 pub struct ZenohServer {
-    queryable: Queryable<FifoChannelHandler<Query>>,
+    _queryable: Queryable<()>,
+    requests: mpsc::Receiver<Query>,
+    dropped: Arc<std::sync::atomic::AtomicU64>,
 }
+
+/// Requests held before the newest are dropped (a flood; an honest swarm has at most one per
+/// peer per tick waiting).
+const REQUEST_QUEUE: usize = 1024;
 
 impl ZenohServer {
     pub fn open(session: &Session, run: &RunId, id: u32) -> Result<ZenohServer> {
+        // Not Zenoh's FifoChannel, whose callback blocks when full and so would stall this
+        // session's network thread (and its observations) behind a flood: a full queue drops
+        // the request, whose querier then gets no reply.
+        let (tx, requests) = mpsc::sync_channel(REQUEST_QUEUE);
+        let dropped = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let d = dropped.clone();
         let queryable = session
-            .declare_queryable(run.msg(id))
+            .declare_queryable(run.msg_queries_to(id))
+            .callback(move |q| {
+                if tx.try_send(q).is_err() {
+                    d.fetch_add(1, Ordering::Relaxed);
+                }
+            })
             .wait()
             .map_err(z("declaring the message queryable"))?;
-        Ok(ZenohServer { queryable })
+        Ok(ZenohServer {
+            _queryable: queryable,
+            requests,
+            dropped,
+        })
     }
 
     fn answer_one(query: &Query, answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>) -> bool {
-        let Some(req) = query
+        let Some(mut req) = query
             .payload()
             .and_then(|p| from_bytes::<MsgRequest>(&p.to_bytes()))
         else {
             return false;
         };
+        // Who asks is the key's last chunk, which the world's access control lets only that
+        // robot use; a payload naming someone else is forged, and answered as a request from
+        // outside the swarm is: refused and counted.
+        let keyed = query
+            .key_expr()
+            .as_str()
+            .rsplit('/')
+            .next()
+            .and_then(|r| r.parse::<u32>().ok());
+        if keyed != Some(req.requester) {
+            req.requester = u32::MAX;
+        }
         let Some(reply) = answer(&req) else {
             return false;
         };
@@ -314,15 +358,21 @@ impl RequestServer for ZenohServer {
         answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
     ) -> Result<usize> {
         let mut served = 0;
-        let first = self
-            .queryable
-            .recv_timeout(timeout)
-            .map_err(|e| anyhow!("zenoh: receiving a request: {e}"))?;
-        let Some(q) = first else { return Ok(0) };
+        let q = match self.requests.recv_timeout(timeout) {
+            Ok(q) => q,
+            Err(mpsc::RecvTimeoutError::Timeout) => return Ok(0),
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(anyhow!("zenoh: the message queryable closed"));
+            }
+        };
         served += usize::from(Self::answer_one(&q, answer));
-        while let Ok(Some(q)) = self.queryable.try_recv() {
+        while let Ok(q) = self.requests.try_recv() {
             served += usize::from(Self::answer_one(&q, answer));
         }
         Ok(served)
+    }
+
+    fn take_dropped(&mut self) -> u64 {
+        self.dropped.swap(0, Ordering::Relaxed)
     }
 }

@@ -20,6 +20,7 @@ use murmur_protocol::{
 use murmur_world::reward::{RewardInput, RewardTerms, RewardWeights, reward_weighted};
 use murmur_world::scenario::{BUILTIN_NAMES, ScenarioOptions, builtin};
 use murmur_world::{Channel, ChannelConfig, Command, Scenario, Sensing, SensingConfig, World};
+use std::borrow::Cow;
 
 /// Names of the reward components, in the column order of [`StepOut::terms`].
 pub const REWARD_TERMS: [&str; 8] = [
@@ -369,7 +370,7 @@ impl BatchCore {
     /// with what the teacher would have done there.
     pub fn teacher_actions(&self, teacher: &mut TeacherBatch) -> Result<Vec<u8>, String> {
         let view = self.teacher_view();
-        let all: Vec<&Observation> = view.iter().collect();
+        let all: Vec<&Observation> = view.iter().map(|o| &**o).collect();
         let shares = self.shares_for(teacher, &view);
         teacher
             .labels(&all, &shares)
@@ -380,21 +381,25 @@ impl BatchCore {
     /// sees every robot within 8 m, walls or not, exactly; the student's own observation when
     /// the batch's sensing is `full`. A student that senses through `lidar` can match such a
     /// teacher where a hidden robot matters only by asking a neighbour who sees it.
-    pub fn teacher_view(&self) -> Vec<Observation> {
+    pub fn teacher_view(&self) -> Vec<Cow<'_, Observation>> {
+        if self.sensing.is_full() {
+            return self
+                .slots
+                .iter()
+                .flat_map(|s| &s.obs)
+                .map(Cow::Borrowed)
+                .collect();
+        }
         let full = Sensing::default();
         let mut out = Vec::with_capacity(self.n_rows());
         for slot in &self.slots {
-            if self.sensing.is_full() {
-                out.extend_from_slice(&slot.obs);
-                continue;
-            }
-            let positions: Vec<_> = slot.world.agents.iter().map(|a| a.position).collect();
+            let bodies = slot.world.bodies();
             for (i, o) in slot.obs.iter().enumerate() {
                 let mut seen = *o;
-                slot.world.observe_with(i, &positions, &full, &mut seen);
+                slot.world.observe_with(i, &bodies, &full, &mut seen);
                 // Keep what is not about the neighbours as the student's (the same values).
                 seen.status = o.status;
-                out.push(seen);
+                out.push(Cow::Owned(seen));
             }
         }
         out
@@ -405,7 +410,7 @@ impl BatchCore {
     /// from the neighbours' own observations, exactly what their intent messages carry
     /// (`murmur_agent::orca_intent::intent_message`), without the tick of delay a reply has.
     /// `view` is [`BatchCore::teacher_view`]: the shares follow its neighbour order.
-    fn shares_for(&self, teacher: &TeacherBatch, view: &[Observation]) -> Vec<Vec<f64>> {
+    fn shares_for(&self, teacher: &TeacherBatch, view: &[Cow<'_, Observation>]) -> Vec<Vec<f64>> {
         if teacher.options().crowd == murmur_agent::teacher::Crowd::OrcaPriority {
             self.right_of_way(view)
         } else {
@@ -415,7 +420,7 @@ impl BatchCore {
 
     /// Every row's shares of avoiding each of its neighbours by right of way, in row and
     /// neighbour order (see [`BatchCore::shares_for`]).
-    fn right_of_way(&self, view: &[Observation]) -> Vec<Vec<f64>> {
+    fn right_of_way(&self, view: &[Cow<'_, Observation>]) -> Vec<Vec<f64>> {
         use murmur_agent::orca_intent::{intent_message, right_of_way_shares_from};
         let mut out = Vec::with_capacity(self.n_rows());
         for env in view.chunks(self.cfg.agents) {
@@ -448,7 +453,7 @@ impl BatchCore {
         let view = self.teacher_view();
         let shares = self.shares_for(teacher, &view);
         if !intents {
-            let all: Vec<&Observation> = view.iter().collect();
+            let all: Vec<&Observation> = view.iter().map(|o| &**o).collect();
             let t = teacher
                 .targets_sharing(&all, &shares)
                 .map_err(|e| format!("teacher: {e}"))?;
@@ -467,7 +472,7 @@ impl BatchCore {
             for o in &view[e * a..(e + 1) * a] {
                 seen.push(match prev {
                     Some(v) => with_intents(o, |id| v.get(id as usize).copied()),
-                    None => *o,
+                    None => **o,
                 });
             }
         }
@@ -897,7 +902,7 @@ mod tests {
         for (row, teacher) in view.iter().enumerate() {
             let student = b.observation(row);
             // The privileged view is exactly what full sensing observes of the same tick.
-            assert_eq!(teacher, full.observation(row), "row {row}");
+            assert_eq!(&**teacher, full.observation(row), "row {row}");
             let ids = |o: &Observation| o.neighbors().iter().map(|n| n.id).collect::<Vec<_>>();
             assert!(ids(student).iter().all(|id| ids(teacher).contains(id)));
             assert_eq!(student.occupancy, teacher.occupancy);
@@ -908,7 +913,7 @@ mod tests {
         assert_eq!(more, 0);
         // Under full sensing the teacher sees what the student sees.
         let view = full.teacher_view();
-        assert!((0..full.n_rows()).all(|r| &view[r] == full.observation(r)));
+        assert!((0..full.n_rows()).all(|r| &*view[r] == full.observation(r)));
         let bad = BatchCore::new(BatchConfig {
             sensing: "sonar".into(),
             ..cfg(3)

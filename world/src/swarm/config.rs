@@ -109,6 +109,16 @@ pub struct RunArgs {
     /// tcp/127.0.0.1:0, port 0 = a free one). Agents on other hosts connect here.
     #[arg(long = "zenoh-listen", value_name = "ENDPOINT")]
     pub zenoh_listen: Vec<String>,
+    /// With --transport zenoh: mutual TLS with the certificates in DIR (`murmur certs`
+    /// writes it: ca.pem, world.pem/.key, agent-I.pem/.key), and access control from the run
+    /// (each robot may speak only as itself). The endpoints are then quic/HOST:PORT (TLS 1.3
+    /// over QUIC).
+    #[arg(long = "zenoh-tls", value_name = "DIR")]
+    pub zenoh_tls: Option<PathBuf>,
+    /// With --transport zenoh: allow listening on a non-loopback address without TLS (anyone
+    /// who reaches the port can then read and forge every sample; SECURITY.md).
+    #[arg(long = "zenoh-insecure")]
+    pub zenoh_insecure: bool,
 }
 
 /// A fault to inject: SIGKILL agent `agent` at the start of tick `tick`.
@@ -157,6 +167,9 @@ pub struct RunConfig {
     pub transport: Transport,
     /// `--zenoh-listen` with free ports chosen for `:0` (empty with iceoryx2).
     pub zenoh_listen: Vec<String>,
+    /// `--zenoh-tls` made absolute (its files checked readable).
+    pub zenoh_tls: Option<PathBuf>,
+    pub zenoh_insecure: bool,
 }
 
 /// Longest delay or deadline a flag may ask for, ms: anything longer is a typo, not a setup.
@@ -237,6 +250,7 @@ impl RunConfig {
         let sensing = SensingConfig::resolve(&a.sensing)
             .map_err(|e| BadInput(format!("--sensing = {}: {e}", a.sensing)))?;
         let zenoh_listen = zenoh_endpoints(&a)?;
+        let zenoh_tls = zenoh_tls(&a)?;
         let remote = parse_remote(a.remote_agents.as_deref(), agents, a.no_spawn)?;
         let kills = parse_kills(&a.kill_agent, agents, &remote, a.transport)?;
         let run_id = RunId::new(a.run_id.as_deref().unwrap_or(&default_run_id()))
@@ -284,6 +298,8 @@ impl RunConfig {
             ready_timeout: Duration::from_secs_f64(a.ready_timeout_s),
             transport: a.transport,
             zenoh_listen,
+            zenoh_tls,
+            zenoh_insecure: a.zenoh_insecure,
         })
     }
 
@@ -331,6 +347,8 @@ impl RunConfig {
             .flag("--ready-timeout-s", self.ready_timeout.as_secs_f64())
             .flag("--transport", self.transport)
             .each("--zenoh-listen", self.zenoh_listen.iter())
+            .opt_path("--zenoh-tls", self.zenoh_tls.as_deref())
+            .switch("--zenoh-insecure", self.zenoh_insecure)
             .into_vec()
     }
 
@@ -350,6 +368,7 @@ impl RunConfig {
             port_idle_ticks: self.port_idle_ticks,
             transport: self.transport,
             zenoh_connect: self.zenoh_listen.iter().map(|e| connectable(e)).collect(),
+            zenoh_tls: self.zenoh_tls.clone(),
         }
     }
 }
@@ -357,9 +376,13 @@ impl RunConfig {
 /// Where a local agent connects to reach a world listening on `endpoint`: the same, with a
 /// wildcard address replaced by loopback.
 fn connectable(endpoint: &str) -> String {
-    endpoint
-        .replacen("tcp/0.0.0.0:", "tcp/127.0.0.1:", 1)
-        .replacen("tcp/[::]:", "tcp/[::1]:", 1)
+    let Some((scheme, addr)) = endpoint.split_once('/') else {
+        return endpoint.to_string();
+    };
+    let addr = addr
+        .replacen("0.0.0.0:", "127.0.0.1:", 1)
+        .replacen("[::]:", "[::1]:", 1);
+    format!("{scheme}/{addr}")
 }
 
 /// `--zenoh-listen` checked and with free ports chosen (the agents are told the port before
@@ -370,27 +393,93 @@ fn zenoh_endpoints(a: &RunArgs) -> Result<Vec<String>, BadInput> {
             "--zenoh-listen = {}: only with --transport zenoh",
             a.zenoh_listen[0]
         ))),
+        Transport::Iceoryx2 if a.zenoh_insecure => Err(BadInput(
+            "--zenoh-insecure: only with --transport zenoh".to_string(),
+        )),
         Transport::Iceoryx2 => Ok(Vec::new()),
         Transport::Zenoh => {
+            let scheme = if a.zenoh_tls.is_some() { "quic" } else { "tcp" };
             let given = if a.zenoh_listen.is_empty() {
-                vec!["tcp/127.0.0.1:0".to_string()]
+                vec![format!("{scheme}/127.0.0.1:0")]
             } else {
                 a.zenoh_listen.clone()
             };
             given
                 .iter()
                 .map(|e| {
-                    if !e.starts_with("tcp/") {
-                        return Err(BadInput(format!(
-                            "--zenoh-listen = {e}: expected tcp/HOST:PORT (murmur builds Zenoh with TCP only)"
-                        )));
-                    }
+                    check_endpoint(e, scheme, a.zenoh_insecure)?;
                     murmur_protocol::zenoh_link::resolve_port(e)
                         .map_err(|why| BadInput(format!("--zenoh-listen = {why}")))
                 })
                 .collect()
         }
     }
+}
+
+/// One `--zenoh-listen` endpoint against the run's security: QUIC (TLS 1.3) endpoints exactly
+/// when `--zenoh-tls` is given (a tcp/ one beside them would be a way in without a
+/// certificate), and plain TCP on anything but loopback only when the user said
+/// `--zenoh-insecure`.
+fn check_endpoint(e: &str, scheme: &str, insecure: bool) -> Result<(), BadInput> {
+    let given = e.split_once('/').map(|(s, _)| s);
+    if given == Some("tls") {
+        return Err(BadInput(format!(
+            "--zenoh-listen = {e}: murmur does not use Zenoh's tls/ link (1.10 reads and \
+             writes one TLS stream from two tasks at once, eclipse-zenoh/zenoh#2557, which \
+             aborted agents); with --zenoh-tls use quic/HOST:PORT, the same certificates over \
+             QUIC"
+        )));
+    }
+    let Some(given) = given.filter(|s| matches!(*s, "tcp" | "quic")) else {
+        return Err(BadInput(format!(
+            "--zenoh-listen = {e}: expected {scheme}/HOST:PORT"
+        )));
+    };
+    if given != scheme {
+        return Err(BadInput(if scheme == "quic" {
+            format!(
+                "--zenoh-listen = {e}: with --zenoh-tls every endpoint is quic/HOST:PORT (a tcp/ \
+                 endpoint would let anyone in without a certificate)"
+            )
+        } else {
+            format!("--zenoh-listen = {e}: a quic/ endpoint needs --zenoh-tls DIR (murmur certs)")
+        }));
+    }
+    if scheme == "tcp" && !insecure && !murmur_protocol::zenoh_link::is_loopback(e) {
+        return Err(BadInput(format!(
+            "--zenoh-listen = {e}: plain TCP on a non-loopback address lets anyone who reaches \
+             the port read every robot's observation and forge actions, replies and control \
+             samples; give --zenoh-tls DIR (certificates from `murmur certs`) with \
+             quic/HOST:PORT, or --zenoh-insecure on a network you trust (SECURITY.md)"
+        )));
+    }
+    Ok(())
+}
+
+/// `--zenoh-tls` checked: only with zenoh, and holding the world's files.
+fn zenoh_tls(a: &RunArgs) -> Result<Option<PathBuf>, BadInput> {
+    let Some(dir) = &a.zenoh_tls else {
+        return Ok(None);
+    };
+    if a.transport != Transport::Zenoh {
+        return Err(BadInput(format!(
+            "--zenoh-tls = {}: only with --transport zenoh",
+            dir.display()
+        )));
+    }
+    if a.zenoh_insecure {
+        return Err(BadInput(
+            "--zenoh-insecure with --zenoh-tls: choose one".to_string(),
+        ));
+    }
+    let dir = std::path::absolute(dir)
+        .map_err(|e| BadInput(format!("--zenoh-tls = {}: {e}", dir.display())))?;
+    murmur_protocol::zenoh_link::TlsFiles::in_dir(
+        &dir,
+        murmur_protocol::zenoh_link::WORLD_CERT_NAME,
+    )
+    .map_err(BadInput)?;
+    Ok(Some(dir))
 }
 
 fn check_timing(a: &RunArgs) -> Result<(), BadInput> {
@@ -593,6 +682,49 @@ mod tests {
         assert!(
             err(&["--mode", "realtime", "--comm-deadline-ms", "100"])
                 .starts_with("--comm-deadline-ms = 100")
+        );
+    }
+
+    #[test]
+    fn zenoh_listens_beyond_loopback_only_with_tls_or_said_insecure() {
+        let z = |extra: &[&str]| {
+            let mut a = vec!["--transport", "zenoh"];
+            a.extend_from_slice(extra);
+            check(&a)
+        };
+        let e = z(&["--zenoh-listen", "tcp/0.0.0.0:7447"]).unwrap_err().0;
+        assert!(
+            e.starts_with("--zenoh-listen = tcp/0.0.0.0:7447: plain TCP on a non-loopback")
+                && e.contains("--zenoh-insecure")
+                && e.contains("--zenoh-tls"),
+            "{e}"
+        );
+        let c = z(&["--zenoh-listen", "tcp/0.0.0.0:7447", "--zenoh-insecure"]).unwrap();
+        assert!(c.zenoh_insecure);
+        assert!(c.to_args().contains(&OsString::from("--zenoh-insecure")));
+        // Loopback needs neither; the default listens there.
+        assert_eq!(
+            z(&[]).unwrap().zenoh_listen[0].split(':').next(),
+            Some("tcp/127.0.0.1")
+        );
+        assert!(z(&["--zenoh-listen", "tcp/[::1]:7447"]).is_ok());
+        // Zenoh's tls/ link is refused by name, and quic/ needs certificates.
+        let e = z(&["--zenoh-listen", "tls/0.0.0.0:7447"]).unwrap_err().0;
+        assert!(
+            e.contains("eclipse-zenoh/zenoh#2557") && e.contains("quic/"),
+            "{e}"
+        );
+        let e = z(&["--zenoh-listen", "quic/0.0.0.0:7447"]).unwrap_err().0;
+        assert!(e.contains("needs --zenoh-tls"), "{e}");
+        // --zenoh-tls names its missing file, and refuses tcp/ beside it.
+        let e = z(&["--zenoh-tls", "/nonexistent-murmur-certs"])
+            .unwrap_err()
+            .0;
+        assert!(e.contains("ca.pem") && e.contains("murmur certs"), "{e}");
+        let e = check(&["--zenoh-insecure"]).unwrap_err().0;
+        assert!(
+            e.starts_with("--zenoh-insecure: only with --transport zenoh"),
+            "{e}"
         );
     }
 

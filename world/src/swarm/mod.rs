@@ -106,19 +106,46 @@ pub fn run(cfg: &RunConfig, stop: Arc<AtomicBool>) -> Result<RunOutcome> {
             run_over(cfg, &stop, &mut ports, started)
         }
         Transport::Zenoh => {
-            let mut ports = zenoh::ZenohWorld::create(&cfg.run_id, cfg.agents, &cfg.zenoh_listen)?;
+            // Realtime: ten requests a tick from each process to each robot at most, where an
+            // honest one makes one (a flood is dropped at the router; SECURITY.md).
+            let limit = (cfg.mode == TickMode::Realtime)
+                .then(|| REQUESTS_PER_TICK_LIMIT / cfg.dt.as_secs_f64());
+            let mut ports = zenoh::ZenohWorld::create(
+                &cfg.run_id,
+                cfg.agents,
+                &cfg.zenoh_listen,
+                cfg.zenoh_tls.as_deref(),
+                limit,
+            )?;
+            let tls = cfg
+                .zenoh_tls
+                .as_ref()
+                .map(|d| format!(" --zenoh-tls {}", d.display()))
+                .unwrap_or_default();
             eprintln!(
                 "murmur-world: run `{}` listening on {} (agents elsewhere: murmur-agent --run-id {} \
-                 --agents {} --transport zenoh --zenoh-connect ENDPOINT --id I ...)",
+                 --agents {} --transport zenoh --zenoh-connect ENDPOINT{tls} --id I ...)",
                 cfg.run_id,
                 cfg.zenoh_listen.join(", "),
                 cfg.run_id,
                 cfg.agents
             );
+            if cfg.zenoh_insecure {
+                eprintln!(
+                    "murmur-world: warning: --zenoh-insecure: plain TCP beyond this host, so \
+                     anyone who reaches {} can read and forge this run's samples (SECURITY.md)",
+                    cfg.zenoh_listen.join(", ")
+                );
+            }
             run_over(cfg, &stop, &mut ports, started)
         }
     }
 }
+
+/// Requests a tick the Zenoh router passes from one process to one robot in realtime: an
+/// honest robot sends one, so ten leave room for jitter (two requests of adjacent ticks a
+/// tenth of a tick apart) and cut a flood to ten a tick.
+const REQUESTS_PER_TICK_LIMIT: f64 = 10.0;
 
 /// [`run`] over a transport's ports.
 fn run_over<P: WorldPorts>(
@@ -135,12 +162,17 @@ fn run_over<P: WorldPorts>(
         stats: Stats::default(),
         live: vec![true; cfg.agents],
         died: 0,
+        readied: vec![false; cfg.agents],
         last_poll: Instant::now(),
         last_node_check: Instant::now(),
     };
     let result = ex.episode(&mut kids);
     let last_tick = result.as_ref().map_or(0, |(w, _)| w.tick);
     shutdown(ex.ports, last_tick);
+    let overflowed = ex.ports.overflowed();
+    if overflowed > 0 {
+        ex.stats.invalid_actions.insert("queue_full", overflowed);
+    }
     children::stop_all(&mut kids, SHUTDOWN_GRACE);
     let Exchange { stats, died, .. } = ex;
     let (world, frames) = result?;
@@ -222,6 +254,10 @@ struct Exchange<'a, P: WorldPorts> {
     live: Vec<bool>,
     /// Agent processes that died before shutdown (killed ones included).
     died: u64,
+    /// Whether agent i's READY has been taken: the handshake happens once, and a READY
+    /// after it (a forged or replayed one) is refused and counted, never read as a refusal
+    /// or a version mismatch that would end the run.
+    readied: Vec<bool>,
     last_poll: Instant,
     last_node_check: Instant,
 }
@@ -258,6 +294,17 @@ impl<P: WorldPorts> Exchange<'_, P> {
     fn drain(&mut self, mut f: impl FnMut(&mut Self, usize, Received) -> Result<()>) -> Result<()> {
         for i in 0..self.cfg.agents {
             while let Some(a) = self.ports.recv_action(i)? {
+                if a.tick == READY_TICK && self.readied[i] {
+                    let n = self.stats.invalid_actions.entry("late_ready").or_insert(0);
+                    *n += 1;
+                    if *n == 1 {
+                        eprintln!(
+                            "murmur-world: refused a second READY on agent {i}'s service (the \
+                             handshake is over)"
+                        );
+                    }
+                    continue;
+                }
                 if a.tick == READY_TICK && a.version != PROTOCOL_VERSION {
                     // The handshake: an agent built from other sources cannot take part.
                     bail!(
@@ -286,6 +333,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
                         ))
                         .into());
                     }
+                    self.readied[i] = true;
                     f(self, i, Received::Ready(a))?;
                 } else {
                     f(self, i, Received::Action(a))?;
@@ -305,6 +353,13 @@ impl<P: WorldPorts> Exchange<'_, P> {
         let mut dead = vec![];
         for c in kids.iter_mut() {
             if self.live[c.id] && !c.poll() {
+                // Said here, once: an agent that dies by a signal leaves nothing in its log.
+                eprintln!(
+                    "murmur-world: agent {} {} (counted crashed; its log: agent-{}.log)",
+                    c.id,
+                    c.describe_exit(),
+                    c.id
+                );
                 dead.push(c.id);
             }
         }
@@ -431,13 +486,13 @@ impl<P: WorldPorts> Exchange<'_, P> {
 
     /// Publishes `Observation(t)` to every live agent and wakes it.
     fn publish(&mut self, world: &World) -> Result<()> {
-        let positions: Vec<crate::Vec2> = world.agents.iter().map(|a| a.position).collect();
+        let bodies = world.bodies();
         for i in 0..self.cfg.agents {
             if !self.live[i] {
                 continue;
             }
             self.ports
-                .publish(i, &mut |obs| world.observe_into(i, &positions, obs))?;
+                .publish(i, &mut |obs| world.observe_into(i, &bodies, obs))?;
             self.stats.observations_published += 1;
         }
         // Wake everyone only once every observation is out: a woken agent may preempt the

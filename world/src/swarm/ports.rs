@@ -32,4 +32,9 @@ pub trait WorldPorts {
     /// process scanning for dead peers whenever it opens a port (iceoryx2's default, which
     /// murmur turns off: `murmur_protocol::ipc::config`).
     fn agents_died(&mut self);
+    /// Actions dropped because the transport's bounded queue was full (a flood); 0 where the
+    /// transport has no such queue (iceoryx2's are bounded by their service).
+    fn overflowed(&self) -> u64 {
+        0
+    }
 }

@@ -42,6 +42,8 @@ pub struct Stats {
     pub replies_invalid: u64,
     pub requests_refused: u64,
     pub observations_refused: u64,
+    /// Control samples the agents refused ([`murmur_protocol::Control::check`]).
+    pub controls_refused: u64,
     /// Actions the world refused, by cause ([`murmur_protocol::ActionError::cause`]).
     pub invalid_actions: BTreeMap<&'static str, u64>,
     pub neighbors_observed: u64,
@@ -87,6 +89,7 @@ impl Default for Stats {
             replies_invalid: 0,
             requests_refused: 0,
             observations_refused: 0,
+            controls_refused: 0,
             invalid_actions: Default::default(),
             neighbors_observed: 0,
             observations_published: 0,
@@ -148,6 +151,7 @@ impl Stats {
         self.replies_invalid += u64::from(a.replies_invalid);
         self.requests_refused += u64::from(a.requests_refused);
         self.observations_refused += u64::from(a.observations_refused);
+        self.controls_refused += u64::from(a.controls_refused);
         self.neighbors_observed += u64::from(a.neighbors_observed);
         self.ports_opened += u64::from(a.ports_opened);
         self.ports_closed += u64::from(a.ports_closed);
@@ -240,8 +244,13 @@ impl ChannelSummary {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Refused {
     pub replies_invalid: u64,
+    /// Requests the agents' servers refused: not of this swarm, or beyond one per requester
+    /// and tick ([`murmur_agent`'s `RequestRate`]).
     pub requests: u64,
     pub observations: u64,
+    /// Control samples the agents refused (absent before protocol v7).
+    #[serde(default)]
+    pub controls: u64,
     /// Actions the world refused, by cause.
     pub actions: BTreeMap<String, u64>,
 }
@@ -402,6 +411,13 @@ pub struct Summary {
     /// robots still active count as neither arrived nor collided.
     #[serde(default)]
     pub interrupted: bool,
+    /// Over Zenoh: every link mutual TLS with the run's access control (`--zenoh-tls`).
+    #[serde(default)]
+    pub tls: bool,
+    /// Over Zenoh: plain TCP beyond loopback (`--zenoh-insecure`): anyone on the network
+    /// could have read and forged this run's samples.
+    #[serde(default)]
+    pub insecure: bool,
 }
 
 /// The summary of a finished run.
@@ -450,6 +466,7 @@ pub fn summary(
             replies_invalid: stats.replies_invalid,
             requests: stats.requests_refused,
             observations: stats.observations_refused,
+            controls: stats.controls_refused,
             actions: stats
                 .invalid_actions
                 .iter()
@@ -500,6 +517,8 @@ pub fn summary(
         startup_s: stats.startup_s,
         ticking_s: stats.ticking_s,
         interrupted: stats.interrupted,
+        tls: cfg.zenoh_tls.is_some(),
+        insecure: cfg.zenoh_insecure,
         faults: Faults {
             agents_killed: stats.agents_killed,
             agents_crashed,

@@ -18,10 +18,13 @@ use murmur_protocol::zenoh_link::zenoh::liveliness::LivelinessToken;
 use murmur_protocol::zenoh_link::zenoh::pubsub::{Publisher, Subscriber};
 use murmur_protocol::zenoh_link::zenoh::qos::CongestionControl;
 use murmur_protocol::zenoh_link::zenoh::sample::SampleKind;
-use murmur_protocol::zenoh_link::{Role, ZenohError, agent_in_key, open, world_token};
+use murmur_protocol::zenoh_link::{
+    Role, TlsFiles, WORLD_CERT_NAME, ZenohError, access_control, agent_in_key, open,
+    request_rate_limit, world_token,
+};
 use murmur_protocol::{Action, Control, Observation, RunId, from_bytes_or_refused, to_bytes};
 use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
@@ -29,10 +32,16 @@ fn z(what: String) -> impl FnOnce(murmur_protocol::zenoh_link::zenoh::Error) -> 
     move |e| ZenohError::new(what, e).into()
 }
 
+/// Actions the subscription holds for the world before it drops (and counts) the newest:
+/// far more than all agents send in a tick, so only a flood reaches it, and memory stays
+/// bounded whatever an authenticated peer sends.
+const ACTION_QUEUE: usize = 4096;
+
 pub struct ZenohWorld {
     obs: Vec<Publisher<'static>>,
     control: Publisher<'static>,
     actions: mpsc::Receiver<(usize, Vec<u8>)>,
+    overflowed: Arc<AtomicU64>,
     queued: Vec<VecDeque<Vec<u8>>>,
     _actions_sub: Subscriber<()>,
     alive: Arc<Vec<AtomicBool>>,
@@ -52,11 +61,28 @@ fn publisher(session: &Session, key: String) -> Result<Publisher<'static>> {
 }
 
 impl ZenohWorld {
-    /// Opens the router on `listen` and declares the run's keys.
-    pub fn create(run: &RunId, agents: usize, listen: &[String]) -> Result<ZenohWorld> {
+    /// Opens the router on `listen` and declares the run's keys; with `tls` (a `murmur certs`
+    /// directory) every link is mutual TLS and the run's access control is in force.
+    /// `request_limit`: at most this many requests a second from each connected process to
+    /// each robot, in realtime ([`request_rate_limit`]).
+    pub fn create(
+        run: &RunId,
+        agents: usize,
+        listen: &[String],
+        tls: Option<&std::path::Path>,
+        request_limit: Option<f64>,
+    ) -> Result<ZenohWorld> {
+        let tls = tls
+            .map(|d| TlsFiles::in_dir(d, WORLD_CERT_NAME))
+            .transpose()
+            .map_err(anyhow::Error::msg)?;
+        let acl = tls.as_ref().map(|_| access_control(run, agents));
         let session = open(
             &Role::Router {
                 listen: listen.to_vec(),
+                tls,
+                acl,
+                downsampling: request_limit.map(|f| request_rate_limit(run, agents, f)),
             },
             Duration::ZERO,
         )?;
@@ -64,13 +90,19 @@ impl ZenohWorld {
             .map(|i| publisher(&session, run.obs(i)))
             .collect::<Result<Vec<_>>>()?;
         let control = publisher(&session, run.control())?;
-        let (tx, actions) = mpsc::channel();
+        let (tx, actions) = mpsc::sync_channel(ACTION_QUEUE);
+        let overflowed = Arc::new(AtomicU64::new(0));
+        let dropped = overflowed.clone();
         let r = run.clone();
         let actions_sub = session
             .declare_subscriber(format!("murmur/{}/agent/*/action", run.as_str()))
             .callback(move |s| {
-                if let Some(i) = agent_in_key(s.key_expr().as_str(), &r, "agent") {
-                    let _ = tx.send((i as usize, s.payload().to_bytes().into_owned()));
+                if let Some(i) = agent_in_key(s.key_expr().as_str(), &r, "agent")
+                    && tx
+                        .try_send((i as usize, s.payload().to_bytes().into_owned()))
+                        .is_err()
+                {
+                    dropped.fetch_add(1, Ordering::Relaxed);
                 }
             })
             .wait()
@@ -101,6 +133,7 @@ impl ZenohWorld {
             obs,
             control,
             actions,
+            overflowed,
             queued: vec![VecDeque::new(); agents],
             _actions_sub: actions_sub,
             alive,
@@ -178,4 +211,8 @@ impl WorldPorts for ZenohWorld {
 
     /// A Zenoh session leaves nothing behind in the routers when it dies.
     fn agents_died(&mut self) {}
+
+    fn overflowed(&self) -> u64 {
+        self.overflowed.load(Ordering::Relaxed)
+    }
 }
