@@ -247,6 +247,8 @@ const EXTRA_SUMMARY_KEYS: &[&str] = &[
     "sensing",
     "shield",
     "interrupted",
+    "tls",
+    "insecure",
 ];
 
 /// (a) Lockstep ORCA over processes = the in-process runner, every tick, exactly.
