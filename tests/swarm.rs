@@ -909,6 +909,16 @@ fn realtime_circle4(run: &str, out: &Path) -> Command {
     cmd
 }
 
+/// The pid of agent `id`'s process of the run, once it is there.
+fn agent_process(run: &str, id: u32) -> Option<u32> {
+    processes_of(run).into_iter().find(|&p| {
+        std::fs::read(format!("/proc/{p}/cmdline")).is_ok_and(|c| {
+            let c = String::from_utf8_lossy(&c);
+            c.contains("murmur-agent") && c.contains(&format!("--id\u{0}{id}\u{0}"))
+        })
+    })
+}
+
 /// The pid of the run's world process, once it is there.
 fn world_process(run: &str) -> Option<u32> {
     processes_of(run).into_iter().find(|&p| {
@@ -929,16 +939,10 @@ fn k_a_paused_agent_or_world_is_not_a_crash() {
     cmd.stderr(Stdio::piped());
     let mut child = cmd.spawn().expect("spawn murmur run");
     let until = Instant::now() + Duration::from_secs(20);
-    let agent = |id: u32| {
-        processes_of(&run).into_iter().find(|&p| {
-            std::fs::read(format!("/proc/{p}/cmdline")).is_ok_and(|c| {
-                let c = String::from_utf8_lossy(&c);
-                c.contains("murmur-agent") && c.contains(&format!("--id\u{0}{id}\u{0}"))
-            })
-        })
-    };
     let world = || world_process(&run);
-    let a1 = retry_until(until, "agent 1's process", || agent(1).ok_or(()));
+    let a1 = retry_until(until, "agent 1's process", || {
+        agent_process(&run, 1).ok_or(())
+    });
     let w = retry_until(until, "the world's process", || world().ok_or(()));
     // Let the episode start ticking, then pause agent 1 for 0.3 s and the world for 0.5 s.
     std::thread::sleep(Duration::from_secs(2));
@@ -970,37 +974,126 @@ fn k_a_paused_agent_or_world_is_not_a_crash() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
-/// Issue 35: Ctrl-C of a running swarm takes the interrupted path: the agents are stopped, the
-/// ticks that ran are written (summary.json marked `interrupted`, recording.bin), and
-/// `murmur run` exits 130. It used to exit 1 with nothing written.
+/// Issue 35: Ctrl-C (and SIGTERM) of a running swarm takes the interrupted path: the agents are
+/// stopped, the ticks that ran are written (summary.json marked `interrupted`, recording.bin),
+/// and `murmur run` exits 130 (143 after SIGTERM, as a shell reports either). It used to exit
+/// 1 with nothing written.
 #[test]
 fn l_ctrl_c_of_a_running_swarm_writes_what_ran_and_exits_130() {
-    let run = run_id("l");
-    let out = out_dir(&run);
-    let mut cmd = realtime_circle4(&run, &out);
-    let mut child = cmd.stderr(Stdio::null()).spawn().expect("spawn murmur run");
-    let until = Instant::now() + Duration::from_secs(20);
-    retry_until(until, "the world's process", || {
-        world_process(&run).ok_or(())
-    });
-    std::thread::sleep(Duration::from_secs(4));
-    // SAFETY: plain kill(2) on our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let status = wait_for(
-        &mut child,
-        Duration::from_secs(30),
-        "murmur run after SIGINT",
-    );
-    assert_eq!(status.code(), Some(130), "{status}");
-    let s = summary(&out);
-    assert!(s.interrupted);
-    assert!(s.ticks > 0 && s.ticks < 150, "ticks {}", s.ticks);
-    let rec = recording::read(&out.join("recording.bin")).expect("recording.bin written");
-    assert_eq!(rec.frames.len(), s.ticks as usize + 1);
-    let until = Instant::now() + Duration::from_secs(5);
-    while !processes_of(&run).is_empty() && Instant::now() < until {
-        std::thread::sleep(Duration::from_millis(50));
+    for (signal, code, tag) in [(libc::SIGINT, 130, "l"), (libc::SIGTERM, 143, "lt")] {
+        let run = run_id(tag);
+        let out = out_dir(&run);
+        let mut cmd = realtime_circle4(&run, &out);
+        let mut child = cmd.stderr(Stdio::null()).spawn().expect("spawn murmur run");
+        let until = Instant::now() + Duration::from_secs(20);
+        retry_until(until, "the world's process", || {
+            world_process(&run).ok_or(())
+        });
+        std::thread::sleep(Duration::from_secs(4));
+        // SAFETY: plain kill(2) on our own child.
+        unsafe { libc::kill(child.id() as i32, signal) };
+        let status = wait_for(
+            &mut child,
+            Duration::from_secs(30),
+            "murmur run after the signal",
+        );
+        assert_eq!(status.code(), Some(code), "signal {signal}: {status}");
+        let s = summary(&out);
+        assert!(s.interrupted);
+        assert!(s.ticks > 0 && s.ticks < 150, "ticks {}", s.ticks);
+        let rec = recording::read(&out.join("recording.bin")).expect("recording.bin written");
+        assert_eq!(rec.frames.len(), s.ticks as usize + 1);
+        let until = Instant::now() + Duration::from_secs(5);
+        while !processes_of(&run).is_empty() && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(processes_of(&run).is_empty(), "processes of the run left");
+        let _ = std::fs::remove_dir_all(&out);
     }
-    assert!(processes_of(&run).is_empty(), "processes of the run left");
-    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// Issue 35: long pauses, in both tick modes over both transports: agent 1 stopped for 3 s,
+/// then the world for 1 s. Nobody is counted crashed and the run ends normally; in realtime
+/// the pauses show as deadline misses, in lockstep as nothing but time.
+fn paused_for_seconds(transport: &str, tag: &str) {
+    for mode in ["realtime", "lockstep"] {
+        let run = run_id(&format!("{tag}{}", &mode[..1]));
+        let out = out_dir(&run);
+        world_bin();
+        agent_bin();
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_murmur"));
+        cmd.args([
+            "run",
+            "--scenario",
+            "circle",
+            "--agents",
+            "4",
+            "--policy",
+            "orca",
+            "--comm",
+            "none",
+            "--mode",
+            mode,
+            "--seed",
+            "1",
+            "--transport",
+            transport,
+            "--run-id",
+        ])
+        .arg(&run)
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+        if mode == "lockstep" {
+            // Lockstep runs faster than the pauses; slow ticks keep it going through them.
+            cmd.args(["--speed", "0.2"]);
+        }
+        let mut child = cmd.spawn().expect("spawn murmur run");
+        let until = Instant::now() + Duration::from_secs(20);
+        let a1 = retry_until(until, "agent 1's process", || {
+            agent_process(&run, 1).ok_or(())
+        });
+        let w = retry_until(until, "the world's process", || {
+            world_process(&run).ok_or(())
+        });
+        std::thread::sleep(Duration::from_millis(500));
+        for (pid, pause) in [(a1, 3000), (w, 1000)] {
+            // SAFETY: plain kill(2) on a pid of this test's run.
+            unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+            std::thread::sleep(Duration::from_millis(pause));
+            unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        let mut stderr = child.stderr.take().expect("stderr");
+        let err = std::thread::spawn(move || {
+            let mut v = vec![];
+            std::io::Read::read_to_end(&mut stderr, &mut v).ok();
+            v
+        });
+        let status = wait_for(&mut child, Duration::from_secs(180), "murmur run");
+        let err = text(&err.join().unwrap_or_default());
+        assert!(status.success(), "{transport} {mode}: {status}\n{err}");
+        let s = summary(&out);
+        assert_eq!(s.faults.agents_crashed, 0, "{transport} {mode}: {err}");
+        assert!(!s.interrupted);
+        if mode == "realtime" {
+            assert!(
+                s.deadline_misses > 0,
+                "{transport}: the pauses left no trace"
+            );
+        }
+        assert!(processes_of(&run).is_empty(), "processes of the run left");
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
+#[test]
+fn k2_long_pauses_over_iceoryx2_are_not_crashes() {
+    paused_for_seconds("iceoryx2", "k2");
+}
+
+#[test]
+fn k3_long_pauses_over_zenoh_are_not_crashes() {
+    paused_for_seconds("zenoh", "k3");
 }

@@ -70,6 +70,18 @@ pub struct Encoded {
     pub encoding: Vec<f32>,
 }
 
+impl Encoded {
+    /// Whether every output is finite: a NaN message is refused by its receivers, a NaN link
+    /// probability asks nobody, and a NaN encoding reaches the actor, so each is counted.
+    pub fn all_finite(&self) -> bool {
+        self.message
+            .iter()
+            .chain(&self.link_prob)
+            .chain(&self.encoding)
+            .all(|x| x.is_finite())
+    }
+}
+
 fn model_error(path: &Path, detail: impl std::fmt::Display) -> PolicyError {
     PolicyError::Model(format!("model {}: {detail}", path.display()))
 }
@@ -413,7 +425,9 @@ pub struct Learned {
     features: Features,
     flat: Box<[f32; FLAT_LEN]>,
     /// The tick `plan` encoded, with its encoding, so `act` reuses it.
-    planned: Option<(u32, Vec<f32>)>,
+    /// The tick's encoding from `plan`, and whether any encoder output of it was NaN or
+    /// infinite.
+    planned: Option<(u32, Vec<f32>, bool)>,
     /// How the move is chosen from the logits.
     choice: Choice,
 }
@@ -515,7 +529,8 @@ impl Policy for Learned {
         check(self.agent_id, obs)?;
         let (enc, threshold) = self.encode(obs)?;
         let links = links_above(&self.features, &enc.link_prob, threshold);
-        self.planned = Some((obs.tick, enc.encoding));
+        let bad = !enc.all_finite();
+        self.planned = Some((obs.tick, enc.encoding, bad));
         Ok(CommPlan {
             message: Some(enc.message),
             links,
@@ -527,10 +542,14 @@ impl Policy for Learned {
         if is_finished(obs) {
             return Ok(Decision::stop(obs));
         }
-        let encoding = match self.planned.take() {
-            Some((tick, e)) if tick == obs.tick => e,
+        let (encoding, encoder_bad) = match self.planned.take() {
+            Some((tick, e, bad)) if tick == obs.tick => (e, bad),
             // `act` without `plan` for this tick: encode now (nothing was requested).
-            _ => self.encode(obs)?.0.encoding,
+            _ => {
+                let enc = self.encode(obs)?.0;
+                let bad = !enc.all_finite();
+                (enc.encoding, bad)
+            }
         };
         let rows = reply_rows(&self.features, replies);
         let (logits, margin, samples) = {
@@ -553,6 +572,7 @@ impl Policy for Learned {
         let mut d = Decision::discrete(obs, index as u8)
             .ok_or_else(|| PolicyError::Model(format!("actor chose action {index} of 27")))?;
         d.shield_overrode = overrode;
+        d.nonfinite_outputs = encoder_bad || !logits.iter().all(|x| x.is_finite());
         Ok(d)
     }
 }
@@ -590,6 +610,31 @@ mod tests {
     use super::*;
     use crate::features::FLAT_NEIGHBORS;
     use murmur_protocol::{EgoState, Neighbor};
+
+    #[test]
+    fn a_nan_or_inf_in_any_encoder_output_is_seen() {
+        let ok = Encoded {
+            message: [0.5; MSG_DIM],
+            link_prob: [0.1; MAX_NEIGHBORS],
+            encoding: vec![1.0; 8],
+        };
+        assert!(ok.all_finite());
+        let mut m = ok.clone();
+        m.message[31] = f32::NAN;
+        assert!(!m.all_finite());
+        let mut p = ok.clone();
+        p.link_prob[0] = f32::INFINITY;
+        assert!(!p.all_finite());
+        let mut e = ok;
+        e.encoding[7] = f32::NEG_INFINITY;
+        assert!(!e.all_finite());
+        // And the decision carries it to the wire.
+        let obs = murmur_protocol::Observation::default();
+        let mut d = Decision::discrete(&obs, 0).unwrap();
+        assert_eq!(d.to_action(&obs).nonfinite_outputs, 0);
+        d.nonfinite_outputs = true;
+        assert_eq!(d.to_action(&obs).nonfinite_outputs, 1);
+    }
 
     #[test]
     fn an_output_narrower_than_the_contract_is_named_with_its_width() {

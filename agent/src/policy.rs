@@ -38,6 +38,9 @@ pub struct Decision {
     pub neighbors_observed: u16,
     /// The collision shield replaced the policy's own best action ([`crate::shield`]).
     pub shield_overrode: bool,
+    /// Some output of the model behind this decision was NaN or infinite (a learned policy
+    /// whose every logit is so refuses instead: `LearnedModel::logits`).
+    pub nonfinite_outputs: bool,
 }
 
 impl Decision {
@@ -50,6 +53,7 @@ impl Decision {
             requests_sent: 0,
             neighbors_observed: observed(obs),
             shield_overrode: false,
+            nonfinite_outputs: false,
         }
     }
 
@@ -64,6 +68,7 @@ impl Decision {
             requests_sent: 0,
             neighbors_observed: observed(obs),
             shield_overrode: false,
+            nonfinite_outputs: false,
         })
     }
 
@@ -83,7 +88,8 @@ impl Decision {
             self.turn as f32,
         );
         a.requests_sent = self.requests_sent;
-        a.shield_overrides = u16::from(self.shield_overrode);
+        a.shield_overrides = u8::from(self.shield_overrode);
+        a.nonfinite_outputs = u8::from(self.nonfinite_outputs);
         a.neighbors_observed = self.neighbors_observed;
         a
     }

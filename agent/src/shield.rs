@@ -295,6 +295,7 @@ mod tests {
             requests_sent: 0,
             neighbors_observed: 1,
             shield_overrode: false,
+            nonfinite_outputs: false,
         };
         // A neighbour standing 2.1 m ahead: full speed ends 1.0 m from its disk: kept.
         let obs = facing_x(&[([2.1, 0.0], [0.0, 0.0])]);

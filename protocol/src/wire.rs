@@ -362,7 +362,10 @@ pub struct Action {
     pub requester_sched: u16,
     /// 1 when the learned policy's collision shield replaced the policy's own best action this
     /// tick, else 0 (protocol v6), so that a run says how often it stepped in.
-    pub shield_overrides: u16,
+    pub shield_overrides: u8,
+    /// 1 when some output of the learned model behind this action was NaN or infinite
+    /// (protocol v7), counted per run in summary.json's `refused.model_outputs`.
+    pub nonfinite_outputs: u8,
     /// Control samples this agent refused since its previous action ([`Control::check`]:
     /// a kind it does not know, or a mask naming agents outside the run; protocol v7).
     pub controls_refused: u16,
@@ -492,6 +495,7 @@ impl Action {
             server_sched: 0,
             requester_sched: 0,
             shield_overrides: 0,
+            nonfinite_outputs: 0,
             controls_refused: 0,
         }
     }

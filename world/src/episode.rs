@@ -155,7 +155,7 @@ mod tests {
         // Say the shield stepped in on every even tick: 24 of the 48 decisions.
         let r = run_episode(&s, &Channel::default(), &Sensing::default(), |o, _| {
             let mut a = Action::new(o.tick, o.agent_id, 22, 1.0, 0.0);
-            a.shield_overrides = u16::from(o.tick % 2 == 0);
+            a.shield_overrides = u8::from(o.tick % 2 == 0);
             Ok::<_, Infallible>(a)
         })
         .unwrap();

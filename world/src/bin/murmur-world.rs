@@ -2,7 +2,8 @@
 //! on bad input, before anything is created or spawned), creates the iceoryx2 services of the
 //! run, spawns one `murmur-agent` per robot, runs the episode (lockstep or realtime), shuts
 //! the agents down, writes `summary.json` and `recording.bin` and prints a metrics table.
-//! Exit codes: 0 success, 1 runtime failure (or interrupted), 2 bad input.
+//! Exit codes: 0 success, 1 runtime failure, 2 bad input, 130 / 143 stopped by SIGINT /
+//! SIGTERM (what ran is written once ticking had begun).
 
 use clap::Parser;
 use murmur_world::swarm::{self, RunArgs, RunConfig};
@@ -81,7 +82,7 @@ fn main() -> ExitCode {
                     "murmur-world: interrupted (SIGINT/SIGTERM) at tick {}: the ticks that ran are written, marked \"interrupted\"",
                     out.summary.ticks
                 );
-                return ExitCode::from(130);
+                return ExitCode::from(swarm::supervise::interrupted_exit_code());
             }
             let n = out.summary.agents;
             if n > 0 && out.summary.faults.agents_crashed as usize == n {
@@ -98,6 +99,9 @@ fn main() -> ExitCode {
         }
         Err(e) => {
             eprintln!("error: {e:#}");
+            if e.is::<swarm::Interrupted>() {
+                return ExitCode::from(swarm::supervise::interrupted_exit_code());
+            }
             // An agent that refused its policy (its model) is bad input, like a bad flag.
             ExitCode::from(if e.is::<swarm::BadInput>() { 2 } else { 1 })
         }

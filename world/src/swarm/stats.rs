@@ -44,6 +44,8 @@ pub struct Stats {
     pub observations_refused: u64,
     /// Control samples the agents refused ([`murmur_protocol::Control::check`]).
     pub controls_refused: u64,
+    /// Actions whose learned model had a NaN or infinite output.
+    pub nonfinite_outputs: u64,
     /// Actions the world refused, by cause ([`murmur_protocol::ActionError::cause`]).
     pub invalid_actions: BTreeMap<&'static str, u64>,
     pub neighbors_observed: u64,
@@ -90,6 +92,7 @@ impl Default for Stats {
             requests_refused: 0,
             observations_refused: 0,
             controls_refused: 0,
+            nonfinite_outputs: 0,
             invalid_actions: Default::default(),
             neighbors_observed: 0,
             observations_published: 0,
@@ -152,6 +155,7 @@ impl Stats {
         self.requests_refused += u64::from(a.requests_refused);
         self.observations_refused += u64::from(a.observations_refused);
         self.controls_refused += u64::from(a.controls_refused);
+        self.nonfinite_outputs += u64::from(a.nonfinite_outputs.min(1));
         self.neighbors_observed += u64::from(a.neighbors_observed);
         self.ports_opened += u64::from(a.ports_opened);
         self.ports_closed += u64::from(a.ports_closed);
@@ -251,6 +255,10 @@ pub struct Refused {
     /// Control samples the agents refused (absent before protocol v7).
     #[serde(default)]
     pub controls: u64,
+    /// Decisions whose learned model gave a NaN or infinite output (protocol v7): a model
+    /// that has gone bad is seen here, not only as a lower SR.
+    #[serde(default)]
+    pub model_outputs: u64,
     /// Actions the world refused, by cause.
     pub actions: BTreeMap<String, u64>,
 }
@@ -467,6 +475,7 @@ pub fn summary(
             requests: stats.requests_refused,
             observations: stats.observations_refused,
             controls: stats.controls_refused,
+            model_outputs: stats.nonfinite_outputs,
             actions: stats
                 .invalid_actions
                 .iter()

@@ -4,8 +4,11 @@
 use anyhow::{Context, Result};
 use std::process::{Command, ExitStatus};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicUsize, Ordering};
 use std::time::Duration;
+
+/// The last stop signal received (0 = none), for the exit code.
+static LAST_STOP: AtomicI32 = AtomicI32::new(0);
 
 /// A flag that SIGINT and SIGTERM set (instead of killing the process).
 pub fn stop_flag() -> Result<Arc<AtomicBool>> {
@@ -13,8 +16,22 @@ pub fn stop_flag() -> Result<Arc<AtomicBool>> {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&flag))
             .with_context(|| format!("installing the handler of signal {sig}"))?;
+        // SAFETY: the handler only stores into an atomic (async-signal-safe).
+        unsafe {
+            signal_hook::low_level::register(sig, move || LAST_STOP.store(sig, Ordering::SeqCst))
+        }
+        .with_context(|| format!("installing the handler of signal {sig}"))?;
     }
     Ok(flag)
+}
+
+/// The exit code of a run a stop signal ended, as a shell reports a process that signal
+/// killed: 130 after SIGINT, 143 after SIGTERM (130 when none was seen).
+pub fn interrupted_exit_code() -> u8 {
+    match LAST_STOP.load(Ordering::SeqCst) {
+        0 => 130,
+        s => u8::try_from(128 + s).unwrap_or(130),
+    }
 }
 
 /// Spawns `cmd`, forwards every SIGINT/SIGTERM this process receives to it, and returns its
