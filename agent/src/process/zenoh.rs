@@ -3,9 +3,11 @@
 //! The agent is a Zenoh client of the world's router. Its observation and the control key are
 //! subscriptions whose callbacks feed one channel, so one blocking receive waits for either
 //! (as the iceoryx2 agent blocks on one event); its action is a publication; its requests are
-//! queries on each peer's message key (a querier per peer, opened on first use), whose replies
-//! arrive through one channel too. Its message server is a queryable on its own key, read by
-//! the server thread. The payloads are the `#[repr(C)]` bytes of the iceoryx2 samples.
+//! session queries on `murmur/R/agent/J/msg/I` (the peer J's key with this agent I as the
+//! requester, which the world's access control lets only I use), whose replies arrive
+//! through one channel too. Its message server is a queryable on `murmur/R/agent/I/msg/*`,
+//! read by the server thread. The payloads are the `#[repr(C)]` bytes of the iceoryx2
+//! samples. Every queue is bounded and drops when full: a flood must cost memory nowhere.
 
 use super::transport::{AgentPorts, RequestServer};
 use anyhow::{Result, anyhow, bail};

@@ -648,6 +648,7 @@ mod summary_tests {
         "deadline_misses_by_tick",
         "decision_us",
         "faults",
+        "insecure",
         "interrupted",
         "latency_us",
         "mode",
@@ -669,6 +670,7 @@ mod summary_tests {
         "tg_total",
         "ticking_s",
         "ticks",
+        "tls",
         "tr",
         "wall_s",
     ];
