@@ -126,6 +126,14 @@ class Args:
     clip: float = flag(0.2, "PPO's clip of the probability ratio")
     ent_coef: float = flag(0.01, "weight of the move's entropy bonus")
     link_ent_coef: float = flag(0.001, "weight of the links' entropy bonus")
+    link_influence: float = flag(0.0, "weight of the link head's influence loss, beside PPO's: per active row one "
+                                      "deliverable neighbour slot is labelled 'ask' when hearing its recorded message "
+                                      "moves the move distribution by more than --influence-tv (total variation), "
+                                      "else 'do not ask', and p_link is fitted to the label by cross-entropy "
+                                      "(ATOC's link classifier, with the change of the move in place of its Q "
+                                      "difference); 0 = links learn from the reward alone, as in the paper")
+    influence_tv: float = flag(0.05, "with --link-influence: the total variation a message must move the move "
+                                     "distribution by to be worth a request")
     vf_coef: float = flag(0.5, "weight of the value loss")
     max_grad_norm: float = flag(0.5, "clip of the gradient norm")
     target_kl: float = flag(0.05, "stop the epochs of an update early beyond this KL (0 = never)")
@@ -199,6 +207,10 @@ def args_error(args: Args) -> str | None:
         return f"--link-prior = {args.link_prior}: must be in [0, 1) (0 = keep the parent's link head)"
     if args.link_prior > 0 and not args.init_from:
         return f"--link-prior = {args.link_prior}: only with --init-from (it resets a warm start's link head)"
+    if args.link_influence < 0:
+        return f"--link-influence = {args.link_influence}: must be >= 0 (0 = off)"
+    if not 0.0 <= args.influence_tv < 1.0:
+        return f"--influence-tv = {args.influence_tv}: must be in [0, 1) (a total variation)"
     for flag_name, v in (("--proximity-scale", args.proximity_scale), ("--action-scale", args.action_scale),
                          ("--collision-scale", args.collision_scale), ("--comm-scale", args.comm_scale)):
         if not (math.isfinite(v) and v >= 0):
@@ -344,8 +356,16 @@ def save_run(run_dir: Path, net: Net, opt, st: dict, window, args: dict, size: s
 CSV_FIELDS = [
     "update", "agent_steps", "wall_s", "stage", "agents", "episodes", "ep_return", "sr", "cr", "tr",
     "ncr", "path_ratio", "pg_loss", "v_loss", "entropy", "link_entropy", "link_rate", "approx_kl",
-    "clipfrac", "explained_var", "sps", "lr", "ref_kl", "kl_coef", "shield_rate",
+    "clipfrac", "explained_var", "sps", "lr", "ref_kl", "kl_coef", "shield_rate", "influence_loss",
+    "influence_ask", "influence_tv",
 ]
+
+
+def nanmean(xs) -> float:
+    """The mean of the finite entries (NaN when there are none, without numpy's warning):
+    minibatches with no deliverable neighbour have no influence label."""
+    xs = [x for x in xs if x == x]
+    return float(np.mean(xs)) if xs else float("nan")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -658,18 +678,66 @@ def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, kl_coef: float, 
     v_loss = 0.5 * ((values - b_ret) ** 2).sum() / n_act
     ent = -(move_lp.exp() * move_lp).sum() / n_act
     lent = link_ent.sum() / n_act
+    inf_loss, ask, tv = torch.zeros(()), float("nan"), float("nan")
+    if args.link_influence > 0 and not warmup:
+        inf_loss, ask, tv = influence_loss(net, enc, nbr, heard, sent, base & valid, lp, args.influence_tv)
     ref_kl = torch.zeros(())
     if "REF_LP" in R and kl_coef > 0:
         ref_lp = R["REF_LP"][ti, ri]
         ref_kl = (ref_lp.exp() * (ref_lp - move_lp)).sum() / n_act
     policy = 0.0 if warmup else 1.0
-    loss = (policy * (pg_loss - args.ent_coef * ent - args.link_ent_coef * lent + kl_coef * ref_kl)
+    loss = (policy * (pg_loss - args.ent_coef * ent - args.link_ent_coef * lent + kl_coef * ref_kl
+                      + args.link_influence * inf_loss)
             + args.vf_coef * v_loss)
     with torch.no_grad():
         kl = (((ratio - 1) - logratio).sum() / n_act).item()
         cf = (((ratio - 1).abs() > args.clip).float().sum() / n_act).item()
     return dict(loss=loss, pg=pg_loss.item(), v=v_loss.item(), ent=ent.item(), lent=lent.item(), kl=kl, cf=cf,
-                ref_kl=ref_kl.item())
+                ref_kl=ref_kl.item(), inf=inf_loss.item(), ask=ask, tv=tv)
+
+
+def influence_slots(base: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """One slot per row of `base` [m, k] drawn uniformly among its True slots: (rows, slots)
+    for the rows that have one. One slot, not all: labelling k slots costs k actor passes."""
+    rows = base.any(1).nonzero(as_tuple=True)[0]
+    if rows.numel() == 0:
+        return rows, rows
+    w = base[rows].float()
+    return rows, torch.multinomial(w, 1).squeeze(1)
+
+
+def total_variation(logits_a: torch.Tensor, logits_b: torch.Tensor) -> torch.Tensor:
+    """Half the L1 distance of two move distributions given as logits [m, A]: the probability
+    mass that moves, 0 (the same move) to 1 (disjoint)."""
+    return 0.5 * (F.softmax(logits_a, dim=-1) - F.softmax(logits_b, dim=-1)).abs().sum(-1)
+
+
+def influence_loss(net: Net, enc, nbr, heard, sent, base, link_lp, tv_min: float) -> tuple[torch.Tensor, float, float]:
+    """The link head's supervised term (--link-influence): for one deliverable slot j per row,
+    the move distribution with and without j's recorded message (the row's other chosen
+    messages as sent), no gradient; label 'ask' when they differ by more than `tv_min` in total
+    variation. Returns the summed cross-entropy of the link head's log-probabilities `link_lp`
+    [m, k, 2] against the labels, the fraction labelled 'ask' and the mean total variation.
+
+    Why: PPO credits a link with the whole tick's advantage, the same for a message that
+    changed the move and for one that did not, so the price of a request (eq. (6)'s r_c) is
+    the only signal that tells them apart and it closes links everywhere or nowhere (rlsense3:
+    NCR 0.53 at three times the price, asking those who see what the asker cannot no more
+    often). The label asks exactly whether this message changed this decision."""
+    rows, slots = influence_slots(base)
+    if rows.numel() == 0:
+        return torch.zeros(()), float("nan"), float("nan")
+    with torch.no_grad():
+        with_j, without_j = sent[rows].clone(), sent[rows].clone()
+        with_j[torch.arange(rows.numel()), slots] = True
+        without_j[torch.arange(rows.numel()), slots] = False
+        e, nb, h = enc[rows], nbr[rows], heard[rows]
+        tv = total_variation(net.actor_logits(e, nb, h, with_j.float(), skip_silent=True),
+                             net.actor_logits(e, nb, h, without_j.float(), skip_silent=True))
+        ask = tv > tv_min
+    lp = link_lp[rows, slots]  # [r, 2]
+    ce = -torch.where(ask, lp[:, 1], lp[:, 0])
+    return ce.sum() / max(1, base.shape[0]), ask.float().mean().item(), tv.mean().item()
 
 
 def reference_net(args: Args, net: Net) -> Net | None:
@@ -706,7 +774,7 @@ def ppo_update(net: Net, opt, critic_opt, rolls: list[dict], args: Args, kl_coef
     if prof is not None:
         for key in ("forward", "backward", "step"):
             prof.setdefault(key, 0.0)
-    stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[], ref_kl=[])
+    stats = dict(pg=[], v=[], ent=[], lent=[], kl=[], cf=[], ref_kl=[], inf=[], ask=[], tv=[])
     step_opt = critic_opt if warmup else opt
     for _ in range(args.epochs):
         batches = []
@@ -768,13 +836,17 @@ def log_update(log: runs.CsvLog, st: dict, window, rolls: list[dict], stats: dic
                link_entropy=np.mean(stats["lent"]), link_rate=links_rate,
                approx_kl=np.mean(stats["kl"]), clipfrac=np.mean(stats["cf"]), explained_var=ev, sps=sps,
                lr=lr, ref_kl=np.mean(stats["ref_kl"]), kl_coef=kl_coef,
-               shield_rate=sum(r.get("overrides", 0) for r in rolls) / max(1, steps))
+               shield_rate=sum(r.get("overrides", 0) for r in rolls) / max(1, steps),
+               influence_loss=nanmean(stats["inf"]), influence_ask=nanmean(stats["ask"]),
+               influence_tv=nanmean(stats["tv"]))
     log.write(row)
     print(f"upd {st['update']:5d} | steps {st['global_step']:>10,} | {st['wall'] / 60:7.1f} min | stage {s} ({A} ag) "
           f"| ret {wm['ep_return']:+.3f} SR {wm['sr']:.2f} CR {wm['cr']:.2f} TR {wm['tr']:.2f} NCR {wm['ncr']:.2f} "
           f"| pg {row['pg_loss']:+.4f} v {row['v_loss']:.4f} ent {row['entropy']:.2f} kl {row['approx_kl']:.4f} "
           f"| {sps:,.0f} sps (roll {t_roll:.1f}s upd {t_upd:.1f}s)"
-          + (f" | shield {row['shield_rate']:.4f}" if row["shield_rate"] else ""), flush=True)
+          + (f" | shield {row['shield_rate']:.4f}" if row["shield_rate"] else "")
+          + (f" | ask {row['influence_ask']:.2f} tv {row['influence_tv']:.3f}" if row["influence_ask"] == row["influence_ask"]
+             else ""), flush=True)
     if by_group is not None:
         for label, r in zip(labels, rolls):
             by_group.add(label, r["finished"])
