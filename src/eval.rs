@@ -278,7 +278,7 @@ pub fn evaluate(
     seeds: u64,
     seed_base: u64,
     out: &Path,
-    plots: bool,
+    figures: &Figures,
     model: Option<&Path>,
     stop: &AtomicBool,
 ) -> Result<Evaluation> {
@@ -291,7 +291,7 @@ pub fn evaluate(
     let finished = per_row.iter().map(|done| done.results.len()).sum();
     let mut rows = Vec::new();
     for (meta, done) in rows_meta.into_iter().zip(per_row) {
-        if let Some(row) = finish_row(&jobs, meta, done, seed_base, out, plots)? {
+        if let Some(row) = finish_row(&jobs, meta, done, seed_base, out, figures)? {
             rows.push(row);
         }
     }
@@ -343,8 +343,20 @@ fn collate(
     (per_row, failed)
 }
 
+/// Which figures of each row's first seed an evaluation draws (into its output directory,
+/// named by the row's stem).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Figures {
+    /// The trajectory PNG.
+    pub png: bool,
+    /// An animated GIF, drawn so.
+    pub gif: Option<crate::animate::GifArgs>,
+    /// An MCAP file (Foxglove's schemas).
+    pub mcap: bool,
+}
+
 /// The row of one setup × policy over its finished episodes (none when none finished), and
-/// with `plots` the figure of the first of them, drawn on the scenario of its own seed.
+/// the `figures` of the first of them, drawn on the scenario of its own seed.
 fn finish_row(
     jobs: &[Job],
     RowMeta {
@@ -357,7 +369,7 @@ fn finish_row(
     done: Finished,
     seed_base: u64,
     out: &Path,
-    plots: bool,
+    figures: &Figures,
 ) -> Result<Option<Row>> {
     let Some(&first) = done.jobs.first() else {
         return Ok(None);
@@ -371,8 +383,8 @@ fn finish_row(
     if spec.comm != CommMode::None && spec.kind.communicates() {
         row.comm_by_distance = Some(done.comm);
     }
-    if plots {
-        let file = out.join(format!("{}.png", row.stem()));
+    // Only the first seed of a row keeps its frames (see `Queue::work`): none when it failed.
+    if let Some(drawn) = episodes.first().filter(|e| !e.frames.is_empty()) {
         let title = format!(
             "{} · {} agents · {}{}{} · seed {} · SR {:.2}",
             scenario.name,
@@ -391,14 +403,69 @@ fn finish_row(
             seeds_done[0],
             report::metrics_of(&episodes[..1]).scores.sr
         );
-        plot::trajectory_png(
-            &file,
-            &jobs[first].scenario,
-            &episodes[0].trajectory,
-            &title,
-        )?;
+        draw_figures(&jobs[first].scenario, drawn, &row, &title, out, figures)?;
     }
     Ok(Some(row))
+}
+
+/// The figures of one episode of `row`, as `figures` asks.
+fn draw_figures(
+    scenario: &Scenario,
+    episode: &EpisodeResult,
+    row: &Row,
+    title: &str,
+    out: &Path,
+    figures: &Figures,
+) -> Result<()> {
+    if figures.png {
+        let file = out.join(format!("{}.png", row.stem()));
+        plot::trajectory_png(&file, scenario, &episode.trajectory(), title)?;
+    }
+    if figures.gif.is_none() && !figures.mcap {
+        return Ok(());
+    }
+    let rec = murmur_world::Recording {
+        scenario: scenario.clone(),
+        dt: murmur_protocol::DT,
+        realtime: false,
+        started_unix_ns: 0,
+        frames: episode.frames.clone(),
+    };
+    if let Some(opt) = &figures.gif {
+        let file = out.join(format!("{}.gif", row.stem()));
+        let st = crate::animate::write_gif(&file, &rec, title, opt)?;
+        eprintln!(
+            "wrote {} ({} frames, {:.1} MB, {:.1} s)",
+            file.display(),
+            st.frames,
+            st.bytes as f64 / 1e6,
+            st.seconds
+        );
+    }
+    if figures.mcap {
+        let file = out.join(format!("{}.mcap", row.stem()));
+        let mut meta = std::collections::BTreeMap::new();
+        meta.insert("title".to_string(), title.to_string());
+        meta.insert("scenario".to_string(), row.scenario.clone());
+        meta.insert("policy".to_string(), row.policy.clone());
+        meta.insert("channel".to_string(), row.channel.name.clone());
+        meta.insert("sensing".to_string(), row.sensing.name.clone());
+        meta.insert("clock".to_string(), "simulated".to_string());
+        meta.insert(
+            "row".to_string(),
+            serde_json::to_string(row).unwrap_or_default(),
+        );
+        let st = crate::mcap_export::write_mcap(&file, &rec, &meta)?;
+        eprintln!(
+            "wrote {} ({} messages on {} channels, {:.1} MB, {:.1} s)",
+            file.display(),
+            st.messages,
+            st.channels,
+            st.bytes as f64 / 1e6,
+            st.seconds
+        );
+    }
+    Ok(())
 }
 
 /// Parses the policies, loads each model once (a missing runtime, file or contract is one
@@ -544,7 +611,13 @@ impl Queue<'_> {
             let k = self.next.fetch_add(1, Ordering::Relaxed);
             let Some(job) = self.jobs.get(k) else { break };
             let RowMeta { spec, policy, .. } = &self.rows_meta[job.row];
-            let outcome = run_isolated(job, *spec, self.model, &mut factories, self.stop);
+            let mut outcome = run_isolated(job, *spec, self.model, &mut factories, self.stop);
+            // Only the first seed of a row is drawn: the others' frames (with every request
+            // of every tick, megabytes for a broadcast crowd) are dropped as they finish.
+            let drawn = k == 0 || self.jobs[k - 1].row != job.row;
+            if !drawn && let Ok((r, _)) = &mut outcome {
+                r.frames = Vec::new();
+            }
             if self.stop.load(Ordering::Relaxed) && outcome.as_ref().is_err_and(|e| e == STOPPED) {
                 // Cut short by SIGINT/SIGTERM: neither finished nor failed (the row counts
                 // it as not run, like the episodes never started).
@@ -710,8 +783,7 @@ fn run_with(
             board.post(obs.agent_id, obs.tick, m);
         }
         let mut action = done.decision.to_action(obs);
-        tally.write(&mut action);
-        action.requests_over_budget = done.over_budget;
+        action.set_links(&tally.records(&done.links, done.requested));
         Ok::<_, anyhow::Error>(action)
     })?;
     Ok((result, comm))

@@ -63,6 +63,14 @@ pub struct EvalArgs {
     /// Skip the trajectory figures.
     #[arg(long)]
     pub no_plot: bool,
+    /// Also write an animated GIF of each row's first seed (ROW.gif beside ROW.png).
+    #[arg(long)]
+    pub gif: bool,
+    #[command(flatten)]
+    pub gif_opts: crate::animate::GifArgs,
+    /// Also write an MCAP file of each row's first seed (ROW.mcap; Foxglove opens it).
+    #[arg(long)]
+    pub mcap: bool,
     /// Model directory of the `learned` policies (default: the shipped model in models/).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -81,7 +89,11 @@ pub fn eval(a: EvalArgs) -> Result<()> {
         a.seeds,
         a.seed,
         &out,
-        !a.no_plot,
+        &eval::Figures {
+            png: !a.no_plot,
+            gif: a.gif.then_some(a.gif_opts),
+            mcap: a.mcap,
+        },
         a.model.as_deref(),
         &stop,
     )?;

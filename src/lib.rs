@@ -3,9 +3,11 @@
 //! `murmur replay`). It is a library beside the binary so that the integration tests can run
 //! the very in-process runner the command uses and compare it with the swarm, tick for tick.
 
+pub mod animate;
 pub mod certs;
 pub mod eval;
 pub mod eval_cli;
+pub mod mcap_export;
 pub mod plot;
 pub mod report;
 pub mod robustness;

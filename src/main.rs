@@ -24,9 +24,10 @@ enum Command {
     Eval(eval_cli::EvalArgs),
     /// Run one episode as a swarm of processes over iceoryx2 (murmur-world + one murmur-agent
     /// per robot): prints the metrics table, writes summary.json, recording.bin and
-    /// trajectory.png to --out.
-    Run(murmur_world::swarm::RunArgs),
-    /// Draw the trajectory figure of a recorded run again.
+    /// trajectory.png to --out (and, asked, an animated GIF and an MCAP file).
+    Run(Box<run::RunCmd>),
+    /// Draw a recorded run again: the trajectory figure, an animated GIF (--gif), an MCAP
+    /// file for Foxglove (--mcap).
     Replay(run::ReplayArgs),
     /// Make a CA and one certificate per process (world, agent-0 … agent-N-1) for a swarm
     /// across hosts over mutual TLS (`--zenoh-tls DIR`; SECURITY.md).
@@ -37,7 +38,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Eval(a) => eval_cli::eval(a),
-        Command::Run(a) => run::run(a),
+        Command::Run(a) => run::run(*a),
         Command::Replay(a) => run::replay(a),
         Command::Certs(a) => murmur::certs::certs(a),
     };

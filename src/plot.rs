@@ -34,21 +34,19 @@ pub fn fonts_available() -> bool {
 }
 
 /// Distinct colours for up to many agents (hue wheel).
-fn agent_colour(i: usize, n: usize) -> RGBColor {
+pub fn agent_colour(i: usize, n: usize) -> RGBColor {
     let h = i as f64 / n.max(1) as f64;
     let c = HSLColor(h, 0.75, 0.45).to_rgba();
     RGBColor(c.0, c.1, c.2)
 }
 
-/// Writes a PNG of `trajectory` in `scenario` to `path`.
-pub fn trajectory_png(
-    path: &Path,
+/// The centre and side, metres, of a square holding the starts, goals, paths (`frames` of
+/// positions) and obstacles of an episode with a 0.5 m margin: equal aspect, so that a disk
+/// stays a disk.
+pub fn square_extent<'a>(
     scenario: &Scenario,
-    trajectory: &Trajectory,
-    title: &str,
-) -> Result<()> {
-    let text = fonts_available();
-    // Equal-aspect bounds over starts, goals, paths and obstacles, plus a margin.
+    frames: impl IntoIterator<Item = &'a [[f64; 2]]>,
+) -> ([f64; 2], f64) {
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     let mut extend = |p: [f64; 2], r: f64| {
         for k in 0..2 {
@@ -60,9 +58,9 @@ pub fn trajectory_png(
         extend(a.start, a.radius);
         extend(a.goal, a.radius);
     }
-    for frame in &trajectory.positions {
-        for (i, p) in frame.iter().enumerate() {
-            extend(*p, scenario.agents[i].radius);
+    for frame in frames {
+        for (p, a) in frame.iter().zip(&scenario.agents) {
+            extend(*p, a.radius);
         }
     }
     for s in &scenario.obstacles {
@@ -70,8 +68,22 @@ pub fn trajectory_png(
         extend([a.x, a.y], 0.0);
         extend([b.x, b.y], 0.0);
     }
+    if !lo[0].is_finite() {
+        return ([0.0; 2], 1.0);
+    }
     let span = (hi[0] - lo[0]).max(hi[1] - lo[1]) + 1.0;
-    let centre = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
+    ([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0], span)
+}
+
+/// Writes a PNG of `trajectory` in `scenario` to `path`.
+pub fn trajectory_png(
+    path: &Path,
+    scenario: &Scenario,
+    trajectory: &Trajectory,
+    title: &str,
+) -> Result<()> {
+    let text = fonts_available();
+    let (centre, span) = square_extent(scenario, trajectory.positions.iter().map(Vec::as_slice));
     let (x0, x1) = (centre[0] - span / 2.0, centre[0] + span / 2.0);
     let (y0, y1) = (centre[1] - span / 2.0, centre[1] + span / 2.0);
 

@@ -9,8 +9,8 @@ mod common;
 use iceoryx2::prelude::*;
 use murmur_agent::{PolicyKind, make_policy};
 use murmur_protocol::{Action, AgentStatus, RunId, ipc as mipc};
+use murmur_world::recording::{self, Recording};
 use murmur_world::scenario::{ScenarioOptions, resolve};
-use murmur_world::swarm::recording::{self, Recording};
 use murmur_world::swarm::stats::Summary;
 use murmur_world::{EpisodeOutcome, metrics, run_episode};
 use serde_json::Value;
@@ -19,30 +19,12 @@ use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-fn bin_dir() -> PathBuf {
-    Path::new(env!("CARGO_BIN_EXE_murmur"))
-        .parent()
-        .expect("murmur has a directory")
-        .to_path_buf()
-}
-
-/// A workspace binary beside `murmur`, or a failure that says how to build it.
-fn binary(name: &str, package: &str) -> PathBuf {
-    let p = bin_dir().join(name);
-    assert!(
-        p.is_file(),
-        "{} is not built: run `cargo build -p {package}` (or `cargo test --workspace`)",
-        p.display()
-    );
-    p
-}
-
 fn world_bin() -> PathBuf {
-    binary("murmur-world", "murmur-world")
+    common::binary("murmur-world")
 }
 
 fn agent_bin() -> PathBuf {
-    binary("murmur-agent", "murmur-agent")
+    common::binary("murmur-agent")
 }
 
 /// A run id no other test (or test process) uses.
@@ -207,19 +189,19 @@ fn assert_same_as_in_process(rec: &Recording, name: &str, options: &ScenarioOpti
     let got = rec.trajectory();
     assert_eq!(
         got.positions.len(),
-        expected.trajectory.positions.len(),
+        expected.trajectory().positions.len(),
         "episode length differs from the in-process runner"
     );
     for (t, (a, b)) in got
         .positions
         .iter()
-        .zip(&expected.trajectory.positions)
+        .zip(&expected.trajectory().positions)
         .enumerate()
     {
         assert_eq!(a, b, "positions differ at tick {t}");
         assert_eq!(rec.frames[t].tick as usize, t);
     }
-    assert_eq!(got.final_status, expected.trajectory.final_status);
+    assert_eq!(got.final_status, expected.trajectory().final_status);
     let m = metrics(std::slice::from_ref::<EpisodeOutcome>(&expected.outcome)).scores;
     assert_eq!(s.scores.sr, m.sr);
     assert_eq!(s.scores.cr, m.cr);
@@ -368,7 +350,7 @@ fn a2_subgoals_reach_the_world_process() {
     );
     assert_ne!(
         rec.trajectory().positions,
-        paper.trajectory.positions,
+        paper.trajectory().positions,
         "the subgoals changed nothing"
     );
     assert!(processes_of(&run).is_empty(), "processes of the run left");

@@ -1,25 +1,11 @@
 //! Messaging across real processes: link choices show in NCR, the channel's losses are counted,
 //! and a lossy, delayed, budgeted channel gives the same run in lockstep as in-process.
 
+mod common;
+
 use murmur_world::swarm::stats::Summary;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-/// murmur-world and murmur-agent sit next to the murmur binary (`cargo test` builds the
-/// workspace's binaries before running tests).
-fn bin(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_BIN_EXE_murmur"))
-        .parent()
-        .expect("bin dir")
-        .to_path_buf();
-    let p = dir.join(name);
-    assert!(
-        p.exists(),
-        "{} not built: run `cargo build --workspace` (or `cargo test` from the root)",
-        p.display()
-    );
-    p
-}
 
 /// The scenario every swarm of [`swarm_at`] runs, resolved here for the in-process runner.
 fn circle6() -> murmur_world::Scenario {
@@ -58,23 +44,22 @@ fn same_moves_as_in_process(
         None,
     )
     .expect("in-process episode");
-    let rec =
-        murmur_world::swarm::recording::read(&out.join("recording.bin")).expect("recording.bin");
+    let rec = murmur_world::recording::read(&out.join("recording.bin")).expect("recording.bin");
     let got = rec.trajectory();
     assert_eq!(
         got.positions.len(),
-        expected.trajectory.positions.len(),
+        expected.trajectory().positions.len(),
         "{kind} {comm}: episode length differs"
     );
     for (t, (a, b)) in got
         .positions
         .iter()
-        .zip(&expected.trajectory.positions)
+        .zip(&expected.trajectory().positions)
         .enumerate()
     {
         assert_eq!(a, b, "{kind} {comm}: positions differ at tick {t}");
     }
-    assert_eq!(got.final_status, expected.trajectory.final_status);
+    assert_eq!(got.final_status, expected.trajectory().final_status);
     expected
 }
 
@@ -107,7 +92,7 @@ fn swarm_at(tag: &str, extra: &[&str]) -> (Summary, PathBuf) {
     ];
     args.extend_from_slice(mode);
     args.extend_from_slice(extra);
-    let o = Command::new(bin("murmur-world"))
+    let o = Command::new(common::binary("murmur-world"))
         .args(&args)
         .output()
         .expect("spawn murmur-world");
@@ -409,7 +394,7 @@ fn learned_lockstep_swarm_equals_the_in_process_runner_action_for_action() {
 #[test]
 fn a_missing_learned_model_is_a_clear_error_at_start() {
     let learned_world = |tag: &str| {
-        let mut c = Command::new(bin("murmur-world"));
+        let mut c = Command::new(common::binary("murmur-world"));
         c.args([
             "--scenario",
             "circle",
@@ -460,7 +445,7 @@ fn a_missing_learned_model_is_a_clear_error_at_start() {
     );
     assert!(!Path::new("/tmp/murmur-never-written").exists());
 
-    let o = Command::new(bin("murmur-agent"))
+    let o = Command::new(common::binary("murmur-agent"))
         .args([
             "--run-id",
             "x",
@@ -511,7 +496,8 @@ fn orca_priority_moves_on_what_its_peers_answer() {
     let orca = same_moves_as_in_process_of_orca(&silent);
     assert!(orca, "asking nobody, orca-priority is plain ORCA");
     assert_ne!(
-        asked.trajectory.positions, silent.trajectory.positions,
+        asked.trajectory().positions,
+        silent.trajectory().positions,
         "the replies changed no move"
     );
 }
@@ -532,7 +518,7 @@ fn same_moves_as_in_process_of_orca(episode: &murmur_world::EpisodeResult) -> bo
         None,
     )
     .expect("orca episode");
-    orca.trajectory.positions == episode.trajectory.positions
+    orca.trajectory().positions == episode.trajectory().positions
 }
 
 /// Sensing is the world's: a lockstep swarm under `camera` (a 120° cone, walls and robots
@@ -568,7 +554,7 @@ fn a_lockstep_swarm_under_occluding_noisy_sensing_equals_the_in_process_runner()
         "--out",
         out.to_str().expect("utf-8 path"),
     ];
-    let o = Command::new(bin("murmur-world"))
+    let o = Command::new(common::binary("murmur-world"))
         .args(args)
         .output()
         .expect("spawn murmur-world");
@@ -599,10 +585,10 @@ fn a_lockstep_swarm_under_occluding_noisy_sensing_equals_the_in_process_runner()
         run_one(&scenario, &Channel::default(), sensing, spec, None)
             .expect("in-process episode")
             .0
-            .trajectory
+            .trajectory()
     };
     let expected = run(&camera);
-    let got = murmur_world::swarm::recording::read(&out.join("recording.bin"))
+    let got = murmur_world::recording::read(&out.join("recording.bin"))
         .expect("recording.bin")
         .trajectory();
     assert_eq!(

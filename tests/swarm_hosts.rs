@@ -4,6 +4,8 @@
 //! afterwards, also when it fails. Needs root (`ip netns`); where namespaces cannot be made the
 //! test fails and says why.
 
+mod common;
+
 use murmur_world::swarm::stats::Summary;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -21,13 +23,6 @@ fn one_swarm_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     ONE_SWARM_AT_A_TIME
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-fn bin(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_murmur"))
-        .parent()
-        .expect("bin dir")
-        .join(name)
 }
 
 fn sh(args: &[&str]) -> Output {
@@ -206,7 +201,7 @@ fn certs(h: &Hosts, tag: &str, agents: usize) -> PathBuf {
     let (wa, wb) = (h.world_addr("a"), h.world_addr("b"));
     let out = dir.to_str().expect("utf-8");
     must(&[
-        bin("murmur").to_str().expect("utf-8"),
+        env!("CARGO_BIN_EXE_murmur"),
         "certs",
         "--out",
         out,
@@ -285,7 +280,7 @@ fn start_world(
     let log = std::fs::File::create(out.join("world.log")).expect("log");
     let world = Command::new("ip")
         .args(["netns", "exec", &h.ns("w")])
-        .arg(bin("murmur-world"))
+        .arg(common::binary("murmur-world"))
         .args(&args)
         .stdout(log.try_clone().expect("log"))
         .stderr(log)
@@ -311,7 +306,7 @@ fn start_remote(h: &mut Hosts, s: &Swarm, agents: usize, id: u32, side: &str, ex
     args.extend(s.link.agent_flags(&h.world_addr(side)));
     args.extend(extra.iter().map(|s| s.to_string()));
     let log = s.out.join(format!("remote-{id}.log"));
-    h.spawn_in(side, &bin("murmur-agent"), &args, &log);
+    h.spawn_in(side, &common::binary("murmur-agent"), &args, &log);
 }
 
 /// Waits (bounded) for the world to exit; its exit code and summary.
@@ -346,8 +341,8 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
     let _alone = one_swarm_at_a_time();
     use murmur::eval::{PolicySpec, run_one};
     use murmur_agent::{CommMode, PolicyKind};
+    use murmur_world::recording;
     use murmur_world::scenario::{ScenarioOptions, resolve};
-    use murmur_world::swarm::recording;
     use murmur_world::{Channel, ChannelConfig};
 
     let mut h = Hosts::new("e", 10);
@@ -405,8 +400,8 @@ fn a_lockstep_swarm_across_namespaces_equals_the_in_process_runner() {
     .expect("in-process");
     let rec = recording::read(&s.out.join("recording.bin")).expect("recording.bin");
     let got = rec.trajectory();
-    assert_eq!(got.positions, expected.trajectory.positions, "positions");
-    assert_eq!(got.final_status, expected.trajectory.final_status);
+    assert_eq!(got.positions, expected.trajectory().positions, "positions");
+    assert_eq!(got.final_status, expected.trajectory().final_status);
     let r = &summary.requests;
     let l = &expected.outcome.links;
     assert_eq!(
@@ -873,8 +868,8 @@ fn a_rogue_with_a_robots_certificate_can_speak_only_as_that_robot() {
     let _alone = one_swarm_at_a_time();
     use murmur::eval::{PolicySpec, run_one};
     use murmur_agent::{CommMode, PolicyKind};
+    use murmur_world::recording;
     use murmur_world::scenario::{ScenarioOptions, resolve};
-    use murmur_world::swarm::recording;
 
     let mut h = Hosts::new("r", 40);
     let tls = certs(&h, "rogue", 4);
@@ -979,7 +974,7 @@ fn a_rogue_with_a_robots_certificate_can_speak_only_as_that_robot() {
     )
     .expect("in-process");
     let rec = recording::read(&s.out.join("recording.bin")).expect("recording.bin");
-    assert_eq!(rec.trajectory().positions, expected.trajectory.positions);
+    assert_eq!(rec.trajectory().positions, expected.trajectory().positions);
     for d in [&s.out, &tls, &host3, &foreign] {
         let _ = std::fs::remove_dir_all(d);
     }
@@ -988,7 +983,7 @@ fn a_rogue_with_a_robots_certificate_can_speak_only_as_that_robot() {
 /// Plain TCP beyond loopback is refused before anything starts, naming the risk.
 #[test]
 fn an_insecure_listen_beyond_loopback_is_refused() {
-    let out = Command::new(bin("murmur-world"))
+    let out = Command::new(common::binary("murmur-world"))
         .args([
             "--scenario",
             "circle",

@@ -11,7 +11,9 @@
 //! included.
 
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply};
-use murmur_protocol::{Action, CommMode, LinkFate, LinkState, MSG_DIM, Observation};
+use murmur_protocol::{
+    CommMode, LinkFate, LinkOutcome, LinkRecord, LinkState, MSG_DIM, Observation,
+};
 
 /// The peers to ask this tick, in the observation's (nearest-first) order.
 pub fn links(mode: CommMode, plan: &CommPlan, obs: &Observation) -> Vec<u32> {
@@ -75,32 +77,66 @@ pub fn settle(link: LinkState, deadline_us: u32) -> Settled {
     }
 }
 
-/// This tick's requests by how they ended, for the wire `Action`'s counters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+impl Settled {
+    pub fn outcome(self) -> LinkOutcome {
+        match self {
+            Settled::Answered => LinkOutcome::Answered,
+            Settled::OutOfRange => LinkOutcome::OutOfRange,
+            Settled::Lost => LinkOutcome::Lost,
+            Settled::Late => LinkOutcome::Late,
+        }
+    }
+}
+
+/// How this tick's requests ended, peer by peer, as the fetch learnt it: `(peer, outcome,
+/// round trip µs)`. A request with no entry timed out. [`Tally::records`] turns it into the
+/// wire `Action`'s link records (and so its counters).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Tally {
-    pub answered: u16,
-    pub out_of_range: u16,
-    pub lost: u16,
-    pub late: u16,
+    events: Vec<(u32, LinkOutcome, u32)>,
 }
 
 impl Tally {
-    pub fn count(&mut self, s: Settled) {
-        let c = match s {
-            Settled::Answered => &mut self.answered,
-            Settled::OutOfRange => &mut self.out_of_range,
-            Settled::Lost => &mut self.lost,
-            Settled::Late => &mut self.late,
-        };
-        *c = c.saturating_add(1);
+    /// The channel's verdict on a request to `peer`; `rtt_us` for an answered one.
+    pub fn settled(&mut self, peer: u32, s: Settled, rtt_us: u32) {
+        self.events.push((peer, s.outcome(), rtt_us));
     }
 
-    /// Writes the four counters into `a`.
-    pub fn write(&self, a: &mut Action) {
-        a.requests_answered = self.answered;
-        a.requests_out_of_range = self.out_of_range;
-        a.requests_lost = self.lost;
-        a.requests_late = self.late;
+    /// Not sent: `peer` is gone or its service refused the request.
+    pub fn gone(&mut self, peer: u32) {
+        self.events.push((peer, LinkOutcome::Gone, 0));
+    }
+
+    /// How many requests ended as `o` so far.
+    pub fn count(&self, o: LinkOutcome) -> usize {
+        self.events.iter().filter(|e| e.1 == o).count()
+    }
+
+    /// One record per chosen link, in link order: the first `requested` were sent (their
+    /// outcome as learnt, else timed out), the rest were held back by the budget.
+    pub fn records(&self, links: &[u32], requested: u16) -> Vec<LinkRecord> {
+        let mut used = vec![false; self.events.len()];
+        links
+            .iter()
+            .enumerate()
+            .map(|(k, &peer)| {
+                if k >= usize::from(requested) {
+                    return LinkRecord::new(peer, LinkOutcome::OverBudget, 0);
+                }
+                let found = self
+                    .events
+                    .iter()
+                    .enumerate()
+                    .position(|(e, ev)| !used[e] && ev.0 == peer);
+                match found {
+                    Some(e) => {
+                        used[e] = true;
+                        LinkRecord::new(peer, self.events[e].1, self.events[e].2)
+                    }
+                    None => LinkRecord::new(peer, LinkOutcome::TimedOut, 0),
+                }
+            })
+            .collect()
     }
 }
 
@@ -180,7 +216,8 @@ impl MessageBoard {
     }
 
     /// The replies to `asks` made at `tick`, each settled by its verdict against a simulated
-    /// comm deadline (the in-process runner's fetch); counts every ask in `tally`.
+    /// comm deadline (the in-process runner's fetch); records every ask in `tally`, an
+    /// answered one with the channel's delay as its (simulated) round trip.
     pub fn answer(
         &self,
         asks: &[Ask],
@@ -191,7 +228,12 @@ impl MessageBoard {
         asks.iter()
             .filter_map(|a| {
                 let s = settle(a.link, deadline_us);
-                tally.count(s);
+                let rtt = if s == Settled::Answered {
+                    a.link.delay_us
+                } else {
+                    0
+                };
+                tally.settled(a.peer, s, rtt);
                 (s == Settled::Answered)
                     .then(|| self.serve(a.peer, tick))
                     .flatten()
@@ -217,7 +259,7 @@ impl MessageBoard {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use murmur_protocol::Neighbor;
+    use murmur_protocol::{Action, Neighbor};
 
     fn obs_with(ids: &[u32]) -> Observation {
         let mut o = Observation::default();
@@ -309,14 +351,52 @@ mod tests {
         let got = b.answer(&asks, 1, 20_000, &mut t);
         assert_eq!(got.iter().map(|r| r.sender).collect::<Vec<_>>(), vec![1]);
         assert_eq!(
-            t,
-            Tally {
-                answered: 2,
-                out_of_range: 0,
-                lost: 0,
-                late: 1
-            }
+            t.records(&[1, 2, 0], 3),
+            vec![
+                LinkRecord::new(1, LinkOutcome::Answered, 3_000),
+                LinkRecord::new(2, LinkOutcome::Late, 0),
+                LinkRecord::new(0, LinkOutcome::Answered, 0),
+            ]
         );
+    }
+
+    #[test]
+    fn records_follow_link_order_unheard_ones_timed_out_the_rest_over_budget() {
+        let mut t = Tally::default();
+        // Learnt in any order: a reply from 7, 3 gone; 5 was sent and never heard of.
+        t.settled(7, Settled::Answered, 812);
+        t.gone(3);
+        let recs = t.records(&[3, 5, 7, 9, 11], 3);
+        assert_eq!(
+            recs,
+            vec![
+                LinkRecord::new(3, LinkOutcome::Gone, 0),
+                LinkRecord::new(5, LinkOutcome::TimedOut, 0),
+                LinkRecord::new(7, LinkOutcome::Answered, 812),
+                LinkRecord::new(9, LinkOutcome::OverBudget, 0),
+                LinkRecord::new(11, LinkOutcome::OverBudget, 0),
+            ]
+        );
+        let mut a = Action::new(4, 0, 0, 0.0, 0.0);
+        a.set_links(&recs);
+        assert_eq!(
+            (
+                a.requests_sent,
+                a.requests_answered,
+                a.requests_gone,
+                a.requests_timed_out,
+                a.requests_over_budget
+            ),
+            (3, 1, 1, 1, 2)
+        );
+        assert_eq!(a.links(), &recs[..]);
+        assert_eq!(a.check(0), Ok(()));
+        a.requests_lost = 1;
+        a.requests_answered = 0;
+        assert!(matches!(
+            a.check(0),
+            Err(murmur_protocol::ActionError::Links(_))
+        ));
     }
 
     #[test]

@@ -49,9 +49,9 @@ pub use kinds::{CommMode, PolicyKind, SchedClass, SchedPolicy, TickMode, Transpo
 pub use names::{RunId, RunIdError};
 pub use wire::{
     Action, ActionError, AgentStatus, Control, ControlError, ControlKind, EgoState, LinkFate,
-    LinkState, MAX_MESSAGE_ABS, MAX_OBSERVED_TICK, MsgReply, MsgRequest, Neighbor, Observation,
-    ObservationError, Plain, READY_TICK, REFUSAL_LEN, REPLY_EMPTY, REPLY_MESSAGE, ReplyError,
-    UNLIMITED_LINKS, from_bytes, from_bytes_or_refused, to_bytes,
+    LinkOutcome, LinkRecord, LinkState, MAX_MESSAGE_ABS, MAX_OBSERVED_TICK, MsgReply, MsgRequest,
+    Neighbor, Observation, ObservationError, Plain, READY_TICK, REFUSAL_LEN, REPLY_EMPTY,
+    REPLY_MESSAGE, ReplyError, UNLIMITED_LINKS, from_bytes, from_bytes_or_refused, to_bytes,
 };
 
 /// Wraps an angle to (−π, π], the protocol's convention for headings and turns. It lives here
@@ -89,7 +89,7 @@ pub fn unicycle(
 pub const DEFAULT_PORT_IDLE_TICKS: u32 = 0;
 
 /// Bumped on every change of a wire type's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 7;
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// How long an agent waits for its replies each tick unless told otherwise, ms. In lockstep
 /// and in-process runs, where time is simulated, a reply the channel delays by this much or

@@ -136,6 +136,88 @@ impl LinkState {
     }
 }
 
+/// How one link a policy chose ended in its tick (protocol v8). Every chosen link ends in
+/// exactly one: the seven causes of the [`Action`] counters, which are these records counted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[repr(u8)]
+pub enum LinkOutcome {
+    /// A reply came back before the comm deadline.
+    Answered = 1,
+    /// The channel's verdicts: out of range, lost, delayed past the deadline.
+    OutOfRange = 2,
+    Lost = 3,
+    Late = 4,
+    /// Delivered by the channel, but not back in time: the transport or host was too slow.
+    TimedOut = 5,
+    /// Not sent: the peer is gone or its service refused the request.
+    Gone = 6,
+    /// Chosen, but the channel's bandwidth budget did not let it out.
+    OverBudget = 7,
+}
+
+impl LinkOutcome {
+    pub const ALL: [LinkOutcome; 7] = [
+        Self::Answered,
+        Self::OutOfRange,
+        Self::Lost,
+        Self::Late,
+        Self::TimedOut,
+        Self::Gone,
+        Self::OverBudget,
+    ];
+
+    pub fn from_u8(v: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|o| *o as u8 == v)
+    }
+
+    /// The name used in legends, MCAP topics and summaries.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Answered => "answered",
+            Self::OutOfRange => "out_of_range",
+            Self::Lost => "lost",
+            Self::Late => "late",
+            Self::TimedOut => "timed_out",
+            Self::Gone => "gone",
+            Self::OverBudget => "over_budget",
+        }
+    }
+
+    /// Whether the request went out (every outcome but over budget).
+    pub fn sent(self) -> bool {
+        self != Self::OverBudget
+    }
+}
+
+/// One chosen link of an [`Action`]: whom, how it ended and, answered, its round trip.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(C)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend), type_name("murmur::LinkRecord"))]
+pub struct LinkRecord {
+    /// Round trip, microseconds (answered links only; 0 otherwise).
+    pub rtt_us: u32,
+    pub peer: u16,
+    /// [`LinkOutcome`] as `u8`.
+    pub outcome: u8,
+    /// Zero (explicit, so that the struct has no padding bytes on the wire).
+    pub reserved: u8,
+}
+
+impl LinkRecord {
+    pub fn new(peer: u32, outcome: LinkOutcome, rtt_us: u32) -> Self {
+        Self {
+            rtt_us,
+            peer: u16::try_from(peer).unwrap_or(u16::MAX),
+            outcome: outcome as u8,
+            reserved: 0,
+        }
+    }
+
+    pub fn outcome(&self) -> Option<LinkOutcome> {
+        LinkOutcome::from_u8(self.outcome)
+    }
+}
+
 /// No bandwidth budget: [`Observation::link_budget`] of an ideal channel.
 pub const UNLIMITED_LINKS: u32 = u32::MAX;
 
@@ -347,9 +429,12 @@ pub struct Action {
     pub ports_opened: u16,
     pub ports_closed: u16,
     pub open_us: u32,
-    /// Round trip of each answered request this tick, microseconds (first
-    /// `requests_answered` entries), so the world can build the swarm's latency histogram.
-    pub rtt_us: [u32; MAX_NEIGHBORS],
+    /// Every link the policy chose this tick, in its order (first `link_count` entries;
+    /// protocol v8, replacing v7's bare `rtt_us`): the peer, how it ended and an answered
+    /// one's round trip. The world builds the latency histogram from it and records it per
+    /// tick, so that a replay draws who asked whom and what came of it. The request counters
+    /// above are these records counted ([`Action::set_links`]).
+    pub links: [LinkRecord; MAX_NEIGHBORS],
     /// Only in the ready sample (`tick == READY_TICK`): empty (all zero) when the agent can
     /// run; else why it cannot, as UTF-8 padded with zeros (its policy did not load: a missing
     /// model file, a broken one, no ONNX Runtime). The agent, not the world, loads the model,
@@ -369,6 +454,8 @@ pub struct Action {
     /// Control samples this agent refused since its previous action ([`Control::check`]:
     /// a kind it does not know, or a mask naming agents outside the run; protocol v7).
     pub controls_refused: u16,
+    /// Entries of `links` in use.
+    pub link_count: u32,
 }
 
 /// Bytes of [`Action::refusal`]: room for a reason naming a long model path.
@@ -397,6 +484,8 @@ pub enum ActionError {
     },
     #[error("replies_invalid {0} exceeds requests_timed_out {1}")]
     Invalid(u16, u16),
+    #[error("link records do not match the counters: {0}")]
+    Links(&'static str),
 }
 
 impl ActionError {
@@ -408,6 +497,7 @@ impl ActionError {
             ActionError::Command { .. } => "command",
             ActionError::Counters { .. } => "counters",
             ActionError::Invalid(..) => "replies_invalid",
+            ActionError::Links(_) => "links",
         }
     }
 }
@@ -453,6 +543,39 @@ impl Action {
                 self.requests_timed_out,
             ));
         }
+        self.check_links()
+    }
+
+    /// The link records against the counters: in range, each a known outcome, and counted
+    /// they give the counters (a replay must not draw what the summary does not count).
+    fn check_links(&self) -> Result<(), ActionError> {
+        if self.link_count as usize > MAX_NEIGHBORS {
+            return Err(ActionError::Links("link_count exceeds MAX_NEIGHBORS"));
+        }
+        let mut counts = [0u32; 8];
+        for r in self.links() {
+            let Some(o) = r.outcome() else {
+                return Err(ActionError::Links("unknown outcome"));
+            };
+            counts[o as usize] += 1;
+        }
+        let expect = [
+            (LinkOutcome::Answered, self.requests_answered),
+            (LinkOutcome::OutOfRange, self.requests_out_of_range),
+            (LinkOutcome::Lost, self.requests_lost),
+            (LinkOutcome::Late, self.requests_late),
+            (LinkOutcome::TimedOut, self.requests_timed_out),
+            (LinkOutcome::Gone, self.requests_gone),
+            (LinkOutcome::OverBudget, self.requests_over_budget),
+        ];
+        if expect
+            .iter()
+            .any(|&(o, c)| counts[o as usize] != u32::from(c))
+        {
+            return Err(ActionError::Links(
+                "a cause's count differs from its records",
+            ));
+        }
         Ok(())
     }
 }
@@ -490,14 +613,43 @@ impl Action {
             ports_opened: 0,
             ports_closed: 0,
             open_us: 0,
-            rtt_us: [0; MAX_NEIGHBORS],
+            links: [LinkRecord::default(); MAX_NEIGHBORS],
             refusal: [0; REFUSAL_LEN],
             server_sched: 0,
             requester_sched: 0,
             shield_overrides: 0,
             nonfinite_outputs: 0,
             controls_refused: 0,
+            link_count: 0,
         }
+    }
+
+    /// The chosen links of this tick (at most [`MAX_NEIGHBORS`]; a policy chooses among the
+    /// observed neighbours only), and the request counters they make: `requests_sent` (all but
+    /// the over-budget ones), each cause's count and `requests_over_budget`. One place counts,
+    /// so the counters and the records cannot disagree.
+    pub fn set_links(&mut self, records: &[LinkRecord]) {
+        let n = records.len().min(MAX_NEIGHBORS);
+        self.links = [LinkRecord::default(); MAX_NEIGHBORS];
+        self.links[..n].copy_from_slice(&records[..n]);
+        self.link_count = n as u32;
+        let count = |o: LinkOutcome| {
+            let c = records[..n].iter().filter(|r| r.outcome == o as u8).count();
+            u16::try_from(c).unwrap_or(u16::MAX)
+        };
+        self.requests_answered = count(LinkOutcome::Answered);
+        self.requests_out_of_range = count(LinkOutcome::OutOfRange);
+        self.requests_lost = count(LinkOutcome::Lost);
+        self.requests_late = count(LinkOutcome::Late);
+        self.requests_timed_out = count(LinkOutcome::TimedOut);
+        self.requests_gone = count(LinkOutcome::Gone);
+        self.requests_over_budget = count(LinkOutcome::OverBudget);
+        self.requests_sent = u16::try_from(n).unwrap_or(u16::MAX) - self.requests_over_budget;
+    }
+
+    /// The records in use (`link_count` clamped to the array).
+    pub fn links(&self) -> &[LinkRecord] {
+        &self.links[..(self.link_count as usize).min(MAX_NEIGHBORS)]
     }
 
     /// The ready sample of an agent that cannot run, saying why (cut at a character boundary
@@ -734,7 +886,8 @@ const _: () = assert!(
 );
 const _: () =
     assert!(std::mem::size_of::<Observation>().is_multiple_of(std::mem::align_of::<Observation>()));
-const _: () = assert!(std::mem::size_of::<Action>() == 76 + 4 * MAX_NEIGHBORS + REFUSAL_LEN + 8);
+const _: () = assert!(std::mem::size_of::<LinkRecord>() == 8);
+const _: () = assert!(std::mem::size_of::<Action>() == 76 + 8 * MAX_NEIGHBORS + REFUSAL_LEN + 12);
 const _: () = assert!(std::mem::size_of::<MsgRequest>() == 12);
 const _: () = assert!(std::mem::size_of::<MsgReply>() == 16 + 4 * MSG_DIM);
 const _: () = assert!(std::mem::size_of::<Control>() == 12 + MAX_AGENTS / 8);
@@ -1021,7 +1174,7 @@ mod bytes_tests {
     #[test]
     fn wire_values_round_trip_through_bytes() {
         let mut a = Action::new(7, 3, 22, 1.0, -0.25);
-        a.rtt_us[4] = 99;
+        a.set_links(&[LinkRecord::new(5, LinkOutcome::Answered, 99)]);
         let b = to_bytes(&a).to_vec();
         assert_eq!(b.len(), std::mem::size_of::<Action>());
         assert_eq!(from_bytes::<Action>(&b), Some(a));

@@ -3,6 +3,7 @@
 
 use crate::channel::Channel;
 use crate::metrics::{AgentOutcome, EpisodeOutcome, LinkCounts};
+use crate::recording::{Frame, TickLog, trajectory_of};
 use crate::scenario::Scenario;
 use crate::sensing::Sensing;
 use crate::sim::{Command, World};
@@ -16,24 +17,17 @@ pub struct Trajectory {
     pub final_status: Vec<AgentStatus>,
 }
 
-impl Trajectory {
-    pub fn record(&mut self, world: &World) {
-        self.positions.push(
-            world
-                .agents
-                .iter()
-                .map(|a| [a.position.x, a.position.y])
-                .collect(),
-        );
-        self.final_status = world.agents.iter().map(|a| a.status).collect();
-    }
-}
-
-/// Episode results: the outcomes the metrics need and the trajectory.
+/// Episode results: the outcomes the metrics need and every tick as a recording holds it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeResult {
     pub outcome: EpisodeOutcome,
-    pub trajectory: Trajectory,
+    pub frames: Vec<Frame>,
+}
+
+impl EpisodeResult {
+    pub fn trajectory(&self) -> Trajectory {
+        trajectory_of(&self.frames)
+    }
 }
 
 /// Outcomes of the world as it stands (call at the end of an episode).
@@ -73,8 +67,8 @@ pub fn run_episode<E>(
         .with_channel(channel.clone())
         .with_sensing(sensing.clone());
     let mut links = LinkCounts::default();
-    let mut trajectory = Trajectory::default();
-    trajectory.record(&world);
+    let mut frames = vec![Frame::of(&world)];
+    let mut log = TickLog::default();
     let mut observations = Vec::new();
     let mut commands = vec![None; world.agents.len()];
     let (mut sent, mut possible) = (0u64, 0u64);
@@ -92,13 +86,14 @@ pub fn run_episode<E>(
             decisions += 1;
             overrides += u64::from(action.shield_overrides.min(1));
             links.add(&action);
+            log.add(&action);
             commands[i] = Some(Command {
                 speed: f64::from(action.speed),
                 turn: f64::from(action.turn),
             });
         }
         world.step(&commands);
-        trajectory.record(&world);
+        frames.push(Frame::of(&world).with(&mut log));
     }
     let mut outcome = outcome(&world);
     outcome.requests_sent = sent;
@@ -106,10 +101,7 @@ pub fn run_episode<E>(
     outcome.links = links;
     outcome.decisions = decisions;
     outcome.shield_overrides = overrides;
-    Ok(EpisodeResult {
-        outcome,
-        trajectory,
-    })
+    Ok(EpisodeResult { outcome, frames })
 }
 
 #[cfg(test)]
@@ -144,7 +136,7 @@ mod tests {
         .unwrap();
         assert_eq!(r.outcome.agents[0].status, AgentStatus::Arrived);
         assert_eq!(r.outcome.agents[0].final_tick, Some(48));
-        assert_eq!(r.trajectory.positions.len(), 49);
+        assert_eq!(r.trajectory().positions.len(), 49);
         assert_eq!(r.outcome.ticks, 48);
         assert_eq!((r.outcome.decisions, r.outcome.shield_overrides), (48, 0));
     }

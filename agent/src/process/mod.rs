@@ -424,7 +424,6 @@ impl Agent {
     fn decide<P: AgentPorts>(&mut self, ports: &mut P, obs: &Observation) -> Result<Action> {
         let started = Instant::now();
         let mut waited = Duration::ZERO;
-        let mut rtts: Vec<u32> = Vec::new();
         let mut fetched = Fetched::default();
         let (s, gone, uses) = (&self.s, &self.gone, &mut self.peer_use);
         uses.started(obs.tick);
@@ -432,16 +431,7 @@ impl Agent {
         let done = exchange(self.policy.as_mut(), obs, s.comm, |asks| {
             let t = Instant::now();
             planned = Some(t);
-            let got = fetch(
-                ports,
-                s,
-                gone,
-                uses,
-                asks,
-                obs.tick,
-                &mut rtts,
-                &mut fetched,
-            );
+            let got = fetch(ports, s, gone, uses, asks, obs.tick, &mut fetched);
             waited = t.elapsed();
             got.unwrap_or_default()
         })?;
@@ -451,22 +441,13 @@ impl Agent {
             g.post(0, obs.tick, m);
         }
         let mut action = done.decision.to_action(obs);
-        // Every request in exactly one of answered / out of range / lost / late / gone /
-        // timed out.
-        let t = fetched.tally;
-        t.write(&mut action);
-        action.requests_gone = fetched.gone;
+        // Every chosen link in exactly one of answered / out of range / lost / late / gone /
+        // timed out (nothing learnt) / over budget; the counters are the records counted.
+        action.set_links(&fetched.tally.records(&done.links, done.requested));
         action.replies_invalid = fetched.invalid;
-        action.requests_timed_out = done
-            .requested
-            .saturating_sub(t.answered + t.out_of_range + t.lost + t.late + fetched.gone);
-        action.requests_over_budget = done.over_budget;
         action.ports_opened = fetched.opened;
         action.open_us = micros(fetched.open_time);
         action.ports_closed = std::mem::take(&mut self.ports_closed);
-        for (slot, rtt) in action.rtt_us.iter_mut().zip(&rtts) {
-            *slot = *rtt;
-        }
         let total = started.elapsed();
         // Port opening is its own figure, in neither planning nor the wait.
         let waited = waited.saturating_sub(fetched.open_time);
@@ -494,11 +475,10 @@ impl Agent {
 /// What became of this tick's requests (the rest timed out).
 #[derive(Debug, Default)]
 struct Fetched {
-    /// Answered in time (with a message or, on the first tick, without), or ended by the
-    /// channel's verdict.
+    /// Per peer: answered in time (with a message or, on the first tick, without, and its
+    /// round trip), ended by the channel's verdict, or not sent because the peer is gone or
+    /// its service refused the request. A sent request with no entry timed out.
     tally: Tally,
-    /// Not sent: the peer is gone, or its service refused the request.
-    gone: u16,
     /// A reply came but failed [`MsgReply::check`] (counted as timed out too).
     invalid: u16,
     /// Peers whose ports this tick's requests had to open first, and how long that took.
@@ -577,7 +557,6 @@ fn fetch<P: AgentPorts>(
     uses: &mut PeerUse,
     asks: &[Ask],
     tick: u32,
-    rtts: &mut Vec<u32>,
     outcome: &mut Fetched,
 ) -> Result<Vec<Reply>> {
     let realtime = s.mode == TickMode::Realtime;
@@ -588,12 +567,12 @@ fn fetch<P: AgentPorts>(
         let j = ask.peer;
         if gone.get(j as usize).copied().unwrap_or(true) {
             // Gone, or an id outside the swarm: answered at once, as "gone".
-            outcome.gone += 1;
+            outcome.tally.gone(j);
             continue;
         }
         let verdict = settle(ask.link, s.nominal_deadline_us);
         if verdict != Settled::Answered {
-            outcome.tally.count(verdict);
+            outcome.tally.settled(j, verdict, 0);
             wait_out |= realtime;
             continue;
         }
@@ -628,7 +607,7 @@ fn fetch<P: AgentPorts>(
         match ports.ask(j, &request)? {
             Some(p) => pending.push(Some((j, p, sent, due))),
             // A peer whose service is full or gone counts as gone.
-            None => outcome.gone += 1,
+            None => outcome.tally.gone(j),
         }
     }
     let mut got = Vec::new();
@@ -637,8 +616,8 @@ fn fetch<P: AgentPorts>(
     let spin_until = Instant::now() + s.spin;
     let mut accept =
         |r: &murmur_protocol::MsgReply, valid: u32, sent: Instant, outcome: &mut Fetched| {
-            rtts.push(micros(sent.elapsed()));
-            outcome.tally.count(Settled::Answered);
+            let rtt = micros(sent.elapsed());
+            outcome.tally.settled(r.sender, Settled::Answered, rtt);
             if valid == REPLY_MESSAGE {
                 got.push(Reply {
                     sender: r.sender,

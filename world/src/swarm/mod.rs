@@ -11,13 +11,13 @@ pub mod children;
 pub mod config;
 pub mod iox;
 pub mod ports;
-pub mod recording;
+
 pub mod stats;
 pub mod supervise;
 pub mod zenoh;
 
+use crate::recording::{self, Frame, Recording, TickLog};
 pub use config::{BadInput, Kill, RunArgs, RunConfig};
-pub use recording::{Frame, Recording};
 
 use crate::episode::outcome;
 use crate::sim::{Command, World};
@@ -163,6 +163,8 @@ fn run_over<P: WorldPorts>(
         live: vec![true; cfg.agents],
         died: 0,
         readied: vec![false; cfg.agents],
+        tick_log: TickLog::default(),
+        started_unix_ns: 0,
         last_poll: Instant::now(),
         last_node_check: Instant::now(),
     };
@@ -174,7 +176,12 @@ fn run_over<P: WorldPorts>(
         ex.stats.invalid_actions.insert("queue_full", overflowed);
     }
     children::stop_all(&mut kids, SHUTDOWN_GRACE);
-    let Exchange { stats, died, .. } = ex;
+    let Exchange {
+        stats,
+        died,
+        started_unix_ns,
+        ..
+    } = ex;
     let (world, frames) = result?;
     let wall_s = started.elapsed().as_secs_f64();
 
@@ -204,6 +211,8 @@ fn run_over<P: WorldPorts>(
         &Recording {
             scenario: cfg.scenario.clone(),
             dt: DT,
+            realtime: cfg.mode == TickMode::Realtime,
+            started_unix_ns,
             frames,
         },
     )?;
@@ -258,6 +267,12 @@ struct Exchange<'a, P: WorldPorts> {
     /// after it (a forged or replayed one) is refused and counted, never read as a refusal
     /// or a version mismatch that would end the run.
     readied: Vec<bool>,
+    /// The decisions and requests of the tick being collected, from the actions taken for it
+    /// (a late action's requests are counted in the summary, but it moved nothing, so it is
+    /// not recorded).
+    tick_log: TickLog,
+    /// When the first tick began, ns since the Unix epoch (the recording's wall clock).
+    started_unix_ns: u64,
     last_poll: Instant,
     last_node_check: Instant,
 }
@@ -518,6 +533,9 @@ impl<P: WorldPorts> Exchange<'_, P> {
         self.await_ready(kids)?;
         self.stats.startup_s = started.elapsed().as_secs_f64();
         let ticking = Instant::now();
+        self.started_unix_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
 
         let mut world = World::new(&self.cfg.scenario)
             .with_channel(crate::Channel::new(self.cfg.channel.clone(), self.cfg.seed))
@@ -545,7 +563,11 @@ impl<P: WorldPorts> Exchange<'_, P> {
             self.collect(kids, &mut world, cycle_end, &mut commands)?;
             self.stats.collect_us.saturating_record(micros_since(t));
             world.step(&commands);
-            frames.push(Frame::of(&world));
+            frames.push(
+                Frame::of(&world)
+                    .with(&mut self.tick_log)
+                    .at_wall_us(micros_since(ticking)),
+            );
             if self.cfg.mode == TickMode::Realtime {
                 // The next cycle starts dt after this one (or now, after an overrun); until
                 // then, late actions are counted and discarded.
@@ -663,6 +685,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
             if let Received::Action(a) = r {
                 if a.tick == t && expected[i] && commands[i].is_none() {
                     ex.stats.add_action(&a);
+                    ex.tick_log.add(&a);
                     commands[i] = Some(Command {
                         speed: f64::from(a.speed),
                         turn: f64::from(a.turn),

@@ -4,7 +4,7 @@ use super::config::RunConfig;
 use crate::channel::ChannelConfig;
 use crate::metrics::{EpisodeOutcome, LinkCounts, Scores, metrics};
 use hdrhistogram::Histogram;
-use murmur_protocol::{Action, MAX_NEIGHBORS, MsgReply, MsgRequest, Observation, SchedClass};
+use murmur_protocol::{Action, LinkOutcome, MsgReply, MsgRequest, Observation, SchedClass};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -163,9 +163,10 @@ impl Stats {
         if a.ports_opened > 0 {
             self.open_us.saturating_record(u64::from(a.open_us));
         }
-        let n = usize::from(a.requests_answered).min(MAX_NEIGHBORS);
-        for &rtt in &a.rtt_us[..n] {
-            self.rtt_us.saturating_record(u64::from(rtt));
+        for r in a.links() {
+            if r.outcome == LinkOutcome::Answered as u8 {
+                self.rtt_us.saturating_record(u64::from(r.rtt_us));
+            }
         }
     }
 }
