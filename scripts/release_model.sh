@@ -72,7 +72,12 @@ cd "$(dirname "$0")/.."
 RUNS=${RUNS:-runs/release-$NAME}
 PY=${MURMUR_CACHE:-$HOME/.cache/murmur}/venv/bin/python
 
-say "building murmur (release)"
+MAPS=(narrow intersection sparse)
+# Progress: build, export, paper, fig5, each map with and without subgoals, the card.
+STEP=0 STEPS=$((5 + 2 * ${#MAPS[@]}))
+step() { STEP=$((STEP + 1)); say "step $STEP/$STEPS: $*"; }
+
+step "building murmur (release)"
 cargo build --release --quiet --bin murmur || die "cargo build failed"
 # The card names the checkpoint it was exported from: export the committed copy (by its path in
 # the repository), not the caller's file (a /tmp path that no fresh clone has).
@@ -83,7 +88,7 @@ rm -f "$PREV_JSON"
 [ ! -f "$OUT/model.json" ] || cp "$OUT/model.json" "$PREV_JSON"
 [ "$CKPT" -ef "$OUT/checkpoint.pt" ] || cp "$CKPT" "$OUT/checkpoint.pt"
 SHIPPED=$(realpath -m --relative-to=. "$OUT/checkpoint.pt")
-say "exporting $CKPT (copied to $SHIPPED) to $OUT (link threshold $THR)"
+step "exporting $CKPT (copied to $SHIPPED) to $OUT (link threshold $THR)"
 SHIELD_ARGS=() POLICIES=learned,learned-broadcast,learned-none,orca,ga3c-cadrl
 if [ -n "$SHIELD" ]; then
   SHIELD_ARGS=(--shield-margin "$SHIELD") POLICIES=learned,learned-unshielded,learned-broadcast,learned-none,orca,ga3c-cadrl
@@ -94,23 +99,22 @@ scripts/train.sh --export --checkpoint "$SHIPPED" --record-ancestry --out "$OUT"
 sums() { (cd "$OUT" && sha256sum encoder.onnx actor.onnx); }
 evaluated=$(sums)
 
-say "paper suite, $SEEDS seeds -> $RUNS/paper"
+step "paper suite, $SEEDS seeds -> $RUNS/paper (progress: tail -f $RUNS/paper.log)"
 target/release/murmur eval --suite paper --policy "$POLICIES" \
   --seeds "$SEEDS" --model "$OUT" --out "$RUNS/paper" >"$RUNS/paper.log" 2>&1 ||
   die "paper evaluation failed (see $RUNS/paper.log)"
-say "fig5 suite, $SEEDS seeds -> $RUNS/fig5"
+step "fig5 suite, $SEEDS seeds -> $RUNS/fig5 (progress: tail -f $RUNS/fig5.log)"
 target/release/murmur eval --suite fig5 --policy learned,learned-broadcast \
   --seeds "$SEEDS" --model "$OUT" --out "$RUNS/fig5" >"$RUNS/fig5.log" 2>&1 ||
   die "fig5 evaluation failed (see $RUNS/fig5.log)"
 
-MAPS=(narrow intersection sparse)
 # The other choice of move beside the model's own: a drawing model's argmax, an argmax model's draws.
 MAP_POLICIES=learned,learned-sampled,orca,ga3c-cadrl
 [ "$ACTION" = argmax ] || MAP_POLICIES=learned,learned-greedy,orca,ga3c-cadrl
 for map in "${MAPS[@]}"; do
   for sub in "" --subgoals; do
     dir=$RUNS/maps-$map${sub:+-subgoals}
-    say "$map${sub:+ with subgoals}, $SEEDS seeds -> $dir"
+    step "$map${sub:+ with subgoals}, $SEEDS seeds -> $dir"
     target/release/murmur eval --scenario "$map" ${sub:+"$sub"} --policy "$MAP_POLICIES" \
       --seeds "$SEEDS" --model "$OUT" --no-plot --out "$dir" >"$dir.log" 2>&1 ||
       die "$map evaluation failed (see $dir.log)"
@@ -155,7 +159,7 @@ evaluation=("${NOTES[@]}")
   done
 } >"$RUNS/evaluation.md"
 evaluation+=("$RUNS/evaluation.md")
-say "writing the card with the evaluation"
+step "writing the card with the evaluation"
 [ "$(sums)" = "$evaluated" ] ||
   die "the ONNX files in $OUT changed during the evaluation: it no longer holds the evaluated model"
 "$PY" models/train/export.py --out "$OUT" --card-only --evaluation "${evaluation[@]}" >&2 ||

@@ -101,16 +101,17 @@ PY
 }
 
 : >"$OUT/candidates.tsv"
-n=0
+n=0 k=0 K=$((${#CKPTS[@]} * ${#THR[@]}))
 for c in "${CKPTS[@]}"; do
   for t in "${THR[@]}"; do
+    k=$((k + 1))
     d="$OUT/cand-$n-t$t"
     printf '%s\t%s\t%s\n' "$n" "$t" "$(realpath "$c")" >>"$OUT/candidates.tsv"
     if [ ! "$c" -nt "$d/model.json" ] && done_before "$d" "$(realpath "$c")" "$t"; then
-      say "candidate $n: $c, threshold $t (evaluated before in $d, reused)"
+      say "$k/$K: candidate $n: $c, threshold $t (evaluated before in $d, reused)"
       continue
     fi
-    say "candidate $n: $c, threshold $t"
+    say "$k/$K: candidate $n: $c, threshold $t (progress: tail -f $d.eval.log)"
     rm -rf "$d/eval"
     "$ROOT/scripts/train.sh" --export --checkpoint "$(realpath "$c")" --out "$d" --name candidate \
       --link-threshold "$t" ${SHIELD:+--shield-margin "$SHIELD"} --action "$ACTION" >"$d.export.log" 2>&1 || die "export of $c failed (log: $d.export.log)"

@@ -15,10 +15,12 @@ use murmur_world::scenario::{ScenarioOptions, resolve};
 use murmur_world::{
     Channel, ChannelConfig, EpisodeResult, Scenario, Sensing, SensingConfig, run_episode,
 };
+use std::io::IsTerminal;
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::Instant;
 
 /// One table row's setup: a scenario with its options (the seed varies per episode), under a
 /// channel and a sensing model (both seeded by the episode's seed).
@@ -558,6 +560,7 @@ fn run_jobs(
         stop,
         next: AtomicUsize::new(0),
         results: jobs.iter().map(|_| Mutex::new(None)).collect(),
+        lines: (!std::io::stderr().is_terminal()).then(|| Mutex::new(Instant::now())),
         bar,
     };
     let threads = std::thread::available_parallelism()
@@ -599,8 +602,13 @@ struct Queue<'a> {
     stop: &'a AtomicBool,
     next: AtomicUsize,
     results: Vec<Mutex<JobOutcome>>,
+    /// Off a terminal (a log, CI) the bar is not drawn: a plain line every
+    /// [`PROGRESS_EVERY`] instead, from when the last one was written.
+    lines: Option<Mutex<Instant>>,
     bar: ProgressBar,
 }
+
+const PROGRESS_EVERY: std::time::Duration = std::time::Duration::from_secs(10);
 
 impl Queue<'_> {
     /// One worker: takes the next job until none is left or `stop` is set, keeping the
@@ -611,6 +619,18 @@ impl Queue<'_> {
             let k = self.next.fetch_add(1, Ordering::Relaxed);
             let Some(job) = self.jobs.get(k) else { break };
             let RowMeta { spec, policy, .. } = &self.rows_meta[job.row];
+            // Which row is running: a suite's rows take minutes each.
+            let row = format!(
+                "{} n{} · {policy}{}",
+                job.scenario.name,
+                job.scenario.agents.len(),
+                if job.channel.is_ideal() {
+                    String::new()
+                } else {
+                    format!(" · {}", job.channel.config.name)
+                }
+            );
+            self.bar.set_message(row.clone());
             let mut outcome = run_isolated(job, *spec, self.model, &mut factories, self.stop);
             // Only the first seed of a row is drawn: the others' frames (with every request
             // of every tick, megabytes for a broadcast crowd) are dropped as they finish.
@@ -638,6 +658,17 @@ impl Queue<'_> {
                 *slot = Some(outcome);
             }
             self.bar.inc(1);
+            if let Some(Ok(mut last)) = self.lines.as_ref().map(Mutex::lock)
+                && last.elapsed() >= PROGRESS_EVERY
+            {
+                eprintln!(
+                    "eval: {}/{} episodes ({:.0} s), now {row}",
+                    self.bar.position(),
+                    self.jobs.len(),
+                    self.bar.elapsed().as_secs_f64()
+                );
+                *last = Instant::now();
+            }
         }
     }
 }

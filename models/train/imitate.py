@@ -361,7 +361,7 @@ def main(argv=None):
     buffer: deque = deque(maxlen=args.buffer_iters)  # one list of per-group chunks per iteration
     t_start = time.time() - st["wall"]
     last_ckpt, last_ckpt_update = time.time(), st["update"]
-    iters = 0
+    iters, run_steps, t_run = 0, 0, time.time()
     while not stopping and st["global_step"] < args.total_steps and not (args.max_iters and iters >= args.max_iters):
         beta = max(args.beta_min, args.beta0 * args.beta_decay ** st["update"])
         prof = dict(sim=0.0, teacher=0.0, forward=0.0)
@@ -371,7 +371,11 @@ def main(argv=None):
         losses = imitation_update(net, opt, buffer, args)
         t_train = time.time() - t0
         iters += 1
+        run_steps += tally["labelled"]
         log_iteration(log, st, window, tally, prof, t_train, t_start, agents, beta, losses, opt.param_groups[0]["lr"])
+        if iters % 10 == 0:
+            print(runs.budget_line(st["global_step"], args.total_steps, iters, args.max_iters, run_steps, iters,
+                                   time.time() - t_run, unit="iteration"), flush=True)
         if st["update"] % args.plot_every == 0:
             write_curves(str(log.path), str(run_dir / "train.png"), f"{args.run_name} (DAgger, {args.size})")
         if st["update"] % args.ckpt_every == 0 or time.time() - last_ckpt >= 60 * args.ckpt_minutes:

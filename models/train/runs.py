@@ -236,3 +236,31 @@ def window_metrics(window) -> dict:
     return dict(sr=sr, cr=cr, tr=tr, ncr=sum(e["requests"] for e in window) / bc if bc else float("nan"),
                 path_ratio=sum(prs) / len(prs) if prs else float("nan"),
                 ep_return=sum(returns) / len(returns) if returns else float("nan"))
+
+
+def budget_line(steps: int, total_steps: float, updates: int, max_updates: int, run_steps: int,
+                run_updates: int, run_seconds: float, unit: str = "update") -> str:
+    """Where a run stands against its budget: the share done of --total-steps or of the
+    update limit, whichever ends it first, and when that is at this invocation's rate
+    (`run_steps` agent-steps and `run_updates` updates in `run_seconds`). A long run prints it
+    every few updates beside its rolling SR / CR / NCR line."""
+    ends = []  # (seconds left, share done)
+    if total_steps > 0 and run_steps > 0:
+        ends.append(((total_steps - steps) / run_steps * run_seconds, steps / total_steps))
+    if max_updates > 0 and run_updates > 0:
+        ends.append(((max_updates - updates) / run_updates * run_seconds, updates / max_updates))
+    head = f"{updates} {unit}s, {steps:,} agent-steps"
+    if not ends:
+        return head
+    left, share = min(ends)
+    return f"{head}: {100 * min(share, 1.0):.1f} % of the budget, about {_duration(max(0.0, left))} left"
+
+
+def _duration(s: float) -> str:
+    """Seconds as '2 h 05 min', '7 min 30 s' or '12 s'."""
+    s = int(round(s))
+    if s >= 3600:
+        return f"{s // 3600} h {s % 3600 // 60:02d} min"
+    if s >= 60:
+        return f"{s // 60} min {s % 60:02d} s"
+    return f"{s} s"

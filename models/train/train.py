@@ -888,7 +888,7 @@ def main(argv=None):
 
     t_start = time.time() - st["wall"]
     last_ckpt, last_ckpt_update = time.time(), st["update"]
-    updates_this_run = 0
+    updates_this_run, run_steps, t_run = 0, 0, time.time()
     groups: list[dict] = []  # one per BatchEnv: the curriculum's stage, or every --groups entry
     stopping, restore_signals = runs.stop_on_signals("update")
     while not stopping and not (args.max_updates and st["update"] >= args.max_updates) \
@@ -907,6 +907,10 @@ def main(argv=None):
         wm = log_update(log, st, window, rolls, stats, t_roll, t_upd, t_start, opt.param_groups[0]["lr"], kl_coef,
                         by_group, [g["label"] for g in groups])
         updates_this_run += 1
+        run_steps += sum(int(r["ACTIVE"].sum()) for r in rolls)
+        if updates_this_run % 10 == 0:
+            print(runs.budget_line(st["global_step"], args.total_steps, st["update"], args.max_updates, run_steps,
+                                   updates_this_run, time.time() - t_run), flush=True)
         advance_stage(args, cur, st, window, wm["sr"])
         if st["update"] % args.plot_every == 0:
             plot()

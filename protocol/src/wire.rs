@@ -1018,11 +1018,22 @@ mod tests {
     #[test]
     fn actions_are_checked_and_their_counters_must_add_up() {
         let mut a = Action::new(5, 2, 22, 1.0, 0.0);
-        a.requests_sent = 4;
-        a.requests_answered = 1;
-        a.requests_lost = 1;
-        a.requests_timed_out = 1;
-        a.requests_gone = 1;
+        a.set_links(&[
+            LinkRecord::new(7, LinkOutcome::Answered, 310),
+            LinkRecord::new(8, LinkOutcome::Lost, 0),
+            LinkRecord::new(9, LinkOutcome::TimedOut, 0),
+            LinkRecord::new(1, LinkOutcome::Gone, 0),
+        ]);
+        assert_eq!(
+            (
+                a.requests_sent,
+                a.requests_answered,
+                a.requests_lost,
+                a.requests_timed_out,
+                a.requests_gone
+            ),
+            (4, 1, 1, 1, 1)
+        );
         assert_eq!(a.check(2), Ok(()));
         assert_eq!(
             a.check(3),
@@ -1043,6 +1054,17 @@ mod tests {
         let mut b = a;
         b.replies_invalid = 2;
         assert_eq!(b.check(2), Err(ActionError::Invalid(2, 1)));
+        // Counters that add up but are not what the records say: refused too.
+        let mut b = a;
+        b.requests_lost = 0;
+        b.requests_out_of_range = 1;
+        assert_eq!(b.check(2).unwrap_err().cause(), "links");
+        let mut b = a;
+        b.links[0].outcome = 99;
+        assert_eq!(b.check(2).unwrap_err().cause(), "links");
+        let mut b = a;
+        b.link_count = 33;
+        assert_eq!(b.check(2).unwrap_err().cause(), "links");
     }
 
     #[test]

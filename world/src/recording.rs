@@ -442,7 +442,10 @@ mod tests {
         let mut bad = r.clone();
         bad.frames[1].links[0].to = 99;
         let err = decode(&encode(&bad).unwrap()).unwrap_err();
-        assert!(format!("{err:#}").contains("1 -> 99"), "{err:#}");
+        assert!(
+            format!("{err:#}").contains("tick 1 has a request 0 -> 99"),
+            "{err:#}"
+        );
     }
 
     #[test]

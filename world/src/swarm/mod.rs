@@ -64,6 +64,50 @@ fn progress_line(world: &World, stats: &Stats) -> String {
     )
 }
 
+/// Progress of a running episode on stderr: a bar with the tick and [`progress_line`]'s
+/// figures on a terminal, else that line every [`PROGRESS_EVERY`] (a log stays readable).
+enum Progress {
+    Bar(indicatif::ProgressBar),
+    Lines(Instant),
+}
+
+impl Progress {
+    fn new(max_ticks: u32) -> Self {
+        use std::io::IsTerminal;
+        if !std::io::stderr().is_terminal() {
+            return Progress::Lines(Instant::now());
+        }
+        let bar = indicatif::ProgressBar::new(u64::from(max_ticks));
+        if let Ok(style) =
+            indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}")
+        {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        Progress::Bar(bar)
+    }
+
+    fn update(&mut self, world: &World, stats: &Stats) {
+        match self {
+            Progress::Bar(bar) => {
+                bar.set_position(u64::from(world.tick));
+                bar.set_message(progress_line(world, stats));
+            }
+            Progress::Lines(last) => {
+                if last.elapsed() >= PROGRESS_EVERY {
+                    eprintln!("murmur-world: {}", progress_line(world, stats));
+                    *last = Instant::now();
+                }
+            }
+        }
+    }
+
+    fn finish(&self) {
+        if let Progress::Bar(bar) = self {
+            bar.finish_and_clear();
+        }
+    }
+}
+
 /// Why a run stopped early on request, before its episode started (during start-up nothing is
 /// there to write). A stop once ticking ends the episode where it is and writes it, marked
 /// `interrupted` ([`RunOutcome::summary`]).
@@ -544,16 +588,13 @@ impl<P: WorldPorts> Exchange<'_, P> {
         let mut commands: Vec<Option<Command>> = vec![None; self.cfg.agents];
         let mut cycle_start = Instant::now();
         let mut announced_gone = 0;
-        let mut last_progress = Instant::now();
+        let mut progress = Progress::new(world.max_ticks);
         while !world.is_done() {
             if self.stopping() {
                 self.stats.interrupted = true;
                 break;
             }
-            if last_progress.elapsed() >= PROGRESS_EVERY {
-                eprintln!("murmur-world: {}", progress_line(&world, &self.stats));
-                last_progress = Instant::now();
-            }
+            progress.update(&world, &self.stats);
             self.start_tick(kids, &mut world, &mut announced_gone)?;
             let t = Instant::now();
             self.publish(&world)?;
@@ -576,6 +617,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
                 cycle_start = next;
             }
         }
+        progress.finish();
         self.stats.ticking_s = ticking.elapsed().as_secs_f64();
         // Actions still in flight at the end are late too.
         self.drain_late()?;
