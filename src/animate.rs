@@ -1,6 +1,6 @@
 //! Animated replays: a GIF of a recording, one frame every `stride` ticks, showing what a
-//! still figure cannot: time, headings, the trail behind each robot, and the requests of each
-//! tick as lines from requester to peer coloured by how they ended (answered, late, lost, out
+//! still figure cannot: time, headings, the trail behind each robot, and the requests of the
+//! frame's tick as lines from requester to peer coloured by how they ended (answered, late, lost, out
 //! of range, timed out, gone, over budget), with collisions and arrivals marked.
 //!
 //! Frames are drawn with plotters into an RGB buffer over a background drawn once (obstacles,
@@ -68,7 +68,7 @@ pub fn drawn_frames(n: usize, stride: usize) -> Vec<usize> {
 /// The colour of a request by its outcome (each a palette colour, so it stays exact).
 pub fn outcome_colour(o: LinkOutcome) -> RGBColor {
     match o {
-        LinkOutcome::Answered => RGBColor(0, 153, 0),
+        LinkOutcome::Answered => RGBColor(102, 204, 102),
         LinkOutcome::Late => RGBColor(255, 153, 0),
         LinkOutcome::Lost => RGBColor(204, 0, 0),
         LinkOutcome::OutOfRange => RGBColor(153, 0, 204),
@@ -160,8 +160,7 @@ pub fn write_gif(path: &Path, rec: &Recording, title: &str, opt: &GifArgs) -> Re
     let mut rgb = background.clone();
     for (n, &k) in shown.iter().enumerate() {
         rgb.copy_from_slice(&background);
-        let since = if n == 0 { k } else { shown[n - 1] + 1 };
-        draw_frame(&mut rgb, (w, h), rec, &view, k, since, opt, text)?;
+        draw_frame(&mut rgb, (w, h), rec, &view, k, opt, text)?;
         let idx: Vec<u8> = rgb
             .chunks_exact(3)
             .map(|c| palette_index(c[0], c[1], c[2]))
@@ -282,16 +281,16 @@ where
     Ok(())
 }
 
-/// Frame `k` of `rec` over the background in `rgb`: trails, the requests of frames
-/// `since..=k`, robots with headings and status, the tick and time.
-#[allow(clippy::too_many_arguments)]
+/// Frame `k` of `rec` over the background in `rgb`: trails, the requests of its tick (the
+/// answered ones pale and under the robots, the failed ones over them: in a crowd that asks
+/// everyone the failures are what one looks for), robots with headings and status, the tick
+/// and time.
 fn draw_frame(
     rgb: &mut [u8],
     (w, h): (u32, u32),
     rec: &Recording,
     view: &View,
     k: usize,
-    since: usize,
     opt: &GifArgs,
     text: bool,
 ) -> Result<()> {
@@ -308,6 +307,16 @@ fn draw_frame(
             root.draw(&PathElement::new(
                 pts,
                 agent_colour(i, n).mix(0.5).stroke_width(2),
+            ))?;
+        }
+    }
+    let mut counts = [0usize; 8];
+    for (o, a, b) in f.links.iter().filter_map(|l| f.segment(l)) {
+        counts[o as usize] += 1;
+        if o == LinkOutcome::Answered {
+            root.draw(&PathElement::new(
+                vec![view.px(a), view.px(b)],
+                outcome_colour(o),
             ))?;
         }
     }
@@ -338,14 +347,11 @@ fn draw_frame(
             }
         }
     }
-    // Over the robots: neighbours that ask each other are often touching.
-    let mut counts = [0usize; 8];
-    for g in &rec.frames[since..=k] {
-        for (o, a, b) in g.links.iter().filter_map(|l| f.segment(l)) {
-            counts[o as usize] += 1;
+    for (o, a, b) in f.links.iter().filter_map(|l| f.segment(l)) {
+        if o != LinkOutcome::Answered {
             root.draw(&PathElement::new(
                 vec![view.px(a), view.px(b)],
-                outcome_colour(o).stroke_width(if o == LinkOutcome::Answered { 1 } else { 2 }),
+                outcome_colour(o).stroke_width(2),
             ))?;
         }
     }

@@ -177,11 +177,20 @@ pub fn replay(a: ReplayArgs) -> Result<()> {
     let rec = recording::read(&file).map_err(|e| BadInput(format!("{e:#}")))?;
     let dir = file.parent().unwrap_or(Path::new("."));
     let ticks = rec.frames.last().map_or(0, |f| f.tick);
-    let title = format!(
-        "{} — {} agents, {ticks} ticks (replay)",
-        rec.scenario.name,
-        rec.scenario.agents.len()
-    );
+    // The run's own title where its summary.json is beside the recording.
+    let summary = summary_metadata(&dir.join("summary.json"));
+    let title = match ["policy", "comm", "mode", "seed"].map(|k| summary.get(k)) {
+        [Some(p), Some(c), Some(m), Some(seed)] => format!(
+            "{} — {} agents, {p}, comm {c}, {m}, seed {seed}",
+            rec.scenario.name,
+            rec.scenario.agents.len()
+        ),
+        _ => format!(
+            "{} — {} agents, {ticks} ticks (replay)",
+            rec.scenario.name,
+            rec.scenario.agents.len()
+        ),
+    };
     let only_exports = a.out.is_none() && (a.exports.gif.is_some() || a.exports.mcap.is_some());
     if !only_exports {
         let png = a.out.unwrap_or_else(|| dir.join("trajectory.png"));
