@@ -38,16 +38,17 @@ pub struct EvalArgs {
     pub sensing: Option<String>,
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
-    /// Policies to evaluate, comma separated (orca, orca-cw, orca-intent, orca-priority,
-    /// go-straight, ga3c-cadrl, learned, learned-unshielded, learned-greedy, learned-sampled, teacher,
-    /// teacher-orca, teacher-cw), each optionally suffixed -selective, -broadcast or -none, and
-    /// then -shielded (behind the learned model's one-step collision shield, margin 0.05 m; not
-    /// for the learned policies, which have their own).
     #[arg(
         long = "policy",
         alias = "policies",
         value_delimiter = ',',
-        default_value = "orca"
+        default_value = "orca",
+        help = format!(
+            "Policies to evaluate, comma separated ({}), each optionally suffixed -selective, \
+             -broadcast or -none, and then -shielded (behind the learned model's one-step \
+             collision shield, margin 0.05 m; not for the learned policies, which have their own)",
+            murmur_protocol::PolicyKind::names()
+        )
     )]
     pub policies: Vec<String>,
     /// Episodes per row, with consecutive seeds.

@@ -227,6 +227,36 @@ fn help_is_available_on_every_command() {
     }
 }
 
+/// Every `--policy` help lists every policy (the lists are generated from the kinds' table;
+/// hand-written ones had fallen behind it).
+#[test]
+fn every_policy_help_lists_every_policy() {
+    let helps = [
+        murmur(&["eval", "--help"]).stdout,
+        murmur(&["run", "--help"]).stdout,
+        Command::new(common::binary("murmur-agent"))
+            .arg("--help")
+            .output()
+            .expect("murmur-agent --help")
+            .stdout,
+    ];
+    for help in &helps {
+        let help = String::from_utf8_lossy(help);
+        let line = help
+            .lines()
+            .skip_while(|l| !l.trim_start().starts_with("--policy"))
+            .take(2)
+            .collect::<String>();
+        for kind in murmur_protocol::PolicyKind::ALL {
+            assert!(
+                line.contains(kind.name()),
+                "{} missing from {line}",
+                kind.name()
+            );
+        }
+    }
+}
+
 /// `--suite fig5` draws one NCR heatmap per policy, and talking policies on the circle get
 /// the Table IV section (likelihood per distance bin) in results.md and results.json.
 #[test]

@@ -29,9 +29,11 @@ pub struct AgentArgs {
     /// Number of agents in the swarm (sizes the iceoryx2 limits).
     #[cfg_attr(feature = "cli", arg(long))]
     pub agents: usize,
-    /// Policy: orca, orca-cw, orca-intent, orca-priority, go-straight, ga3c-cadrl, learned,
-    /// learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca, teacher-cw.
-    #[cfg_attr(feature = "cli", arg(long, default_value_t))]
+    /// The policy (the names: [`PolicyKind::names`], which the help lists).
+    #[cfg_attr(
+        feature = "cli",
+        arg(long, default_value_t, help = format!("Policy: {}", PolicyKind::names()))
+    )]
     pub policy: PolicyKind,
     /// Model directory of `--policy learned` (encoder.onnx + actor.onnx); default: the
     /// shipped model under models/. Other policies ignore it. The agent loads it and, if it

@@ -119,8 +119,12 @@ named_kind!(PolicyKind, "policy", [
 ]);
 
 impl PolicyKind {
-    /// Whether the policy makes messages and chooses links (the others never ask anyone, so
-    /// their communication statistics are empty by construction).
+    /// Every policy name, comma separated, for the help of each `--policy` flag: generated
+    /// from the table above, so that no hand-written list can fall behind it.
+    pub fn names() -> String {
+        Self::ALL.map(Self::name).join(", ")
+    }
+
     /// Largest |value| a message float of this policy can have: the learned model's messages
     /// are tanh outputs, so anything beyond 1 in a reply is not its peer's (refused and
     /// counted); the ORCA messages carry velocities and distances.
@@ -134,6 +138,8 @@ impl PolicyKind {
         }
     }
 
+    /// Whether the policy makes messages and chooses links (the others never ask anyone, so
+    /// their communication statistics are empty by construction).
     pub fn communicates(self) -> bool {
         matches!(
             self,

@@ -23,12 +23,13 @@ pub struct RunArgs {
     pub scenario: String,
     #[command(flatten)]
     pub scenario_args: ScenarioArgs,
-    /// Policy every agent runs: orca, orca-cw, orca-intent, orca-priority, go-straight, ga3c-cadrl, learned,
-    /// learned-unshielded, learned-greedy, learned-sampled, teacher, teacher-orca,
-    /// teacher-cw.
     // Text here, parsed in `RunConfig::parse_and_validate`, so that a bad name is refused as
-    // `--policy = NAME: ...` like every other flag (a doc comment would show in --help).
-    #[arg(long, default_value_t = PolicyKind::default().to_string())]
+    // `--policy = NAME: ...` like every other flag; the help lists the names from their table.
+    #[arg(
+        long,
+        default_value_t = PolicyKind::default().to_string(),
+        help = format!("Policy every agent runs: {}", PolicyKind::names())
+    )]
     pub policy: String,
     /// Model directory of `--policy learned` (default: the shipped model in models/). The
     /// agents load it; one that cannot ends the run before its first tick (exit 2).
