@@ -580,11 +580,8 @@ impl Policy for Learned {
 /// A uniform number in [0, 1) from agent id and tick (SplitMix64's finaliser): the same for the
 /// same agent and tick in every run and every process.
 pub fn draw(agent_id: u32, tick: u32) -> f64 {
-    let mut z = (u64::from(agent_id) << 32 | u64::from(tick)).wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^= z >> 31;
-    (z >> 11) as f64 / (1u64 << 53) as f64
+    use murmur_protocol::hash::{splitmix64, unit_interval};
+    unit_interval(splitmix64(u64::from(agent_id) << 32 | u64::from(tick)))
 }
 
 /// The index whose softmax(logits) cumulative mass first exceeds `u` in [0, 1).

@@ -129,7 +129,7 @@ mod tests {
             zenoh_connect: vec!["tcp/198.18.0.1:7447".into(), "tcp/[fd00::1]:7447".into()],
             zenoh_tls: Some("/etc/murmur certs".into()),
         };
-        let mut argv = vec![OsString::from("murmur-agent")];
+        let mut argv = vec![OsString::from(crate::AGENT_BINARY)];
         argv.extend(a.to_argv());
         assert_eq!(AgentArgs::try_parse_from(argv).unwrap(), a);
         let b = AgentArgs {
@@ -137,7 +137,7 @@ mod tests {
             zenoh_tls: None,
             ..a
         };
-        let mut argv = vec![OsString::from("murmur-agent")];
+        let mut argv = vec![OsString::from(crate::AGENT_BINARY)];
         argv.extend(b.to_argv());
         assert_eq!(AgentArgs::try_parse_from(argv).unwrap(), b);
     }

@@ -154,7 +154,6 @@ impl PolicyKind {
     }
 }
 
-/// Whom an agent asks for messages.
 /// What carries a swarm's samples (architecture §14): iceoryx2 shared memory on one host, or
 /// Zenoh over the network between hosts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -169,6 +168,7 @@ named_kind!(Transport, "transport", [
     Zenoh => "zenoh",
 ]);
 
+/// Whom an agent asks for messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub enum CommMode {
     /// The policy's link head chooses (the paper's method).

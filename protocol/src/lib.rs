@@ -36,6 +36,7 @@
 pub mod actions;
 pub mod agent_cli;
 pub mod argv;
+pub mod hash;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 pub mod kinds;
@@ -87,6 +88,14 @@ pub fn unicycle(
 /// without closing); the ~450 reopened later took 3.7 ms p50, 12 ms p99 each. The most ports
 /// an agent holds is its peers either way, since realtime opens them all at start-up.
 pub const DEFAULT_PORT_IDLE_TICKS: u32 = 0;
+
+/// Exit status of every murmur binary for input the user can fix (the message names the flag or
+/// field and its value), and of an agent whose policy did not load: the world reads an agent's
+/// exit with it as that agent's refusal and ends the run as bad input too.
+pub const EXIT_BAD_INPUT: u8 = 2;
+
+/// The agent executable the world spawns (beside its own, unless `--agent-bin` says otherwise).
+pub const AGENT_BINARY: &str = "murmur-agent";
 
 /// Bumped on every change of a wire type's layout or meaning.
 pub const PROTOCOL_VERSION: u32 = 8;

@@ -87,10 +87,7 @@ pub fn run_episode<E>(
             overrides += u64::from(action.shield_overrides.min(1));
             links.add(&action);
             log.add(&action);
-            commands[i] = Some(Command {
-                speed: f64::from(action.speed),
-                turn: f64::from(action.turn),
-            });
+            commands[i] = Some(Command::from(&action));
         }
         world.step(&commands);
         frames.push(Frame::of(&world).with(&mut log));

@@ -38,6 +38,16 @@ pub struct Command {
     pub turn: f64,
 }
 
+impl From<&murmur_protocol::Action> for Command {
+    /// The command an agent's action asks for (the world clamps it when it steps).
+    fn from(a: &murmur_protocol::Action) -> Self {
+        Self {
+            speed: f64::from(a.speed),
+            turn: f64::from(a.turn),
+        }
+    }
+}
+
 /// What changed for one agent in one tick (the reward needs it).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct AgentEvents {

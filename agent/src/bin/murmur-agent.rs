@@ -17,7 +17,11 @@ fn main() -> ExitCode {
             eprintln!("murmur-agent {}: error: {e:#}", args.id);
             // A policy that does not load is bad input (the world says so too, from the
             // ready sample); anything else is a failure.
-            ExitCode::from(if e.is::<PolicyDidNotLoad>() { 2 } else { 1 })
+            ExitCode::from(if e.is::<PolicyDidNotLoad>() {
+                murmur_protocol::EXIT_BAD_INPUT
+            } else {
+                1
+            })
         }
     }
 }

@@ -641,10 +641,7 @@ impl BatchCore {
                 let decision = Decision::discrete(obs, act as u8)
                     .ok_or_else(|| format!("actions[{row}]: not an action index"))?;
                 let wire = decision.to_action(obs);
-                commands.push(Some(Command {
-                    speed: f64::from(wire.speed),
-                    turn: f64::from(wire.turn),
-                }));
+                commands.push(Some(Command::from(&wire)));
                 slot.requests += links[row] as u64;
                 slot.broadcast += obs.neighbors().len() as u64;
             }

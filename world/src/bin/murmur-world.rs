@@ -27,7 +27,7 @@ fn main() -> ExitCode {
         Ok(c) => c,
         Err(e) => {
             eprintln!("error: {e}");
-            return ExitCode::from(2);
+            return ExitCode::from(murmur_protocol::EXIT_BAD_INPUT);
         }
     };
     // Before anything is spawned: a swarm that cannot fit is bad input (exit 2), not a
@@ -44,7 +44,7 @@ fn main() -> ExitCode {
     ] {
         if let Err(e) = murmur_protocol::ipc::ensure_fd_limit(needed, &who) {
             eprintln!("error: {e}");
-            return ExitCode::from(2);
+            return ExitCode::from(murmur_protocol::EXIT_BAD_INPUT);
         }
     }
     let stop = match swarm::supervise::stop_flag() {

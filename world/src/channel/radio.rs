@@ -2,6 +2,7 @@
 //! error, delay distributions. Each takes numbers and returns numbers, so each is tested against
 //! values worked out by hand.
 
+use murmur_protocol::hash::{splitmix64, unit_interval};
 use std::f64::consts::TAU;
 
 /// What a draw is for: each gets its own independent stream for the same link and tick.
@@ -24,17 +25,10 @@ pub enum Stream {
 /// A uniform draw in [0, 1), a pure function of (seed, tick, sender, receiver, stream): a run
 /// can be replayed, and every runtime that asks about the same link gets the same answer.
 pub fn unit(seed: u64, tick: u32, sender: u32, receiver: u32, stream: Stream) -> f64 {
-    let mut z = splitmix(seed ^ (stream as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93));
-    z = splitmix(z ^ (u64::from(sender) << 32 | u64::from(receiver)));
-    z = splitmix(z ^ u64::from(tick));
-    (z >> 11) as f64 / (1u64 << 53) as f64
-}
-
-fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    let mut z = splitmix64(seed ^ (stream as u64).wrapping_mul(0xD6E8_FEB8_6659_FD93));
+    z = splitmix64(z ^ (u64::from(sender) << 32 | u64::from(receiver)));
+    z = splitmix64(z ^ u64::from(tick));
+    unit_interval(z)
 }
 
 /// A standard normal value from two uniforms (Box–Muller).

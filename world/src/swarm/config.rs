@@ -623,7 +623,7 @@ fn agent_bin(no_spawn: bool, given: Option<PathBuf>) -> Result<Option<PathBuf>, 
     }
     let p = match given {
         Some(p) => p,
-        None => sibling_executable("murmur-agent").map_err(BadInput)?,
+        None => sibling_executable(murmur_protocol::AGENT_BINARY).map_err(BadInput)?,
     };
     if !is_executable(&p) {
         return Err(BadInput(format!(

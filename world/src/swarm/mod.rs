@@ -522,7 +522,9 @@ impl<P: WorldPorts> Exchange<'_, P> {
                 );
                 // Exit 2 is the agent's own "bad input" (its policy did not load): still the
                 // user's to fix where the refusal sample itself never arrived.
-                if c.and_then(|c| c.exit).and_then(|e| e.code()) == Some(2) {
+                if c.and_then(|c| c.exit).and_then(|e| e.code())
+                    == Some(i32::from(murmur_protocol::EXIT_BAD_INPUT))
+                {
                     return Err(BadInput(why).into());
                 }
                 bail!("{why}");
@@ -728,10 +730,7 @@ impl<P: WorldPorts> Exchange<'_, P> {
                 if a.tick == t && expected[i] && commands[i].is_none() {
                     ex.stats.add_action(&a);
                     ex.tick_log.add(&a);
-                    commands[i] = Some(Command {
-                        speed: f64::from(a.speed),
-                        turn: f64::from(a.turn),
-                    });
+                    commands[i] = Some(Command::from(&a));
                     progress = true;
                 } else {
                     ex.late(&a);
