@@ -426,13 +426,7 @@ mod tests {
     }
 
     fn obs(ego: EgoState, neighbors: &[Neighbor]) -> Observation {
-        let mut o = Observation {
-            ego,
-            neighbor_count: neighbors.len() as u32,
-            ..Observation::default()
-        };
-        o.neighbors[..neighbors.len()].copy_from_slice(neighbors);
-        o
+        Observation::of(0, ego, neighbors)
     }
 
     /// Robot at (1,2) heading π/2 toward goal (1,5); neighbour at (3,2) moving (0,−1).

@@ -251,29 +251,11 @@ impl Policy for OrcaIntent {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use murmur_protocol::EgoState;
 
+    /// `shield::facing_x`'s robot with one neighbour, whose id is 5.
     fn pair(other_pos: [f32; 2], other_vel: [f32; 2]) -> Observation {
-        let mut o = Observation {
-            agent_id: 0,
-            ego: EgoState {
-                position: [0.0, 0.0],
-                velocity: [1.0, 0.0],
-                goal: [10.0, 0.0],
-                heading: 0.0,
-                radius: 0.5,
-                v_pref: 1.0,
-                initial_goal_distance: 10.0,
-            },
-            ..Observation::default()
-        };
-        o.neighbors[0] = Neighbor {
-            id: 5,
-            position: other_pos,
-            velocity: other_vel,
-            radius: 0.5,
-        };
-        o.neighbor_count = 1;
+        let mut o = crate::shield::facing_x(&[(other_pos, other_vel)]);
+        o.neighbors[0].id = 5;
         o
     }
 

@@ -258,28 +258,26 @@ pub fn margin_error(margin: f64) -> Option<String> {
 #[cfg(test)]
 pub(crate) fn facing_x(neighbors: &[([f32; 2], [f32; 2])]) -> Observation {
     use murmur_protocol::{EgoState, Neighbor};
-    let mut o = Observation {
-        ego: EgoState {
-            position: [0.0, 0.0],
-            velocity: [1.0, 0.0],
-            goal: [10.0, 0.0],
-            heading: 0.0,
-            radius: 0.5,
-            v_pref: 1.0,
-            initial_goal_distance: 10.0,
-        },
-        ..Observation::default()
+    let ego = EgoState {
+        position: [0.0, 0.0],
+        velocity: [1.0, 0.0],
+        goal: [10.0, 0.0],
+        heading: 0.0,
+        radius: 0.5,
+        v_pref: 1.0,
+        initial_goal_distance: 10.0,
     };
-    for (k, &(position, velocity)) in neighbors.iter().enumerate() {
-        o.neighbors[k] = Neighbor {
+    let rows: Vec<Neighbor> = neighbors
+        .iter()
+        .enumerate()
+        .map(|(k, &(position, velocity))| Neighbor {
             id: k as u32 + 1,
             position,
             velocity,
             radius: 0.5,
-        };
-    }
-    o.neighbor_count = neighbors.len() as u32;
-    o
+        })
+        .collect();
+    Observation::of(0, ego, &rows)
 }
 
 #[cfg(test)]

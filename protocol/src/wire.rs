@@ -296,6 +296,21 @@ pub enum ObservationError {
 pub const MAX_OBSERVED_TICK: u32 = 10_000_000;
 
 impl Observation {
+    /// Agent `agent_id`'s observation with `ego` and the first [`MAX_NEIGHBORS`] of
+    /// `neighbors` (in the order given: the world sends them nearest first), no occupancy and
+    /// ideal links: how tests and tools build one without the world.
+    pub fn of(agent_id: u32, ego: EgoState, neighbors: &[Neighbor]) -> Self {
+        let n = neighbors.len().min(MAX_NEIGHBORS);
+        let mut o = Observation {
+            agent_id,
+            ego,
+            neighbor_count: n as u32,
+            ..Observation::default()
+        };
+        o.neighbors[..n].copy_from_slice(&neighbors[..n]);
+        o
+    }
+
     /// Checks what a receiver must not take on trust: the version and the counts.
     pub fn validate(&self) -> Result<(), ObservationError> {
         if self.version != PROTOCOL_VERSION {
