@@ -99,19 +99,8 @@ fn output_within(mut cmd: Command, limit: Duration, what: &str) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap_or_else(|e| panic!("spawning {what}: {e}"));
-    // Drain the pipes on threads so a chatty child never blocks.
-    let mut so = child.stdout.take().unwrap();
-    let mut se = child.stderr.take().unwrap();
-    let ho = std::thread::spawn(move || {
-        let mut v = vec![];
-        std::io::Read::read_to_end(&mut so, &mut v).unwrap();
-        v
-    });
-    let he = std::thread::spawn(move || {
-        let mut v = vec![];
-        std::io::Read::read_to_end(&mut se, &mut v).unwrap();
-        v
-    });
+    let ho = common::drain(child.stdout.take().expect("stdout piped"));
+    let he = common::drain(child.stderr.take().expect("stderr piped"));
     let status = wait_for(&mut child, limit, what);
     Output {
         status,
@@ -928,19 +917,8 @@ fn k_a_paused_agent_or_world_is_not_a_crash() {
     let w = retry_until(until, "the world's process", || world().ok_or(()));
     // Let the episode start ticking, then pause agent 1 for 0.3 s and the world for 0.5 s.
     std::thread::sleep(Duration::from_secs(2));
-    for (pid, pause) in [(a1, 300), (w, 500)] {
-        // SAFETY: plain kill(2) on a pid of this test's run.
-        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
-        std::thread::sleep(Duration::from_millis(pause));
-        unsafe { libc::kill(pid as i32, libc::SIGCONT) };
-        std::thread::sleep(Duration::from_millis(500));
-    }
-    let mut stderr = child.stderr.take().expect("stderr");
-    let err = std::thread::spawn(move || {
-        let mut v = vec![];
-        std::io::Read::read_to_end(&mut stderr, &mut v).ok();
-        v
-    });
+    common::pause(&[(a1, 300), (w, 500)], 500);
+    let err = common::drain(child.stderr.take().expect("stderr"));
     let status = wait_for(&mut child, Duration::from_secs(120), "murmur run");
     let err = text(&err.join().unwrap_or_default());
     assert!(status.success(), "murmur run after pauses: {status}\n{err}");
@@ -1040,19 +1018,8 @@ fn paused_for_seconds(transport: &str, tag: &str) {
             world_process(&run).ok_or(())
         });
         std::thread::sleep(Duration::from_millis(500));
-        for (pid, pause) in [(a1, 3000), (w, 1000)] {
-            // SAFETY: plain kill(2) on a pid of this test's run.
-            unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
-            std::thread::sleep(Duration::from_millis(pause));
-            unsafe { libc::kill(pid as i32, libc::SIGCONT) };
-            std::thread::sleep(Duration::from_millis(300));
-        }
-        let mut stderr = child.stderr.take().expect("stderr");
-        let err = std::thread::spawn(move || {
-            let mut v = vec![];
-            std::io::Read::read_to_end(&mut stderr, &mut v).ok();
-            v
-        });
+        common::pause(&[(a1, 3000), (w, 1000)], 300);
+        let err = common::drain(child.stderr.take().expect("stderr"));
         let status = wait_for(&mut child, Duration::from_secs(180), "murmur run");
         let err = text(&err.join().unwrap_or_default());
         assert!(status.success(), "{transport} {mode}: {status}\n{err}");

@@ -3,6 +3,30 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Reads a child's pipe to its end on a thread, so that a chatty child never blocks on a
+/// full pipe while the test waits for it; join for the bytes (empty if the read failed).
+pub fn drain(mut pipe: impl std::io::Read + Send + 'static) -> JoinHandle<Vec<u8>> {
+    std::thread::spawn(move || {
+        let mut v = vec![];
+        pipe.read_to_end(&mut v).ok();
+        v
+    })
+}
+
+/// Pauses each process in turn: SIGSTOP, `ms` milliseconds, SIGCONT, then `settle_ms` before
+/// the next (what Ctrl-Z and `fg`, `docker pause` or a debugger do to a process).
+pub fn pause(pids_and_ms: &[(u32, u64)], settle_ms: u64) {
+    for &(pid, ms) in pids_and_ms {
+        // SAFETY: plain kill(2) on a pid the test found among its run's processes.
+        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(ms));
+        unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+        std::thread::sleep(Duration::from_millis(settle_ms));
+    }
+}
 
 /// The directory of the built binaries (target/<profile>/): `cargo test --workspace` builds
 /// murmur-world and murmur-agent there beside `murmur`.
