@@ -23,7 +23,7 @@
 #
 # Ten seeds screen; they do not rank rows near 0.99: on circle 32 one model's ten-seed blocks
 # range over 0.03-0.04, and a candidate with 1.000 on seeds 100..109 had 0.961 on 100..149
-# (models/train/README.md, session 15). Confirm the few you would ship with --seeds 50.
+# (models/train/README.md, "what ten seeds can tell"). Confirm the few you would ship with --seeds 50.
 #
 # The evaluation reported in models/*/MODEL.md uses seeds 0..9, so selection seeds must not
 # overlap them (refused). Copy a live run's latest.pt before passing it: the run rewrites it.

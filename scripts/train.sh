@@ -112,7 +112,7 @@ case "$MODE" in
     # DAgger warm start (teacher labels from Rust), its resume, its export, and a PPO fine-tune
     # forked from it: the whole imitation -> RL path on a tiny config.
     nice -n 10 "$PY" "$TRAIN/imitate.py" --smoke --run-dir "$TMP/dagger" || die "smoke imitation failed"
-    # (resumed with session 20's teacher: clockwise ORCA's distribution, drawn, behind the shield,
+    # (resumed with the clockwise teacher: clockwise ORCA's distribution, drawn, behind the shield,
     # and a student that draws its move as a model exported with --action sample does)
     nice -n 10 "$PY" "$TRAIN/imitate.py" --smoke --run-dir "$TMP/dagger" --resume --max-iters 2 \
       --teacher teacher-cw --teacher-act sample --student-act sample --shield-margin 0.05 ||

@@ -272,7 +272,7 @@ fn label(r: &Row) -> String {
 /// How far each row's SR can be trusted: the episodes, the SR with its 95 % bootstrap
 /// interval, and the episodes that lost an agent. Empty when no row has two episodes. Ten
 /// seeds give a circle-32 row of SR 0.98 an interval of about ±0.02, which is the size of
-/// the differences between checkpoints (models/train/README.md, sessions 15-16).
+/// the differences between checkpoints (models/train/README.md).
 pub fn sr_interval_markdown(rows: &[Row]) -> String {
     if rows.iter().all(|r| r.sr_interval.is_none()) {
         return String::new();

@@ -48,6 +48,8 @@ pub struct LearnedModel {
     /// The encoder's `murmur.action`: whether the model ships drawing its move from its
     /// action distribution instead of taking the argmax.
     samples: bool,
+    /// The encoder's `murmur.links`: whether whom to ask is drawn with p_link.
+    draws_links: bool,
 }
 
 impl std::fmt::Debug for LearnedModel {
@@ -58,6 +60,7 @@ impl std::fmt::Debug for LearnedModel {
             .field("link_threshold", &self.link_threshold)
             .field("shield_margin", &self.shield_margin)
             .field("samples", &self.samples)
+            .field("draws_links", &self.draws_links)
             .finish()
     }
 }
@@ -116,6 +119,7 @@ struct Metadata {
     link_threshold: f32,
     shield_margin: Option<f64>,
     samples: bool,
+    draws_links: bool,
 }
 
 /// Checks both graphs' contract properties and reads the ones murmur acts on.
@@ -175,11 +179,23 @@ fn read_metadata(
             ));
         }
     };
+    // Optional: absent = the threshold, the rule of every model exported before drawn links.
+    let draws_links = match onnx::metadata(encoder, "murmur.links").as_deref() {
+        None | Some("threshold") => false,
+        Some("sample") => true,
+        Some(other) => {
+            return Err(model_error(
+                enc_path,
+                format!("metadata murmur.links = {other:?}: must be \"threshold\" or \"sample\""),
+            ));
+        }
+    };
     Ok(Metadata {
         encoding_dim,
         link_threshold,
         shield_margin,
         samples,
+        draws_links,
     })
 }
 
@@ -245,6 +261,7 @@ impl LearnedModel {
             link_threshold: meta.link_threshold,
             shield_margin: meta.shield_margin,
             samples: meta.samples,
+            draws_links: meta.draws_links,
         };
         model.probe()?;
         Ok(model)
@@ -280,9 +297,17 @@ impl LearnedModel {
     /// Whether `learned` draws the move from softmax(logits) (the encoder's `murmur.action` is
     /// "sample") rather than taking the argmax: a model imitating a teacher's distribution
     /// (`teacher-cw`) keeps the teacher's slow creep through a crowd only in its draws, and its
-    /// argmax freezes the crowd (models/train/README.md, session 20).
+    /// argmax freezes the crowd (models/train/README.md, "the model draws its move").
     pub fn samples(&self) -> bool {
         self.samples
+    }
+
+    /// Whether whom to ask is drawn (each neighbour with its p_link, [`links_drawn`]: the
+    /// encoder's `murmur.links` is "sample") rather than thresholded: a link head trained
+    /// with Bernoulli links and a cost per request can put every useful neighbour below 0.5
+    /// and still ask them as often as they pay; a threshold then asks nobody.
+    pub fn draws_links(&self) -> bool {
+        self.draws_links
     }
 
     pub fn encoding_dim(&self) -> usize {
@@ -401,6 +426,28 @@ pub fn links_above(
         .collect()
 }
 
+/// Links drawn as training draws them: each observed neighbour asked with probability
+/// p_link, by a uniform number that is a pure function of (agent, tick, neighbour id) on its
+/// own stream (not the move's draw), so runs repeat exactly in every process; nearest first.
+pub fn links_drawn(
+    features: &Features,
+    link_prob: &[f32; MAX_NEIGHBORS],
+    agent_id: u32,
+    tick: u32,
+) -> Vec<u32> {
+    use murmur_protocol::hash::{splitmix64, unit_interval};
+    /// "LINK" in ASCII: the link draws' stream, apart from the move's.
+    const STREAM: u64 = 0x4C49_4E4B << 32;
+    let base = splitmix64(u64::from(agent_id) << 32 | u64::from(tick));
+    (0..features.neighbor_count)
+        .filter(|&k| {
+            let id = features.neighbor_ids[k];
+            unit_interval(splitmix64(base ^ STREAM ^ u64::from(id))) < f64::from(link_prob[k])
+        })
+        .map(|k| features.neighbor_ids[k])
+        .collect()
+}
+
 /// The actor's rows for the replies: the receiver's own feature row of each sender (so the
 /// message is read relative to where the receiver sees it), paired with the message. Replies
 /// from ids no longer observed are dropped: the actor could not place them.
@@ -498,12 +545,14 @@ impl Learned {
         }
     }
 
-    /// Features of `obs`, the encoder on them, and the link threshold, under one lock.
-    fn encode(&mut self, obs: &Observation) -> Result<(Encoded, f32), PolicyError> {
+    /// Features of `obs`, the encoder on them, and how links are chosen (drawn, or the
+    /// threshold), under one lock.
+    fn encode(&mut self, obs: &Observation) -> Result<(Encoded, Option<f32>), PolicyError> {
         self.features.write_into(obs)?;
         self.features.write_flat(&mut self.flat[..])?;
         let mut m = lock(&self.model)?;
-        Ok((m.encode(&self.flat)?, m.link_threshold()))
+        let threshold = (!m.draws_links()).then(|| m.link_threshold());
+        Ok((m.encode(&self.flat)?, threshold))
     }
 }
 
@@ -528,7 +577,10 @@ impl Policy for Learned {
     fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
         check(self.agent_id, obs)?;
         let (enc, threshold) = self.encode(obs)?;
-        let links = links_above(&self.features, &enc.link_prob, threshold);
+        let links = match threshold {
+            Some(t) => links_above(&self.features, &enc.link_prob, t),
+            None => links_drawn(&self.features, &enc.link_prob, self.agent_id, obs.tick),
+        };
         let bad = !enc.all_finite();
         self.planned = Some((obs.tick, enc.encoding, bad));
         Ok(CommPlan {
@@ -685,6 +737,35 @@ mod tests {
     }
 
     #[test]
+    fn drawn_links_ask_each_neighbour_with_its_probability_and_repeat() {
+        let f = Features::from_observation(&obs()).unwrap(); // neighbours 7, 2, 9
+        let mut p = [0.0; MAX_NEIGHBORS];
+        p[0] = 1.0; // always
+        p[1] = 0.0; // never
+        p[2] = 0.3;
+        p[5] = 1.0; // a padding slot: never a link
+        let mut asked_9 = 0;
+        for tick in 0..10_000 {
+            let links = links_drawn(&f, &p, 3, tick);
+            assert_eq!(links, links_drawn(&f, &p, 3, tick), "a pure function");
+            assert_eq!(links[0], 7);
+            assert!(!links.contains(&2) && links.len() <= 2, "{links:?}");
+            asked_9 += usize::from(links.contains(&9));
+        }
+        // Binomial(10 000, 0.3): σ ≈ 46, so ±200 is more than 4 σ.
+        assert!((2800..=3200).contains(&asked_9), "asked 9 {asked_9} times");
+        // Another agent on the same tick draws apart, and not as the move draw does.
+        let differ = (0..1000)
+            .filter(|&t| links_drawn(&f, &p, 3, t) != links_drawn(&f, &p, 4, t))
+            .count();
+        assert!(differ > 300, "{differ}");
+        let same_as_move = (0..1000)
+            .filter(|&t| (draw(3, t) < 0.3) == links_drawn(&f, &p, 3, t).contains(&9))
+            .count();
+        assert!((450..=800).contains(&same_as_move), "{same_as_move}");
+    }
+
+    #[test]
     fn reply_rows_use_the_receivers_row_of_the_sender() {
         let f = Features::from_observation(&obs()).unwrap();
         let reply = |sender, v| Reply {
@@ -756,8 +837,10 @@ mod against_torch {
         assert_eq!(m.link_threshold(), written);
         // So is the shield's margin (null in model.json: no shield).
         assert_eq!(m.shield_margin(), card["shield_margin"].as_f64());
-        // model.json's `action` (absent before session 20: argmax) is the encoder's.
+        // model.json's `action` (absent in older models: argmax) is the encoder's.
         assert_eq!(m.samples(), card["action"].as_str() == Some("sample"));
+        // So is `links` (absent in older models: the threshold).
+        assert_eq!(m.draws_links(), card["links"].as_str() == Some("sample"));
         let cases = fx["cases"].as_array().expect("cases");
         assert!(cases.len() >= 3);
         for c in cases {

@@ -115,7 +115,7 @@ impl Lean {
     };
 
     /// `--policy orca-cw`. Measured on the paper suite, seeds 100..104 (models/train/
-    /// teachers.md, session 20): a constant 5° lifts circle 32 / 50 SR from 0.59 / 0.27 to
+    /// teachers.md): a constant 5° lifts circle 32 / 50 SR from 0.59 / 0.27 to
     /// 1.00 / 0.97 at path ratio 1.12 / 1.11 but leaves the formations jammed; turning 45°
     /// while progress is below 0.2 of v_pref also solves formations r 0.4 / 0.5 / 0.6 (SR 1.00)
     /// at path ratio 1.18 / 1.27 / 1.39. Larger constant angles lengthen every path (20°:

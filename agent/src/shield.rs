@@ -2,11 +2,11 @@
 //!
 //! Why it exists: the shipped learned policy loses about one agent pair in five 32-agent
 //! circles, and 8 of the 11 collisions on seeds 100..149 are two ring neighbours that touch
-//! 17–23 ticks after the start, both driving inward at speed (models/train/README.md, session
-//! 17). Ring neighbours start 0.37 m apart and their straight paths to the centre converge, so
+//! 17–23 ticks after the start, both driving inward at speed (models/train/README.md, "who collides
+//! on circle 32"). Ring neighbours start 0.37 m apart and their straight paths to the centre converge, so
 //! the gap closes by a few centimetres per tick: one step ahead is enough to see it coming, and
 //! the policy's own second choice is almost always a safe one. PPO did not unlearn it in
-//! sessions 12–16 without losing another row.
+//! five runs without losing another row.
 //!
 //! The rule, per active agent and tick: predict where each action puts the agent after one
 //! tick ([`murmur_protocol::unicycle`], the motion the world applies); an action is *safe* when
@@ -16,9 +16,9 @@
 //! velocity, so against those the check is exact). The policy's best action is kept when it is
 //! safe; otherwise its best-scored safe action; when none is safe, the action that keeps the
 //! most clearance. Static obstacles count too ([`wall_clearance`], from the occupancy crop):
-//! session 15's greedy policy failed the obstacle maps by standing still, but a policy that
+//! a greedy policy failed the obstacle maps by standing still, but a policy that
 //! draws its move (`learned-sampled`, or a model that imitated `teacher-cw`'s distribution)
-//! drives into walls (session 20: a student of `teacher-cw` on intersection, seeds 100..149,
+//! drives into walls (a student of `teacher-cw` on intersection, seeds 100..149,
 //! CR 0.30 with a shield blind to walls).
 //!
 //! This is a deviation from the paper, which acts on the policy's argmax alone; the model

@@ -3,7 +3,7 @@
     python models/train/average.py --out SOUP.pt CKPT.pt CKPT.pt [CKPT.pt ...]
 
 Why: between two checkpoints 25 updates apart, PPO at lr 1e-4 swings a row of the suite by
-0.03-0.04 SR (models/train/README.md, sessions 13-14), as much as the gains a fork looks for.
+0.03-0.04 SR (models/train/README.md), as much as the gains a fork looks for.
 Checkpoints fine-tuned from one warm start and held near it (the KL term) lie in one basin, and
 the mean of their weights (stochastic weight averaging; a "model soup") tends to score at least
 as well as the average of them and to swing less. Whether it does here is measured by

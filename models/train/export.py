@@ -245,15 +245,18 @@ def shield_error(m: float | None, name: str = "shield_margin") -> str | None:
 
 
 ACTIONS_CHOICE = ("argmax", "sample")
+LINKS_CHOICE = ("threshold", "sample")
 
 
 def export(net: Net, out: Path, name: str, provenance: dict | None = None, evaluation: str = "",
            link_threshold: float = LINK_THRESHOLD, shield_margin: float | None = None,
-           action: str = "argmax") -> dict:
+           action: str = "argmax", links: str = "threshold") -> dict:
     if err := threshold_error(link_threshold) or shield_error(shield_margin):
         raise ValueError(err)
     if action not in ACTIONS_CHOICE:
         raise ValueError(f"action = {action!r}: must be argmax or sample")
+    if links not in LINKS_CHOICE:
+        raise ValueError(f"links = {links!r}: must be threshold or sample")
     out.mkdir(parents=True, exist_ok=True)
     net.eval()
     E = net.enc_dim
@@ -274,13 +277,14 @@ def export(net: Net, out: Path, name: str, provenance: dict | None = None, evalu
     if shield_margin is not None:
         meta["murmur.shield_margin"] = shield_margin
     meta["murmur.action"] = action
+    meta["murmur.links"] = links
     for p in (enc_path, act_path):
         _set_metadata(p, meta)
     worst = check(net, enc_path, act_path)
     write_fixture(net, out / "torch_fixture.json")
     info = dict(name=name, contract=CONTRACT, opset=OPSET, encoding_dim=E, size=net.size.to_dict(),
                 parameters=param_count(net), link_threshold=link_threshold, shield_margin=shield_margin,
-                action=action,
+                action=action, links=links,
                 check_max_abs_diff=worst,
                 exported_utc=datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S"),
                 sha256={p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (enc_path, act_path)},
@@ -521,7 +525,9 @@ dynamic (`batch`), neighbour axis of the actor dynamic (`k`). Metadata props on 
 `murmur.contract={i['contract']}`, `murmur.encoding_dim={E}`, `murmur.flat_len=1167`,
 `murmur.msg_dim=32`, `murmur.max_neighbors=32`, `murmur.num_actions=27`,
 `murmur.link_threshold={i['link_threshold']}`{shield_meta(i)}, `murmur.action={i.get('action', 'argmax')}`
-(optional, absent = argmax) — check them at load time.
+(optional, absent = argmax), `murmur.links={i.get('links', 'threshold')}` (optional, absent = threshold:
+ask the neighbours whose p_link exceeds the threshold; `sample`: ask each with probability p_link, a
+draw fixed by agent id, tick and neighbour id) — check them at load time.
 Checked with onnxruntime 1.31.1 against PyTorch on fixed inputs (real simulator features and random
 ones, several batch sizes incl. 1, K = 1/3/7/32): max |diff| {diffs} (limit {TOL:g}).
 
@@ -602,6 +608,10 @@ def main(argv=None):
     p.add_argument("--action", choices=ACTIONS_CHOICE, default=None,
                    help="how `--policy learned` picks the move (written to the metadata as murmur.action): argmax "
                         "(default) or sample, a draw from softmax(logits) fixed by agent id and tick")
+    p.add_argument("--links", choices=LINKS_CHOICE, default=None,
+                   help="how `--policy learned` picks whom to ask (murmur.links): threshold (default; "
+                        "--link-threshold) or sample, each neighbour asked with its p_link as in training's "
+                        "Bernoulli links, the draw fixed by agent id, tick and neighbour id")
     p.add_argument("--record-ancestry", action="store_true",
                    help="first write the checkpoint's lineage into it (state.ancestry), so that it names its "
                         "phases where its parents' files are gone (release_model.sh, on the shipped copy)")
@@ -612,7 +622,7 @@ def main(argv=None):
         given = [f for f, v in (("--checkpoint", a.checkpoint), ("--run", a.run), ("--run-dir", a.run_dir),
                                 ("--untrained", a.untrained), ("--name", a.name),
                                 ("--link-threshold", a.link_threshold), ("--shield-margin", a.shield_margin),
-                                ("--action", a.action))
+                                ("--action", a.action), ("--links", a.links))
                  if v is not None]
         if given:
             sys.exit(f"export: --card-only: {', '.join(given)} would change the export; the card "
@@ -624,6 +634,7 @@ def main(argv=None):
     if err := shield_error(a.shield_margin):
         sys.exit(f"export: --shield-margin: {err}")
     a.action = a.action or "argmax"
+    a.links = a.links or "threshold"
     evaluation = ""
     if a.evaluation:
         parts = []
@@ -648,7 +659,7 @@ def main(argv=None):
 
         torch.manual_seed(0)
         info = export(Net(SIZES[a.untrained]), out, name, evaluation=evaluation, link_threshold=a.link_threshold,
-                      shield_margin=a.shield_margin, action=a.action)
+                      shield_margin=a.shield_margin, action=a.action, links=a.links)
     else:
         if a.checkpoint:
             ck_path = Path(a.checkpoint)
@@ -675,7 +686,7 @@ def main(argv=None):
             ncr=sum(e["requests"] for e in stw) / bc if bc else float("nan"),
             args=ck["args"], lineage=lineage(ck_path, ck)))
         info = export(net, out, name, prov, evaluation, link_threshold=a.link_threshold,
-                      shield_margin=a.shield_margin, action=a.action)
+                      shield_margin=a.shield_margin, action=a.action, links=a.links)
     print(f"exported {name} to {out}: encoding_dim {info['encoding_dim']}, check {info['check_max_abs_diff']}")
 
 

@@ -6,7 +6,7 @@ Runs one episode of the deterministic (argmax) policy, as deployed, in the Rust 
 prints the mean path ratio, the same after smoothing every path over 5, 11 and 21 ticks (what
 is left is detour; what smoothing removes is zig-zag), the share of active ticks at each speed,
 how often a moving agent turns, and how often it reverses the turn of its previous tick.
-Session 11 used it to find that the shipped model's circle-50 path ratio of 1.44 is 1.32 once
+It found that the shipped model's circle-50 path ratio of 1.44 is 1.32 once
 smoothed over 11 ticks (models/train/README.md), which is why train.py has --action-scale.
 """
 from __future__ import annotations

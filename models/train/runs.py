@@ -171,7 +171,7 @@ class GroupWindows:
     """Rolling SR / CR / TR / path ratio per training group and scenario ("9@0.6:formation"),
     over each one's last `episodes` episodes, written to the run's groups.csv after every update.
     The mixed rolling figures of train.csv hid that a 16-agent formation collapsed (SR 1.00 to
-    0.00 within 40 updates, session 11) while the crowds around it held. Not checkpointed: a
+    0.00 within 40 updates, models/train/README.md) while the crowds around it held. Not checkpointed: a
     resume starts the windows empty."""
 
     FIELDS = ["update", "agent_steps", "group", "episodes", "sr", "cr", "tr", "path_ratio"]

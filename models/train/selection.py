@@ -43,10 +43,10 @@ def ident(c: dict) -> tuple:
 def unsteady(cands: list[dict], row_tol: float, reference: list[dict] | None = None) -> set[tuple]:
     """The candidates (by `ident`) that lose more than `row_tol` SR on some row against the
     reference on that row: the incumbent's candidates (`reference`, the model a release would
-    replace), else the best of `cands`. A mean hides such a loss: in session 13 a candidate tied
+    replace), else the best of `cands`. A mean hides such a loss: in the `rl10` screen a candidate tied
     on mean SR and shortest on paths lost 0.03 on two circle rows of the evaluation seeds, where
-    the SR targets are per row. The best of many candidates is itself a maximum over noise (with
-    seven candidates in session 14 every tied one lost 0.012 somewhere), which is why an
+    the SR targets are per row. The best of many candidates is itself a maximum over noise (in a
+    seven-candidate screen every tied one lost 0.012 somewhere), which is why an
     incumbent is the better yardstick."""
     best: dict[tuple, float] = {}
     for c in reference if reference else cands:

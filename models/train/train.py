@@ -92,7 +92,7 @@ class Args:
     total_steps: float = flag(5e7, "agent-steps over all stages")
     max_ticks: int = flag(500, "ticks after which an episode times out")
     proximity_scale: float = flag(1.0, "weight of eq. (6)'s proximity term (1.0 = the paper; murmur's narrow maps make "
-                                       "a success worth less than a collision at 1.0: README, session 10)")
+                                       "a success worth less than a collision at 1.0: models/train/README.md)")
     action_scale: float = flag(1.0, "weight of eq. (6)'s turning cost r_a (1.0 = the paper; the imitated policy zig-zags "
                                     "in crowds: murmur_world::reward::RewardWeights)")
     collision_scale: float = flag(1.0, "weight of eq. (6)'s collision penalty r_coll (1.0 = the paper's -0.5; PPO trades "

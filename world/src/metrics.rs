@@ -288,7 +288,7 @@ pub const RESAMPLES: usize = 10_000;
 /// Deterministic (ChaCha8 seeded with `seed`), so a results file states the same interval on
 /// every machine. Why: ten seeds cannot tell 0.99 from 0.98 on a 32-agent circle (0.978 over
 /// ten gives 0.934–1.000), and the interval says so next to the figure (models/train/README.md,
-/// session 15). `None` for fewer than two values, where resampling says nothing.
+/// "what ten seeds can tell"). `None` for fewer than two values, where resampling says nothing.
 pub fn mean_interval(xs: &[f64], resamples: usize, seed: u64) -> Option<(f64, f64)> {
     use rand_chacha::ChaCha8Rng;
     use rand_chacha::rand_core::{RngCore, SeedableRng};

@@ -44,17 +44,17 @@ pub struct RewardTerms {
 ///
 /// `action` scales r_a, the turning cost. The shipped policy zig-zags in crowds: on a 50-agent
 /// circle 73 % of its moving ticks turn and 36 % of its ticks reverse the previous turn, and
-/// smoothing its paths over 11 ticks takes the path ratio from 1.44 to 1.32 (session 11,
-/// models/train/README.md). At eq. (6)'s weight a π/12 turn costs a fifth of a full-speed
+/// smoothing its paths over 11 ticks takes the path ratio from 1.44 to 1.32 (models/train/README.md,
+/// "where the path length goes"). At eq. (6)'s weight a π/12 turn costs a fifth of a full-speed
 /// tick's progress, which imitation's zig-zag never had to pay for.
 ///
 /// `proximity` scales r_prox. The paper's `-0.1 - d_obs` per tick within 0.2 m of an obstacle
 /// is fine where agents rarely pass that close, but murmur's narrow and intersection maps keep
 /// even the teacher 16-85 ticks that close: a success there is worth -2.8 to -17, a collision
-/// -0.5, and PPO learned to collide (models/train/README.md, session 10).
+/// -0.5, and PPO learned to collide (models/train/README.md, "what PPO did to `rl3`").
 ///
 /// `collision` scales r_coll. With γ 0.99 an agent that arrives 70 ticks sooner gains about
-/// as much as a collision costs at the paper's -0.5, and every PPO fork of sessions 10-11 that
+/// as much as a collision costs at the paper's -0.5, and every early PPO fork that
 /// moved the warm start traded collisions for earlier arrivals; a larger weight makes PPO pay
 /// for its shorter paths with something other than collisions.
 ///
@@ -62,14 +62,13 @@ pub struct RewardTerms {
 /// part of this tick's move that did not bring the agent closer to its goal, in r_p's units.
 /// Over a finished episode it sums to `-detour · 0.25 · (path ratio − 1)`, so it prices the
 /// metric the target is written in. Eq. (6) prices only time (through γ), and in a
-/// crowded circle the wide way round the centre is the faster one: every PPO fork of sessions
-/// 10-18 kept circle 32 / 50 at path ratio 1.33-1.42 (models/train/README.md). Waiting costs
+/// crowded circle the wide way round the centre is the faster one: every PPO fork before this term
+/// kept circle 32 / 50 at path ratio 1.33-1.42 (models/train/README.md). Waiting costs
 /// nothing here; γ and the timeout still make it cost time.
 ///
 /// `comm` scales r_c, the cost per requested message. At eq. (6)'s -0.0005 a request costs a
 /// quarter of a full-speed tick's progress on a 10 m run (+0.002), so four requests a tick cost
-/// as much as the tick earns: every PPO fork that reopened the links (sessions 10 and 13,
-/// models/train/README.md) closed them again before messages had changed any move, and the
+/// as much as the tick earns: every PPO fork that reopened the links (models/train/README.md) closed them again before messages had changed any move, and the
 /// shipped policies ask nobody. A smaller weight lets PPO find out whether a message pays
 /// before it has to pay for it.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -3,7 +3,7 @@
 //! The paper's observation gives each robot its goal and a 3 m occupancy crop, nothing more.
 //! A goal behind a wall then points the policy at the wall: the learned policy stands still
 //! in front of it (narrow map, seeds 0..9: SR 0.03, 97 % timeouts; models/train/README.md,
-//! session 19). A navigation stack would put a global planner above the local policy; this is
+//! "a detour cost, and subgoals"). A navigation stack would put a global planner above the local policy; this is
 //! that planner, kept in the world so that every policy (learned, ORCA, GA3C-CADRL) sees the
 //! same observation when it is on, and off by default so the paper's setting stays the default.
 //!

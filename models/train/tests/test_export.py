@@ -112,6 +112,19 @@ def test_the_action_choice_reaches_the_encoder_metadata_card_and_json(tmp_path):
         export.export(perturbed("small"), tmp_path / "x", "test-bad", action="mode")
 
 
+def test_the_link_choice_reaches_the_encoder_metadata_card_and_json(tmp_path):
+    import pytest
+
+    export.export(perturbed("small"), tmp_path / "d", "test-links", links="sample")
+    assert onnx_meta(tmp_path / "d" / "encoder.onnx")["murmur.links"] == "sample"
+    assert json.loads((tmp_path / "d" / "model.json").read_text())["links"] == "sample"
+    assert "`murmur.links=sample`" in (tmp_path / "d" / "MODEL.md").read_text()
+    export.export(perturbed("small"), tmp_path / "t", "test-threshold")
+    assert onnx_meta(tmp_path / "t" / "encoder.onnx")["murmur.links"] == "threshold"
+    with pytest.raises(ValueError, match="links = 'all'"):
+        export.export(perturbed("small"), tmp_path / "x", "test-bad", links="all")
+
+
 def test_shield_margins_outside_zero_to_one_metre_are_refused(tmp_path):
     import pytest
 
