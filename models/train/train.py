@@ -134,6 +134,8 @@ class Args:
                                       "difference); 0 = links learn from the reward alone, as in the paper")
     influence_tv: float = flag(0.05, "with --link-influence: the total variation a message must move the move "
                                      "distribution by to be worth a request")
+    influence_slots: int = flag(1, "with --link-influence: neighbour slots labelled per row and minibatch (drawn "
+                                   "among the deliverable ones; each costs one more actor pass on those rows)")
     vf_coef: float = flag(0.5, "weight of the value loss")
     max_grad_norm: float = flag(0.5, "clip of the gradient norm")
     target_kl: float = flag(0.05, "stop the epochs of an update early beyond this KL (0 = never)")
@@ -209,6 +211,8 @@ def args_error(args: Args) -> str | None:
         return f"--link-prior = {args.link_prior}: only with --init-from (it resets a warm start's link head)"
     if args.link_influence < 0:
         return f"--link-influence = {args.link_influence}: must be >= 0 (0 = off)"
+    if args.influence_slots < 1:
+        return f"--influence-slots = {args.influence_slots}: must be at least 1"
     if not 0.0 <= args.influence_tv < 1.0:
         return f"--influence-tv = {args.influence_tv}: must be in [0, 1) (a total variation)"
     for flag_name, v in (("--proximity-scale", args.proximity_scale), ("--action-scale", args.action_scale),
@@ -680,7 +684,8 @@ def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, kl_coef: float, 
     lent = link_ent.sum() / n_act
     inf_loss, ask, tv = torch.zeros(()), float("nan"), float("nan")
     if args.link_influence > 0 and not warmup:
-        inf_loss, ask, tv = influence_loss(net, enc, nbr, heard, sent, base & valid, lp, args.influence_tv)
+        inf_loss, ask, tv = influence_loss(net, enc, nbr, heard, sent, base & valid, lp, args.influence_tv,
+                                           args.influence_slots)
     ref_kl = torch.zeros(())
     if "REF_LP" in R and kl_coef > 0:
         ref_lp = R["REF_LP"][ti, ri]
@@ -696,14 +701,19 @@ def ppo_loss(net: Net, R: dict, envs: torch.Tensor, args: Args, kl_coef: float, 
                 ref_kl=ref_kl.item(), inf=inf_loss.item(), ask=ask, tv=tv)
 
 
-def influence_slots(base: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """One slot per row of `base` [m, k] drawn uniformly among its True slots: (rows, slots)
-    for the rows that have one. One slot, not all: labelling k slots costs k actor passes."""
-    rows = base.any(1).nonzero(as_tuple=True)[0]
-    if rows.numel() == 0:
-        return rows, rows
-    w = base[rows].float()
-    return rows, torch.multinomial(w, 1).squeeze(1)
+def influence_slots(base: torch.Tensor, n: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Up to `n` slots per row of `base` [m, k], drawn uniformly without replacement among its
+    True slots: (rows, slots) of the pairs drawn. Not all of them: each label costs an actor
+    pass on its row."""
+    m, k = base.shape
+    if m == 0 or k == 0:
+        empty = torch.zeros(0, dtype=torch.long)
+        return empty, empty
+    score = torch.where(base, torch.rand(m, k), torch.full((m, k), -1.0))
+    top, idx = score.topk(min(n, k), dim=1)
+    keep = top >= 0
+    rows = torch.arange(m)[:, None].expand_as(idx)[keep]
+    return rows, idx[keep]
 
 
 def total_variation(logits_a: torch.Tensor, logits_b: torch.Tensor) -> torch.Tensor:
@@ -712,8 +722,10 @@ def total_variation(logits_a: torch.Tensor, logits_b: torch.Tensor) -> torch.Ten
     return 0.5 * (F.softmax(logits_a, dim=-1) - F.softmax(logits_b, dim=-1)).abs().sum(-1)
 
 
-def influence_loss(net: Net, enc, nbr, heard, sent, base, link_lp, tv_min: float) -> tuple[torch.Tensor, float, float]:
-    """The link head's supervised term (--link-influence): for one deliverable slot j per row,
+def influence_loss(net: Net, enc, nbr, heard, sent, base, link_lp, tv_min: float,
+                   n_slots: int = 1) -> tuple[torch.Tensor, float, float]:
+    """The link head's supervised term (--link-influence): for up to `n_slots` deliverable
+    slots j per row,
     the move distribution with and without j's recorded message (the row's other chosen
     messages as sent), no gradient; label 'ask' when they differ by more than `tv_min` in total
     variation. Returns the summed cross-entropy of the link head's log-probabilities `link_lp`
@@ -724,7 +736,7 @@ def influence_loss(net: Net, enc, nbr, heard, sent, base, link_lp, tv_min: float
     the only signal that tells them apart and it closes links everywhere or nowhere (rlsense3:
     NCR 0.53 at three times the price, asking those who see what the asker cannot no more
     often). The label asks exactly whether this message changed this decision."""
-    rows, slots = influence_slots(base)
+    rows, slots = influence_slots(base, n_slots)
     if rows.numel() == 0:
         return torch.zeros(()), float("nan"), float("nan")
     with torch.no_grad():
@@ -737,7 +749,7 @@ def influence_loss(net: Net, enc, nbr, heard, sent, base, link_lp, tv_min: float
         ask = tv > tv_min
     lp = link_lp[rows, slots]  # [r, 2]
     ce = -torch.where(ask, lp[:, 1], lp[:, 0])
-    return ce.sum() / max(1, base.shape[0]), ask.float().mean().item(), tv.mean().item()
+    return ce.sum() / max(1, base.shape[0] * n_slots), ask.float().mean().item(), tv.mean().item()
 
 
 def reference_net(args: Args, net: Net) -> Net | None:

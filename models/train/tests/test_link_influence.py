@@ -20,6 +20,18 @@ def test_slots_only_from_deliverable_rows_and_slots():
     assert rows.numel() == 0 and slots.numel() == 0
 
 
+def test_several_slots_per_row_without_repeats():
+    base = torch.tensor([[True, True, False, True], [False, True, False, False]])
+    for _ in range(20):
+        rows, slots = train.influence_slots(base, 2)
+        pairs = sorted(zip(rows.tolist(), slots.tolist()))
+        assert [r for r, _ in pairs] == [0, 0, 1]
+        assert pairs[2] == (1, 1)
+        assert pairs[0][1] != pairs[1][1] and {pairs[0][1], pairs[1][1]} <= {0, 1, 3}
+    rows, slots = train.influence_slots(base, 9)  # more than a row has: all of them
+    assert sorted(zip(rows.tolist(), slots.tolist())) == [(0, 0), (0, 1), (0, 3), (1, 1)]
+
+
 def test_total_variation_exact():
     a = torch.tensor([[0.0, 0.0], [10.0, -10.0], [0.0, 0.0]])
     b = torch.tensor([[0.0, 0.0], [-10.0, 10.0], [0.0, 1.0]])
