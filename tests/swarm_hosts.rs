@@ -564,18 +564,6 @@ fn link_faults_on_the_veth_show_in_the_measured_figures() {
         "300ms",
     ]);
     let capped = run(&mut h, "capped");
-    let show = |name: &str, s: &Summary| {
-        eprintln!(
-            "{name}: ticks {}, RTT p50/p99/max {:?}/{:?}/{:?} µs, timed out {} of {}, deadline misses {}",
-            s.ticks,
-            s.latency_us.p50,
-            s.latency_us.p99,
-            s.latency_us.max,
-            s.requests.timed_out,
-            s.requests.sent,
-            s.deadline_misses
-        );
-    };
     show("clean", &clean);
     show("25 % loss", &lossy);
     show("200 kbit/s", &capped);
@@ -1041,20 +1029,6 @@ fn a_query_flood_keeps_the_swarm_within_twice_a_clean_run() {
     let (tcp, _) = run(&mut h, "tcp", Link::Insecure, false);
     let (clean, _) = run(&mut h, "tls", Link::Tls(tls.clone()), false);
     let (flooded, r) = run(&mut h, "flood", Link::Tls(tls.clone()), true);
-    let show = |name: &str, s: &Summary| {
-        eprintln!(
-            "{name}: ticks {}, RTT p50/p99/max {:?}/{:?}/{:?} µs, requests {} answered {} timed out {}, refused {}, deadline misses {}",
-            s.ticks,
-            s.latency_us.p50,
-            s.latency_us.p99,
-            s.latency_us.max,
-            s.requests.sent,
-            s.requests.answered,
-            s.requests.timed_out,
-            s.refused.requests,
-            s.deadline_misses
-        );
-    };
     show("plain TCP", &tcp);
     show("mutual TLS (QUIC)", &clean);
     show("mutual TLS + flood", &flooded);
@@ -1082,4 +1056,20 @@ fn a_query_flood_keeps_the_swarm_within_twice_a_clean_run() {
         clean.deadline_misses
     );
     let _ = std::fs::remove_dir_all(&tls);
+}
+
+/// One line of a run's figures for the test log (`--nocapture`): what the measured tests report.
+fn show(name: &str, s: &Summary) {
+    eprintln!(
+        "{name}: ticks {}, RTT p50/p99/max {:?}/{:?}/{:?} µs, requests {} answered {} timed out {}, refused {}, deadline misses {}",
+        s.ticks,
+        s.latency_us.p50,
+        s.latency_us.p99,
+        s.latency_us.max,
+        s.requests.sent,
+        s.requests.answered,
+        s.requests.timed_out,
+        s.refused.requests,
+        s.deadline_misses
+    );
 }
