@@ -11,6 +11,7 @@ use crate::features::{EgoFrame, ego_state};
 use crate::onnx::{self, Port};
 use crate::policy::{Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
 use murmur_protocol::Observation;
+use murmur_protocol::PolicyKind;
 use ort::session::Session;
 use ort::value::TensorRef;
 use std::f64::consts::PI;
@@ -201,8 +202,8 @@ impl Ga3cCadrl {
 }
 
 impl Policy for Ga3cCadrl {
-    fn name(&self) -> &str {
-        "ga3c-cadrl"
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::Ga3cCadrl
     }
 
     fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {

@@ -14,7 +14,7 @@
 use crate::features::{FLAT_LEN, Features, OBS_LEN};
 use crate::onnx::{self, Port};
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
-use murmur_protocol::{ACTIONS, MAX_NEIGHBORS, MSG_DIM, Observation};
+use murmur_protocol::{ACTIONS, MAX_NEIGHBORS, MSG_DIM, Observation, PolicyKind};
 use ort::session::Session;
 use ort::value::TensorRef;
 use std::path::{Path, PathBuf};
@@ -565,12 +565,12 @@ fn lock(
 }
 
 impl Policy for Learned {
-    fn name(&self) -> &str {
+    fn kind(&self) -> PolicyKind {
         match self.choice {
-            Choice::AsShipped => "learned",
-            Choice::Argmax => "learned-greedy",
-            Choice::BareArgmax => "learned-unshielded",
-            Choice::Sampled => "learned-sampled",
+            Choice::AsShipped => PolicyKind::Learned,
+            Choice::Argmax => PolicyKind::LearnedGreedy,
+            Choice::BareArgmax => PolicyKind::LearnedUnshielded,
+            Choice::Sampled => PolicyKind::LearnedSampled,
         }
     }
 
@@ -910,7 +910,7 @@ mod against_torch {
             Learned::greedy(0, model.clone()),
             Learned::sampled(0, model.clone()),
         );
-        assert_eq!(greedy.name(), "learned-greedy");
+        assert_eq!(greedy.kind(), PolicyKind::LearnedGreedy);
         for tick in 0..200 {
             let d = [1.05f32, 1.3, 2.0, 3.0][(tick % 4) as usize];
             let mut o = crate::shield::facing_x(&[([d, 0.3], [-0.5, 0.0])]);
@@ -929,7 +929,7 @@ mod against_torch {
             Learned::sampled(0, model.clone()),
             Learned::sampled(0, model.clone()),
         );
-        assert_eq!(a.name(), "learned-sampled");
+        assert_eq!(a.kind(), PolicyKind::LearnedSampled);
         let mut left_argmax = 0;
         for tick in 0..400 {
             // A neighbour ahead, nearer or farther, still or coming: from tight to open.
@@ -973,8 +973,8 @@ mod against_torch {
             Learned::unshielded(0, model.clone()),
         );
         assert_eq!(
-            (shielded.name(), bare.name()),
-            ("learned-greedy", "learned-unshielded")
+            (shielded.kind(), bare.kind()),
+            (PolicyKind::LearnedGreedy, PolicyKind::LearnedUnshielded)
         );
         let mut overrides = 0;
         // Heading for a goal 10 m ahead with one neighbour around it (16 bearings, 1.02 to

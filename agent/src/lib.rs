@@ -165,7 +165,7 @@ mod tests {
         for k in PolicyKind::ALL {
             let mut p = make_policy(k, 7, None)
                 .expect("policy builds (ga3c-cadrl and learned need scripts/setup_ort.sh)");
-            assert_eq!(p.name(), k.name());
+            assert_eq!(p.kind(), k);
             let obs = Observation {
                 agent_id: 7,
                 ..Observation::default()

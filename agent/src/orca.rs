@@ -34,7 +34,7 @@ use std::borrow::Cow;
 use std::f64::consts::PI;
 
 use dodgy_2d::{Agent, AvoidanceOptions, Obstacle, Vec2};
-use murmur_protocol::{DT, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, Neighbor, Observation};
+use murmur_protocol::{DT, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, Neighbor, Observation, PolicyKind};
 
 use crate::features::GOAL_DIRECTION_EPS;
 use crate::policy::{Decision, Policy, PolicyError, Reply, check, is_finished};
@@ -568,11 +568,11 @@ impl Orca {
 }
 
 impl Policy for Orca {
-    fn name(&self) -> &str {
+    fn kind(&self) -> PolicyKind {
         if self.options.lean == Lean::NONE {
-            "orca"
+            PolicyKind::Orca
         } else {
-            "orca-cw"
+            PolicyKind::OrcaClockwise
         }
     }
 

@@ -24,7 +24,7 @@
 
 use crate::orca::{Orca, RECIPROCAL_SHARE, preferred_velocity};
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply, check, is_finished};
-use murmur_protocol::{MSG_DIM, Neighbor, Observation};
+use murmur_protocol::{MSG_DIM, Neighbor, Observation, PolicyKind};
 
 /// Surface-to-surface distance under which a neighbour is always asked, metres.
 pub const LINK_DISTANCE: f64 = 1.0;
@@ -210,10 +210,10 @@ pub fn intent_plan(obs: &Observation) -> CommPlan {
 }
 
 impl Policy for OrcaIntent {
-    fn name(&self) -> &str {
+    fn kind(&self) -> PolicyKind {
         match self.use_ {
-            IntentUse::Velocity => "orca-intent",
-            IntentUse::RightOfWay => "orca-priority",
+            IntentUse::Velocity => PolicyKind::OrcaIntent,
+            IntentUse::RightOfWay => PolicyKind::OrcaPriority,
         }
     }
 
@@ -345,7 +345,7 @@ mod tests {
         use crate::orca::Orca;
         for o in [pair([3.0, 0.2], [-1.0, 0.0]), pair([1.5, -0.4], [0.0, 0.5])] {
             let mut p = OrcaIntent::with_use(0, IntentUse::RightOfWay);
-            assert_eq!(p.name(), "orca-priority");
+            assert_eq!(p.kind(), PolicyKind::OrcaPriority);
             assert_eq!(p.plan(&o).unwrap().message, Some(intent_message(&o)));
             assert_eq!(p.act(&o, &[]).unwrap(), Orca::new(0).act(&o, &[]).unwrap());
         }

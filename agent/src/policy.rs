@@ -3,7 +3,9 @@
 //! The runners (in-process, multi-process, training) only know this trait, so policies can be
 //! swapped by name without the runners learning anything about them.
 
-use murmur_protocol::{ACTIONS, Action, AgentStatus, MSG_DIM, Observation, TURN_ANGLES};
+use murmur_protocol::{
+    ACTIONS, Action, AgentStatus, MSG_DIM, Observation, PolicyKind, TURN_ANGLES,
+};
 
 use crate::features::{FeatureError, check_observation};
 use crate::wrap_angle;
@@ -126,8 +128,9 @@ pub struct CommPlan {
 /// messages (in-process from a board, multi-process over iceoryx2 with a deadline), then
 /// [`Policy::act`] with whatever replies came back in time.
 pub trait Policy {
-    /// The name the command line uses for this policy.
-    fn name(&self) -> &str;
+    /// Which policy this is (its command-line name is `kind().name()`: spelt once, in the
+    /// kinds' table). A wrapper such as the shield's says its inner policy's kind.
+    fn kind(&self) -> PolicyKind;
     /// Phase 1: the own message and the peers to ask. Policies that do not talk keep the
     /// default (silent, no links).
     fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {
@@ -207,8 +210,8 @@ impl GoStraight {
 const FULL_SPEED_ROW: usize = 2 * TURN_ANGLES.len();
 
 impl Policy for GoStraight {
-    fn name(&self) -> &str {
-        "go-straight"
+    fn kind(&self) -> PolicyKind {
+        PolicyKind::GoStraight
     }
 
     fn act(&mut self, obs: &Observation, _replies: &[Reply]) -> Result<Decision, PolicyError> {

@@ -25,7 +25,7 @@
 //! card says so, and `learned-unshielded` runs the same model without it.
 
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply};
-use murmur_protocol::{ACTIONS, DT, MAP_CELLS, MAP_RESOLUTION, Observation, unicycle};
+use murmur_protocol::{ACTIONS, DT, MAP_CELLS, MAP_RESOLUTION, Observation, PolicyKind, unicycle};
 
 /// The shield's choice for one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -187,23 +187,17 @@ pub const BASELINE_MARGIN: f64 = 0.05;
 pub struct ShieldedPolicy {
     inner: Box<dyn Policy + Send>,
     margin: f64,
-    name: String,
 }
 
 impl ShieldedPolicy {
     pub fn new(inner: Box<dyn Policy + Send>, margin: f64) -> Self {
-        let name = format!("{}-shielded", inner.name());
-        Self {
-            inner,
-            margin,
-            name,
-        }
+        Self { inner, margin }
     }
 }
 
 impl Policy for ShieldedPolicy {
-    fn name(&self) -> &str {
-        &self.name
+    fn kind(&self) -> PolicyKind {
+        self.inner.kind()
     }
 
     fn plan(&mut self, obs: &Observation) -> Result<CommPlan, PolicyError> {

@@ -19,8 +19,8 @@ use crate::ga3c::{self, Ga3cNetwork, INPUT_LEN};
 use crate::orca::{Lean, Orca, unicycle_command};
 use crate::policy::{CommPlan, Decision, Policy, PolicyError, Reply, argmax, check, is_finished};
 use murmur_protocol::{
-    ACTIONS, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, NUM_ACTIONS, Observation, SPEED_FACTORS,
-    TURN_ANGLES,
+    ACTIONS, MAP_CELLS, MAP_LEN, MAP_RESOLUTION, NUM_ACTIONS, Observation, PolicyKind,
+    SPEED_FACTORS, TURN_ANGLES,
 };
 use std::sync::{Arc, Mutex};
 
@@ -113,8 +113,8 @@ impl TeacherOptions {
     }
 
     /// The options of the teacher `--policy` names `kind`, or `None` when `kind` is no teacher.
-    pub fn for_kind(kind: murmur_protocol::PolicyKind) -> Option<Self> {
-        use murmur_protocol::PolicyKind;
+    pub fn for_kind(kind: PolicyKind) -> Option<Self> {
+        use PolicyKind;
         match kind {
             PolicyKind::Teacher => Some(Self::default()),
             PolicyKind::TeacherOrca => Some(Self::orca_unless_slow()),
@@ -523,12 +523,12 @@ fn ga3c_target(p: &[f32]) -> [f32; NUM_ACTIONS] {
 }
 
 impl Policy for Teacher {
-    fn name(&self) -> &str {
+    fn kind(&self) -> PolicyKind {
         match self.options.crowd {
-            Crowd::Ga3c => "teacher",
-            Crowd::OrcaUnlessSlow { .. } => "teacher-orca",
-            Crowd::OrcaLeaning(_) => "teacher-cw",
-            Crowd::OrcaPriority => "teacher-priority",
+            Crowd::Ga3c => PolicyKind::Teacher,
+            Crowd::OrcaUnlessSlow { .. } => PolicyKind::TeacherOrca,
+            Crowd::OrcaLeaning(_) => PolicyKind::TeacherCw,
+            Crowd::OrcaPriority => PolicyKind::TeacherPriority,
         }
     }
 
