@@ -145,10 +145,11 @@ impl Drop for Hosts {
     }
 }
 
-/// A swarm's output directory, run id and how its links are secured.
+/// A swarm's output directory, run id, size and how its links are secured.
 struct Swarm {
     out: PathBuf,
     run_id: String,
+    agents: usize,
     link: Link,
 }
 
@@ -286,7 +287,15 @@ fn start_world(
         .stderr(log)
         .spawn()
         .expect("spawn world");
-    (Swarm { out, run_id, link }, world)
+    (
+        Swarm {
+            out,
+            run_id,
+            agents,
+            link,
+        },
+        world,
+    )
 }
 
 fn start_remote(h: &mut Hosts, s: &Swarm, agents: usize, id: u32, side: &str, extra: &[&str]) {
@@ -824,7 +833,7 @@ fn start_rogue(
         .env("MURMUR_ROGUE_OUT", &report)
         .env("MURMUR_ROGUE_RUN", &s.run_id)
         .env("MURMUR_ROGUE_ID", id.to_string())
-        .env("MURMUR_ROGUE_AGENTS", "6")
+        .env("MURMUR_ROGUE_AGENTS", s.agents.to_string())
         .stdout(log.try_clone().expect("log"))
         .stderr(log)
         .stdin(Stdio::null())
