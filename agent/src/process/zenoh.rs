@@ -292,6 +292,8 @@ impl AgentPorts for ZenohPorts {
 pub struct ZenohServer {
     _queryable: Queryable<()>,
     requests: mpsc::Receiver<Query>,
+    /// Requests dropped unanswered since the last look: held before the newest (a flood), or
+    /// forged (a payload naming another requester than its key); counted as refused.
     dropped: Arc<std::sync::atomic::AtomicU64>,
 }
 
@@ -323,16 +325,21 @@ impl ZenohServer {
         })
     }
 
-    fn answer_one(query: &Query, answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>) -> bool {
-        let Some(mut req) = query
+    /// Answers one query; false when it was refused or could not be answered.
+    fn answer_one(
+        &self,
+        query: &Query,
+        answer: &mut dyn FnMut(&MsgRequest) -> Option<MsgReply>,
+    ) -> bool {
+        let Some(req) = query
             .payload()
             .and_then(|p| from_bytes::<MsgRequest>(&p.to_bytes()))
         else {
             return false;
         };
         // Who asks is the key's last chunk, which the world's access control lets only that
-        // robot use; a payload naming someone else is forged, and answered as a request from
-        // outside the swarm is: refused and counted.
+        // robot use; a payload naming someone else is forged: dropped here, before any answer,
+        // and counted with the transport's other drops as a refused request.
         let keyed = query
             .key_expr()
             .as_str()
@@ -340,7 +347,8 @@ impl ZenohServer {
             .next()
             .and_then(|r| r.parse::<u32>().ok());
         if keyed != Some(req.requester) {
-            req.requester = u32::MAX;
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+            return false;
         }
         let Some(reply) = answer(&req) else {
             return false;
@@ -367,9 +375,9 @@ impl RequestServer for ZenohServer {
                 return Err(anyhow!("zenoh: the message queryable closed"));
             }
         };
-        served += usize::from(Self::answer_one(&q, answer));
+        served += usize::from(self.answer_one(&q, answer));
         while let Ok(q) = self.requests.try_recv() {
-            served += usize::from(Self::answer_one(&q, answer));
+            served += usize::from(self.answer_one(&q, answer));
         }
         Ok(served)
     }
