@@ -12,7 +12,7 @@
 use crate::plot::{agent_colour, fonts_available, square_extent};
 use anyhow::{Context, Result};
 use murmur_protocol::{AgentStatus, LinkOutcome};
-use murmur_world::{Recording, Scenario};
+use murmur_world::Recording;
 use plotters::prelude::*;
 use std::path::Path;
 use std::time::Instant;
@@ -320,33 +320,7 @@ fn draw_frame(
             ))?;
         }
     }
-    for (i, a) in rec.scenario.agents.iter().enumerate() {
-        let c = view.px(f.positions[i]);
-        let r = view.len(a.radius);
-        let colour = agent_colour(i, n);
-        match f.status(i) {
-            AgentStatus::Collided => {
-                root.draw(&Circle::new(c, r, RED.filled()))?;
-                root.draw(&Cross::new(c, r.max(4), BLACK.stroke_width(2)))?;
-            }
-            AgentStatus::Crashed => root.draw(&Circle::new(c, r, BLACK.filled()))?,
-            AgentStatus::Arrived => {
-                root.draw(&Circle::new(c, r, RGBColor(0, 153, 0).stroke_width(2)))?
-            }
-            _ => {
-                root.draw(&Circle::new(c, r, colour.filled()))?;
-                let hd = f.headings[i];
-                let tip = [
-                    f.positions[i][0] + a.radius * hd.cos(),
-                    f.positions[i][1] + a.radius * hd.sin(),
-                ];
-                root.draw(&PathElement::new(
-                    vec![c, view.px(tip)],
-                    BLACK.stroke_width(2),
-                ))?;
-            }
-        }
-    }
+    draw_robots(&root, rec, f, view)?;
     for (o, a, b) in f.links.iter().filter_map(|l| f.segment(l)) {
         if o != LinkOutcome::Answered {
             root.draw(&PathElement::new(
@@ -377,13 +351,43 @@ fn draw_frame(
     Ok(())
 }
 
-/// The default title of an animation of `scenario`.
-pub fn title_of(scenario: &Scenario, what: &str) -> String {
-    format!(
-        "{} · {} agents · {what}",
-        scenario.name,
-        scenario.agents.len()
-    )
+/// The robots of frame `f`: a disk in its colour with a heading tick, red with a cross once
+/// collided, black once crashed, a green ring once arrived.
+fn draw_robots(
+    root: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    rec: &Recording,
+    f: &murmur_world::Frame,
+    view: &View,
+) -> Result<()> {
+    let n = rec.scenario.agents.len();
+    for (i, a) in rec.scenario.agents.iter().enumerate() {
+        let c = view.px(f.positions[i]);
+        let r = view.len(a.radius);
+        let colour = agent_colour(i, n);
+        match f.status(i) {
+            AgentStatus::Collided => {
+                root.draw(&Circle::new(c, r, RED.filled()))?;
+                root.draw(&Cross::new(c, r.max(4), BLACK.stroke_width(2)))?;
+            }
+            AgentStatus::Crashed => root.draw(&Circle::new(c, r, BLACK.filled()))?,
+            AgentStatus::Arrived => {
+                root.draw(&Circle::new(c, r, RGBColor(0, 153, 0).stroke_width(2)))?
+            }
+            _ => {
+                root.draw(&Circle::new(c, r, colour.filled()))?;
+                let hd = f.headings[i];
+                let tip = [
+                    f.positions[i][0] + a.radius * hd.cos(),
+                    f.positions[i][1] + a.radius * hd.sin(),
+                ];
+                root.draw(&PathElement::new(
+                    vec![c, view.px(tip)],
+                    BLACK.stroke_width(2),
+                ))?;
+            }
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]

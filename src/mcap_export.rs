@@ -240,6 +240,87 @@ fn scene(rec: &Recording, f: &Frame, ts: Timestamp) -> SceneUpdate {
     }
 }
 
+/// The per-agent channels: pose (Foxglove's schema), action and requests (JSON).
+struct AgentChannels {
+    poses: Vec<foxglove::Channel<PoseInFrame>>,
+    actions: Vec<std::sync::Arc<foxglove::RawChannel>>,
+    requests: Vec<std::sync::Arc<foxglove::RawChannel>>,
+}
+
+impl AgentChannels {
+    fn new(ctx: &std::sync::Arc<FoxContext>, n: usize) -> Result<Self> {
+        let json = |topic: String, name: &'static str, schema: &'static str| {
+            ctx.channel_builder(topic)
+                .message_encoding("json")
+                .schema(Schema::new(name, "jsonschema", schema.as_bytes().to_vec()))
+                .build_raw()
+        };
+        let mut c = AgentChannels {
+            poses: Vec::with_capacity(n),
+            actions: Vec::with_capacity(n),
+            requests: Vec::with_capacity(n),
+        };
+        for i in 0..n {
+            c.poses.push(
+                ctx.channel_builder(format!("/agent/{i}/pose"))
+                    .build::<PoseInFrame>(),
+            );
+            c.actions.push(json(
+                format!("/agent/{i}/action"),
+                "murmur.Action",
+                ACTION_SCHEMA,
+            )?);
+            c.requests.push(json(
+                format!("/agent/{i}/requests"),
+                "murmur.Requests",
+                REQUESTS_SCHEMA,
+            )?);
+        }
+        Ok(c)
+    }
+
+    /// Frame `f`'s poses, decisions and requests at log time `t`; returns the messages written.
+    fn log(&self, f: &Frame, t: u64, ts: Timestamp) -> Result<u64> {
+        let mut messages = 0;
+        for (i, ch) in self.poses.iter().enumerate() {
+            let p = f.positions[i];
+            ch.log_with_time(
+                &PoseInFrame {
+                    timestamp: Some(ts),
+                    frame_id: "world".into(),
+                    pose: Some(pose(p[0], p[1], 0.0, f.headings[i])),
+                },
+                t,
+            );
+            messages += 1;
+        }
+        for d in &f.decisions {
+            let i = d.agent as usize;
+            let body = serde_json::to_vec(&serde_json::json!({
+                "tick": f.tick, "action_index": d.action_index, "speed": d.speed,
+                "turn": d.turn, "shielded": d.shielded,
+            }))?;
+            self.actions[i].log_with_meta(&body, PartialMetadata::with_log_time(t));
+            let mine: Vec<serde_json::Value> = f
+                .links
+                .iter()
+                .filter(|l| l.from == d.agent)
+                .map(|l| {
+                    serde_json::json!({
+                        "peer": l.to,
+                        "outcome": l.outcome().map_or("unknown", |o| o.name()),
+                        "rtt_us": l.rtt_us,
+                    })
+                })
+                .collect();
+            let body = serde_json::to_vec(&serde_json::json!({"tick": f.tick, "requests": mine}))?;
+            self.requests[i].log_with_meta(&body, PartialMetadata::with_log_time(t));
+            messages += 2;
+        }
+        Ok(messages)
+    }
+}
+
 /// Writes `rec` to `path` as MCAP (an existing file is replaced), with `metadata` as the
 /// `murmur` metadata record.
 pub fn write_mcap(
@@ -260,31 +341,7 @@ pub fn write_mcap(
     let map_ch = ctx.channel_builder("/scene/map").build::<SceneUpdate>();
     let scene_ch = ctx.channel_builder("/scene").build::<SceneUpdate>();
     let n = rec.scenario.agents.len();
-    let json_channel = |topic: String, name: &'static str, schema: &'static str| {
-        ctx.channel_builder(topic)
-            .message_encoding("json")
-            .schema(Schema::new(name, "jsonschema", schema.as_bytes().to_vec()))
-            .build_raw()
-    };
-    let mut poses = Vec::with_capacity(n);
-    let mut actions = Vec::with_capacity(n);
-    let mut requests = Vec::with_capacity(n);
-    for i in 0..n {
-        poses.push(
-            ctx.channel_builder(format!("/agent/{i}/pose"))
-                .build::<PoseInFrame>(),
-        );
-        actions.push(json_channel(
-            format!("/agent/{i}/action"),
-            "murmur.Action",
-            ACTION_SCHEMA,
-        )?);
-        requests.push(json_channel(
-            format!("/agent/{i}/requests"),
-            "murmur.Requests",
-            REQUESTS_SCHEMA,
-        )?);
-    }
+    let agents = AgentChannels::new(&ctx, n)?;
     let mut messages = 0u64;
     if let Some(f) = rec.frames.first() {
         let t = log_time(rec, f);
@@ -295,42 +352,7 @@ pub fn write_mcap(
         let t = log_time(rec, f);
         let ts = stamp(t);
         scene_ch.log_with_time(&scene(rec, f, ts), t);
-        messages += 1;
-        for (i, ch) in poses.iter().enumerate() {
-            let p = f.positions[i];
-            ch.log_with_time(
-                &PoseInFrame {
-                    timestamp: Some(ts),
-                    frame_id: "world".into(),
-                    pose: Some(pose(p[0], p[1], 0.0, f.headings[i])),
-                },
-                t,
-            );
-            messages += 1;
-        }
-        for d in &f.decisions {
-            let i = d.agent as usize;
-            let body = serde_json::to_vec(&serde_json::json!({
-                "tick": f.tick, "action_index": d.action_index, "speed": d.speed,
-                "turn": d.turn, "shielded": d.shielded,
-            }))?;
-            actions[i].log_with_meta(&body, PartialMetadata::with_log_time(t));
-            let mine: Vec<serde_json::Value> = f
-                .links
-                .iter()
-                .filter(|l| l.from == d.agent)
-                .map(|l| {
-                    serde_json::json!({
-                        "peer": l.to,
-                        "outcome": l.outcome().map_or("unknown", |o| o.name()),
-                        "rtt_us": l.rtt_us,
-                    })
-                })
-                .collect();
-            let body = serde_json::to_vec(&serde_json::json!({"tick": f.tick, "requests": mine}))?;
-            requests[i].log_with_meta(&body, PartialMetadata::with_log_time(t));
-            messages += 2;
-        }
+        messages += 1 + agents.log(f, t, ts)?;
     }
     writer
         .write_metadata("murmur", metadata.clone())

@@ -273,25 +273,7 @@ pub fn decode(bytes: &[u8]) -> Result<Recording> {
             let (v1, _): (WireRecording<FrameV1>, usize) =
                 bincode::serde::decode_from_slice(bytes, cfg)
                     .context("corrupt murmur recording (version 1)")?;
-            let head = WireRecording {
-                magic: v1.magic,
-                scenario: v1.scenario,
-                dt: v1.dt,
-                frames: v1
-                    .frames
-                    .into_iter()
-                    .map(|f| Frame {
-                        tick: f.tick,
-                        wall_us: 0,
-                        positions: f.positions,
-                        headings: f.headings,
-                        statuses: f.statuses,
-                        decisions: Vec::new(),
-                        links: Vec::new(),
-                    })
-                    .collect(),
-            };
-            (head, false, 0)
+            (upgrade_v1(v1), false, 0)
         }
         m => anyhow::bail!(
             "not a murmur recording (format marker {:?}; this build reads murmrec1 and murmrec2)",
@@ -299,8 +281,55 @@ pub fn decode(bytes: &[u8]) -> Result<Recording> {
                 .unwrap_or_else(|| "missing".into())
         ),
     };
-    let n = w.scenario.agents.len();
-    for f in &w.frames {
+    check_frames(w.scenario.agents.len(), &w.frames)?;
+    Ok(Recording {
+        scenario: Scenario {
+            name: w.scenario.name,
+            agents: w.scenario.agents,
+            obstacles: w.scenario.obstacles.into_iter().map(from_wire).collect(),
+            max_ticks: w.scenario.max_ticks,
+            subgoals: w
+                .scenario
+                .params
+                .iter()
+                .any(|(k, v)| k == "subgoals" && v == "on"),
+            params: w.scenario.params,
+        },
+        dt: w.dt,
+        realtime,
+        started_unix_ns,
+        frames: w.frames,
+    })
+}
+
+/// Version 1's frames as version 2's: no decisions, no requests, no wall clock.
+#[cfg(feature = "recording")]
+fn upgrade_v1(v1: WireRecording<FrameV1>) -> WireRecording<Frame> {
+    WireRecording {
+        magic: v1.magic,
+        scenario: v1.scenario,
+        dt: v1.dt,
+        frames: v1
+            .frames
+            .into_iter()
+            .map(|f| Frame {
+                tick: f.tick,
+                wall_us: 0,
+                positions: f.positions,
+                headings: f.headings,
+                statuses: f.statuses,
+                decisions: Vec::new(),
+                links: Vec::new(),
+            })
+            .collect(),
+    }
+}
+
+/// Every frame of a run of `n` agents has a value per agent, and names only agents of the run
+/// and known outcomes.
+#[cfg(feature = "recording")]
+fn check_frames(n: usize, frames: &[Frame]) -> Result<()> {
+    for f in frames {
         anyhow::ensure!(
             f.positions.len() == n && f.headings.len() == n && f.statuses.len() == n,
             "corrupt recording: frame of tick {} has {} positions for {n} agents",
@@ -328,24 +357,7 @@ pub fn decode(bytes: &[u8]) -> Result<Recording> {
             );
         }
     }
-    Ok(Recording {
-        scenario: Scenario {
-            name: w.scenario.name,
-            agents: w.scenario.agents,
-            obstacles: w.scenario.obstacles.into_iter().map(from_wire).collect(),
-            max_ticks: w.scenario.max_ticks,
-            subgoals: w
-                .scenario
-                .params
-                .iter()
-                .any(|(k, v)| k == "subgoals" && v == "on"),
-            params: w.scenario.params,
-        },
-        dt: w.dt,
-        realtime,
-        started_unix_ns,
-        frames: w.frames,
-    })
+    Ok(())
 }
 
 #[cfg(feature = "recording")]
