@@ -3,7 +3,7 @@
 mod common;
 
 use murmur::report::Row;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 fn murmur(args: &[&str]) -> Output {
@@ -13,13 +13,7 @@ fn murmur(args: &[&str]) -> Output {
         .expect("spawn murmur")
 }
 
-/// A fresh directory per test (tests run in parallel).
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("murmur-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
-}
+use common::scratch;
 
 fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()

@@ -6,15 +6,10 @@ mod common;
 use murmur::animate::drawn_frames;
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("murmur-replay-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).expect("scratch dir");
-    dir
-}
+use common::scratch;
 
 fn murmur(args: &[&str]) -> Output {
     let o = Command::new(env!("CARGO_BIN_EXE_murmur"))

@@ -169,27 +169,9 @@ fn read_metadata(
         }
     };
     // Optional: absent = argmax, the choice of every model exported before sampling existed.
-    let samples = match onnx::metadata(encoder, "murmur.action").as_deref() {
-        None | Some("argmax") => false,
-        Some("sample") => true,
-        Some(other) => {
-            return Err(model_error(
-                enc_path,
-                format!("metadata murmur.action = {other:?}: must be \"argmax\" or \"sample\""),
-            ));
-        }
-    };
+    let samples = switch(enc_path, encoder, "murmur.action", "argmax", "sample")?;
     // Optional: absent = the threshold, the rule of every model exported before drawn links.
-    let draws_links = match onnx::metadata(encoder, "murmur.links").as_deref() {
-        None | Some("threshold") => false,
-        Some("sample") => true,
-        Some(other) => {
-            return Err(model_error(
-                enc_path,
-                format!("metadata murmur.links = {other:?}: must be \"threshold\" or \"sample\""),
-            ));
-        }
-    };
+    let draws_links = switch(enc_path, encoder, "murmur.links", "threshold", "sample")?;
     Ok(Metadata {
         encoding_dim,
         link_threshold,
@@ -197,6 +179,26 @@ fn read_metadata(
         samples,
         draws_links,
     })
+}
+
+/// An optional two-way metadata property: false when absent or `off`, true when `on`, else an
+/// error naming the key and both values.
+fn switch(
+    path: &Path,
+    session: &Session,
+    key: &str,
+    off: &str,
+    on: &str,
+) -> Result<bool, PolicyError> {
+    match onnx::metadata(session, key) {
+        None => Ok(false),
+        Some(v) if v == off => Ok(false),
+        Some(v) if v == on => Ok(true),
+        Some(other) => Err(model_error(
+            path,
+            format!("metadata {key} = {other:?}: must be {off:?} or {on:?}"),
+        )),
+    }
 }
 
 /// Checks both graphs' declared inputs and outputs against [`CONTRACT`]'s names and shapes.

@@ -6,6 +6,15 @@ use std::path::{Path, PathBuf};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
+/// A fresh directory for one test, `murmur-test-PID-NAME` under the temp dir (tests run in
+/// parallel, each with its own).
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("murmur-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
 /// Reads a child's pipe to its end on a thread, so that a chatty child never blocks on a
 /// full pipe while the test waits for it; join for the bytes (empty if the read failed).
 pub fn drain(mut pipe: impl std::io::Read + Send + 'static) -> JoinHandle<Vec<u8>> {
